@@ -1,0 +1,29 @@
+"""Process-level settings that must be in place before JAX initialises its backends.
+
+XLA's CPU fusion emitters make MJX kinematics exponentially slow in the depth of the
+kinematic tree (measured with jax 0.10: 0.02 s at depth 6, 78 s at depth 9).  Turning them
+off removes the blow-up; the GPU backend is not affected.  Importing :mod:`coopjax` appends
+the flag to ``XLA_FLAGS`` unless the user already chose a value for it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+
+CPU_FUSION_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def set_xla_cpu_flags() -> None:
+    """Append ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` (idempotent)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {CPU_FUSION_FLAG}".strip()
+
+
+def import_mjx():
+    """Import ``mujoco.mjx`` without the optional-backend chatter it prints to stdout."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    return mjx

@@ -1,0 +1,288 @@
+"""The physical plant: the cooperative scene stepped by MJX, and what the controller measures.
+
+Inputs of a physics step: the robot joint torques tau (N,) (N = sum of N_i, arms in
+order, joints proximal to distal), the human motor command mu_c (7,) (equilibrium angles
+of the motor hinges, the person's neural input) and whether the human holds the load
+(the ``weld_human`` row of ``eq_active``).  Torques beyond an actuator's effort limit are
+clipped by MuJoCo (``ctrlrange``); `torque_saturation` reports by how much.
+
+The state carried between steps is `PlantState` (qpos, qvel, the solver warm start), not
+the whole ``mjx.Data``: that keeps a ``lax.scan`` carry small enough for reverse-mode
+gradients.  Every function here is pure; callers jit and vmap.
+
+Frames: everything is in the world frame {I} (z up, gravity -9.81 e_z) unless marked.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from coopjax._pytree import pytree_dataclass, static_field
+from coopjax._xla import import_mjx
+from coopjax.scene import DEFAULT_TIMESTEP, SceneIndex, load_scene
+
+mjx = import_mjx()
+
+
+@pytree_dataclass
+class PlantState:
+    """What one physics step needs from the previous one.
+
+    qpos: (nq,) generalized positions (load orientation as a unit quaternion, w first).
+    qvel: (nv,) generalized velocities (load: world linear velocity, body-frame angular).
+    qacc_warmstart: (nv,) last accelerations, the constraint solver's warm start.
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    qacc_warmstart: jax.Array
+
+
+@pytree_dataclass
+class Plant:
+    """The MJX model of a cooperative scene with its index.
+
+    model: mjx.Model (a pytree: its array fields, e.g. ``dof_damping`` or ``body_mass``, can
+    be replaced, batched or differentiated).  data: an ``mjx.Data`` template holding the
+    shapes; each step fills in the state.  index: static addresses (`SceneIndex`).
+    """
+
+    model: mjx.Model
+    data: mjx.Data
+    index: SceneIndex = static_field()
+
+    @property
+    def robot_qpos(self) -> np.ndarray:
+        """(N,) qpos addresses of all robot joints, arm 1 first."""
+        return np.concatenate([np.asarray(q) for q in self.index.arm_qpos])
+
+    @property
+    def robot_dofs(self) -> np.ndarray:
+        """(N,) dof addresses of all robot joints, arm 1 first."""
+        return np.concatenate([np.asarray(q) for q in self.index.arm_dofs])
+
+    @property
+    def robot_actuators(self) -> np.ndarray:
+        return np.concatenate([np.asarray(q) for q in self.index.arm_actuators])
+
+    @property
+    def torque_limit(self) -> np.ndarray:
+        """(N,) effort limits of the robot actuators (N m)."""
+        return np.concatenate([np.asarray(q) for q in self.index.torque_limit])
+
+    @property
+    def velocity_limit(self) -> np.ndarray:
+        """(N,) speed limits of the robot joints (rad/s), as the scene declares them."""
+        return np.concatenate([np.asarray(q) for q in self.index.velocity_limit])
+
+
+def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, mj_model: mujoco.MjModel | None = None) -> Plant:
+    """Load a cooperative scene (see `coopjax.scene.load_scene`) into MJX.
+
+    timestep: physics step in seconds (default 1e-3, i.e. 1 kHz).  It must resolve the
+    weld time constant (``solref[0]`` >= 2 timestep), or MuJoCo's welds go unstable.
+    The solver keeps ``iterations == 1``: reverse-mode gradients cannot pass MJX's solver
+    while-loop otherwise, and with welds alone one Newton iteration solves the problem.
+    """
+    model, index = load_scene(source if mj_model is None else mj_model)
+    model = copy.deepcopy(model)  # the caller's MjModel keeps its own timestep
+    if not timestep > 0:
+        raise ValueError(f"timestep must be > 0 s, got {timestep}")
+    weld_tc = min(float(model.eq_solref[e, 0]) for e in (*index.arm_welds, index.human_weld))
+    if weld_tc < 2 * timestep:
+        raise ValueError(
+            f"timestep {timestep} s is too coarse for the weld time constant {weld_tc} s "
+            f"(solref[0]); allowed: timestep <= {weld_tc / 2} s"
+        )
+    model.opt.timestep = timestep
+    if model.opt.iterations != 1:
+        raise ValueError(f"option iterations must be 1 for differentiable steps, scene has {model.opt.iterations}")
+    mx = mjx.put_model(model)
+    return Plant(model=mx, data=mjx.make_data(mx), index=index)
+
+
+def initial_state(plant: Plant, key: int | None = None) -> PlantState:
+    """The state of keyframe `key` (default: the ``grasp`` keyframe), at rest."""
+    key = plant.index.grasp_key if key is None else key
+    qpos = jnp.asarray(plant.model.key_qpos[key], dtype=plant.data.qpos.dtype)
+    zeros = jnp.zeros_like(plant.data.qvel)
+    return PlantState(qpos=qpos, qvel=zeros, qacc_warmstart=zeros)
+
+
+def initial_human_command(plant: Plant, key: int | None = None) -> jax.Array:
+    """(7,) motor command that holds the human arm where keyframe `key` puts it."""
+    key = plant.index.grasp_key if key is None else key
+    return jnp.asarray(plant.model.key_ctrl[key][np.asarray(plant.index.human_actuators)], dtype=plant.data.qpos.dtype)
+
+
+def _data(plant: Plant, state: PlantState) -> mjx.Data:
+    return plant.data.replace(qpos=state.qpos, qvel=state.qvel, qacc_warmstart=state.qacc_warmstart)
+
+
+def step(plant: Plant, state: PlantState, tau: jax.Array, human_command: jax.Array, human_holds) -> PlantState:
+    """One physics step (Euler, implicit joint damping) of length ``model.opt.timestep``.
+
+    tau: (N,) robot joint torques (N m), clipped to the effort limits.
+    human_command: (7,) motor-hinge equilibrium angles mu_c (rad).
+    human_holds: bool scalar; False switches the hand-to-load weld off.
+    """
+    idx = plant.index
+    ctrl = plant.data.ctrl
+    ctrl = ctrl.at[plant.robot_actuators].set(tau).at[np.asarray(idx.human_actuators)].set(human_command)
+    eq_active = plant.data.eq_active.at[idx.human_weld].set(jnp.asarray(human_holds, dtype=bool))
+    d = _data(plant, state).replace(ctrl=ctrl, eq_active=eq_active)
+    d = mjx.step(plant.model, d)
+    return PlantState(qpos=d.qpos, qvel=d.qvel, qacc_warmstart=d.qacc_warmstart)
+
+
+def simulate(plant: Plant, state: PlantState, tau, human_command, human_holds, n_steps: int) -> PlantState:
+    """`n_steps` physics steps holding the inputs constant (a zero-order hold)."""
+
+    def body(_, s):
+        return step(plant, s, tau, human_command, human_holds)
+
+    return jax.lax.fori_loop(0, n_steps, body, state)
+
+
+def torque_saturation(plant: Plant, tau: jax.Array) -> jax.Array:
+    """(N,) amount by which |tau| exceeds each effort limit (0 where within)."""
+    return jnp.maximum(jnp.abs(tau) - plant.torque_limit, 0.0)
+
+
+# ------------------------------------------------------------------ measured quantities
+
+
+@pytree_dataclass
+class RobotTerms:
+    """Joint-space dynamics and grasp-point kinematics of all arms (world frame).
+
+    gamma, gamma_dot: (N,) joint angles and rates.
+    inertia: (N, N) B_R = blockdiag(B_1 .. B_n), joint-space inertia incl. armature.
+    bias: (N,) b_R = C_R gamma_dot + g_R (Coriolis, centrifugal and gravity torques).
+    ee_pos: (n, 3) grasp points p_i.
+    jacobian: (6n, N) J_R = blockdiag(J_1 .. J_n); rows of arm i are [velocity of p_i;
+      angular velocity of its flange], the geometric Jacobian in {I}.
+    jacobian_dot_qdot: (6n,) J_R_dot gamma_dot, the bias acceleration of each grasp frame
+      (linear rows: of the point p_i).
+    """
+
+    gamma: jax.Array
+    gamma_dot: jax.Array
+    inertia: jax.Array
+    bias: jax.Array
+    ee_pos: jax.Array
+    jacobian: jax.Array
+    jacobian_dot_qdot: jax.Array
+
+
+@pytree_dataclass
+class HumanTerms:
+    """Kinematics of the human arm at its grasp point q (world frame).
+
+    eta: (7,) link angles (motor + deflection).  mu: (7,) motor angles.
+    delta: (7,) joint deflections.  hand_pos: (3,) q.
+    jacobian: (6, 7) J_H, geometric Jacobian at q w.r.t. the link angles eta, rows
+      [velocity of q; angular velocity of the hand].
+    """
+
+    eta: jax.Array
+    mu: jax.Array
+    delta: jax.Array
+    hand_pos: jax.Array
+    jacobian: jax.Array
+
+
+@pytree_dataclass
+class LoadTerms:
+    """Pose and twist of the load at its centre of gravity (world frame).
+
+    pos: (3,) s.  rotation: (3, 3) R, body to world.  vel: (3,) s_dot.
+    ang_vel: (3,) omega in {I}.
+    """
+
+    pos: jax.Array
+    rotation: jax.Array
+    vel: jax.Array
+    ang_vel: jax.Array
+
+
+def _site_jacobian(plant: Plant, d: mjx.Data, site: int) -> jax.Array:
+    """(6, nv) geometric Jacobian of a site: rows [linear; angular] in {I}."""
+    jacp, jacr = mjx.jac(plant.model, d, d.site_xpos[site], plant.model.site_bodyid[site])
+    return jnp.concatenate([jacp.T, jacr.T], axis=0)
+
+
+def _kinematics(plant: Plant, qpos: jax.Array) -> mjx.Data:
+    d = mjx.kinematics(plant.model, plant.data.replace(qpos=qpos))
+    return mjx.com_pos(plant.model, d)
+
+
+def _robot_jacobian(plant: Plant, d: mjx.Data) -> jax.Array:
+    dofs = plant.robot_dofs
+    return jnp.concatenate([_site_jacobian(plant, d, s)[:, dofs] for s in plant.index.ee_sites], axis=0)
+
+
+def robot_terms(plant: Plant, state: PlantState) -> RobotTerms:
+    """B_R, b_R, p_i, J_R and J_R_dot gamma_dot from the robot encoders, computed from the
+    plant's own model (spec section 10)."""
+    m = plant.model
+    qpos_adr, dofs = plant.robot_qpos, plant.robot_dofs
+    gamma_dot = state.qvel[dofs]
+    d = _kinematics(plant, state.qpos)
+    d = mjx.crb(m, d)
+    inertia = mjx.full_m(m, d)[np.ix_(dofs, dofs)]
+    d = mjx.com_vel(m, d.replace(qvel=state.qvel))
+    d = mjx.rne(m, d)
+    # Bias acceleration: d/dt (J(gamma)) gamma_dot, as a directional derivative of
+    # J(gamma) gamma_dot along gamma_dot (only robot joints move the robot Jacobians).
+    qpos_dot = jnp.zeros_like(state.qpos).at[qpos_adr].set(gamma_dot)
+    _, jdot_qdot = jax.jvp(
+        lambda q: _robot_jacobian(plant, _kinematics(plant, q)) @ gamma_dot, (state.qpos,), (qpos_dot,)
+    )
+    return RobotTerms(
+        gamma=state.qpos[qpos_adr],
+        gamma_dot=gamma_dot,
+        inertia=inertia,
+        bias=d.qfrc_bias[dofs],
+        ee_pos=d.site_xpos[np.asarray(plant.index.ee_sites)],
+        jacobian=_robot_jacobian(plant, d),
+        jacobian_dot_qdot=jdot_qdot,
+    )
+
+
+def human_terms(plant: Plant, state: PlantState) -> HumanTerms:
+    """Link angles, deflections delta = eta - mu and J_H at the hand (spec section 10)."""
+    idx = plant.index
+    d = _kinematics(plant, state.qpos)
+    mu = state.qpos[np.asarray(idx.human_mu_qpos)]
+    delta = state.qpos[np.asarray(idx.human_delta_qpos)]
+    # Motor and deflection hinges are coaxial: the columns of either are d q / d eta.
+    jac = _site_jacobian(plant, d, idx.hand_site)[:, np.asarray(idx.human_delta_dofs)]
+    return HumanTerms(eta=mu + delta, mu=mu, delta=delta, hand_pos=d.site_xpos[idx.hand_site], jacobian=jac)
+
+
+def quat_to_rotation(quat: jax.Array) -> jax.Array:
+    """(3, 3) rotation matrix of a unit quaternion [w, x, y, z]."""
+    w, x, y, z = quat / jnp.linalg.norm(quat)
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def load_terms(plant: Plant, state: PlantState) -> LoadTerms:
+    """Load pose and world-frame twist from its free joint (motion capture)."""
+    qadr, dadr = np.asarray(plant.index.load_qpos), np.asarray(plant.index.load_dofs)
+    rot = quat_to_rotation(state.qpos[qadr[3:7]])
+    return LoadTerms(
+        pos=state.qpos[qadr[:3]],
+        rotation=rot,
+        vel=state.qvel[dadr[:3]],
+        ang_vel=rot @ state.qvel[dadr[3:6]],  # MuJoCo's free joint: angular velocity in {B}
+    )
