@@ -1,0 +1,258 @@
+"""The MJX plant against MuJoCo C, the welds, the human springs and gradients (float64)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import _sim
+from coopjax import plant as P
+
+# Kinematics and dynamics are the same computations in MJX and C: round-off only.
+DYNAMICS_TOL = 1e-9
+# MJX and MuJoCo C agree to round-off without welds (measured 2e-16 over 0.2 s) ...
+NO_WELD_TOL = 1e-10
+# ... and with welds they differ: the constraint rows of MJX's site weld do not reproduce
+# C's to round-off (the first step agrees to 2e-18, step 10 to 4e-7; a converged MJX
+# solver gives the same difference, so it is not the single Newton iteration).  Over the
+# 2 s unpowered welded fall (the load drops 0.28 m) the largest joint-angle difference
+# was 4.6e-3 rad and the load position 0.7 mm against C converged (100 iterations, tol
+# 1e-14; C with a single iteration gives the identical trajectory).  Bounds: about 2-3x.
+PASSIVE_QPOS_TOL = 1e-2
+PASSIVE_LOAD_TOL = 2e-3
+# Welds under gravity compensation: static sag of the soft weld (solref 10 ms,
+# solimp 0.95-0.99) measured 8e-5 m and 1.7e-4 rad; load drift 8e-5 m in 2 s.
+WELD_POS_TOL = 2e-4
+WELD_ROT_TOL = 1e-3
+HOLD_DRIFT_TOL = 3e-4
+# At rest K delta = -J_H^T f_H holds to how still the arm is after 2 s (measured 5e-8).
+SPRING_REL_TOL = 1e-5
+AT_REST_QVEL = 1e-5
+# Central differences with eps 1e-6 in float64 on a 30-step rollout.
+GRAD_REL_TOL = 1e-5
+
+ROLLOUT_STEPS = 2000  # 2 s at 1 kHz
+N_RANDOM = 4
+
+
+@pytest.fixture(scope="session")
+def rollout():
+    """The 2 s PD-hold rollout, compiled once and shared (plant is an argument)."""
+    return jax.jit(lambda pl, s0, tff, gr, kp, kd, cmd, h: _sim.pd_rollout(pl, s0, tff, gr, kp, kd, cmd, h,
+                                                                          ROLLOUT_STEPS))
+
+
+@pytest.fixture(scope="session")
+def grasp(plant, mj_scene):
+    model, idx = mj_scene
+    q0 = model.key_qpos[idx.grasp_key].copy()
+    return dict(
+        q0=q0,
+        gamma0=q0[plant.robot_qpos],
+        cmd0=model.key_ctrl[idx.grasp_key][list(idx.human_actuators)].copy(),
+        tau_hold=_sim.gravity_hold_torque(model, idx, q0),
+        zeros=np.zeros(len(plant.robot_dofs)),
+        s0=P.initial_state(plant),
+    )
+
+
+def _stiff_pd(n_arms):
+    kp = np.array([200.0, 200.0, 200.0, 10.0, 10.0, 10.0] * n_arms)
+    return kp, 0.1 * kp
+
+
+# ------------------------------------------------------------------ dynamics vs C
+
+
+def test_terms_match_mujoco_c(plant, mj_scene):
+    model, idx = mj_scene
+    terms = jax.jit(lambda pl, s: (P.robot_terms(pl, s), P.human_terms(pl, s), P.load_terms(pl, s)))
+    rng = np.random.default_rng(0)
+    data = mujoco.MjData(model)
+    dofs, qadr = plant.robot_dofs, plant.robot_qpos
+    for _ in range(N_RANDOM):
+        qpos = model.key_qpos[idx.grasp_key] + rng.normal(0, 0.5, model.nq)
+        qpos[list(idx.load_qpos[3:])] /= np.linalg.norm(qpos[list(idx.load_qpos[3:])])
+        qvel = rng.normal(0, 1.0, model.nv)
+        data.qpos[:], data.qvel[:] = qpos, qvel
+        mujoco.mj_forward(model, data)
+        r, h, ld = terms(plant, P.PlantState(jnp.asarray(qpos), jnp.asarray(qvel), jnp.zeros(model.nv)))
+
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, full)
+        np.testing.assert_allclose(r.inertia, full[np.ix_(dofs, dofs)], atol=DYNAMICS_TOL)
+        np.testing.assert_allclose(r.bias, data.qfrc_bias[dofs], atol=DYNAMICS_TOL)
+        np.testing.assert_allclose(r.gamma, qpos[qadr], atol=0)
+        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        jdp, jdr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        for i, site in enumerate(idx.ee_sites):
+            rows = slice(6 * i, 6 * i + 6)
+            np.testing.assert_allclose(r.ee_pos[i], data.site_xpos[site], atol=DYNAMICS_TOL)
+            mujoco.mj_jacSite(model, data, jacp, jacr, site)
+            np.testing.assert_allclose(r.jacobian[rows], np.vstack([jacp, jacr])[:, dofs], atol=DYNAMICS_TOL)
+            mujoco.mj_jacDot(model, data, jdp, jdr, data.site_xpos[site], model.site_bodyid[site])
+            np.testing.assert_allclose(r.jacobian_dot_qdot[rows], np.vstack([jdp, jdr])[:, dofs] @ qvel[dofs],
+                                       atol=DYNAMICS_TOL)
+        # Block-diagonal structure: no arm's inertia or Jacobian couples to another arm.
+        n1 = len(idx.arm_dofs[0])
+        assert np.abs(np.asarray(r.inertia)[:n1, n1:]).max() == 0
+        assert np.abs(np.asarray(r.jacobian)[:6, n1:]).max() == 0
+
+        mujoco.mj_jacSite(model, data, jacp, jacr, idx.hand_site)
+        J_H = np.vstack([jacp, jacr])
+        np.testing.assert_allclose(h.jacobian, J_H[:, list(idx.human_delta_dofs)], atol=DYNAMICS_TOL)
+        # Coaxial hinges: the motor columns are the same as the deflection columns.
+        np.testing.assert_allclose(J_H[:, list(idx.human_mu_dofs)], J_H[:, list(idx.human_delta_dofs)], atol=1e-12)
+        np.testing.assert_allclose(h.delta, qpos[list(idx.human_delta_qpos)], atol=0)
+        np.testing.assert_allclose(h.eta, qpos[list(idx.human_delta_qpos)] + qpos[list(idx.human_mu_qpos)])
+        np.testing.assert_allclose(h.hand_pos, data.site_xpos[idx.hand_site], atol=DYNAMICS_TOL)
+
+        np.testing.assert_allclose(ld.pos, data.xipos[idx.load_body], atol=DYNAMICS_TOL)
+        np.testing.assert_allclose(ld.rotation, data.xmat[idx.load_body].reshape(3, 3), atol=DYNAMICS_TOL)
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, idx.load_body, vel, 0)
+        np.testing.assert_allclose(ld.ang_vel, vel[:3], atol=DYNAMICS_TOL)
+        np.testing.assert_allclose(ld.vel, vel[3:], atol=DYNAMICS_TOL)
+
+
+# ------------------------------------------------------------------ rollouts vs C
+
+
+def test_passive_rollout_matches_mujoco_c(plant, mj_scene, rollout, grasp):
+    model, idx = mj_scene
+    z = grasp["zeros"]
+    _, (qpos, _) = rollout(plant, grasp["s0"], z, grasp["gamma0"], z, z, grasp["cmd0"], True)
+    qpos = np.asarray(qpos)
+    ref, _ = _sim.pd_rollout_c(_sim.converged_c_model(model, plant.model.opt.timestep), idx, grasp["q0"], z,
+                               grasp["gamma0"], z, z, grasp["cmd0"], True, ROLLOUT_STEPS)
+    load = list(idx.load_qpos[:3])
+    qdiff = np.abs(qpos - ref).max()
+    ldiff = np.abs(qpos[:, load] - ref[:, load]).max()
+    drop = ref[-1, load[2]] - ref[0, load[2]]
+    print(f"\nMJX vs MuJoCo C (converged), 2 s unpowered welded fall (load z change {drop:+.3f} m): "
+          f"max |dqpos| {qdiff:.2e}, max |ds| {ldiff:.2e} m")
+    assert drop < -0.05  # it really moved: the comparison is not of two resting states
+    assert qdiff < PASSIVE_QPOS_TOL
+    assert ldiff < PASSIVE_LOAD_TOL
+
+
+def test_without_welds_mjx_equals_mujoco_c(plant, mj_scene, rollout, grasp):
+    model, idx = mj_scene
+    z = grasp["zeros"]
+    free = plant.__class__(model=plant.model, data=plant.data.replace(eq_active=jnp.zeros_like(plant.data.eq_active)),
+                           index=plant.index)
+    _, (qpos, _) = rollout(free, grasp["s0"], z, grasp["gamma0"], z, z, grasp["cmd0"], False)
+    c_model = _sim.converged_c_model(model, plant.model.opt.timestep)
+    c_model.eq_active0[:] = 0
+    ref, _ = _sim.pd_rollout_c(c_model, idx, grasp["q0"], z, grasp["gamma0"], z, z, grasp["cmd0"], False,
+                               ROLLOUT_STEPS)
+    assert np.abs(np.asarray(qpos) - ref).max() < NO_WELD_TOL
+
+
+def test_welds_hold_load_under_gravity_compensation(plant, mj_scene, rollout, grasp):
+    model, idx = mj_scene
+    kp = np.array([5.0, 5.0, 5.0, 0.5, 0.5, 0.5] * idx.n_arms)  # mild hold against drift
+    _, (qpos, _) = rollout(plant, grasp["s0"], grasp["tau_hold"], grasp["gamma0"], kp, 0.2 * kp, grasp["cmd0"], False)
+    qpos = np.asarray(qpos)
+    viol = np.array([_sim.weld_violation(model, idx, q) for q in qpos[::50]])
+    load = list(idx.load_qpos[:3])
+    drift = np.abs(qpos[:, load] - grasp["q0"][load]).max()
+    print(f"\nweld violation under gravity compensation: {viol[:, 0].max():.2e} m, {viol[:, 1].max():.2e} rad; "
+          f"load drift {drift:.2e} m")
+    assert viol[:, 0].max() < WELD_POS_TOL and viol[:, 1].max() < WELD_ROT_TOL
+    assert drift < HOLD_DRIFT_TOL
+    assert np.abs(grasp["tau_hold"]).max() > 1.0  # the hold torque is doing real work
+
+
+def test_human_springs_transmit_the_predicted_wrench(plant, mj_scene, rollout, grasp):
+    """K delta = d_H - J_H^T f_H with d_H = 0 (spec section 2), at rest after 2 s."""
+    model, idx = mj_scene
+    cmd = grasp["cmd0"].copy()
+    cmd[0] += 0.15  # shoulder flexion
+    cmd[3] -= 0.15  # elbow
+    kp, kd = _stiff_pd(idx.n_arms)
+    final, (qpos, qvel) = rollout(plant, grasp["s0"], grasp["tau_hold"], grasp["gamma0"], kp, kd, cmd, True)
+    q, v = np.asarray(qpos[-1]), np.asarray(qvel[-1])
+    assert np.abs(v).max() < AT_REST_QVEL
+    ctrl = np.zeros(model.nu)
+    ctrl[plant.robot_actuators] = _sim.pd_torque(grasp["tau_hold"], grasp["gamma0"], kp, kd, q[plant.robot_qpos],
+                                                 v[plant.robot_dofs])
+    ctrl[list(idx.human_actuators)] = cmd
+    f_H = _sim.human_wrench_on_load(model, idx, q, v, ctrl)
+    human = P.human_terms(plant, final)
+    K = model.jnt_stiffness[model.dof_jntid[list(idx.human_delta_dofs)]]
+    lhs = K * np.asarray(human.delta)
+    rhs = -np.asarray(human.jacobian).T @ f_H
+    assert np.linalg.norm(f_H[:3]) > 2.0  # the person really pushes (N)
+    np.testing.assert_allclose(lhs, rhs, atol=SPRING_REL_TOL * np.abs(lhs).max())
+
+
+def test_human_weld_switches_per_scenario(plant, mj_scene, rollout, grasp):
+    model, idx = mj_scene
+    cmd = grasp["cmd0"].copy()
+    cmd[3] -= 0.3  # the person pulls the elbow in
+    kp, kd = _stiff_pd(idx.n_arms)
+    gaps = {}
+    for holds in (True, False):
+        _, (qpos, _) = rollout(plant, grasp["s0"], grasp["tau_hold"], grasp["gamma0"], kp, kd, cmd, holds)
+        data = mujoco.MjData(model)
+        data.qpos[:] = np.asarray(qpos[-1])
+        mujoco.mj_kinematics(model, data)
+        gaps[holds] = np.linalg.norm(data.site_xpos[idx.hand_site] - data.site_xpos[idx.human_grasp_site])
+    assert gaps[True] < WELD_POS_TOL
+    assert gaps[False] > 0.02  # the free hand follows its command away from the handle
+
+
+def test_torques_beyond_effort_limits_are_clipped(plant, mj_scene, rollout, grasp):
+    limit = plant.torque_limit
+    z = grasp["zeros"]
+    over = 10.0 * limit
+    _, (q_over, _) = rollout(plant, grasp["s0"], over, grasp["gamma0"], z, z, grasp["cmd0"], False)
+    _, (q_lim, _) = rollout(plant, grasp["s0"], limit, grasp["gamma0"], z, z, grasp["cmd0"], False)
+    np.testing.assert_array_equal(np.asarray(q_over), np.asarray(q_lim))
+    np.testing.assert_allclose(P.torque_saturation(plant, over), 9.0 * limit)
+    assert float(jnp.abs(P.torque_saturation(plant, 0.5 * limit)).max()) == 0.0
+
+
+def test_physics_rate_is_configurable_and_checked():
+    fast = P.make_plant(timestep=5e-4)
+    assert float(fast.model.opt.timestep) == 5e-4
+    with pytest.raises(ValueError, match="too coarse for the weld time constant"):
+        P.make_plant(timestep=0.008)
+    with pytest.raises(ValueError, match="timestep must be > 0"):
+        P.make_plant(timestep=0.0)
+
+
+# ------------------------------------------------------------------ gradients
+
+GRAD_STEPS = 30
+
+
+def test_gradient_through_rollout_matches_finite_differences(plant, grasp):
+    """d/d(theta) of the final load height after 30 steps, theta = (a torque gain scale,
+    the damping of arm 1's shoulder joint)."""
+    kp0, kd0 = _stiff_pd(plant.index.n_arms)
+    j2 = plant.index.arm_dofs[0][1]
+    cmd = jnp.asarray(grasp["cmd0"])
+    gamma_ref = jnp.asarray(grasp["gamma0"]) + 0.05  # a step in the reference: the arms move
+
+    def loss(theta):
+        gain, damping = theta
+        pl = plant.__class__(model=plant.model.replace(dof_damping=plant.model.dof_damping.at[j2].set(damping)),
+                             data=plant.data, index=plant.index)
+        final, _ = _sim.pd_rollout(pl, grasp["s0"], jnp.asarray(grasp["tau_hold"]), gamma_ref, gain * kp0, gain * kd0,
+                                   cmd, True, GRAD_STEPS)
+        load = P.load_terms(pl, final)
+        return 1e3 * load.pos[2] + jnp.sum(final.qvel[plant.robot_dofs] ** 2)
+
+    theta = jnp.array([1.0, 0.5])
+    value, grad = jax.jit(jax.value_and_grad(loss))(theta)
+    f = jax.jit(loss)
+    eps = 1e-6
+    fd = np.array([(f(theta.at[k].add(eps)) - f(theta.at[k].add(-eps))) / (2 * eps) for k in range(2)])
+    assert np.all(np.isfinite(np.asarray(grad)))
+    assert np.abs(fd).min() > 1e-3  # both parameters matter to the loss
+    np.testing.assert_allclose(np.asarray(grad), fd, rtol=GRAD_REL_TOL)
