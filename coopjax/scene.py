@@ -270,12 +270,13 @@ def build_scene(placements: Sequence[ArmPlacement] = PAPER_PLACEMENTS, **kwargs)
     return build_spec(placements, **kwargs).compile()
 
 
-def write_cooperative_xml(path: Path | None = None) -> Path:
-    """Regenerate ``scenes/cooperative.xml`` (the paper's two-arm scene) from the parts."""
+def write_scene_xml(path: Path | None = None, placements: Sequence[ArmPlacement] = PAPER_PLACEMENTS) -> Path:
+    """Write the scene of `placements` as MJCF (default: regenerate ``scenes/cooperative.xml``,
+    the paper's two-arm scene, from the part files)."""
     import xml.etree.ElementTree as ET
 
     path = Path(path) if path is not None else SCENES_DIR / COOPERATIVE_FILE
-    spec = build_spec()
+    spec = build_spec(placements)
     model = spec.compile()
     root = ET.fromstring(spec.to_xml())
     # MjSpec writes 6 significant digits; the grasp keyframe and the welded site

@@ -1,0 +1,42 @@
+"""The command line, run as a user runs it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+
+from coopjax import cli, scene
+
+
+def test_scene_summary(capsys):
+    assert cli.main(["scene"]) == 0
+    out = capsys.readouterr().out
+    assert "arms: 2 with joints (6, 6)" in out and "load mass 2.117 kg" in out
+
+
+def test_scene_writes_n_arm_scene_without_weld_violation(tmp_path, capsys):
+    path = tmp_path / "three.xml"
+    assert cli.main(["scene", "--arms", "3", "--out", str(path)]) == 0
+    model, idx = scene.load_scene(path)
+    assert idx.n_arms == 3
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, idx.grasp_key)
+    mujoco.mj_forward(model, data)
+    assert np.abs(data.efc_pos).max() < 1e-9
+
+
+def test_bad_scene_is_an_error_not_a_traceback(tmp_path, capsys):
+    bad = tmp_path / "bad.xml"
+    bad.write_text((scene.SCENES_DIR / scene.COOPERATIVE_FILE).read_text().replace('"r1_ee"', '"r1_tool"'))
+    assert cli.main(["scene", str(bad)]) == 2
+    assert "'r1_ee'" in capsys.readouterr().err
+
+
+def test_plant_timing_command_runs_as_console_script():
+    out = subprocess.run([sys.executable, "-m", "coopjax.cli", "plant", "--steps", "20", "--repeat", "1"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "MJX:" in out.stdout and "MuJoCo C:" in out.stdout and "machine:" in out.stdout
