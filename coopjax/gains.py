@@ -1,0 +1,156 @@
+"""Controller gains: positive-definite diagonal blocks, Table I by default (spec sections 3, 9).
+
+`Gains` holds the diagonals of Γ1, Γ2, Γ3 (one entry per axis of x = [s; Θ; p_1; ...; p_n],
+S = 6 + 3n), of the adaptation gains Γ_d, Γ_K (7 entries, one per human joint) and the
+σ-modification leakage σ.  Gradient-based tuning works on `LogGains` (the logarithms), so
+every gain stays positive under any step.  Pure pytrees; callers jit and vmap.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coopjax._pytree import pytree_dataclass
+
+#: Table I as read in spec section 9, axis order [s_x s_y s_z | φ θ ψ | p_i x y z].
+TABLE_I_LOAD = {
+    "gamma1": (0.5, 0.5, 0.5, 1.5, 1.5, 0.6),
+    "gamma2": (30.0, 30.0, 30.0, 120.0, 120.0, 160.0),
+    "gamma3": (6.0, 6.0, 6.0, 6.0, 6.0, 0.8),
+}
+TABLE_I_ARM = {"gamma1": (0.4, 0.4, 0.6), "gamma2": (9.0, 9.0, 18.0), "gamma3": (4.0, 4.0, 4.0)}
+TABLE_I_ADAPTIVE = {"gamma_d": 0.15, "gamma_k": 0.15, "sigma": 200.0}
+N_HUMAN_JOINTS = 7
+FIELDS = ("gamma1", "gamma2", "gamma3", "gamma_d", "gamma_k", "sigma")
+
+
+@pytree_dataclass
+class Gains:
+    """Diagonals of the gain matrices.
+
+    gamma1, gamma2, gamma3: (S,) Γ1, Γ2, Γ3 of the backstepping errors (spec §3).
+    gamma_d, gamma_k: (7,) adaptation gains Γ_d, Γ_K of d̂ and K̂ (spec §7).
+    sigma: () σ-modification leakage (Ioannou form, spec §7 and slip 18).
+    """
+
+    gamma1: jax.Array
+    gamma2: jax.Array
+    gamma3: jax.Array
+    gamma_d: jax.Array
+    gamma_k: jax.Array
+    sigma: jax.Array
+
+
+@pytree_dataclass
+class LogGains:
+    """The same fields as `Gains`, as natural logarithms: the unconstrained tuning variable."""
+
+    gamma1: jax.Array
+    gamma2: jax.Array
+    gamma3: jax.Array
+    gamma_d: jax.Array
+    gamma_k: jax.Array
+    sigma: jax.Array
+
+
+def table_i(n_arms: int = 2, dtype=None) -> Gains:
+    """The paper's gains (Table I as read in spec §9) for `n_arms` arms."""
+    if n_arms < 2:
+        raise ValueError(f"n_arms must be >= 2, got {n_arms}")
+
+    def block(name):
+        return jnp.asarray(TABLE_I_LOAD[name] + TABLE_I_ARM[name] * n_arms, dtype=dtype)
+
+    a = TABLE_I_ADAPTIVE
+    return Gains(
+        gamma1=block("gamma1"), gamma2=block("gamma2"), gamma3=block("gamma3"),
+        gamma_d=jnp.full(N_HUMAN_JOINTS, a["gamma_d"], dtype=dtype),
+        gamma_k=jnp.full(N_HUMAN_JOINTS, a["gamma_k"], dtype=dtype),
+        sigma=jnp.asarray(a["sigma"], dtype=dtype),
+    )
+
+
+def to_log(gains: Gains) -> LogGains:
+    return LogGains(**{f: jnp.log(getattr(gains, f)) for f in FIELDS})
+
+
+def from_log(log_gains: LogGains) -> Gains:
+    return Gains(**{f: jnp.exp(getattr(log_gains, f)) for f in FIELDS})
+
+
+def validate(gains: Gains, n_arms: int | None = None) -> Gains:
+    """Refuse gains that are not positive definite, have the wrong length, or are not finite,
+    naming the field.  Call it where gains enter (not inside jit)."""
+    shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)}
+    if n_arms is not None:
+        shapes.update({f"gamma{k}": (6 + 3 * n_arms,) for k in (1, 2, 3)})
+    for f in FIELDS:
+        value = np.asarray(getattr(gains, f), dtype=float)
+        want = shapes.get(f)
+        if want is not None and value.shape != want:
+            raise ValueError(f"gains.{f} must have shape {want}, got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"gains.{f} must be finite, got {value.tolist()}")
+        if f == "sigma":
+            if value < 0:
+                raise ValueError(f"gains.sigma must be >= 0, got {float(value)}")
+        elif not np.all(value > 0):
+            bad = np.flatnonzero(value <= 0).tolist()
+            raise ValueError(f"gains.{f} must be positive definite (every diagonal entry > 0); entries {bad} are "
+                             f"{value[bad].tolist()}")
+    sizes = {np.shape(gains.gamma1), np.shape(gains.gamma2), np.shape(gains.gamma3)}
+    if len(sizes) != 1:
+        raise ValueError(f"gains.gamma1, gamma2, gamma3 must have one length S = 6 + 3n, got {sorted(sizes)}")
+    (s,) = sizes.pop()
+    if (s - 6) % 3 or s < 12:
+        raise ValueError(f"gains.gamma1 has {s} entries; allowed: S = 6 + 3n with n >= 2 arms")
+    return gains
+
+
+def compositions(gains: Gains):
+    """Diagonals of Γ_I = Γ1 + Γ3Γ2Γ1 + Γ3, Γ_P = Γ2Γ1 + Γ3Γ1 + Γ3Γ2 + 2I and
+    Γ_D = Γ1 + Γ2 + Γ3 (spec §3; diagonal gains commute).  Each (S,)."""
+    g1, g2, g3 = gains.gamma1, gains.gamma2, gains.gamma3
+    return g1 + g3 * g2 * g1 + g3, g2 * g1 + g3 * g1 + g3 * g2 + 2.0, g1 + g2 + g3
+
+
+def error_poles(gains: Gains) -> np.ndarray:
+    """(S, 3) closed-loop poles of each axis of the error dynamics
+    e_I''' + Γ_D e_I'' + Γ_P e_I' + Γ_I e_I = 0 (spec §8 with f̃_H = 0), sorted."""
+    gi, gp, gd = (np.asarray(x) for x in compositions(gains))
+    return np.array([np.sort(np.roots([1.0, d, p, i]).real) for i, p, d in zip(gi, gp, gd)])
+
+
+def gains_to_dict(gains: Gains) -> dict:
+    return {f: np.asarray(getattr(gains, f)).tolist() for f in FIELDS}
+
+
+def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gains:
+    """Gains from a mapping of the six fields; a missing or unknown key is an error naming it."""
+    missing = [f for f in FIELDS if f not in values]
+    if missing:
+        raise ValueError(f"gains are missing key(s) {missing}; required: {list(FIELDS)}")
+    unknown = sorted(set(values) - set(FIELDS))
+    if unknown:
+        raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS)}")
+    return validate(Gains(**{f: jnp.asarray(values[f], dtype=dtype) for f in FIELDS}), n_arms)
+
+
+def save_gains(gains: Gains, path: str | Path) -> None:
+    Path(path).write_text(json.dumps(gains_to_dict(gains), indent=2) + "\n")
+
+
+def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains:
+    """Read a gains JSON file written by `save_gains` (or by hand) and validate it."""
+    try:
+        values = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"gains file {path} is not valid JSON: {err}") from err
+    if not isinstance(values, dict):
+        raise ValueError(f"gains file {path} must hold a JSON object with keys {list(FIELDS)}")
+    return gains_from_dict(values, n_arms, dtype)

@@ -1,0 +1,81 @@
+"""Gains: Table I, positivity, the log parametrisation and the gains file."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from coopjax import gains as G
+
+
+
+def _half_unit(printed: str) -> float:
+    """Half a unit of the last printed digit: '-0.53' -> 0.005, '-120' -> 0.5."""
+    decimals = len(printed.split(".")[1]) if "." in printed else 0
+    return 0.5 * 10.0 ** (-decimals)
+
+
+def test_table_i_gives_the_poles_of_spec_section_9():
+    """Each axis's poles equal spec §9's to the digits printed there."""
+    poles = G.error_poles(G.table_i(2))
+    printed = {0: "-29.9 -6.0 -0.53", 3: "-120 -6.0 -1.5", 5: "-160 -0.81 -0.61",
+               6: "-8.7 -4.2 -0.51", 8: "-17.9 -4.1 -0.66", 11: "-17.9 -4.1 -0.66"}
+    for axis, text in printed.items():
+        want = sorted(text.split(), key=float)
+        for got, w in zip(poles[axis], want):
+            assert abs(got - float(w)) <= _half_unit(w) + 1e-9, f"axis {axis}: pole {got:.4f} vs printed {w}"
+    assert (poles < 0).all()
+
+
+def test_table_i_sizes_follow_the_number_of_arms():
+    for n in (2, 3, 5):
+        g = G.validate(G.table_i(n), n_arms=n)
+        assert g.gamma1.shape == (6 + 3 * n,)
+    with pytest.raises(ValueError, match="n_arms must be >= 2"):
+        G.table_i(1)
+
+
+def test_log_parametrisation_round_trips_and_stays_positive():
+    g = G.table_i(2)
+    back = G.from_log(G.to_log(g))
+    for f in G.FIELDS:
+        np.testing.assert_allclose(getattr(back, f), getattr(g, f), rtol=1e-12)
+    stepped = jax.tree_util.tree_map(lambda x: x - 50.0, G.to_log(g))  # a huge descent step
+    G.validate(G.from_log(stepped), n_arms=2)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("gamma2", lambda g: g.gamma2.at[4].set(0.0), r"gains.gamma2 must be positive definite.*entries \[4\]"),
+    ("gamma_k", lambda g: -g.gamma_k, "gains.gamma_k must be positive definite"),
+    ("sigma", lambda g: jnp.asarray(-1.0), "gains.sigma must be >= 0"),
+    ("gamma1", lambda g: g.gamma1.at[0].set(jnp.nan), "gains.gamma1 must be finite"),
+    ("gamma3", lambda g: g.gamma3[:10], "gains.gamma3 must have shape"),
+])
+def test_bad_gains_are_refused_naming_the_field(field, value, message):
+    g = G.table_i(2)
+    bad = G.Gains(**{**{f: getattr(g, f) for f in G.FIELDS}, field: value(g)})
+    with pytest.raises(ValueError, match=message):
+        G.validate(bad, n_arms=2)
+
+
+def test_gains_file_round_trip_and_errors(tmp_path):
+    path = tmp_path / "gains.json"
+    G.save_gains(G.table_i(2), path)
+    loaded = G.load_gains(path, n_arms=2)
+    np.testing.assert_allclose(loaded.gamma2, G.table_i(2).gamma2)
+    values = json.loads(path.read_text())
+    del values["gamma_d"]
+    path.write_text(json.dumps(values))
+    with pytest.raises(ValueError, match=r"missing key\(s\) \['gamma_d'\]"):
+        G.load_gains(path)
+    values["gamma_d"], values["gamma4"] = [0.1] * 7, [1.0]
+    path.write_text(json.dumps(values))
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['gamma4'\]"):
+        G.load_gains(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        G.load_gains(path)
