@@ -43,6 +43,11 @@ class PlantState:
     qacc_warmstart: jax.Array
 
 
+def _concat(per_arm) -> np.ndarray:
+    """Join per-arm tuples of the index in arm order (the stacking of gamma, tau, J_R)."""
+    return np.concatenate([np.asarray(q) for q in per_arm])
+
+
 @pytree_dataclass
 class Plant:
     """The MJX model of a cooperative scene with its index.
@@ -59,26 +64,26 @@ class Plant:
     @property
     def robot_qpos(self) -> np.ndarray:
         """(N,) qpos addresses of all robot joints, arm 1 first."""
-        return np.concatenate([np.asarray(q) for q in self.index.arm_qpos])
+        return _concat(self.index.arm_qpos)
 
     @property
     def robot_dofs(self) -> np.ndarray:
         """(N,) dof addresses of all robot joints, arm 1 first."""
-        return np.concatenate([np.asarray(q) for q in self.index.arm_dofs])
+        return _concat(self.index.arm_dofs)
 
     @property
     def robot_actuators(self) -> np.ndarray:
-        return np.concatenate([np.asarray(q) for q in self.index.arm_actuators])
+        return _concat(self.index.arm_actuators)
 
     @property
     def torque_limit(self) -> np.ndarray:
         """(N,) effort limits of the robot actuators (N m)."""
-        return np.concatenate([np.asarray(q) for q in self.index.torque_limit])
+        return _concat(self.index.torque_limit)
 
     @property
     def velocity_limit(self) -> np.ndarray:
         """(N,) speed limits of the robot joints (rad/s), as the scene declares them."""
-        return np.concatenate([np.asarray(q) for q in self.index.velocity_limit])
+        return _concat(self.index.velocity_limit)
 
 
 def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, mj_model: mujoco.MjModel | None = None) -> Plant:
