@@ -430,8 +430,8 @@ def index_scene(model: mujoco.MjModel) -> SceneIndex:
 def _check_collisions(model: mujoco.MjModel) -> None:
     """Refuse geom pairs that could collide and that MJX has no collision function for
     (mjx.put_model refuses them even with contacts disabled)."""
-    mjx_driver = __import__("mujoco.mjx._src.collision_driver", fromlist=["has_collision_fn"])
     import_mjx()
+    from mujoco.mjx._src import collision_driver as mjx_driver
     from mujoco.mjx._src.types import GeomType
 
     live = [g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]]
