@@ -19,7 +19,6 @@ import copy
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 from coopjax._pytree import pytree_dataclass, static_field
@@ -86,7 +85,7 @@ class Plant:
         return _concat(self.index.velocity_limit)
 
 
-def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, mj_model: mujoco.MjModel | None = None) -> Plant:
+def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP) -> Plant:
     """Load a cooperative scene (see `coopjax.scene.load_scene`) into MJX.
 
     timestep: physics step in seconds (default 1e-3, i.e. 1 kHz).  It must resolve the
@@ -94,7 +93,7 @@ def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, mj_model: mujoco
     The solver keeps ``iterations == 1``: reverse-mode gradients cannot pass MJX's solver
     while-loop otherwise, and with welds alone one Newton iteration solves the problem.
     """
-    model, index = load_scene(source if mj_model is None else mj_model)
+    model, index = load_scene(source)
     model = copy.deepcopy(model)  # the caller's MjModel keeps its own timestep
     if not timestep > 0:
         raise ValueError(f"timestep must be > 0 s, got {timestep}")
