@@ -48,6 +48,21 @@ def rate_matrix(theta: jax.Array) -> jax.Array:
     return jnp.array([[cp * ct, -sp, zero], [sp * ct, cp, zero], [-st, zero, one]])
 
 
+def rate_matrix_inverse(theta: jax.Array, cos_pitch: jax.Array | None = None) -> jax.Array:
+    """(3, 3) T_L^-1(Θ) with Θ̇ = T_L^-1 ω (spec §1), in closed form:
+
+    T_L^-1 = [[cψ/cθ, sψ/cθ, 0], [-sψ, cψ, 0], [cψ tθ, sψ tθ, 1]].
+
+    Singular at θ = ±π/2.  `cos_pitch` overrides cos θ (the controller passes a value kept
+    away from zero so that a flagged singular attitude stays finite).
+    """
+    _, th, psi = theta
+    ct = jnp.cos(th) if cos_pitch is None else cos_pitch
+    st, cp, sp = jnp.sin(th), jnp.cos(psi), jnp.sin(psi)
+    zero, one = jnp.zeros_like(th), jnp.ones_like(th)
+    return jnp.array([[cp / ct, sp / ct, zero], [-sp, cp, zero], [cp * st / ct, sp * st / ct, one]])
+
+
 def rate_matrix_dot(theta: jax.Array, theta_dot: jax.Array) -> jax.Array:
     """(3, 3) Ṫ_L = d/dt T_L(Θ(t)) at Θ̇ (spec §5), as a directional derivative."""
     return jax.jvp(rate_matrix, (theta,), (theta_dot,))[1]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import _sim
+from coopjax import controller as C
 from coopjax import plant as P
 
 # Kinematics and dynamics are the same computations in MJX and C: round-off only.
@@ -168,7 +169,8 @@ def test_welds_hold_load_under_gravity_compensation(plant, mj_scene, rollout, gr
 
 
 def test_human_springs_transmit_the_predicted_wrench(plant, mj_scene, rollout, grasp):
-    """K delta = d_H - J_H^T f_H with d_H = 0 (spec section 2), at rest after 2 s."""
+    """K delta = d_H - J_H^T f_H with d_H = 0 (spec section 2), at rest after 2 s, and the
+    estimate (5) recovers f_H from delta and J_H."""
     model, idx = mj_scene
     cmd = grasp["cmd0"].copy()
     cmd[0] += 0.15  # shoulder flexion
@@ -188,6 +190,9 @@ def test_human_springs_transmit_the_predicted_wrench(plant, mj_scene, rollout, g
     rhs = -np.asarray(human.jacobian).T @ f_H
     assert np.linalg.norm(f_H[:3]) > 2.0  # the person really pushes (N)
     np.testing.assert_allclose(lhs, rhs, atol=SPRING_REL_TOL * np.abs(lhs).max())
+    # The controller's estimate (5) with the true K and d_H = 0 recovers the same wrench.
+    f_hat = C.human_wrench_estimate(human.jacobian, human.delta, jnp.zeros(7), jnp.asarray(K))
+    np.testing.assert_allclose(f_hat, f_H, atol=SPRING_REL_TOL * np.abs(f_H).max())
 
 
 def test_human_weld_switches_per_scenario(plant, mj_scene, rollout, grasp):

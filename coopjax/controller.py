@@ -1,0 +1,512 @@
+"""The adaptive integral backstepping controller (spec sections 3-7 and 10).
+
+One control tick maps (measurements, references, controller state, gains) to joint torques,
+the next controller state and diagnostics.  The stages, in the order of spec §10:
+
+1. `state_vector`, `tracking_errors`        x = [s; Θ; p_1..p_n], e_P, e_D       (§1, §3)
+2. `model_terms`                            W, W^+, Ẇv, M, b_L, G, G_H, flags    (§1, §2, §5)
+3. `human_wrench_estimate`                  f̂_H                                   (5)
+4. `virtual_control`                        y                                     (9)
+5. `virtual_input`, `allocate`              u, f = G^+ u_L, τ = J_R^T f + u_R     (9), (12)-(13)
+   (`joint_torque_closed_form` is the same τ as (14))
+6. `backstepping_errors`, `regressor`,      z1, z2, h, then forward Euler of
+   `adaptation_rates`                       e_I, d̂, K̂                             (10)
+
+Sizes: n arms, N joints in all, S = 6 + 3n entries of x, 6 + N entries of v = [ṡ; ω; γ̇].
+Every vector is in the world frame {I} unless marked ^B.  All functions are pure and work
+on arrays of any float dtype; callers jit and vmap.  The printed paper's slips are fixed as
+the spec lists them (slip numbers in the docstrings).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coopjax import load as L
+from coopjax._pytree import pytree_dataclass
+from coopjax.gains import N_HUMAN_JOINTS, Gains, compositions
+
+#: The paper's load (spec §2) and grasp points in its body frame (spec §1).
+PAPER_LOAD_MASS = 2.117
+PAPER_LOAD_INERTIA = (0.0297, 0.0316, 0.0440)
+PAPER_GRASP_POINTS = ((0.0, -0.145, 0.0), (0.0, 0.145, 0.0))
+PAPER_HUMAN_GRASP_POINT = (0.153, 0.145, -0.085)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Static settings of the tick (they fix the program, so they are not traced).
+
+    dt: control period (s); the paper runs at 100 Hz.
+    min_cos_pitch: |cos θ| below which the RPY rates (T_L^-1) are called singular, for the
+      measured and the reference attitude.  1e-3 is 89.94°.
+    min_singular_value: smallest singular value of each arm's J_i^p (m/rad) and of J_H
+      below which a Jacobian is called singular.
+    """
+
+    dt: float = 0.01
+    min_cos_pitch: float = 1e-3
+    min_singular_value: float = 1e-4
+
+    def __post_init__(self):
+        for name in ("dt", "min_cos_pitch", "min_singular_value"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and np.isfinite(value)):
+                raise ValueError(f"ControllerConfig.{name} must be a positive finite number, got {value!r}")
+
+
+@pytree_dataclass
+class ControllerModel:
+    """What the controller knows (or assumes) about the load and the person.
+
+    mass: () m (kg).  inertia: (3,) principal moments of I_L^B (kg m^2), load body frame.
+    grasp_points: (n, 3) r_i^B, robot grasp points in the load body frame (m).
+    human_grasp_point: (3,) r_H^B (m).
+    disturbance_prior: (7,) d_0, the leakage target of d̂ (and its initial value).
+    stiffness_prior: (7, 7) K_0, or (7,) diag(K_0) for the diagonal-K̂ variant: the leakage
+      target of K̂ and its initial value (spec §7 lets a nominal K_0 replace 0).
+    """
+
+    mass: jax.Array
+    inertia: jax.Array
+    grasp_points: jax.Array
+    human_grasp_point: jax.Array
+    disturbance_prior: jax.Array
+    stiffness_prior: jax.Array
+
+    @property
+    def n_arms(self) -> int:
+        return self.grasp_points.shape[-2]
+
+    @property
+    def diagonal_stiffness(self) -> bool:
+        return self.stiffness_prior.ndim == 1
+
+
+def paper_model(grasp_points=PAPER_GRASP_POINTS, diagonal_stiffness: bool = False, stiffness_prior=None,
+                dtype=None) -> ControllerModel:
+    """The paper's load and grasp (spec §1-2), d_0 = 0 and K_0 = 0 unless given."""
+    grasp_points = jnp.asarray(grasp_points, dtype=dtype)
+    if grasp_points.ndim != 2 or grasp_points.shape[0] < 2 or grasp_points.shape[1] != 3:
+        raise ValueError(f"grasp_points must have shape (n, 3) with n >= 2 arms, got {grasp_points.shape}")
+    shape = (N_HUMAN_JOINTS,) if diagonal_stiffness else (N_HUMAN_JOINTS, N_HUMAN_JOINTS)
+    k0 = jnp.zeros(shape, grasp_points.dtype) if stiffness_prior is None else jnp.asarray(stiffness_prior,
+                                                                                         grasp_points.dtype)
+    if k0.shape != shape:
+        raise ValueError(f"stiffness_prior must have shape {shape}, got {k0.shape}")
+    return ControllerModel(
+        mass=jnp.asarray(PAPER_LOAD_MASS, grasp_points.dtype),
+        inertia=jnp.asarray(PAPER_LOAD_INERTIA, grasp_points.dtype),
+        grasp_points=grasp_points,
+        human_grasp_point=jnp.asarray(PAPER_HUMAN_GRASP_POINT, grasp_points.dtype),
+        disturbance_prior=jnp.zeros(N_HUMAN_JOINTS, grasp_points.dtype),
+        stiffness_prior=k0,
+    )
+
+
+def validate_model(model: ControllerModel) -> ControllerModel:
+    """Refuse a controller model with a non-positive mass or inertia, or inconsistent shapes,
+    naming the field.  Call it where a model enters (not inside jit)."""
+    mass, inertia = np.asarray(model.mass, float), np.asarray(model.inertia, float)
+    if mass.shape != () or not (np.isfinite(mass) and mass > 0):
+        raise ValueError(f"model.mass must be one positive number (kg), got {mass.tolist()}")
+    if inertia.shape != (3,) or not np.all(np.isfinite(inertia) & (inertia > 0)):
+        raise ValueError(f"model.inertia must be 3 positive principal moments (kg m^2), got {inertia.tolist()}")
+    for name, shape in (("grasp_points", (model.n_arms, 3)), ("human_grasp_point", (3,)),
+                        ("disturbance_prior", (N_HUMAN_JOINTS,))):
+        value = np.asarray(getattr(model, name), float)
+        if value.shape != shape or not np.all(np.isfinite(value)):
+            raise ValueError(f"model.{name} must be finite with shape {shape}, got shape {value.shape}")
+    if model.n_arms < 2:
+        raise ValueError(f"model.grasp_points must hold n >= 2 arms, got {model.n_arms}")
+    k0 = np.asarray(model.stiffness_prior, float)
+    if k0.shape not in ((N_HUMAN_JOINTS,), (N_HUMAN_JOINTS, N_HUMAN_JOINTS)):
+        raise ValueError(f"model.stiffness_prior must have shape (7,) or (7, 7), got {k0.shape}")
+    return model
+
+
+@pytree_dataclass
+class Measurements:
+    """What the controller reads at a tick (spec §10), world frame.
+
+    gamma_dot: (N,) joint rates γ̇.
+    robot_inertia: (N, N) B_R.  robot_bias: (N,) b_R = C_R γ̇ + g_R.
+    ee_pos: (n, 3) grasp points p_i.
+    robot_jacobian: (6n, N) J_R = blockdiag(J_i), rows of arm i [velocity of p_i; ω_i].
+    robot_bias_acceleration: (6n,) J̇_R γ̇ (linear rows: the bias acceleration of p_i).
+    load_pos: (3,) s.  load_rpy: (3,) Θ.  load_vel: (3,) ṡ.  load_ang_vel: (3,) ω.
+    human_delta: (7,) δ = η - μ.  human_jacobian: (6, 7) J_H at q.
+    """
+
+    gamma_dot: jax.Array
+    robot_inertia: jax.Array
+    robot_bias: jax.Array
+    ee_pos: jax.Array
+    robot_jacobian: jax.Array
+    robot_bias_acceleration: jax.Array
+    load_pos: jax.Array
+    load_rpy: jax.Array
+    load_vel: jax.Array
+    load_ang_vel: jax.Array
+    human_delta: jax.Array
+    human_jacobian: jax.Array
+
+
+@pytree_dataclass
+class References:
+    """x_r and its first two derivatives, each (S,) (spec §10).  The attitude entries
+    [3:6] hold Θ_r, Θ̇_r, Θ̈_r (RPY rates, not ω_r)."""
+
+    x: jax.Array
+    x_dot: jax.Array
+    x_ddot: jax.Array
+
+
+@pytree_dataclass
+class ControllerState:
+    """e_int: (S,) e_I = ∫ e_P.  d_hat: (7,) d̂.  k_hat: (7, 7) K̂, or (7,) diag(K̂)."""
+
+    e_int: jax.Array
+    d_hat: jax.Array
+    k_hat: jax.Array
+
+
+@pytree_dataclass
+class ModelTerms:
+    """Everything of spec §10 step 2, evaluated at the measured state.
+
+    x: (S,) x.  x_dot: (S,) W v.  w_dot_v: (S,) Ẇv.  rotation: (3, 3) R(Θ).
+    rate_inverse: (3, 3) T_L^-1.  rate: (3, 3) T_L.
+    jacobian_p: (3n, N) J_R^p.  jacobian_p_pinv: (N, 3n) (J_R^p)^+.
+    load_inertia: (6, 6) M.  load_bias: (6,) b_L.  grasp: (6, 6n) G.  grasp_pinv: (6n, 6) G^+.
+    human_grasp: (6, 6) G_H.
+    attitude_ok, arm_ok, human_ok: () bool, False where T_L, J_R^p or J_H is singular.
+    """
+
+    x: jax.Array
+    x_dot: jax.Array
+    w_dot_v: jax.Array
+    rotation: jax.Array
+    rate: jax.Array
+    rate_inverse: jax.Array
+    jacobian_p: jax.Array
+    jacobian_p_pinv: jax.Array
+    load_inertia: jax.Array
+    load_bias: jax.Array
+    grasp: jax.Array
+    grasp_pinv: jax.Array
+    human_grasp: jax.Array
+    attitude_ok: jax.Array
+    arm_ok: jax.Array
+    human_ok: jax.Array
+
+
+@pytree_dataclass
+class Diagnostics:
+    """What a tick reports besides τ.
+
+    e_p, e_d, z1, z2, virtual_control: (S,) e_P, e_D, z1, z2, y.
+    f_hat_h: (6,) f̂_H (5).  h: (7,) the regressor of (10).
+    wrench: (6n,) f = G^+ u_L, the wrenches asked of the robots (12).
+    lyapunov: (3,) [½|e_I|², ½|z1|², ½|z2|²], the error part of V_A (spec §8).
+    attitude_ok, arm_ok, human_ok: () bool, see `ModelTerms`; reference pitch counts too.
+    finite: () bool, the torque and the new state are finite.
+    ok: () bool, the tick's torque is the control law's.  Where it is False the tick
+      returns the static hold J_R^T G^+ b_L + b_R (0 where that is not finite either) and
+      keeps the controller state.  Where only human_ok is False, f̂_H = 0 and h = 0.
+    """
+
+    e_p: jax.Array
+    e_d: jax.Array
+    z1: jax.Array
+    z2: jax.Array
+    virtual_control: jax.Array
+    f_hat_h: jax.Array
+    h: jax.Array
+    wrench: jax.Array
+    lyapunov: jax.Array
+    attitude_ok: jax.Array
+    arm_ok: jax.Array
+    human_ok: jax.Array
+    finite: jax.Array
+    ok: jax.Array
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """Angles wrapped to (-π, π]."""
+    return jnp.pi - jnp.mod(jnp.pi - a, 2.0 * jnp.pi)
+
+
+def _linear_rows(n_arms: int) -> np.ndarray:
+    """Rows of J_R (6n rows) that hold the velocities of the points p_i."""
+    return np.concatenate([6 * i + np.arange(3) for i in range(n_arms)])
+
+
+def _smallest_eigenvalue(sym: jax.Array) -> jax.Array:
+    return jax.lax.stop_gradient(jnp.linalg.eigvalsh(sym)[0])
+
+
+def _gram_solve(a: jax.Array, ok: jax.Array, rhs: jax.Array) -> jax.Array:
+    """(A A^T)^-1 rhs, with A A^T replaced by I where `ok` is False (finite values and
+    gradients at a flagged singularity)."""
+    gram = a @ a.T
+    return jnp.linalg.solve(jnp.where(ok, gram, jnp.eye(gram.shape[0], dtype=gram.dtype)), rhs)
+
+
+def right_pinv(a: jax.Array, ok: jax.Array | bool = True) -> jax.Array:
+    """A^+ = A^T (A A^T)^-1 for A of full row rank (spec conventions)."""
+    return a.T @ _gram_solve(a, ok, jnp.eye(a.shape[0], dtype=a.dtype))
+
+
+# ----------------------------------------------------------------------------- stage 1
+
+
+def state_vector(meas: Measurements) -> jax.Array:
+    """(S,) x = [s; Θ; p_1; ...; p_n] (spec §1)."""
+    return jnp.concatenate([meas.load_pos, meas.load_rpy, meas.ee_pos.reshape(-1)])
+
+
+def tracking_errors(ref: References, x: jax.Array, x_dot: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """e_P = x_r - x with the attitude entries wrapped to (-π, π], and e_D = ẋ_r - W v
+    (spec §3).  Each (S,)."""
+    e_p = ref.x - x
+    e_p = e_p.at[3:6].set(wrap_angle(e_p[3:6]))
+    return e_p, ref.x_dot - x_dot
+
+
+# ----------------------------------------------------------------------------- stage 2
+
+
+def model_terms(config: ControllerConfig, model: ControllerModel, meas: Measurements,
+                reference_rpy: jax.Array | None = None) -> ModelTerms:
+    """W v, Ẇv, M, b_L, G, G^+, G_H, J_R^p and its pseudo-inverse at the measured state.
+
+    ẋ = W v with W = blockdiag(𝕋_L^-1, J_R^p) (spec §1), and the drift of (9)
+    Ẇv = [0_3; (d/dt T_L^-1) ω; J̇_R^p γ̇] with d/dt T_L^-1 = -T_L^-1 Ṫ_L T_L^-1 and Ṫ_L
+    taken at Θ̇ = T_L^-1 ω (spec §5).  Grasp offsets r_i = p_i - s from the measured
+    points, and r_H = R r_H^B (the spec takes q = s + R r_H^B) (slip 4).
+    M = blockdiag(m I3, R I_L^B R^T), b_L = [0, 0, m g0; ω × I_w ω] (slips 2, 3).
+    The singularity flags use the measured Θ and, if given, the reference Θ_r.
+    """
+    n = model.n_arms
+    theta = meas.load_rpy
+    rot = L.rpy_rotation(theta)
+    cos_pitch = jnp.cos(theta[1])
+    attitude_ok = jnp.abs(cos_pitch) > config.min_cos_pitch
+    if reference_rpy is not None:
+        attitude_ok &= jnp.abs(jnp.cos(reference_rpy[1])) > config.min_cos_pitch
+    safe_cos = jnp.where(attitude_ok, cos_pitch, 1.0)
+    t_inv = L.rate_matrix_inverse(theta, safe_cos)
+    rate = L.rate_matrix(theta)
+
+    rows = _linear_rows(n)
+    jac_p = meas.robot_jacobian[rows]
+    min_sv2 = config.min_singular_value ** 2
+    # J_R^p is block diagonal, so the eigenvalues of J^p J^pT are those of every arm's block.
+    arm_ok = _smallest_eigenvalue(jac_p @ jac_p.T) > min_sv2
+    jac_h = meas.human_jacobian
+    human_ok = _smallest_eigenvalue(jac_h @ jac_h.T) > min_sv2
+
+    theta_dot = t_inv @ meas.load_ang_vel
+    rate_dot = L.rate_matrix_dot(theta, theta_dot)
+    x_dot = jnp.concatenate([meas.load_vel, theta_dot, jac_p @ meas.gamma_dot])
+    w_dot_v = jnp.concatenate([jnp.zeros(3, theta.dtype), -t_inv @ (rate_dot @ theta_dot),
+                               meas.robot_bias_acceleration[rows]])
+
+    r = meas.ee_pos - meas.load_pos
+    grasp = L.grasp_matrix(r)
+    return ModelTerms(
+        x=state_vector(meas), x_dot=x_dot, w_dot_v=w_dot_v, rotation=rot, rate=rate, rate_inverse=t_inv,
+        jacobian_p=jac_p, jacobian_p_pinv=right_pinv(jac_p, arm_ok),
+        load_inertia=L.load_mass_matrix(model.mass, rot, model.inertia),
+        load_bias=L.load_bias(model.mass, rot, model.inertia, meas.load_ang_vel),
+        grasp=grasp, grasp_pinv=right_pinv(grasp),
+        human_grasp=L.grasp_block(rot @ model.human_grasp_point),
+        attitude_ok=attitude_ok, arm_ok=arm_ok, human_ok=human_ok,
+    )
+
+
+# ----------------------------------------------------------------------------- stage 3
+
+
+def stiffness_matrix(k_hat: jax.Array) -> jax.Array:
+    """(7, 7) K̂ from the full (7, 7) or the diagonal (7,) representation."""
+    return jnp.diag(k_hat) if k_hat.ndim == 1 else k_hat
+
+
+def human_wrench_estimate(human_jacobian: jax.Array, delta: jax.Array, d_hat: jax.Array, k_hat: jax.Array,
+                          human_ok: jax.Array | bool = True) -> jax.Array:
+    """(6,) f̂_H = (J_H^T)^† (d̂ - K̂ δ) = (J_H J_H^T)^-1 J_H (d̂ - K̂ δ)  (5).
+
+    The wrench [force; moment about q] the person applies on the load, world frame, from
+    the human model K δ = d_H - J_H^T f_H (spec §2, §4).  human_jacobian: (6, 7) J_H;
+    delta: (7,); d_hat: (7,); k_hat: (7, 7) or (7,).  Zero where `human_ok` is False.
+    """
+    rhs = human_jacobian @ (d_hat - stiffness_matrix(k_hat) @ delta)
+    return jnp.where(human_ok, _gram_solve(human_jacobian, human_ok, rhs), 0.0)
+
+
+# ----------------------------------------------------------------------------- stage 4
+
+
+def virtual_control(gains: Gains, ref: References, w_dot_v: jax.Array, e_int: jax.Array, e_p: jax.Array,
+                    e_d: jax.Array) -> jax.Array:
+    """(S,) y = ẍ_r - Ẇv + Γ_I e_I + Γ_P e_P + Γ_D e_D, the exact form of (9) (spec §5).
+
+    Γ_I = Γ1 + Γ3Γ2Γ1 + Γ3, Γ_P = Γ2Γ1 + Γ3Γ1 + Γ3Γ2 + 2I, Γ_D = Γ1 + Γ2 + Γ3 (spec §3).
+    The printed form with ẆW^+ẋ equals it only for v in range(W^T) (slips 6, 7).
+    """
+    g_i, g_p, g_d = compositions(gains)
+    return ref.x_ddot - w_dot_v + g_i * e_int + g_p * e_p + g_d * e_d
+
+
+# ----------------------------------------------------------------------------- stage 5
+
+
+def virtual_input(terms: ModelTerms, meas: Measurements, y: jax.Array, f_hat_h: jax.Array) -> jax.Array:
+    """(6 + N,) u = B W^+ y + b - û_H  (9), with û_H = [G_H f̂_H; 0_N] (slip 5),
+    B = blockdiag(M, B_R), b = [b_L; b_R] and W^+ = blockdiag(𝕋_L, (J_R^p)^+)."""
+    y_load, y_robot = y[:6], y[6:]
+    load = terms.load_inertia @ jnp.concatenate([y_load[:3], terms.rate @ y_load[3:]]) + terms.load_bias \
+        - terms.human_grasp @ f_hat_h
+    robot = meas.robot_inertia @ (terms.jacobian_p_pinv @ y_robot) + meas.robot_bias
+    return jnp.concatenate([load, robot])
+
+
+def allocate(terms: ModelTerms, meas: Measurements, u: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Control allocation (12)-(13): f = G^+ u_L (6n,), then τ = J_R^T f + u_R (N,).
+
+    f_i is the wrench [force; moment about p_i] robot i is to apply on the load (world frame).
+    """
+    wrench = terms.grasp_pinv @ u[:6]
+    return wrench, meas.robot_jacobian.T @ wrench + u[6:]
+
+
+def joint_torque_closed_form(terms: ModelTerms, meas: Measurements, y: jax.Array, f_hat_h: jax.Array) -> jax.Array:
+    """(N,) τ = Λ y + J_R^T G^+ (b_L - G_H f̂_H) + b_R  (14),
+    with Λ = [J_R^T G^+ M 𝕋_L, B_R (J_R^p)^+] (N, S) (spec §6).  Equal to `allocate` of
+    `virtual_input`; kept as the paper's one-line form and an independent check."""
+    n_load = 6
+    lifted_rate = jnp.eye(n_load, dtype=y.dtype).at[3:, 3:].set(terms.rate)
+    jt_gp = meas.robot_jacobian.T @ terms.grasp_pinv
+    lam = jnp.concatenate([jt_gp @ terms.load_inertia @ lifted_rate,
+                           meas.robot_inertia @ terms.jacobian_p_pinv], axis=1)
+    return lam @ y + jt_gp @ (terms.load_bias - terms.human_grasp @ f_hat_h) + meas.robot_bias
+
+
+# ----------------------------------------------------------------------------- stage 6
+
+
+def backstepping_errors(gains: Gains, e_int: jax.Array, e_p: jax.Array, e_d: jax.Array):
+    """z1 = -Γ1 e_I - e_P and z2 = -Γ2 z1 + e_I + Γ1 e_P + e_D = Γ_h e (spec §3).  Each (S,)."""
+    z1 = -gains.gamma1 * e_int - e_p
+    return z1, -gains.gamma2 * z1 + e_int + gains.gamma1 * e_p + e_d
+
+
+def regressor(terms: ModelTerms, model: ControllerModel, human_jacobian: jax.Array, z2: jax.Array,
+              human_ok: jax.Array | bool = True) -> jax.Array:
+    """(7,) h = Λ_h z2 = J_H^+ G_H^T M^-1 𝕋_L^-T z2[0:6]  (10), J_H^+ = pinv(J_H) (slip 14).
+
+    M^-1 is applied in closed form: [a / m; R diag(I_L^B)^-1 R^T b].  Zero where
+    `human_ok` is False.
+    """
+    z_load = z2[:6]
+    a = jnp.concatenate([z_load[:3], terms.rate_inverse.T @ z_load[3:]])
+    rot = terms.rotation
+    m_inv_a = jnp.concatenate([a[:3] / model.mass, rot @ ((rot.T @ a[3:]) / model.inertia)])
+    g = terms.human_grasp.T @ m_inv_a
+    h = human_jacobian.T @ _gram_solve(human_jacobian, human_ok, g)
+    return jnp.where(human_ok, h, 0.0)
+
+
+def adaptation_rates(gains: Gains, model: ControllerModel, h: jax.Array, delta: jax.Array, d_hat: jax.Array,
+                     k_hat: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(10) with σ-modification in the Ioannou form (spec §7, slips 12, 18):
+
+    d̂̇ = -Γ_d (h + σ (d̂ - d_0)),   K̂̇ = Γ_K (h δ^T - σ (K̂ - K_0))   (full K̂, (7, 7)),
+    k̂̇ = Γ_K (h ⊙ δ - σ (k̂ - k_0))   (diagonal variant, k_hat (7,)).
+
+    d_0, K_0 are the model's priors (0 by default, the spec's law).  Returns (d̂̇, K̂̇).
+    """
+    sigma = gains.sigma
+    d_dot = -gains.gamma_d * (h + sigma * (d_hat - model.disturbance_prior))
+    if k_hat.ndim == 1:
+        k_dot = gains.gamma_k * (h * delta - sigma * (k_hat - model.stiffness_prior))
+    else:
+        k_dot = gains.gamma_k[:, None] * (jnp.outer(h, delta) - sigma * (k_hat - model.stiffness_prior))
+    return d_dot, k_dot
+
+
+# ----------------------------------------------------------------------------- the tick
+
+
+def initial_state(model: ControllerModel) -> ControllerState:
+    """e_I(0) = 0, d̂(0) = d_0, K̂(0) = K_0 (spec §7: 0 unless a prior is given)."""
+    s = 6 + 3 * model.n_arms
+    return ControllerState(e_int=jnp.zeros(s, model.mass.dtype), d_hat=model.disturbance_prior,
+                           k_hat=model.stiffness_prior)
+
+
+def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gains, state: ControllerState,
+                    meas: Measurements, ref: References, adaptive: jax.Array | bool = True):
+    """One control tick in the order of spec §10.  Returns (τ (N,), next state, Diagnostics).
+
+    `adaptive` False (a bool, or a traced bool for a batch mixing both cases) keeps d̂ and K̂
+    at their values: the paper's "without adaptive" case.  e_I, d̂ and K̂ advance by forward
+    Euler over config.dt with the h of this tick.
+    """
+    terms = model_terms(config, model, meas, reference_rpy=ref.x[3:6])
+    e_p, e_d = tracking_errors(ref, terms.x, terms.x_dot)
+    f_hat_h = human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat, terms.human_ok)
+    y = virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
+    wrench, tau = allocate(terms, meas, virtual_input(terms, meas, y, f_hat_h))
+
+    z1, z2 = backstepping_errors(gains, state.e_int, e_p, e_d)
+    h = regressor(terms, model, meas.human_jacobian, z2, terms.human_ok)
+    d_dot, k_dot = adaptation_rates(gains, model, h, meas.human_delta, state.d_hat, state.k_hat)
+    dt, adapt = config.dt, jnp.asarray(adaptive)
+    new = ControllerState(
+        e_int=state.e_int + dt * e_p,
+        d_hat=jnp.where(adapt, state.d_hat + dt * d_dot, state.d_hat),
+        k_hat=jnp.where(adapt, state.k_hat + dt * k_dot, state.k_hat),
+    )
+
+    finite = jnp.all(jnp.isfinite(tau)) & jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in
+                                                             jax.tree_util.tree_leaves(new)]))
+    ok = terms.attitude_ok & terms.arm_ok & finite
+    hold = meas.robot_jacobian.T @ (terms.grasp_pinv @ terms.load_bias) + meas.robot_bias
+    hold = jnp.where(jnp.all(jnp.isfinite(hold)), hold, 0.0)
+    tau = jnp.where(ok, tau, hold)
+    new = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, state)
+    diag = Diagnostics(
+        e_p=e_p, e_d=e_d, z1=z1, z2=z2, virtual_control=y, f_hat_h=f_hat_h, h=h, wrench=wrench,
+        lyapunov=0.5 * jnp.stack([state.e_int @ state.e_int, z1 @ z1, z2 @ z2]),
+        attitude_ok=terms.attitude_ok, arm_ok=terms.arm_ok, human_ok=terms.human_ok, finite=finite, ok=ok,
+    )
+    return tau, new, diag
+
+
+def validate_references(ref: References, min_cos_pitch: float = ControllerConfig.min_cos_pitch) -> References:
+    """Refuse references (one sample (S,) or a trajectory (T, S)) that are not finite or
+    reach pitch ±90° (where T_L is singular, spec §1), naming the field and the sample.
+    Call it where references enter (not inside jit)."""
+    for name in ("x", "x_dot", "x_ddot"):
+        value = np.asarray(getattr(ref, name), dtype=float)
+        bad = np.argwhere(~np.isfinite(value))
+        if bad.size:
+            raise ValueError(f"references.{name} must be finite; first bad entry at index {bad[0].tolist()}")
+    pitch = np.asarray(ref.x, dtype=float)[..., 4]
+    near = np.flatnonzero(np.abs(np.cos(pitch)).reshape(-1) <= min_cos_pitch)
+    if near.size:
+        k = int(near[0])
+        raise ValueError(f"references.x pitch (entry 4) reaches ±90° at sample {k} "
+                         f"(θ_r = {np.degrees(pitch.reshape(-1)[k]):.3f}°, |cos θ_r| <= {min_cos_pitch}); "
+                         "allowed: |θ_r| < 90° where T_L is invertible")
+    return ref
