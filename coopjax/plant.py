@@ -16,9 +16,11 @@ Frames: everything is in the world frame {I} (z up, gravity -9.81 e_z) unless ma
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from coopjax._pytree import pytree_dataclass, static_field
@@ -128,6 +130,19 @@ def _data(plant: Plant, state: PlantState) -> mjx.Data:
     return plant.data.replace(qpos=state.qpos, qvel=state.qvel, qacc_warmstart=state.qacc_warmstart)
 
 
+def _step_data(plant: Plant, state: PlantState, tau, human_command, human_holds) -> mjx.Data:
+    idx = plant.index
+    ctrl = plant.data.ctrl
+    ctrl = ctrl.at[plant.robot_actuators].set(tau).at[np.asarray(idx.human_actuators)].set(human_command)
+    eq_active = plant.data.eq_active.at[idx.human_weld].set(jnp.asarray(human_holds, dtype=bool))
+    d = _data(plant, state).replace(ctrl=ctrl, eq_active=eq_active)
+    return mjx.step(plant.model, d)
+
+
+def _state(d: mjx.Data) -> PlantState:
+    return PlantState(qpos=d.qpos, qvel=d.qvel, qacc_warmstart=d.qacc_warmstart)
+
+
 def step(plant: Plant, state: PlantState, tau: jax.Array, human_command: jax.Array, human_holds) -> PlantState:
     """One physics step (Euler, implicit joint damping) of length ``model.opt.timestep``.
 
@@ -135,13 +150,69 @@ def step(plant: Plant, state: PlantState, tau: jax.Array, human_command: jax.Arr
     human_command: (7,) motor-hinge equilibrium angles mu_c (rad).
     human_holds: bool scalar; False switches the hand-to-load weld off.
     """
+    return _state(_step_data(plant, state, tau, human_command, human_holds))
+
+
+def _weld_rows(plant: Plant, eq_id: int) -> np.ndarray:
+    """Rows of the constraint arrays that MJX gives equality `eq_id` (connects first, 3
+    rows each, then welds, 6 rows each, in eq order)."""
+    types = np.asarray(plant.model.eq_type)
+    weld = int(mujoco.mjtEq.mjEQ_WELD)
+    start = 3 * int(np.sum(types == int(mujoco.mjtEq.mjEQ_CONNECT))) + 6 * int(np.sum(types[:eq_id] == weld))
+    return np.arange(start, start + 6)
+
+
+def human_wrench(plant: Plant, d: mjx.Data) -> jax.Array:
+    """(6,) f_H = [force; moment about q]: the wrench the hand applies on the load through
+    the hand weld in the step that produced `d` (world frame; 0 while the weld is off)."""
     idx = plant.index
-    ctrl = plant.data.ctrl
-    ctrl = ctrl.at[plant.robot_actuators].set(tau).at[np.asarray(idx.human_actuators)].set(human_command)
-    eq_active = plant.data.eq_active.at[idx.human_weld].set(jnp.asarray(human_holds, dtype=bool))
-    d = _data(plant, state).replace(ctrl=ctrl, eq_active=eq_active)
-    d = mjx.step(plant.model, d)
-    return PlantState(qpos=d.qpos, qvel=d.qvel, qacc_warmstart=d.qacc_warmstart)
+    rows, dadr = _weld_rows(plant, idx.human_weld), np.asarray(idx.load_dofs)
+    qfrc = d._impl.efc_J[rows].T @ d._impl.efc_force[rows]
+    rot = d.xmat[idx.load_body]
+    force, moment_cog = qfrc[dadr[:3]], rot @ qfrc[dadr[3:6]]
+    r_h = d.site_xpos[idx.hand_site] - d.xipos[idx.load_body]
+    return jnp.concatenate([force, moment_cog - jnp.cross(r_h, force)])
+
+
+def step_with_human_wrench(plant: Plant, state: PlantState, tau, human_command, human_holds):
+    """`step`, and the human wrench f_H (6,) the step's constraint solver applied (see
+    `human_wrench`): the true interaction wrench, for comparison with the estimate (5)."""
+    d = _step_data(plant, state, tau, human_command, human_holds)
+    return _state(d), human_wrench(plant, d)
+
+
+def weld_residuals(plant: Plant, state: PlantState) -> jax.Array:
+    """(n + 1, 2) [position (m), angle (rad)] by which each weld (the arms', then the
+    hand's) is violated: distance and rotation angle between its two sites."""
+    idx = plant.index
+    d = _kinematics(plant, state.qpos)
+    pairs = list(zip(idx.ee_sites, idx.grasp_sites)) + [(idx.hand_site, idx.human_grasp_site)]
+    out = []
+    for a, b in pairs:
+        rel = d.site_xmat[a].T @ d.site_xmat[b]
+        cos = jnp.clip((jnp.trace(rel) - 1.0) / 2.0, -1.0, 1.0)
+        # arccos is not differentiable at 1; the norm of the skew part gives the same angle.
+        sin = 0.5 * jnp.linalg.norm(jnp.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]]))
+        out.append(jnp.stack([jnp.linalg.norm(d.site_xpos[a] - d.site_xpos[b]), jnp.arctan2(sin, cos)]))
+    return jnp.stack(out)
+
+
+def with_human_stiffness(plant: Plant, stiffness: jax.Array, damping_ratio: jax.Array | float = 0.1) -> Plant:
+    """The plant with the human joint stiffness K (7,) (N m/rad) and deflection damping
+    damping_ratio * K (N m s/rad): one person's arm.  Traceable, so a batch of people
+    is a vmap over `stiffness`."""
+    idx = plant.index
+    m = plant.model
+    joints = np.asarray(m.dof_jntid)[np.asarray(idx.human_delta_dofs)]
+    model = m.replace(jnt_stiffness=m.jnt_stiffness.at[joints].set(stiffness),
+                      dof_damping=m.dof_damping.at[np.asarray(idx.human_delta_dofs)].set(damping_ratio * stiffness))
+    return dataclasses.replace(plant, model=model)
+
+
+def human_stiffness(plant: Plant) -> np.ndarray:
+    """(7,) the scene's human joint stiffness K (N m/rad)."""
+    m = plant.model
+    return np.asarray(m.jnt_stiffness)[np.asarray(m.dof_jntid)[np.asarray(plant.index.human_delta_dofs)]]
 
 
 def simulate(plant: Plant, state: PlantState, tau, human_command, human_holds, n_steps: int) -> PlantState:
