@@ -3,6 +3,8 @@
 ``coopjax scene``  summarise the cooperative scene, or rebuild ``scenes/cooperative.xml``
                    (``--write``) or an n-arm scene (``--arms N --out FILE``).
 ``coopjax plant``  compile the MJX plant and time it against MuJoCo C on this machine.
+``coopjax experiments``  the main job: the paper's three scenarios with and without the
+                   adaptive laws, Table II, Fig. 4 and the numbers, in ``experiments_out/``.
 """
 
 from __future__ import annotations
@@ -107,6 +109,33 @@ def cmd_plant(args) -> int:
     return 0
 
 
+def cmd_experiments(args) -> int:
+    import jax
+
+    if not args.f32:
+        jax.config.update("jax_enable_x64", True)
+    if not args.no_cache:
+        _enable_cache()
+    from coopjax import experiments, metrics
+
+    print(f"machine: {machine_description()}")
+    print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
+          f"{args.duration:g} s each, {'float32' if args.f32 else 'float64'}")
+    summary = experiments.main_job(args.out, duration=args.duration, progress=not args.quiet)
+    print()
+    print("Table II analogue, RMSE [m, rad], pooled over the three behaviours:")
+    print(metrics.format_table_ii(summary["table_ii"]))
+    print()
+    for case in summary["cases"]:
+        flag = "DIVERGED" if case["diverged"] else "ok"
+        print(f"  {case['behaviour']:15s} {'with' if case['adaptive'] else 'without':7s} adaptive: {flag:8s} "
+              f"saturated {100 * case['saturated_share']:5.1f}% of ticks, max |τ|/limit "
+              f"{case['max_torque_over_limit']:.2f}, arm welds <= {1e3 * case['max_arm_weld_m']:.2f} mm, "
+              f"max |f_H| {case['max_f_h_N']:.1f} N, max |f̂_H| {case['max_f_hat_h_N']:.1f} N")
+    print(f"\nwrote {', '.join(summary['files'])} ({summary['wall_time_s']:.0f} s)")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="coopjax", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -125,6 +154,14 @@ def main(argv=None) -> int:
     p.add_argument("--x64", action="store_true", help="float64 instead of float32")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compile)")
     p.set_defaults(func=cmd_plant)
+
+    p = sub.add_parser("experiments", help="the main job: the paper's experiments in simulation")
+    p.add_argument("--out", default="experiments_out", help="output folder (default: experiments_out)")
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per scenario (default 20)")
+    p.add_argument("--f32", action="store_true", help="float32 instead of float64")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.set_defaults(func=cmd_experiments)
 
     args = parser.parse_args(argv)
     from coopjax.scene import SceneError

@@ -69,7 +69,7 @@ class HumanParams:
     force_noise: jax.Array
 
 
-def _params(holds=True, stiffness=None, damping_ratio=0.1, follow_time=0.5, assist_gain=0.0, assist_lead=0.5,
+def _params(holds=True, stiffness=None, damping_ratio=0.1, follow_time=0.05, assist_gain=0.0, assist_lead=0.5,
             max_force=25.0, pulse_times=(14.0, 17.0), pulse_forces=(0.0, 0.0),
             pulse_directions=((0.0, 1.0, 0.0), (0.0, 0.0, -1.0)), pulse_width=0.4, shake_force=0.0,
             shake_frequency=0.5, shake_direction=(0.0, 0.0, 1.0), force_noise=0.0, dtype=None) -> HumanParams:
@@ -94,8 +94,8 @@ def assist(gain: float = 60.0, lead: float = 0.5, max_force: float = 25.0, **kw)
     return _params(assist_gain=gain, assist_lead=lead, max_force=max_force, **kw)
 
 
-def disturb(pulse_times=(14.0, 17.0), pulse_forces=(20.0, 20.0),
-            pulse_directions=((0.0, 1.0, 0.0), (0.0, 0.0, -1.0)), pulse_width=0.4, shake_force=5.0,
+def disturb(pulse_times=(14.0, 17.0), pulse_forces=(10.0, 10.0),
+            pulse_directions=((0.0, 1.0, 0.0), (0.0, 0.0, -1.0)), pulse_width=0.4, shake_force=3.0,
             shake_frequency=0.5, **kw) -> HumanParams:
     """The person pushes the load away: force pulses at `pulse_times` and a slow shake."""
     return _params(pulse_times=pulse_times, pulse_forces=pulse_forces, pulse_directions=pulse_directions,

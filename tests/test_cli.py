@@ -40,3 +40,28 @@ def test_plant_timing_command_runs_as_console_script():
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "MJX:" in out.stdout and "MuJoCo C:" in out.stdout and "machine:" in out.stdout
+
+
+def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
+    """`coopjax experiments`, the README's main command (20 s, the default duration, so that
+    the compiled program is the one test_experiments uses)."""
+    import json
+
+    out_dir = tmp_path / "exp"
+    assert cli.main(["experiments", "--out", str(out_dir), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "Table II analogue" in printed and "| steady state (t >= 5 s) | variation (%) |" in printed
+    for name in ("table_ii.md", "table_ii.csv", "results.json", "trajectories.npz", "fig4.png"):
+        assert (out_dir / name).stat().st_size > 0, name
+    results = json.loads((out_dir / "results.json").read_text())
+    assert len(results["cases"]) == 6 and set(results["per_behaviour"]) == {"assist", "no interaction", "disturb"}
+    csv = (out_dir / "table_ii.csv").read_text().splitlines()
+    assert csv[0].startswith("regime,case,s_x,s_y,s_z,roll,pitch,yaw,p1_x") and len(csv) == 7
+    from matplotlib.image import imread
+
+    assert imread(out_dir / "fig4.png").shape[1] > 1000  # six columns
+
+
+def test_experiments_refuses_a_bad_duration(capsys):
+    assert cli.main(["experiments", "--duration", "-1", "--quiet"]) == 2
+    assert "duration and dt must be > 0 s" in capsys.readouterr().err

@@ -1,0 +1,192 @@
+"""The paper's experimental study in simulation (Section IV): three human behaviours
+(assist, no interaction, disturb), each with and without the adaptive laws, on the same
+load reference; Table II and a figure like Fig. 4.
+
+The reference: from the grasp pose the load rises 0.15 m (1-4 s), moves 0.15 m sideways
+(4-7 s), 0.34 m across and down (7-13 s) and back to the start (13-16 s): 0.83 m of path at
+peak speeds of 0.08-0.11 m/s (minimum-jerk segments), while its attitude swings by up to
+0.2 rad in roll and pitch and 0.3 rad in yaw; it holds still from 16 s to 20 s.  Every point
+stays inside 95% of the measured reach of both arms and of the person
+(`coopjax.references.workspace_of_scene`).  The disturbing person pushes 10 N pulses at
+14 s (+y) and 17 s (-z) on top of a 3 N, 0.5 Hz vertical shake; the assisting person leads
+the hand 0.5 s ahead along the reference with up to 25 N; both follow the load with their
+equilibrium 50 ms behind their arm (`coopjax.human`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coopjax import controller as C
+from coopjax import human as H
+from coopjax import metrics as Mt
+from coopjax import plant as P
+from coopjax import references as R
+from coopjax import rollout as RO
+from coopjax.gains import Gains, table_i
+from coopjax.scene import DEFAULT_LOAD_POS, load_scene
+
+DURATION = 20.0  # s
+CHUNK_TICKS = 100  # ticks per compiled chunk (1 s): progress is reported per chunk
+
+_S0 = np.asarray(DEFAULT_LOAD_POS)
+PAPER_WAYPOINTS = R.Waypoints(
+    times=(0.0, 1.0, 4.0, 7.0, 13.0, 16.0),
+    positions=tuple(tuple(float(v) for v in _S0 + np.asarray(d)) for d in (
+        (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.04, 0.0, 0.15), (0.02, 0.15, 0.15), (0.05, -0.17, 0.05), (0.0, 0.0, 0.0))),
+    rpy=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.15, -0.2, 0.0), (0.15, -0.2, 0.3), (-0.15, 0.2, -0.2),
+         (0.0, 0.0, 0.0)),
+)
+
+BEHAVIOURS = ("assist", "no interaction", "disturb")
+
+
+def paper_behaviours(dtype=None) -> dict[str, H.HumanParams]:
+    return {"assist": H.assist(dtype=dtype), "no interaction": H.no_interaction(dtype=dtype),
+            "disturb": H.disturb(dtype=dtype)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """Everything the main job needs, built once: plant, loop settings, reference, gains,
+    the batch of scenarios (behaviour x adaptive) and their labels."""
+
+    plant: P.Plant
+    config: RO.LoopConfig
+    reference: R.ReferenceTrajectory
+    gains: Gains
+    scenarios: RO.Scenario
+    labels: tuple
+
+
+def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviours=BEHAVIOURS,
+                config: RO.LoopConfig | None = None) -> Study:
+    """The paper's three scenarios x {without, with} adaptive laws as one batch."""
+    plant = P.make_plant()
+    dtype = plant.data.qpos.dtype
+    config = config or RO.LoopConfig()
+    mj_model, index = load_scene()
+    reference = R.sample(PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, duration,
+                         config.controller.dt, workspace=R.workspace_of_scene(mj_model, index), dtype=dtype)
+    people = paper_behaviours(dtype)
+    unknown = [b for b in behaviours if b not in people]
+    if unknown:
+        raise ValueError(f"unknown behaviour(s) {unknown}; allowed: {list(people)}")
+    scenarios, labels = [], []
+    for b in behaviours:
+        for adaptive in (False, True):
+            scenarios.append(RO.make_scenario(people[b], adaptive=adaptive, model=C.paper_model(dtype=dtype)))
+            labels.append((b, adaptive))
+    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *scenarios)
+    gains = table_i(2, dtype=dtype) if gains is None else gains
+    return Study(plant=plant, config=config, reference=reference, gains=gains, scenarios=stacked,
+                 labels=tuple(labels))
+
+
+def chunk_program(study: Study):
+    """The jitted batch step over one chunk of ticks: (gains, scenarios, reference, loops,
+    ticks) -> (loops, records).  Every argument is traced, so new gains, scenario values or
+    references of the same shapes reuse the compiled program."""
+    def run(gains, scenarios, reference, loops, ticks):
+        return jax.vmap(lambda sc, lp: RO.advance(study.plant, study.config, gains, sc, reference, lp, ticks))(
+            scenarios, loops)
+    return jax.jit(run)
+
+
+def run_study(study: Study, progress: bool = True, max_ticks: int | None = None, program=None) -> RO.Trajectory:
+    """Roll the batch out in chunks of `CHUNK_TICKS` (one compiled program, `chunk_program`)
+    with a progress bar; returns the batched `Trajectory` (numpy arrays) of the first
+    `max_ticks` ticks (default: all)."""
+    from tqdm.auto import tqdm
+
+    n_all = study.reference.n_ticks
+    n = n_all if max_ticks is None else min(max_ticks, n_all)
+    # Committed, strongly typed arrays, like the program's own outputs: chunk 2 must not recompile.
+    loops = jax.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, n_all)))(
+        study.scenarios)
+    program = program or chunk_program(study)
+    chunk = min(CHUNK_TICKS, n)
+    bounds = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
+    records = []
+    bar = tqdm(total=n, unit="tick", desc="closed loop (the first chunk compiles)", disable=not progress)
+    for a, b in bounds:  # a shorter last chunk compiles once more
+        loops, out = program(study.gains, study.scenarios, study.reference, loops, jnp.arange(a, b, dtype=jnp.int32))
+        records.append(jax.tree_util.tree_map(np.asarray, out))
+        bar.set_description(f"closed loop, {len(study.labels)} scenarios")
+        bar.update(b - a)
+    bar.close()
+    out = {k: np.concatenate([r[k] for r in records], axis=1) for k in records[0]}
+    t = np.broadcast_to(np.asarray(study.reference.t)[:n], (len(study.labels), n))
+    return RO.Trajectory(t=t, diverged=np.asarray(loops.diverged), diverged_tick=np.asarray(loops.diverged_tick),
+                         **out)
+
+
+def _take(traj: RO.Trajectory, rows) -> RO.Trajectory:
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[list(rows)], traj)
+
+
+def summarize(study: Study, traj: RO.Trajectory) -> dict:
+    """Table II pooled over the behaviours, a Table II per behaviour, and safety numbers."""
+    without = [i for i, (_, a) in enumerate(study.labels) if not a]
+    with_ = [i for i, (_, a) in enumerate(study.labels) if a]
+    result = {"table_ii": Mt.table_ii(_take(traj, without), _take(traj, with_)), "per_behaviour": {}, "cases": []}
+    for b in dict.fromkeys(lbl[0] for lbl in study.labels):
+        rows = [i for i, (bb, _) in enumerate(study.labels) if bb == b]
+        off, on = [i for i in rows if not study.labels[i][1]], [i for i in rows if study.labels[i][1]]
+        result["per_behaviour"][b] = Mt.table_ii(_take(traj, off), _take(traj, on))
+    limit = np.asarray(study.plant.torque_limit)
+    for i, (b, a) in enumerate(study.labels):
+        result["cases"].append({
+            "behaviour": b, "adaptive": bool(a), "diverged": bool(traj.diverged[i]),
+            "max_saturation_Nm": float(traj.saturation[i].max()),
+            "saturated_share": float((traj.saturation[i] > 0).mean()),
+            "max_torque_over_limit": float((np.abs(traj.tau[i]) / limit).max()),
+            "max_arm_weld_m": float(traj.weld[i][:, :-1, 0].max()),
+            "max_arm_weld_rad": float(traj.weld[i][:, :-1, 1].max()),
+            "max_hand_weld_m": float(traj.weld[i][:, -1, 0].max()),
+            "max_f_h_N": float(np.linalg.norm(traj.f_h[i][:, :3], axis=1).max()),
+            "max_f_hat_h_N": float(np.linalg.norm(traj.f_hat_h[i][:, :3], axis=1).max()),
+        })
+    return result
+
+
+def write_outputs(study: Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
+    """table_ii.md, results.json, table_ii.csv, trajectories.npz and fig4.png in out_dir."""
+    from coopjax import plots
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    md = Mt.format_table_ii(summary["table_ii"])
+    (out_dir / "table_ii.md").write_text(md + "\n")
+    (out_dir / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    t2 = summary["table_ii"]
+    with open(out_dir / "table_ii.csv", "w") as f:
+        f.write("regime,case," + ",".join(t2["components"] + ["norm_pos", "norm_att"]) + "\n")
+        for regime in ("transient", "steady"):
+            for case in ("without", "with", "variation_pct"):
+                vals = t2[f"{regime}_{case}"] + t2[f"{regime}_norm_{case}"]
+                f.write(f"{regime},{case}," + ",".join(f"{v:.6g}" for v in vals) + "\n")
+    np.savez_compressed(out_dir / "trajectories.npz", labels=np.array([f"{b}|{a}" for b, a in study.labels]),
+                        **{k: np.asarray(getattr(traj, k)) for k in traj.__dataclass_fields__})
+    paths += [out_dir / n for n in ("table_ii.md", "results.json", "table_ii.csv", "trajectories.npz")]
+    paths.append(plots.figure_4(study.labels, traj, out_dir / "fig4.png"))
+    return paths
+
+
+def main_job(out_dir="experiments_out", duration: float = DURATION, progress: bool = True) -> dict:
+    """`coopjax experiments`: build, run, summarise, write; returns the summary."""
+    t0 = time.perf_counter()
+    study = paper_study(duration)
+    traj = run_study(study, progress=progress)
+    summary = summarize(study, traj)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    summary["duration_s"] = duration
+    summary["files"] = [str(p) for p in write_outputs(study, traj, summary, Path(out_dir))]
+    return summary

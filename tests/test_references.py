@@ -1,0 +1,84 @@
+"""References (spec section 10): C² minimum-jerk load references, consistent grasp-point
+references, and the refusal of references through pitch ±90° or out of reach."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from coopjax import controller as C
+from coopjax import experiments as E
+from coopjax import references as R
+from coopjax import scene
+
+FD_H = 1e-5
+FD_TOL = 1e-6  # central differences of smooth polynomials and trig functions, float64
+ROUND_OFF = 1e-12
+
+
+def _at(t):
+    return R.load_reference(E.PAPER_WAYPOINTS, jnp.asarray(t, dtype=jnp.float64))
+
+
+def test_load_reference_is_c2_and_its_derivatives_are_exact():
+    w = E.PAPER_WAYPOINTS
+    for t in np.linspace(0.05, 15.9, 41):
+        vals, (hi, lo) = _at(t), (_at(t + FD_H), _at(t - FD_H))
+        for q, dq in ((0, 1), (1, 2), (3, 4), (4, 5)):  # s -> ṡ -> s̈, Θ -> Θ̇ -> Θ̈
+            np.testing.assert_allclose((hi[q] - lo[q]) / (2 * FD_H), vals[dq], atol=FD_TOL, err_msg=f"t={t}")
+    for tk, p, a in zip(w.times, w.positions, w.rpy):  # at every waypoint: at rest, on it
+        s, sd, sdd, th, thd, thdd = _at(tk)
+        np.testing.assert_allclose(s, p, atol=ROUND_OFF)
+        np.testing.assert_allclose(th, a, atol=ROUND_OFF)
+        for v in (sd, sdd, thd, thdd):
+            np.testing.assert_allclose(v, 0.0, atol=ROUND_OFF)
+        for eps in (1e-7, -1e-7):  # acceleration is continuous across the waypoint
+            np.testing.assert_allclose(_at(tk + eps)[2], sdd, atol=1e-5)
+
+
+def test_paper_reference_is_like_the_papers():
+    """About 0.85 m of load travel at about 0.1 m/s, attitude changes of 0.2-0.3 rad."""
+    ref = R.sample(E.PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 20.0, 0.01)
+    s = np.asarray(ref.refs.x[:, :3])
+    path = np.linalg.norm(np.diff(s, axis=0), axis=1).sum()
+    speed = np.linalg.norm(np.asarray(ref.refs.x_dot[:, :3]), axis=1).max()
+    print(f"\nload path {path:.3f} m, peak speed {speed:.3f} m/s")
+    assert 0.75 < path < 0.95 and 0.08 < speed < 0.13
+    assert 0.15 <= np.abs(np.asarray(ref.refs.x[:, 3:6])).max() <= 0.35
+
+
+def test_grasp_point_references_are_consistent_with_the_load_reference():
+    """p_r,i = s_r + R(Θ_r) r_i^B, and ṗ_r,i, p̈_r,i are its derivatives (spec §10)."""
+    gp = jnp.asarray(C.PAPER_GRASP_POINTS)
+
+    def refs(t):
+        return R.consistent_references(*_at(t), gp)
+
+    for t in (1.7, 5.2, 8.9, 13.3):
+        r, hi, lo = refs(t), refs(t + FD_H), refs(t - FD_H)
+        np.testing.assert_allclose((hi.x - lo.x) / (2 * FD_H), r.x_dot, atol=FD_TOL)
+        np.testing.assert_allclose((hi.x_dot - lo.x_dot) / (2 * FD_H), r.x_ddot, atol=FD_TOL)
+        s, th = r.x[:3], r.x[3:6]
+        from coopjax.load import rpy_rotation
+        np.testing.assert_allclose(r.x[6:].reshape(2, 3), s + gp @ rpy_rotation(th).T, atol=ROUND_OFF)
+
+
+def test_references_through_pitch_90_or_out_of_reach_are_refused():
+    with pytest.raises(ValueError, match=r"waypoints.rpy pitch \(column 1\) must stay inside"):
+        R.Waypoints(times=(0, 1), positions=((0, 0, 0), (0, 0, 0)), rpy=((0, 0, 0), (0, np.pi / 2, 0)))
+    with pytest.raises(ValueError, match="waypoints.times must start at 0 and increase strictly"):
+        R.Waypoints(times=(0, 2, 1), positions=((0, 0, 0),) * 3, rpy=((0, 0, 0),) * 3)
+    with pytest.raises(ValueError, match=r"waypoints.positions must be finite with shape \(2, 3\)"):
+        R.Waypoints(times=(0, 1), positions=((0, 0, 0),), rpy=((0, 0, 0), (0, 0, 0)))
+    model, idx = scene.load_scene()
+    ws = R.workspace_of_scene(model, idx, samples=500)
+    s0 = np.asarray(scene.DEFAULT_LOAD_POS)
+    far = R.Waypoints(times=(0, 5), positions=(s0, s0 + [0.6, 0.0, 0.0]), rpy=((0, 0, 0), (0, 0, 0)))
+    with pytest.raises(ValueError, match=r"references.x p_r,1 .* leaves the reachable workspace of arm 1"):
+        R.sample(far, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 6.0, 0.01, workspace=ws)
+    away = R.Waypoints(times=(0, 5), positions=(s0, s0 + [-0.2, -0.1, -0.1]), rpy=((0, 0, 0), (0, 0, 0)))
+    with pytest.raises(ValueError, match="hand point .* leaves the reachable workspace of the person"):
+        R.sample(away, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 6.0, 0.01, workspace=ws)
+    R.sample(E.PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 20.0, 0.01, workspace=ws)
