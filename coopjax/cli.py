@@ -121,18 +121,26 @@ def cmd_experiments(args) -> int:
     print(f"machine: {machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
           f"{args.duration:g} s each, {'float32' if args.f32 else 'float64'}")
-    summary = experiments.main_job(args.out, duration=args.duration, progress=not args.quiet)
-    print()
-    print("Table II analogue, RMSE [m, rad], pooled over the three behaviours:")
-    print(metrics.format_table_ii(summary["table_ii"]))
-    print()
-    for case in summary["cases"]:
-        flag = "DIVERGED" if case["diverged"] else "ok"
-        print(f"  {case['behaviour']:15s} {'with' if case['adaptive'] else 'without':7s} adaptive: {flag:8s} "
-              f"saturated {100 * case['saturated_share']:5.1f}% of ticks, max |τ|/limit "
-              f"{case['max_torque_over_limit']:.2f}, arm welds <= {1e3 * case['max_arm_weld_m']:.2f} mm, "
-              f"max |f_H| {case['max_f_h_N']:.1f} N, max |f̂_H| {case['max_f_hat_h_N']:.1f} N")
-    print(f"\nwrote {', '.join(summary['files'])} ({summary['wall_time_s']:.0f} s)")
+    summaries = experiments.main_job(args.out, duration=args.duration, progress=not args.quiet)
+    for name, summary in summaries.items():
+        if not isinstance(summary, dict):
+            continue
+        print()
+        print(f"gains {name} (σ = {summary['sigma']:g}); Table II analogue, RMSE [m, rad], pooled over the "
+              f"non-diverged cases of the three behaviours:")
+        print(metrics.format_table_ii(summary["table_ii"]))
+        for case in summary["cases"]:
+            flag = "DIVERGED" if case["diverged"] else "ok"
+            print(f"  {case['behaviour']:15s} {'with' if case['adaptive'] else 'without':7s} adaptive: {flag:8s} "
+                  f"saturated {100 * case['saturated_share']:5.1f}% of ticks, max |τ|/limit "
+                  f"{case['max_torque_over_limit']:.2f}, arm welds <= {1e3 * case['max_arm_weld_m']:.2f} mm, "
+                  f"max |f_H| {case['max_f_h_N']:.1f} N, max |f̂_H| {case['max_f_hat_h_N']:.1f} N")
+        for b, tab in summary["per_behaviour"].items():
+            print(f"  {b:15s} steady-state attitude-norm RMSE {tab['steady_norm_without'][1]:.4f} -> "
+                  f"{tab['steady_norm_with'][1]:.4f} rad with adaptive ({tab['steady_norm_variation_pct'][1]:+.1f}%)"
+                  + ("" if tab["diverged_with"] == 0 else " [the adaptive run diverged; excluded]"))
+        print(f"  wrote {', '.join(summary['files'])}")
+    print(f"\ntotal {summaries['total_wall_time_s']:.0f} s")
     return 0
 
 

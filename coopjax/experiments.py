@@ -180,13 +180,38 @@ def write_outputs(study: Study, traj: RO.Trajectory, summary: dict, out_dir: Pat
     return paths
 
 
+def gain_sets(dtype=None) -> dict[str, Gains]:
+    """The gains the main job runs: Table I as printed, and Table I with σ = 500.
+
+    With σ = 200 the quasi-static estimate d̂ ≈ -h/σ turns the adaptive law into extra
+    feedback on z2 through (J_H J_H^T)^-1 G_H^T M^-1 (up to 35 s^-1 at the grasp posture);
+    in the simulated plant this loses stability under the disturbing person (README).
+    σ = 500 lowers that gain 2.5x and keeps forward Euler of the leakage stable
+    (Γσ dt = 0.75 < 2), like the paper's "empirical trade-off value for the adaptive
+    parameters"."""
+    base = table_i(2, dtype=dtype)
+    return {"table_i": base,
+            "sigma_500": dataclasses.replace(base, sigma=jnp.asarray(500.0, dtype=base.sigma.dtype))}
+
+
 def main_job(out_dir="experiments_out", duration: float = DURATION, progress: bool = True) -> dict:
-    """`coopjax experiments`: build, run, summarise, write; returns the summary."""
+    """`coopjax experiments`: for each of `gain_sets`, run the six cases, summarise and write
+    the outputs to out_dir/<gain set>/; returns {gain set: summary}.  One compiled program
+    serves both gain sets."""
     t0 = time.perf_counter()
     study = paper_study(duration)
-    traj = run_study(study, progress=progress)
-    summary = summarize(study, traj)
-    summary["wall_time_s"] = time.perf_counter() - t0
-    summary["duration_s"] = duration
-    summary["files"] = [str(p) for p in write_outputs(study, traj, summary, Path(out_dir))]
-    return summary
+    program = chunk_program(study)
+    summaries = {}
+    for name, gains in gain_sets(study.gains.sigma.dtype).items():
+        t1 = time.perf_counter()
+        s = dataclasses.replace(study, gains=gains)
+        traj = run_study(s, progress=progress, program=program)
+        summary = summarize(s, traj)
+        summary["gains"] = name
+        summary["sigma"] = float(gains.sigma)
+        summary["wall_time_s"] = time.perf_counter() - t1
+        summary["duration_s"] = duration
+        summary["files"] = [str(p) for p in write_outputs(s, traj, summary, Path(out_dir) / name)]
+        summaries[name] = summary
+    summaries["total_wall_time_s"] = time.perf_counter() - t0
+    return summaries

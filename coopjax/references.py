@@ -141,13 +141,16 @@ def sample(waypoints: Waypoints, grasp_points, human_grasp_point, duration: floa
 class Workspace:
     """Where the grasp points can go: arm i reaches points within `arm_reach[i]` of its
     shoulder `arm_shoulders[i]` (the J2 axis), the person within `human_reach` of their
-    shoulder.  `margin` (< 1) keeps references off the fully stretched, singular arm."""
+    shoulder.  `margin` (< 1) keeps references off the fully stretched, singular arm;
+    `human_margin` is tighter because the estimate (5) and the regressor of (10) go through
+    (J_H J_H^T)^-1, whose size grows without bound as the person's arm straightens."""
 
     arm_shoulders: tuple
     arm_reach: tuple
     human_shoulder: tuple
     human_reach: float
     margin: float = 0.95
+    human_margin: float = 0.85
 
     def check(self, traj: ReferenceTrajectory) -> None:
         x = np.asarray(traj.refs.x)
@@ -159,14 +162,15 @@ class Workspace:
                          f"arm {i + 1}", np.asarray(traj.t))
         dist = np.linalg.norm(np.asarray(traj.hand) - np.asarray(self.human_shoulder), axis=1)
         self._refuse(dist, self.human_reach, "the hand point q_r = s_r + R(Θ_r) r_H^B", "the person",
-                     np.asarray(traj.t))
+                     np.asarray(traj.t), self.human_margin)
 
-    def _refuse(self, dist, reach, what, who, t):
-        far = np.flatnonzero(dist > self.margin * reach)
+    def _refuse(self, dist, reach, what, who, t, margin=None):
+        margin = self.margin if margin is None else margin
+        far = np.flatnonzero(dist > margin * reach)
         if far.size:
             k = int(far[0])
             raise ValueError(f"{what} leaves the reachable workspace of {who} at t = {t[k]:.2f} s: "
-                             f"{dist[k]:.3f} m from the shoulder; allowed: <= {self.margin:.2f} x reach "
+                             f"{dist[k]:.3f} m from the shoulder; allowed: <= {margin:.2f} x reach "
                              f"{reach:.3f} m")
 
 

@@ -90,8 +90,9 @@ DEFAULT_LOAD_POS = (0.42, 0.4935, 0.20)
 #: Human grasp point r_H in the load body frame.
 HUMAN_GRASP_POINT = (0.153, 0.145, -0.085)
 #: Human shoulder relative to the load's centre of gravity (m): the person stands on the
-#: far side of the load (+x), facing the robots, shoulder 0.3 m above the load.
-DEFAULT_SHOULDER_OFFSET = (0.45, 0.22, 0.30)
+#: far side of the load (+x), facing the robots, shoulder 0.25 m above the load, the hand
+#: at 68% of the arm's reach (a bent elbow: J_H well conditioned, assumption A2).
+DEFAULT_SHOULDER_OFFSET = (0.40, 0.20, 0.25)
 
 
 def placements_on_circle(

@@ -51,15 +51,18 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     assert cli.main(["experiments", "--out", str(out_dir), "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "Table II analogue" in printed and "| steady state (t >= 5 s) | variation (%) |" in printed
-    for name in ("table_ii.md", "table_ii.csv", "results.json", "trajectories.npz", "fig4.png"):
-        assert (out_dir / name).stat().st_size > 0, name
-    results = json.loads((out_dir / "results.json").read_text())
-    assert len(results["cases"]) == 6 and set(results["per_behaviour"]) == {"assist", "no interaction", "disturb"}
-    csv = (out_dir / "table_ii.csv").read_text().splitlines()
-    assert csv[0].startswith("regime,case,s_x,s_y,s_z,roll,pitch,yaw,p1_x") and len(csv) == 7
     from matplotlib.image import imread
 
-    assert imread(out_dir / "fig4.png").shape[1] > 1000  # six columns
+    for gains in ("table_i", "sigma_500"):
+        folder = out_dir / gains
+        for name in ("table_ii.md", "table_ii.csv", "results.json", "trajectories.npz", "fig4.png"):
+            assert (folder / name).stat().st_size > 0, name
+        results = json.loads((folder / "results.json").read_text())
+        assert len(results["cases"]) == 6
+        assert set(results["per_behaviour"]) == {"assist", "no interaction", "disturb"}
+        csv = (folder / "table_ii.csv").read_text().splitlines()
+        assert csv[0].startswith("regime,case,s_x,s_y,s_z,roll,pitch,yaw,p1_x") and len(csv) == 7
+        assert imread(folder / "fig4.png").shape[1] > 1000  # six columns
 
 
 def test_experiments_refuses_a_bad_duration(capsys):

@@ -38,9 +38,16 @@ def program(study):
 
 
 @pytest.fixture(scope="module")
-def result(study, program):
-    traj = E.run_study(study, progress=False, program=program)
-    return traj, E.summarize(study, traj)
+def results(study, program):
+    """{gain set: (trajectory, summary)} for Table I and Table I with σ = 500."""
+    out, sizes = {}, []
+    for name, gains in E.gain_sets().items():
+        s = dataclasses.replace(study, gains=gains)
+        traj = E.run_study(s, progress=False, program=program)
+        out[name] = (traj, E.summarize(s, traj))
+        sizes.append(program._cache_size())
+    assert sizes[0] == sizes[-1]  # new gain values reuse the compiled program
+    return out
 
 
 def _case(study, behaviour, adaptive):
@@ -52,87 +59,86 @@ def _errors(traj, i):
     return np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:6], axis=1)
 
 
-def test_no_interaction_tracking_converges(study, result):
-    traj, summary = result
+@pytest.mark.parametrize("gain_set", ["table_i", "sigma_500"])
+def test_no_interaction_tracking_converges(study, results, gain_set):
+    traj, _ = results[gain_set]
     t = np.asarray(traj.t[0])
     for adaptive in (False, True):
         i = _case(study, "no interaction", adaptive)
         assert not traj.diverged[i]
         pos, att = _errors(traj, i)
-        ss = t >= Mt.TRANSIENT_END
-        rest = t >= 18.0
-        print(f"\nno interaction, adaptive {adaptive}: steady RMSE |e_s| {np.sqrt(np.mean(pos[ss]**2)):.4f} m, "
-              f"|e_Θ| {np.sqrt(np.mean(att[ss]**2)):.4f} rad; at rest max {pos[rest].max():.4f} m, "
-              f"{att[rest].max():.4f} rad")
+        ss, rest = t >= Mt.TRANSIENT_END, t >= 18.0
+        print(f"\n{gain_set}, no interaction, adaptive {adaptive}: steady RMSE |e_s| "
+              f"{np.sqrt(np.mean(pos[ss]**2)):.4f} m, |e_Θ| {np.sqrt(np.mean(att[ss]**2)):.4f} rad; "
+              f"at rest max {pos[rest].max():.4f} m, {att[rest].max():.4f} rad")
         assert np.sqrt(np.mean(pos[ss] ** 2)) < STEADY_POS_NORM
         assert np.sqrt(np.mean(att[ss] ** 2)) < STEADY_ATT_NORM
         assert pos[rest].max() < REST_POS and att[rest].max() < REST_ATT
 
 
-def test_adaptive_laws_lower_the_attitude_error_under_a_disturbing_human(study, result):
-    """The paper: -37% in the steady-state attitude-norm RMSE (0.21 -> 0.13 rad)."""
-    _, summary = result
-    t2 = summary["per_behaviour"]["disturb"]
-    without, with_ = t2["steady_norm_without"][1], t2["steady_norm_with"][1]
-    print(f"\ndisturbing human, steady-state |e_Θ| RMSE: without {without:.4f} rad, with {with_:.4f} rad "
-          f"({t2['steady_norm_variation_pct'][1]:+.1f}%)")
-    assert t2["diverged_without"] == 0 and t2["diverged_with"] == 0
-    assert with_ < without
+def test_adaptive_laws_lower_the_attitude_error_under_a_disturbing_human(study, results):
+    """The paper: -37% in the steady-state attitude-norm RMSE (0.21 -> 0.13 rad).  With
+    σ = 500 every case is stable and the adaptive laws lower the error for each behaviour."""
+    _, summary = results["sigma_500"]
+    for behaviour, t2 in summary["per_behaviour"].items():
+        without, with_ = t2["steady_norm_without"][1], t2["steady_norm_with"][1]
+        print(f"\n{behaviour}: steady-state |e_Θ| RMSE without {without:.4f} rad, with {with_:.4f} rad "
+              f"({t2['steady_norm_variation_pct'][1]:+.1f}%)")
+        assert t2["diverged_without"] == 0 and t2["diverged_with"] == 0
+        assert with_ < without
 
 
-def test_welds_hold_torques_are_reported_and_nothing_is_nan(study, result):
-    traj, summary = result
+def test_table_i_adaptation_diverges_under_the_disturbing_human_and_is_flagged(study, results):
+    """With Table I's σ = 200 the disturbed run with the adaptive laws loses stability (README):
+    it is flagged, its records stop as zeros (no NaN), Table II excludes it, and the other
+    five cases of the batch run to the end."""
+    traj, summary = results["table_i"]
+    flagged = np.asarray(traj.diverged)
+    bad = _case(study, "disturb", True)
+    assert flagged.tolist() == [i == bad for i in range(len(study.labels))]
+    k = int(traj.diverged_tick[bad])
+    print(f"\nTable I, disturb with adaptive: diverged at t = {k * 0.01:.2f} s")
+    assert 5.0 < k * 0.01 < 20.0
+    assert np.all(traj.x[bad][k:] == 0.0) and np.all(traj.f_hat_h[bad][k:] == 0.0)
+    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
+    d = summary["per_behaviour"]["disturb"]
+    assert d["diverged_with"] == 1 and np.all(np.isnan(d["steady_with"]))
+    assert summary["table_ii"]["diverged_with"] == 1 and np.all(np.isfinite(summary["table_ii"]["steady_with"]))
+
+
+@pytest.mark.parametrize("gain_set", ["table_i", "sigma_500"])
+def test_welds_hold_torques_are_reported_and_nothing_is_nan(study, results, gain_set):
+    traj, summary = results[gain_set]
     limit = np.asarray(study.plant.torque_limit)
+    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
     for i, case in enumerate(summary["cases"]):
-        assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
+        excess = np.maximum(np.abs(traj.tau[i]) - limit, 0.0).max(axis=1)
+        np.testing.assert_allclose(traj.saturation[i], excess, atol=1e-12)
+        if case["diverged"]:
+            continue
         assert case["max_arm_weld_m"] < ARM_WELD_POS and case["max_arm_weld_rad"] < ARM_WELD_ROT
         if study.labels[i][0] != "no interaction":
             assert case["max_hand_weld_m"] < HAND_WELD_POS
-        excess = np.maximum(np.abs(traj.tau[i]) - limit, 0.0).max(axis=1)
-        np.testing.assert_allclose(traj.saturation[i], excess, atol=1e-12)
-    t2 = summary["table_ii"]
-    assert all(np.all(np.isfinite(t2[k])) for k in t2 if k.endswith(("_with", "_without")))
 
 
-def test_the_person_acts_on_the_load(study, result):
-    """The hand weld carries the behaviour: no wrench without interaction, the pulses of
-    the disturbing person at 14 s and 17 s, and the estimate follows the true wrench."""
-    traj, _ = result
+def test_the_person_acts_on_the_load(study, results):
+    """The hand weld carries the behaviour: no wrench without interaction, the pulses of the
+    disturbing person at 14 s and 17 s, and the estimate follows the true wrench."""
+    traj, _ = results["sigma_500"]
     t = np.asarray(traj.t[0])
     none = _case(study, "no interaction", True)
     np.testing.assert_array_equal(traj.f_h[none], 0.0)
-    dist = _case(study, "disturb", True)
+    dist = _case(study, "disturb", False)
     f = np.asarray(traj.f_h[dist])
     at14, at17, before = np.argmin(np.abs(t - 14.0)), np.argmin(np.abs(t - 17.0)), np.argmin(np.abs(t - 13.0))
+    print(f"\nf_H at 13, 14, 17 s: {f[before, :3].round(2)}, {f[at14, :3].round(2)}, {f[at17, :3].round(2)} N")
     assert f[at14, 1] - f[before, 1] > 5.0     # +y pulse of 10 N
     assert f[at17, 2] - f[before, 2] < -5.0    # -z pulse of 10 N
-
-
-def test_a_diverging_scenario_is_flagged_and_excluded(study, result, program):
-    """A slow follower (τ_f = 0.5 s) with the adaptive laws drives the loop unstable (see
-    README): the run is flagged per scenario, records stop as zeros, metrics skip it, and the
-    other scenarios of the batch are untouched.  Same shapes: the compiled program is reused."""
-    traj_ok, _ = result
-    slow = dataclasses.replace(study.scenarios,
-                               human=dataclasses.replace(study.scenarios.human,
-                                                         follow_time=jnp.full(len(study.labels), 0.5)))
-    before = program._cache_size()
-    traj = E.run_study(dataclasses.replace(study, scenarios=slow), progress=False, max_ticks=400, program=program)
-    assert program._cache_size() == before  # no recompilation for new scenario values
-    flagged = np.asarray(traj.diverged)
-    print(f"\nslow follower: diverged {[lbl for lbl, d in zip(study.labels, flagged) if d]} at ticks "
-          f"{np.asarray(traj.diverged_tick)[flagged].tolist()}")
-    assert flagged.any()
-    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
-    i = int(np.flatnonzero(flagged)[0])
-    assert np.all(traj.x[i][int(traj.diverged_tick[i]):] == 0.0)
-    none = _case(study, "no interaction", False)  # the weld is off: the follower does not matter
-    assert not flagged[none]
-    np.testing.assert_allclose(traj.x[none], traj_ok.x[none][:400], atol=1e-12)
-    table = Mt.table_ii(jax.tree_util.tree_map(lambda a: np.asarray(a)[[i]], traj),
-                        jax.tree_util.tree_map(lambda a: np.asarray(a)[[none]], traj))
-    assert table["diverged_without"] == 1 and np.all(np.isnan(table["transient_without"]))
-    assert np.all(np.isfinite(table["transient_with"]))
+    on = _case(study, "disturb", True)
+    f_hat, f_true = np.asarray(traj.f_hat_h[on])[:, :3], np.asarray(traj.f_h[on])[:, :3]
+    corr = np.sum(f_hat * f_true) / np.sqrt(np.sum(f_hat**2) * np.sum(f_true**2))
+    print(f"correlation of f̂_H with f_H (forces, disturb, σ = 500): {corr:.2f}")
+    assert corr > 0.0
 
 
 def test_bad_behaviour_and_loop_settings_are_refused(study):
