@@ -62,6 +62,8 @@ def table_i(n_arms: int = 2, dtype=None) -> Gains:
     """The paper's gains (Table I as read in spec §9) for `n_arms` arms."""
     if n_arms < 2:
         raise ValueError(f"n_arms must be >= 2, got {n_arms}")
+    # An explicit dtype: a weakly typed σ would make a different program from a strong one.
+    dtype = jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype
 
     def block(name):
         return jnp.asarray(TABLE_I_LOAD[name] + TABLE_I_ARM[name] * n_arms, dtype=dtype)
