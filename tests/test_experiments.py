@@ -168,6 +168,22 @@ def test_sensor_noise_is_seeded_per_scenario(study, program, results):
     assert 1e-6 < np.abs(a.x[i] - clean.x[i][:200]).max() < 5e-3
 
 
+def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
+    """Monte Carlo scenarios (`coopjax.montecarlo`) of the same batch size reuse the compiled
+    program: only values change.  Each diverged scenario is flagged, never NaN."""
+    from coopjax import montecarlo as MC
+
+    sampled = MC.sample_scenarios(11, len(study.labels))
+    before = program._cache_size()
+    traj = E.run_study(dataclasses.replace(study, scenarios=sampled), progress=False, max_ticks=200,
+                       program=program)
+    assert program._cache_size() == before
+    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
+    stats = MC.batch_statistics(np.asarray(Mt.norm_rmse(traj, "all"))[:, 1], traj.diverged)
+    print(f"\nsampled batch, attitude-norm RMSE over 2 s: {stats}")
+    assert stats["count"] + round(stats["diverged_share"] * len(study.labels)) == len(study.labels)
+
+
 def test_bad_behaviour_and_loop_settings_are_refused(study):
     with pytest.raises(ValueError, match="human.follow_time must be > 0 s"):
         RO.make_scenario(H.assist(follow_time=-1.0))
