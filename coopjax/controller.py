@@ -401,6 +401,13 @@ def joint_torque_closed_form(terms: ModelTerms, meas: Measurements, y: jax.Array
     return lam @ y + jt_gp @ (terms.load_bias - terms.human_grasp @ f_hat_h) + meas.robot_bias
 
 
+def static_hold_torque(terms: ModelTerms, meas: Measurements) -> jax.Array:
+    """(N,) τ = J_R^T G^+ b_L + b_R: the robots carry the load's weight and gyroscopic
+    wrench and their own bias, with y = 0 and f̂_H = 0 in (14).  Needs no inverse of T_L or
+    J_R^p, so it stays finite where the tick's control law is singular."""
+    return meas.robot_jacobian.T @ (terms.grasp_pinv @ terms.load_bias) + meas.robot_bias
+
+
 # ----------------------------------------------------------------------------- stage 6
 
 
@@ -481,7 +488,7 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     finite = jnp.all(jnp.isfinite(tau)) & jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in
                                                              jax.tree_util.tree_leaves(new)]))
     ok = terms.attitude_ok & terms.arm_ok & finite
-    hold = meas.robot_jacobian.T @ (terms.grasp_pinv @ terms.load_bias) + meas.robot_bias
+    hold = static_hold_torque(terms, meas)
     hold = jnp.where(jnp.all(jnp.isfinite(hold)), hold, 0.0)
     tau = jnp.where(ok, tau, hold)
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, state)

@@ -124,10 +124,10 @@ def validate(params: HumanParams) -> HumanParams:
             raise ValueError(f"human.{name} must have shape {want}, got {value.shape}")
         if name != "holds":
             need(name, np.isfinite(value), "finite")
-    lo, hi = STIFFNESS_RANGE["shoulder_elbow"][0] / 10, STIFFNESS_RANGE["shoulder_elbow"][1] * 2
+    hi = STIFFNESS_RANGE["shoulder_elbow"][1] * 2
     need("stiffness", (f["stiffness"] > 0) & (f["stiffness"] <= hi),
          f"in (0, {hi}] N m/rad (documented ranges: shoulder/elbow {STIFFNESS_RANGE['shoulder_elbow']}, "
-         f"wrist {STIFFNESS_RANGE['wrist']}; lower bound of the model {lo})")
+         f"wrist {STIFFNESS_RANGE['wrist']})")
     need("damping_ratio", (f["damping_ratio"] >= 0) & (f["damping_ratio"] <= 1.0), "in [0, 1] s")
     need("follow_time", f["follow_time"] > 0, "> 0 s")
     need("assist_lead", f["assist_lead"] >= 0, ">= 0 s")

@@ -201,8 +201,7 @@ def initial_loop_state(plant: P.Plant, config: LoopConfig, scenario: Scenario, n
     n_joints = plant.robot_dofs.shape[0]
     if config.delay_ticks:
         meas0, _, _ = measure(plant, state0, no_noise(state0.qpos.dtype), jax.random.PRNGKey(0))
-        terms0 = C.model_terms(config.controller, scenario.model, meas0)
-        hold0 = meas0.robot_jacobian.T @ (terms0.grasp_pinv @ terms0.load_bias) + meas0.robot_bias
+        hold0 = C.static_hold_torque(C.model_terms(config.controller, scenario.model, meas0), meas0)
         queue = jnp.tile(hold0, (config.delay_ticks, 1))
     else:
         queue = jnp.zeros((0, n_joints), state0.qpos.dtype)

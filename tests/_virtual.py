@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.linalg import block_diag
 
 from coopjax import controller as C
 from coopjax import load as L
@@ -38,16 +39,6 @@ def arm_jacobian(gamma, base):
     return jnp.concatenate([jac_p, arm_kinematics(gamma, base)[1].T], axis=0)
 
 
-def block_diag(blocks):
-    rows = sum(b.shape[0] for b in blocks)
-    cols = sum(b.shape[1] for b in blocks)
-    out, r, c = jnp.zeros((rows, cols), blocks[0].dtype), 0, 0
-    for b in blocks:
-        out = out.at[r:r + b.shape[0], c:c + b.shape[1]].set(b)
-        r, c = r + b.shape[0], c + b.shape[1]
-    return out
-
-
 def robot_measurements(gamma, gamma_dot, bases):
     """Robot part of `Measurements` for analytic arms (N_i = 6 each), stacked in arm order."""
     n = len(bases)
@@ -63,13 +54,13 @@ def robot_measurements(gamma, gamma_dot, bases):
     inertia = jnp.diag(1.0 + 0.2 * jnp.cos(gamma) ** 2) + 0.05
     bias = 0.3 * jnp.sin(gamma) + 0.1 * gamma_dot
     return dict(gamma_dot=gamma_dot, robot_inertia=inertia, robot_bias=bias, ee_pos=ee,
-                robot_jacobian=block_diag(jacs), robot_bias_acceleration=bias_acc)
+                robot_jacobian=block_diag(*jacs), robot_bias_acceleration=bias_acc)
 
 
 def random_measurements(rng, joints_per_arm=(6, 6), pitch_max=1.2) -> C.Measurements:
     """Measurements with random, well-conditioned blocks; arm i has N_i = joints_per_arm[i]."""
     n = len(joints_per_arm)
-    jac = block_diag([jnp.asarray(rng.normal(size=(6, k))) for k in joints_per_arm])
+    jac = block_diag(*[jnp.asarray(rng.normal(size=(6, k))) for k in joints_per_arm])
     nj = sum(joints_per_arm)
     a = rng.normal(size=(nj, nj))
     return C.Measurements(
@@ -153,7 +144,7 @@ def virtual_rates(t, X, p):
     f_h = C.human_wrench_estimate(jac_h, delta, p["human"]["d_H"], p["human"]["K"])
     u_h = jnp.concatenate([terms.human_grasp @ f_h, jnp.zeros_like(v[6:])])
     b = jnp.concatenate([terms.load_bias, meas.robot_bias])
-    big_b = block_diag([terms.load_inertia, meas.robot_inertia])
+    big_b = block_diag(terms.load_inertia, meas.robot_inertia)
     v_dot = jnp.linalg.solve(big_b, u + u_h - b)
 
     z1, z2 = C.backstepping_errors(gains, X["e_int"], e_p, e_d)
