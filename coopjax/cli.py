@@ -5,6 +5,10 @@
 ``coopjax plant``  compile the MJX plant and time it against MuJoCo C on this machine.
 ``coopjax experiments``  the main job: the paper's three scenarios with and without the
                    adaptive laws, Table II, Fig. 4 and the numbers, in ``experiments_out/``.
+``coopjax montecarlo``  sampled people (``--n``) with and without the adaptive laws, over all
+                   devices: statistics and a distribution plot in ``montecarlo_out/``.
+``coopjax bench``  closed-loop throughput, gradient cost, memory and compile times against
+                   the MuJoCo C + NumPy loop on one core, on this machine's device.
 """
 
 from __future__ import annotations
@@ -19,12 +23,16 @@ from pathlib import Path
 import coopjax  # noqa: F401  (XLA flags before JAX starts)
 
 
-def _enable_cache() -> None:
+def _enable_cache() -> str:
+    """Turn on JAX's persistent compile cache (COOPJAX_JAX_CACHE, or ~/.cache/coopjax/jax);
+    returns its folder."""
     import jax
 
     cache = os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax"))
+    os.environ["COOPJAX_JAX_CACHE"] = cache  # bench workers (subprocesses) share it
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return cache
 
 
 def machine_description() -> str:
@@ -110,12 +118,7 @@ def cmd_plant(args) -> int:
 
 
 def cmd_experiments(args) -> int:
-    import jax
-
-    if not args.f32:
-        jax.config.update("jax_enable_x64", True)
-    if not args.no_cache:
-        _enable_cache()
+    _setup(args)
     from coopjax import experiments, metrics
 
     print(f"machine: {machine_description()}")
@@ -141,6 +144,78 @@ def cmd_experiments(args) -> int:
                   + ("" if tab["diverged_with"] == 0 else " [the adaptive run diverged; excluded]"))
         print(f"  wrote {', '.join(summary['files'])}")
     print(f"\ntotal {summaries['total_wall_time_s']:.0f} s")
+    return 0
+
+
+def _setup(args) -> None:
+    """Precision, compile cache and (when asked) jax.distributed, before any array exists."""
+    import jax
+
+    if getattr(args, "distributed", False):
+        jax.distributed.initialize()
+    if not args.f32:
+        jax.config.update("jax_enable_x64", True)
+    if not args.no_cache:
+        _enable_cache()
+
+
+def _gains_arg(value: str, dtype):
+    from coopjax import experiments
+    from coopjax.gains import load_gains
+
+    sets = experiments.gain_sets(dtype)
+    if value in sets:
+        return sets[value]
+    if Path(value).suffix == ".json":
+        return load_gains(value, n_arms=2, dtype=dtype)
+    raise ValueError(f"--gains must be one of {sorted(sets)} or a gains .json file, got {value!r}")
+
+
+def cmd_montecarlo(args) -> int:
+    _setup(args)
+    import jax
+
+    from coopjax import devices, montecarlo
+
+    if args.n < 1:
+        raise ValueError(f"--n must be >= 1, got {args.n}")
+    cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
+    dtype = jax.dtypes.canonicalize_dtype(float)
+    gains = _gains_arg(args.gains, dtype)
+    t0 = time.perf_counter()
+    study = montecarlo.montecarlo_study(args.n, args.seed, duration=args.duration, gains=gains, cases=cases)
+    mesh = devices.batch_mesh()
+    print(f"machine: {machine_description()}")
+    print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {len(study.labels)} scenarios of "
+          f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, on {devices.describe(mesh)}")
+    metrics = montecarlo.run_montecarlo(study, progress=not args.quiet)
+    wall = time.perf_counter() - t0
+    summary = montecarlo.summarize(metrics)
+    steps = len(study.labels) * study.reference.n_ticks * study.config.substeps
+    summary |= {"n_people": args.n, "seed": args.seed, "duration_s": args.duration, "gains": args.gains,
+                "dtype": dtype.name, "machine": machine_description(), "devices": devices.describe(mesh),
+                "wall_time_s": wall, "physics_steps_per_s_incl_compile": steps / wall}
+    files = montecarlo.write_outputs(study, metrics, summary, Path(args.out))
+    print(montecarlo.format_summary(summary))
+    print(f"{wall:.0f} s in all (compile included): {steps / wall:,.0f} physics steps/s")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    # float64 here for the NumPy/C reference loop; each precision's worker sets its own.
+    _setup(argparse.Namespace(f32=False, no_cache=args.no_cache, distributed=False))
+    if args.no_cache:
+        os.environ.pop("COOPJAX_JAX_CACHE", None)
+    from coopjax import bench
+
+    sizes = tuple(int(v) for v in args.batch.split(","))
+    dtypes = tuple(args.dtypes.split(","))
+    report = bench.run(sizes=sizes, dtypes=dtypes, ticks=args.ticks, grad_batch=args.grad_batch,
+                       grad_ticks=args.grad_ticks, reference_scenarios=args.reference_scenarios,
+                       reference_ticks=args.reference_ticks, parallel_compiles=args.parallel_compiles,
+                       out=Path(args.out) if args.out else None)
+    print(bench.format_report(report))
     return 0
 
 
@@ -170,6 +245,33 @@ def main(argv=None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.set_defaults(func=cmd_experiments)
+
+    p = sub.add_parser("montecarlo", help="sampled human behaviours, with and without the adaptive laws")
+    p.add_argument("--n", type=int, default=4096, help="sampled people (default 4096)")
+    p.add_argument("--seed", type=int, default=0, help="sampler seed (the same seed gives the same batch)")
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per scenario (default 20)")
+    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
+    p.add_argument("--cases", choices=("both", "with", "without"), default="both",
+                   help="run each person with and/or without the adaptive laws (default both)")
+    p.add_argument("--out", default="montecarlo_out", help="output folder (default: montecarlo_out)")
+    p.add_argument("--f32", action="store_true", help="float32 instead of float64 (fast on a GPU)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first (several hosts)")
+    p.set_defaults(func=cmd_montecarlo)
+
+    p = sub.add_parser("bench", help="closed-loop throughput and gradient cost vs MuJoCo C + NumPy")
+    p.add_argument("--batch", default="1,32,1024,8192,32768", help="comma-separated batch sizes")
+    p.add_argument("--dtypes", default="float32,float64", help="comma-separated: float32, float64")
+    p.add_argument("--ticks", type=int, default=100, help="control ticks per timed chunk (default 100 = 1 s)")
+    p.add_argument("--grad-batch", type=int, default=4096, help="batch of the gradient timing (0: skip)")
+    p.add_argument("--grad-ticks", type=int, default=2000, help="ticks of the gradient's rollout (2000 = 20 s)")
+    p.add_argument("--reference-scenarios", type=int, default=4, help="scenarios of the MuJoCo C + NumPy loop")
+    p.add_argument("--reference-ticks", type=int, default=500, help="ticks per reference scenario")
+    p.add_argument("--parallel-compiles", type=int, default=4, help="programs compiled at once (threads)")
+    p.add_argument("--out", help="also write the report as JSON here")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compiles)")
+    p.set_defaults(func=cmd_bench)
 
     args = parser.parse_args(argv)
     from coopjax.scene import SceneError

@@ -18,13 +18,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
 from coopjax import controller as C
+from coopjax import devices as D
 from coopjax import human as H
 from coopjax import metrics as Mt
 from coopjax import plant as P
@@ -90,42 +93,76 @@ def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviou
                  labels=tuple(labels))
 
 
-def chunk_program(study: Study):
+@dataclasses.dataclass(frozen=True)
+class ChunkProgram:
+    """A jitted chunk step and the device mesh its batch is split over."""
+
+    step: Callable
+    mesh: Mesh
+
+    def __call__(self, gains, scenarios, reference, loops, ticks):
+        return self.step(gains, scenarios, reference, loops, ticks)
+
+    def compiled_count(self) -> int:
+        """How many programs the step has compiled (new shapes or settings add one)."""
+        return self.step._cache_size()
+
+
+def chunk_program(study: Study, mesh: Mesh | None = None) -> ChunkProgram:
     """The jitted batch step over one chunk of ticks: (gains, scenarios, reference, loops,
     ticks) -> (loops, records).  Every argument is traced, so new gains, scenario values or
-    references of the same shapes reuse the compiled program."""
+    references of the same shapes reuse the compiled program.  The scenarios, loop states
+    and records are split over `mesh` (default: all devices, `coopjax.devices`), the
+    gains, reference and ticks replicated."""
+    mesh = D.batch_mesh() if mesh is None else mesh
+    batch, whole = D.batch_sharding(mesh), D.replicated(mesh)
+
     def run(gains, scenarios, reference, loops, ticks):
         return jax.vmap(lambda sc, lp: RO.advance(study.plant, study.config, gains, sc, reference, lp, ticks))(
             scenarios, loops)
-    return jax.jit(run)
+    return ChunkProgram(jax.jit(run, in_shardings=(whole, batch, whole, batch, whole), out_shardings=batch), mesh)
+
+
+def initial_loops(study: Study, scenarios=None):
+    """(B, ...) `LoopState`s of a batch of scenarios (NumPy, on the host)."""
+    scenarios = study.scenarios if scenarios is None else scenarios
+    init = jax.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, study.reference.n_ticks)))
+    return jax.tree_util.tree_map(np.asarray, init(scenarios))
+
+
+def chunks(n_ticks: int, chunk: int = CHUNK_TICKS) -> list[tuple[int, int]]:
+    """[(first, end), ...] tick ranges of at most `chunk` ticks."""
+    chunk = min(chunk, n_ticks)
+    return [(a, min(a + chunk, n_ticks)) for a in range(0, n_ticks, chunk)]
 
 
 def run_study(study: Study, progress: bool = True, max_ticks: int | None = None, program=None) -> RO.Trajectory:
     """Roll the batch out in chunks of `CHUNK_TICKS` (one compiled program, `chunk_program`)
-    with a progress bar; returns the batched `Trajectory` (numpy arrays) of the first
-    `max_ticks` ticks (default: all)."""
+    with a progress bar, spread over the program's device mesh; returns the batched
+    `Trajectory` (NumPy arrays) of the first `max_ticks` ticks (default: all)."""
     from tqdm.auto import tqdm
 
     n_all = study.reference.n_ticks
     n = n_all if max_ticks is None else min(max_ticks, n_all)
-    # Committed, strongly typed arrays, like the program's own outputs: chunk 2 must not recompile.
-    loops = jax.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, n_all)))(
-        study.scenarios)
     program = program or chunk_program(study)
-    chunk = min(CHUNK_TICKS, n)
-    bounds = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
+    mesh = program.mesh
+    size = len(study.labels)
+    padded = D.padded_size(size, mesh)
+    scenarios = D.shard_batch(D.pad(study.scenarios, padded), mesh)
+    loops = D.shard_batch(D.pad(initial_loops(study), padded), mesh)
+    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
     records = []
     bar = tqdm(total=n, unit="tick", desc="closed loop (the first chunk compiles)", disable=not progress)
-    for a, b in bounds:  # a shorter last chunk compiles once more
-        loops, out = program(study.gains, study.scenarios, study.reference, loops, jnp.arange(a, b, dtype=jnp.int32))
-        records.append(jax.tree_util.tree_map(np.asarray, out))
-        bar.set_description(f"closed loop, {len(study.labels)} scenarios")
+    for a, b in chunks(n):  # a shorter last chunk compiles once more
+        loops, out = program(gains, scenarios, reference, loops, D.replicate(np.arange(a, b, dtype=np.int32), mesh))
+        records.append(D.unpad(D.gather(out), size))
+        bar.set_description(f"closed loop, {size} scenarios on {D.describe(mesh)}")
         bar.update(b - a)
     bar.close()
     out = {k: np.concatenate([r[k] for r in records], axis=1) for k in records[0]}
-    t = np.broadcast_to(np.asarray(study.reference.t)[:n], (len(study.labels), n))
-    return RO.Trajectory(t=t, diverged=np.asarray(loops.diverged), diverged_tick=np.asarray(loops.diverged_tick),
-                         **out)
+    final = D.unpad(D.gather(loops), size)
+    t = np.broadcast_to(np.asarray(study.reference.t)[:n], (size, n))
+    return RO.Trajectory(t=t, diverged=final.diverged, diverged_tick=final.diverged_tick, **out)
 
 
 def _take(traj: RO.Trajectory, rows) -> RO.Trajectory:

@@ -142,3 +142,181 @@ def batch_statistics(values, diverged, worst_share: float = 0.1) -> dict:
     worst = np.sort(ok, axis=0)[-k:]
     return out | {"mean": ok.mean(0), "p5": np.percentile(ok, 5, axis=0), "p50": np.percentile(ok, 50, axis=0),
                   "p95": np.percentile(ok, 95, axis=0), "max": ok.max(0), "cvar": worst.mean(0)}
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRanges(), duration: float = 20.0,
+                     gains=None, cases=("without", "with"), dtype=None):
+    """A `Study` of n sampled people on the paper's reference, each run once per case of
+    `cases` ("without" / "with" the adaptive laws): 2n scenarios for both, people first
+    without then with.  Labels are (person index, adaptive)."""
+    from coopjax import experiments as E
+
+    unknown = [c for c in cases if c not in ("without", "with")]
+    if unknown or not cases:
+        raise ValueError(f"cases must be a non-empty subset of ('without', 'with'), got {cases}")
+    base = E.paper_study(duration, gains=gains, behaviours=("no interaction",))
+    dtype = base.plant.data.qpos.dtype if dtype is None else dtype
+    people = sample_scenarios(seed, n, ranges, dtype=dtype)
+    parts, labels = [], []
+    for case in cases:
+        on = case == "with"
+        parts.append(dataclasses.replace(people, adaptive=jnp.full(n, on)))
+        labels += [(i, on) for i in range(n)]
+    scenarios = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *parts)
+    return dataclasses.replace(base, scenarios=scenarios, labels=tuple(labels))
+
+
+@jax.jit
+def _chunk_sums(records: dict, t: jax.Array, transient_end) -> dict:
+    """Per-scenario sums over one chunk of ticks: squared errors per component and of the
+    norms in each regime, and running maxima.  records: (B, T, ...); t: (T,)."""
+    from coopjax.metrics import tracking_error
+
+    e = tracking_error(records["x"], records["x_ref"])
+    sq = e**2
+    norms = jnp.stack([jnp.sum(sq[..., :3], -1), jnp.sum(sq[..., 3:6], -1)], -1)
+    steady = (t >= transient_end).astype(e.dtype)[None, :, None]
+    tau = records["tau"]
+    return {
+        "steady_sq": jnp.sum(steady * sq, 1), "transient_sq": jnp.sum((1 - steady) * sq, 1),
+        "steady_norm_sq": jnp.sum(steady * norms, 1), "transient_norm_sq": jnp.sum((1 - steady) * norms, 1),
+        "max_saturation": jnp.max(records["saturation"], 1),
+        "saturated_ticks": jnp.sum(records["saturation"] > 0, 1),
+        "max_abs_torque": jnp.max(jnp.abs(tau), (1, 2)),
+        "max_arm_weld": jnp.max(records["weld"][:, :, :-1, 0], (1, 2)),
+        "max_f_h": jnp.max(jnp.linalg.norm(records["f_h"][..., :3], axis=-1), 1),
+    }
+
+
+def run_montecarlo(study, progress: bool = True, program=None, transient_end: float | None = None) -> dict:
+    """Roll a Monte Carlo study out chunk by chunk (the main job's compiled program, spread
+    over all devices) and reduce every chunk on the devices to per-scenario metrics, so
+    that memory stays O(batch).  Returns NumPy arrays over the B scenarios: steady and
+    transient RMSE per component (B, S) and of |e_s|, |e_Θ| (B, 2), the largest torque
+    saturation, saturated share of ticks, largest arm-weld violation and |f_H|, and the
+    diverged flags and ticks."""
+    from tqdm.auto import tqdm
+
+    from coopjax import devices as D
+    from coopjax import experiments as E
+    from coopjax.metrics import TRANSIENT_END
+
+    transient_end = TRANSIENT_END if transient_end is None else transient_end
+    program = program or E.chunk_program(study)
+    mesh = program.mesh
+    size = len(study.labels)
+    padded = D.padded_size(size, mesh)
+    scenarios = D.shard_batch(D.pad(study.scenarios, padded), mesh)
+    loops = D.shard_batch(D.pad(E.initial_loops(study), padded), mesh)
+    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
+    t_all = np.asarray(study.reference.t)
+    n = study.reference.n_ticks
+    sums = None
+    bar = tqdm(total=n, unit="tick", desc="Monte Carlo (the first chunk compiles)", disable=not progress)
+    for a, b in E.chunks(n):
+        ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
+        loops, out = program(gains, scenarios, reference, loops, ticks)
+        part = D.unpad(D.gather(_chunk_sums(out, jnp.asarray(t_all[a:b]), transient_end)), size)
+        if sums is None:
+            sums = part
+        else:
+            for k, v in part.items():
+                sums[k] = np.maximum(sums[k], v) if k.startswith("max") else sums[k] + v
+        bar.set_description(f"Monte Carlo, {size} scenarios on {D.describe(mesh)}")
+        bar.update(b - a)
+    bar.close()
+    final = D.unpad(D.gather(loops), size)
+    n_steady = max(int(np.sum(t_all >= transient_end)), 1)
+    n_transient = max(int(np.sum(t_all < transient_end)), 1)
+    return {
+        "steady_rmse": np.sqrt(sums["steady_sq"] / n_steady), "transient_rmse": np.sqrt(sums["transient_sq"] / n_transient),
+        "steady_norm_rmse": np.sqrt(sums["steady_norm_sq"] / n_steady),
+        "transient_norm_rmse": np.sqrt(sums["transient_norm_sq"] / n_transient),
+        "max_saturation": sums["max_saturation"], "saturated_share": sums["saturated_ticks"] / n,
+        "max_abs_torque": sums["max_abs_torque"], "max_arm_weld": sums["max_arm_weld"], "max_f_h": sums["max_f_h"],
+        "diverged": np.asarray(final.diverged), "diverged_tick": np.asarray(final.diverged_tick),
+        "adaptive": np.array([a for _, a in study.labels]), "person": np.array([i for i, _ in study.labels]),
+    }
+
+
+def _jsonable(d):
+    if isinstance(d, dict):
+        return {k: _jsonable(v) for k, v in d.items()}
+    if isinstance(d, np.ndarray):
+        return d.tolist()
+    if isinstance(d, (np.floating, np.integer)):
+        return d.item()
+    return d
+
+
+def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
+    """Statistics per case (without/with adaptive, `batch_statistics`) of the steady and
+    transient error-norm RMSEs, the saturated share and the largest arm-weld violation,
+    and the paired comparison per person: the share of people whose steady attitude-norm
+    RMSE the adaptive laws lowered, and the median relative change."""
+    out = {"cases": {}}
+    adaptive, diverged = metrics["adaptive"], metrics["diverged"]
+    for case, on in (("without", False), ("with", True)):
+        rows = adaptive == on
+        if not rows.any():
+            continue
+        div = diverged[rows]
+        stats = {}
+        for key, label in (("steady_norm_rmse", "steady"), ("transient_norm_rmse", "transient")):
+            for j, part in enumerate(("position_m", "attitude_rad")):
+                stats[f"{label}_{part}"] = batch_statistics(metrics[key][rows, j], div, worst_share)
+        stats["saturated_share"] = batch_statistics(metrics["saturated_share"][rows], div, worst_share)
+        stats["max_arm_weld_m"] = batch_statistics(metrics["max_arm_weld"][rows], div, worst_share)
+        out["cases"][case] = stats
+    if len(out["cases"]) == 2:
+        off, on = ~adaptive, adaptive
+        both = ~diverged[off] & ~diverged[on]  # people are in the same order in both halves
+        a = metrics["steady_norm_rmse"][off][both, 1]
+        b = metrics["steady_norm_rmse"][on][both, 1]
+        change = (b - a) / a
+        out["paired"] = {"people": int(both.sum()), "attitude_improved_share": float(np.mean(b < a)),
+                         "attitude_change_median_pct": float(100 * np.median(change)),
+                         "attitude_change_p5_pct": float(100 * np.percentile(change, 5)),
+                         "attitude_change_p95_pct": float(100 * np.percentile(change, 95))}
+    return _jsonable(out)
+
+
+def format_summary(summary: dict) -> str:
+    """Markdown table of the statistics per case."""
+    lines = ["| case | metric | mean | p5 | p50 | p95 | CVaR 10% | max | diverged |", "|" + " --- |" * 9]
+    for case, stats in summary["cases"].items():
+        for name, s in stats.items():
+            lines.append(f"| {case} adaptive | {name} | " + " | ".join(f"{s[k]:.4g}" for k in
+                         ("mean", "p5", "p50", "p95", "cvar", "max")) + f" | {100 * s['diverged_share']:.1f}% |")
+    p = summary.get("paired")
+    if p:
+        lines.append("")
+        lines.append(f"Paired over {p['people']} people (neither run diverged): the adaptive laws lower the steady "
+                     f"attitude-norm RMSE for {100 * p['attitude_improved_share']:.1f}% of them; median change "
+                     f"{p['attitude_change_median_pct']:+.1f}% (p5 {p['attitude_change_p5_pct']:+.1f}%, "
+                     f"p95 {p['attitude_change_p95_pct']:+.1f}%).")
+    return "\n".join(lines)
+
+
+def write_outputs(study, metrics: dict, summary: dict, out_dir) -> list:
+    """montecarlo.json (statistics), montecarlo.md (table), per_scenario.npz (the sampled
+    people and their metrics) and distribution.png in out_dir."""
+    import json
+    from pathlib import Path
+
+    from coopjax import plots
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "montecarlo.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out_dir / "montecarlo.md").write_text(format_summary(summary) + "\n")
+    people = {f"human_{k}": np.asarray(getattr(study.scenarios.human, k)) for k in H.HumanParams.__dataclass_fields__}
+    people |= {"model_mass": np.asarray(study.scenarios.model.mass),
+               "model_inertia": np.asarray(study.scenarios.model.inertia),
+               "noise_load_pos": np.asarray(study.scenarios.noise.load_pos)}
+    np.savez_compressed(out_dir / "per_scenario.npz", **metrics, **people)
+    fig = plots.montecarlo_distribution(metrics, out_dir / "distribution.png")
+    return [out_dir / n for n in ("montecarlo.json", "montecarlo.md", "per_scenario.npz")] + [fig]

@@ -61,3 +61,46 @@ def figure_4(labels, traj, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def montecarlo_distribution(metrics: dict, path: Path) -> Path:
+    """Distributions over a Monte Carlo batch: histograms of the steady-state RMSE of |e_s|
+    and |e_Θ| without and with the adaptive laws (diverged scenarios left out and counted),
+    and the paired attitude RMSE per person (with vs without; below the diagonal the
+    adaptive laws helped)."""
+    plt = _matplotlib()
+    adaptive, diverged = np.asarray(metrics["adaptive"]), np.asarray(metrics["diverged"])
+    norms = np.asarray(metrics["steady_norm_rmse"])
+    cases = [(lbl, on, c) for lbl, on, c in (("without adaptive", False, "tab:grey"), ("with adaptive", True,
+                                                                                         "tab:blue"))
+             if (adaptive == on).any()]
+    paired = len(cases) == 2
+    fig, axes = plt.subplots(1, 3 if paired else 2, figsize=(13.5 if paired else 9.0, 3.8))
+    for j, (ax, unit, name) in enumerate(zip(axes, ("m", "rad"), ("|e_s|", "|e_Θ|"))):
+        ok_all = norms[~diverged, j]
+        bins = np.geomspace(max(ok_all.min(), 1e-6), ok_all.max() * 1.01, 40) if ok_all.size else 10
+        for lbl, on, c in cases:
+            rows = (adaptive == on) & ~diverged
+            n_div = int(((adaptive == on) & diverged).sum())
+            ax.hist(norms[rows, j], bins=bins, alpha=0.55, color=c,
+                    label=f"{lbl} (median {np.median(norms[rows, j]):.3g} {unit}; {n_div} diverged)")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"steady-state RMSE of {name} ({unit})")
+        ax.set_ylabel("scenarios")
+        ax.legend(fontsize=7)
+    if paired:
+        off, on = ~adaptive, adaptive
+        both = ~diverged[off] & ~diverged[on]
+        a, b = norms[off][both, 1], norms[on][both, 1]
+        ax = axes[2]
+        ax.scatter(a, b, s=3, alpha=0.4)
+        lim = [min(a.min(), b.min()), max(a.max(), b.max())] if a.size else [1e-3, 1]
+        ax.plot(lim, lim, "k--", lw=0.8)
+        ax.set_xscale("log"), ax.set_yscale("log")
+        ax.set_xlabel("|e_Θ| RMSE without adaptive (rad)")
+        ax.set_ylabel("with adaptive (rad)")
+        ax.set_title(f"per person: lower with adaptive for {100 * np.mean(b < a):.0f}%", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

@@ -68,3 +68,39 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
 def test_experiments_refuses_a_bad_duration(capsys):
     assert cli.main(["experiments", "--duration", "-1", "--quiet"]) == 2
     assert "duration and dt must be > 0 s" in capsys.readouterr().err
+
+
+def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
+    """`coopjax montecarlo` on 3 sampled people x (without, with) adaptive = 6 scenarios of
+    20 s: the batch shape of test_experiments, so the compiled program is shared."""
+    import json
+
+    out_dir = tmp_path / "mc"
+    assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--out", str(out_dir), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "3 sampled people x 2 case(s) = 6 scenarios" in printed and "| with adaptive | steady_attitude_rad |" in printed
+    summary = json.loads((out_dir / "montecarlo.json").read_text())
+    assert set(summary["cases"]) == {"without", "with"} and summary["seed"] == 4
+    for case in summary["cases"].values():
+        s = case["steady_attitude_rad"]
+        assert s["count"] + round(3 * s["diverged_share"]) == 3
+        if s["count"]:
+            assert 0 < s["p5"] <= s["p50"] <= s["p95"] <= s["max"] and s["p50"] <= s["cvar"] <= s["max"]
+    per = np.load(out_dir / "per_scenario.npz")
+    assert per["steady_norm_rmse"].shape == (6, 2) and per["human_stiffness"].shape == (6, 7)
+    assert np.all(np.isfinite(per["steady_norm_rmse"]))
+    np.testing.assert_array_equal(per["person"], [0, 1, 2, 0, 1, 2])
+    from matplotlib.image import imread
+
+    assert imread(out_dir / "distribution.png").shape[1] > 1000
+
+
+def test_montecarlo_refuses_bad_arguments(tmp_path, capsys):
+    assert cli.main(["montecarlo", "--n", "0", "--quiet"]) == 2
+    assert "--n must be >= 1" in capsys.readouterr().err
+    missing = tmp_path / "gains.json"
+    missing.write_text('{"gamma1": [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]}')
+    assert cli.main(["montecarlo", "--n", "2", "--gains", str(missing), "--quiet"]) == 2
+    assert "gains are missing key(s)" in capsys.readouterr().err
+    assert cli.main(["montecarlo", "--gains", "fastest", "--quiet"]) == 2
+    assert "--gains must be one of" in capsys.readouterr().err

@@ -45,7 +45,7 @@ def results(study, program):
         s = dataclasses.replace(study, gains=gains)
         traj = E.run_study(s, progress=False, program=program)
         out[name] = (traj, E.summarize(s, traj))
-        sizes.append(program._cache_size())
+        sizes.append(program.compiled_count())
     assert sizes[0] == sizes[-1]  # new gain values reuse the compiled program
     return out
 
@@ -157,9 +157,9 @@ def test_sensor_noise_is_seeded_per_scenario(study, program, results):
         sc = dataclasses.replace(study.scenarios, noise=noise, key=keys)
         return E.run_study(dataclasses.replace(study, scenarios=sc), progress=False, max_ticks=200, program=program)
 
-    before = program._cache_size()
+    before = program.compiled_count()
     a, b, c = noisy(0), noisy(0), noisy(100)
-    assert program._cache_size() == before
+    assert program.compiled_count() == before
     np.testing.assert_array_equal(a.x, b.x)
     assert np.abs(a.x - c.x).max() > 1e-6
     clean = results["sigma_500"][0]
@@ -174,10 +174,10 @@ def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
     from coopjax import montecarlo as MC
 
     sampled = MC.sample_scenarios(11, len(study.labels))
-    before = program._cache_size()
+    before = program.compiled_count()
     traj = E.run_study(dataclasses.replace(study, scenarios=sampled), progress=False, max_ticks=200,
                        program=program)
-    assert program._cache_size() == before
+    assert program.compiled_count() == before
     assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
     stats = MC.batch_statistics(np.asarray(Mt.norm_rmse(traj, "all"))[:, 1], traj.diverged)
     print(f"\nsampled batch, attitude-norm RMSE over 2 s: {stats}")
@@ -246,3 +246,74 @@ def test_a_one_tick_measurement_delay_keeps_the_loop_stable():
     pos, att = _errors(traj, 0)
     assert pos.max() < 0.01 and att.max() < 0.05
     assert np.abs(traj.x - undelayed.x).max() > 1e-6
+
+
+# ------------------------------------------------------------------ devices, reference loop
+
+SHARD_ROWS = [1, 4, 5]   # assist / disturb with adaptive, disturb without: 3 rows, padded to 4
+SHARD_TICKS = 30
+SHARD_SCRIPT = """
+import os, sys
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+import coopjax, dataclasses, jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", sys.argv[2])
+from coopjax import devices as D, experiments as E
+assert jax.device_count() == 2, jax.devices()
+rows = {rows}
+st = E.paper_study()
+st = dataclasses.replace(st, gains=E.gain_sets()["sigma_500"], labels=tuple(st.labels[i] for i in rows),
+                         scenarios=jax.tree_util.tree_map(lambda a: a[np.asarray(rows)], st.scenarios))
+program = E.chunk_program(st)
+assert program.mesh.devices.size == 2 and D.padded_size(len(rows), program.mesh) == 4
+traj = E.run_study(st, progress=False, max_ticks={ticks}, program=program)
+np.savez(sys.argv[1], x=traj.x, tau=traj.tau, diverged=traj.diverged, f_hat_h=traj.f_hat_h)
+"""
+
+
+def test_a_batch_sharded_over_two_devices_gives_the_one_device_results(results, tmp_path):
+    """The batch split over a one-axis mesh of 2 (forced) CPU devices, with a padded odd
+    batch, reproduces the single-device rows (a fresh process: the device count is fixed
+    when JAX starts)."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import CACHE_DIR
+
+    out = tmp_path / "sharded.npz"
+    script = SHARD_SCRIPT.format(rows=SHARD_ROWS, ticks=SHARD_TICKS)
+    proc = subprocess.run([sys.executable, "-c", script, str(out), str(CACHE_DIR)], capture_output=True, text=True,
+                          timeout=1800, env=os.environ.copy())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    sharded = np.load(out)
+    single = results["sigma_500"][0]
+    for k in ("x", "tau", "f_hat_h"):
+        want = np.asarray(getattr(single, k))[SHARD_ROWS, :SHARD_TICKS]
+        np.testing.assert_allclose(sharded[k], want, rtol=0, atol=1e-9 * max(1.0, np.abs(want).max()))
+    assert not sharded["diverged"].any()
+
+
+# MuJoCo C + NumPy against MJX over the whole 20 s (σ = 500): measured 1.3e-5 (m, rad) and
+# 1.1e-3 N m at most (the MJX plant and C differ in round-off and the solver's single
+# Newton iteration; the closed loop keeps the differences from growing).
+C_LOOP_X_TOL, C_LOOP_TAU_TOL = 1e-4, 1e-2
+
+
+def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
+    """`coopjax.reference_loop.CLoop` (mj_step, the NumPy controller, MuJoCo C's own
+    Jacobians, inertia and bias) over the six paper cases for 20 s against the MJX loop:
+    an independent check of the plant interface, the measurements and the tick."""
+    from coopjax import reference_loop as NP
+
+    traj = results["sigma_500"][0]
+    loop = NP.CLoop(study.config)
+    gains = E.gain_sets()["sigma_500"]
+    for i, label in enumerate(study.labels):
+        sc = jax.tree_util.tree_map(lambda a: a[i], study.scenarios)
+        out = loop.rollout(gains, sc, study.reference)
+        assert not out["diverged"] and out["ok"].all(), label
+        dx = np.abs(out["x"] - traj.x[i]).max()
+        dtau = np.abs(out["tau"] - traj.tau[i]).max()
+        print(f"\n{label}: max |x_C - x_MJX| {dx:.2e}, max |τ_C - τ_MJX| {dtau:.2e} N m")
+        assert dx < C_LOOP_X_TOL and dtau < C_LOOP_TAU_TOL

@@ -1,0 +1,332 @@
+"""`coopjax bench`: how fast the batched closed loop runs on this machine, and what it costs.
+
+It prints one table (and writes it as JSON with ``--out``):
+
+* closed-loop throughput of the main job's chunk program (`coopjax.experiments`) over
+  sampled people (`coopjax.montecarlo`), for each batch size and float32/float64: physics
+  steps per second and simulated 20 s scenarios per second, with the compile time and
+  the program's device memory (XLA's memory analysis; on a GPU also the allocator's peak);
+* the gradient of a batch loss (mean steady-state error-norm RMSE of a `grad_ticks`
+  rollout) w.r.t. the log-gains: its time, its ratio to the forward rollout, its memory;
+* the reference loop (`coopjax.reference_loop`: MuJoCo C `mj_step` and the NumPy
+  controller, one scenario at a time on one CPU core) over the same kind of scenarios,
+  and the ratio of each batched throughput to it.
+
+Every number comes from this run; the device is named.  Each precision runs in its own
+Python process (`jax_enable_x64` is process-wide).  Programs of one precision are
+compiled `parallel_compiles` at a time in threads (XLA compiles without holding the GIL),
+so compile times are wall-clock times under that concurrency.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SIMULATED_SCENARIO_S = 20.0  # "scenarios per second" counts scenarios of this length
+TIMED_CHUNKS = 3
+
+
+def _device_info() -> dict:
+    import jax
+
+    from coopjax.cli import machine_description
+
+    dev = jax.devices()[0]
+    return {"machine": machine_description(), "platform": dev.platform, "device_kind": dev.device_kind,
+            "device_count": jax.device_count(), "jax": jax.__version__}
+
+
+def _peak_bytes():
+    import jax
+
+    stats = jax.devices()[0].memory_stats()
+    return None if not stats else stats.get("peak_bytes_in_use")
+
+
+def _memory(compiled) -> int | None:
+    try:
+        m = compiled.memory_analysis()
+        return int(m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes)
+    except Exception:  # noqa: BLE001 (not every backend reports it)
+        return None
+
+
+def _compile_all(lowered: dict, parallel: int) -> dict:
+    """{key: (compiled, seconds)}, compiling `parallel` programs at a time."""
+    def one(item):
+        key, low = item
+        t0 = time.perf_counter()
+        compiled = low.compile()
+        return key, (compiled, time.perf_counter() - t0)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, parallel)) as pool:
+        return dict(pool.map(one, lowered.items()))
+
+
+def _batch_inputs(base, n: int, seed: int = 0):
+    """A study of n sampled people (adaptive laws on) and its sharded inputs."""
+    from coopjax import devices as D
+    from coopjax import experiments as E
+    from coopjax import montecarlo as MC
+
+    dtype = base.plant.data.qpos.dtype
+    study = dataclasses.replace(base, scenarios=MC.sample_scenarios(seed, n, dtype=dtype),
+                                labels=tuple(("sampled", True) for _ in range(n)))
+    mesh = D.batch_mesh()
+    padded = D.padded_size(n, mesh)
+    scenarios = D.shard_batch(D.pad(study.scenarios, padded), mesh)
+    loops = D.shard_batch(D.pad(E.initial_loops(study), padded), mesh)
+    return study, mesh, scenarios, loops
+
+
+def forward_worker(dtype: str, sizes, ticks: int, parallel: int) -> list[dict]:
+    """Throughput rows of one precision (run inside a process of that precision)."""
+    import jax
+
+    from coopjax import devices as D
+    from coopjax import experiments as E
+
+    base = E.paper_study(SIMULATED_SCENARIO_S)
+    assert str(base.plant.data.qpos.dtype) == dtype, (base.plant.data.qpos.dtype, dtype)
+    gains = E.gain_sets(base.plant.data.qpos.dtype)["sigma_500"]
+    n_ticks = base.reference.n_ticks
+    if (TIMED_CHUNKS + 1) * ticks > n_ticks:
+        raise ValueError(f"ticks must be <= {n_ticks // (TIMED_CHUNKS + 1)} for a {SIMULATED_SCENARIO_S:g} s reference")
+    inputs, lowered = {}, {}
+    for n in sizes:
+        study, mesh, scenarios, loops = _batch_inputs(base, n)
+        program = E.chunk_program(study, mesh)
+        args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
+        ticks0 = D.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
+        inputs[n] = (mesh, args)
+        lowered[n] = program.step.lower(*args, ticks0)
+    compiled = _compile_all(lowered, parallel)
+    rows = []
+    for n in sizes:
+        mesh, (g, sc, ref, loops) = inputs[n]
+        run, t_compile = compiled[n]
+        chunk = lambda k, lp: run(g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks,  # noqa: E731
+                                                                          dtype=np.int32), mesh))
+        loops, out = chunk(0, loops)  # warm-up
+        jax.block_until_ready((loops, out))
+        times = []
+        for k in range(1, TIMED_CHUNKS + 1):
+            t0 = time.perf_counter()
+            loops, out = chunk(k, loops)
+            jax.block_until_ready((loops, out))
+            times.append(time.perf_counter() - t0)
+        t = min(times)
+        steps = n * ticks * base.config.substeps
+        rows.append({"dtype": dtype, "batch": n, "ticks": ticks, "seconds_per_chunk": t,
+                     "physics_steps_per_s": steps / t,
+                     "scenarios_per_s": n / (t * n_ticks / ticks),
+                     "compile_s": t_compile, "program_bytes": _memory(run), "peak_bytes": _peak_bytes(),
+                     "diverged_share": float(np.mean(np.asarray(D.gather(loops.diverged))[:n]))})
+        print(f"  {dtype} batch {n}: {steps / t:,.0f} steps/s (compile {t_compile:.0f} s)", file=sys.stderr,
+              flush=True)
+    return rows
+
+
+def gradient_worker(batch: int, grad_ticks: int, parallel: int) -> dict:
+    """Time of the forward rollout and of value_and_grad of the batch loss w.r.t. the
+    log-gains, over `grad_ticks` ticks and `batch` sampled people (float32 process)."""
+    import jax
+    import jax.numpy as jnp
+
+    from coopjax import devices as D
+    from coopjax import experiments as E
+    from coopjax import gains as Gn
+    from coopjax import metrics as Mt
+    from coopjax import rollout as RO
+
+    base = E.paper_study(SIMULATED_SCENARIO_S)
+    n_ticks = min(grad_ticks, base.reference.n_ticks)
+    base = dataclasses.replace(base, reference=jax.tree_util.tree_map(lambda a: a[:n_ticks], base.reference))
+    study, mesh, scenarios, loops = _batch_inputs(base, batch)
+    horizon = n_ticks * base.config.controller.dt
+    split = Mt.TRANSIENT_END if horizon > 2 * Mt.TRANSIENT_END else 0.5 * horizon  # short runs: the second half
+    t = study.reference.t
+    steady = (t >= split).astype(t.dtype)
+    padded = D.padded_size(batch, mesh)
+    weight = jnp.asarray(np.arange(padded) < batch, t.dtype)  # the padding copies do not count
+
+    def loss(log_gains, scenarios, reference, loops):
+        gains = Gn.from_log(log_gains)
+        final, rec = jax.vmap(lambda sc, lp: RO.advance(study.plant, study.config, gains, sc, reference, lp,
+                                                        jnp.arange(n_ticks, dtype=jnp.int32)))(scenarios, loops)
+        e = Mt.tracking_error(rec["x"], rec["x_ref"])
+        sq = jnp.stack([jnp.sum(e[..., :3] ** 2, -1), jnp.sum(e[..., 3:6] ** 2, -1)], -1)
+        rmse = jnp.sqrt(jnp.sum(steady[None, :, None] * sq, 1) / jnp.sum(steady))
+        counted = weight * (~final.diverged).astype(weight.dtype)
+        return jnp.sum(jnp.sum(rmse, -1) * counted) / jnp.maximum(jnp.sum(counted), 1.0)
+
+    batch_s, whole = D.batch_sharding(mesh), D.replicated(mesh)
+    shard = dict(in_shardings=(whole, batch_s, whole, batch_s), out_shardings=whole)
+    lg = D.replicate(Gn.to_log(E.gain_sets(t.dtype)["sigma_500"]), mesh)
+    args = (lg, scenarios, D.replicate(study.reference, mesh), loops)
+    lowered = {"forward": jax.jit(loss, **shard).lower(*args),
+               "gradient": jax.jit(jax.value_and_grad(loss), in_shardings=shard["in_shardings"],
+                                   out_shardings=(whole, whole)).lower(*args)}
+    compiled = _compile_all(lowered, parallel)
+    out = {"batch": batch, "ticks": n_ticks, "dtype": str(t.dtype)}
+    for key, (run, t_compile) in compiled.items():
+        jax.block_until_ready(run(*args))
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            jax.block_until_ready(res := run(*args))
+            times.append(time.perf_counter() - t0)
+        out[key] = {"seconds": min(times), "compile_s": t_compile, "program_bytes": _memory(run),
+                    "peak_bytes": _peak_bytes()}
+        if key == "gradient":
+            value, grad = res
+            out["loss"] = float(value)
+            out["gradient_finite"] = bool(all(np.all(np.isfinite(np.asarray(g)))
+                                              for g in jax.tree_util.tree_leaves(grad)))
+        print(f"  {key}: {min(times):.2f} s (compile {t_compile:.0f} s)", file=sys.stderr, flush=True)
+    out["ratio"] = out["gradient"]["seconds"] / out["forward"]["seconds"]
+    return out
+
+
+def reference_rate(scenarios: int, ticks: int, seed: int = 0) -> dict:
+    """Physics steps per second of the MuJoCo C + NumPy loop on one CPU core, over
+    `scenarios` sampled people (the bench's first ones) for `ticks` ticks each."""
+    import jax
+
+    from coopjax import experiments as E
+    from coopjax import montecarlo as MC
+    from coopjax import reference_loop as NP
+
+    base = E.paper_study(SIMULATED_SCENARIO_S)
+    gains = E.gain_sets(base.plant.data.qpos.dtype)["sigma_500"]
+    people = MC.sample_scenarios(seed, scenarios, dtype=base.plant.data.qpos.dtype)
+    loop = NP.CLoop(base.config)
+    pinned = hasattr(os, "sched_setaffinity")
+    if pinned:
+        cores = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(cores)})
+    try:
+        steps, t0 = 0, time.perf_counter()
+        for i in range(scenarios):
+            sc = jax.tree_util.tree_map(lambda a: np.asarray(a)[i], people)
+            steps += loop.rollout(gains, sc, base.reference, n_ticks=ticks, seed=i)["physics_steps"]
+        seconds = time.perf_counter() - t0
+    finally:
+        if pinned:
+            os.sched_setaffinity(0, cores)
+    return {"scenarios": scenarios, "ticks": ticks, "physics_steps": steps, "seconds": seconds,
+            "physics_steps_per_s": steps / seconds,
+            "scenarios_per_s": steps / seconds / (SIMULATED_SCENARIO_S / base.config.controller.dt
+                                                  * base.config.substeps),
+            "one_core": pinned}
+
+
+def _worker_process(task: dict) -> dict:
+    """Run one task in a fresh Python process with its own precision; returns its JSON."""
+    with tempfile.TemporaryDirectory() as tmp:
+        spec, result = Path(tmp) / "task.json", Path(tmp) / "result.json"
+        spec.write_text(json.dumps(task))
+        proc = subprocess.run([sys.executable, "-m", "coopjax.bench", str(spec), str(result)], env=os.environ.copy())
+        if proc.returncode != 0 or not result.exists():
+            raise RuntimeError(f"bench worker {task['task']} ({task.get('dtype')}) failed with exit code "
+                               f"{proc.returncode}")
+        return json.loads(result.read_text())
+
+
+def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: int = 100, grad_batch: int = 4096,
+        grad_ticks: int = 2000, reference_scenarios: int = 4, reference_ticks: int = 500, parallel_compiles: int = 4,
+        out: Path | None = None) -> dict:
+    """The whole benchmark (see the module docstring); returns the report."""
+    for d in dtypes:
+        if d not in ("float32", "float64"):
+            raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"batch sizes must be >= 1, got {sizes}")
+    cache = os.environ.get("COOPJAX_JAX_CACHE")
+    report = {"device": _device_info(), "throughput": [], "sizes": list(sizes)}
+    for d in dtypes:
+        report["throughput"] += _worker_process({"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks,
+                                                 "parallel": parallel_compiles, "cache": cache})
+        _save(report, out)
+    if grad_batch:
+        report["gradient"] = _worker_process({"task": "gradient", "dtype": "float32", "batch": grad_batch,
+                                              "ticks": grad_ticks, "parallel": parallel_compiles, "cache": cache})
+        _save(report, out)
+    if reference_scenarios:
+        ref = reference_rate(reference_scenarios, reference_ticks)
+        report["reference"] = ref
+        for row in report["throughput"]:
+            row["ratio_to_reference"] = row["physics_steps_per_s"] / ref["physics_steps_per_s"]
+    _save(report, out)
+    return report
+
+
+def _save(report: dict, out: Path | None) -> None:
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2) + "\n")
+
+
+def _mb(b) -> str:
+    return "n/a" if b is None else f"{b / 2**20:,.0f}"
+
+
+def format_report(report: dict) -> str:
+    """The report as text: the device, the throughput table, the gradient line, the
+    reference loop."""
+    dev = report["device"]
+    lines = [f"device: {dev['machine']} ({dev['device_count']} device(s) in the batch mesh)", "",
+             "| dtype | batch | physics steps/s | 20 s scenarios/s | x MuJoCo C + NumPy | compile (s) | "
+             "program memory (MiB) | peak device memory (MiB) |",
+             "|" + " --- |" * 8]
+    for r in report["throughput"]:
+        ratio = r.get("ratio_to_reference")
+        lines.append(f"| {r['dtype']} | {r['batch']} | {r['physics_steps_per_s']:,.0f} | {r['scenarios_per_s']:,.2f} | "
+                     f"{'n/a' if ratio is None else f'{ratio:,.1f}'} | {r['compile_s']:.0f} | "
+                     f"{_mb(r['program_bytes'])} | {_mb(r['peak_bytes'])} |")
+    g = report.get("gradient")
+    if g:
+        lines += ["", f"gradient of the batch loss w.r.t. the log-gains, {g['batch']} scenarios x {g['ticks']} ticks "
+                      f"({g['ticks'] * 0.01:g} s), {g['dtype']}: {g['gradient']['seconds']:.2f} s vs forward "
+                      f"{g['forward']['seconds']:.2f} s = {g['ratio']:.2f}x; compile {g['gradient']['compile_s']:.0f} s "
+                      f"(forward {g['forward']['compile_s']:.0f} s); program memory {_mb(g['gradient']['program_bytes'])} "
+                      f"MiB, peak {_mb(g['gradient']['peak_bytes'])} MiB; gradient finite: {g['gradient_finite']}"]
+    ref = report.get("reference")
+    if ref:
+        lines += ["", f"reference: MuJoCo C mj_step + NumPy controller, {ref['scenarios']} scenarios x {ref['ticks']} "
+                      f"ticks on {'one pinned' if ref['one_core'] else 'one'} CPU core: "
+                      f"{ref['physics_steps_per_s']:,.0f} physics steps/s ({ref['scenarios_per_s']:.3f} scenarios/s)"]
+    return "\n".join(lines)
+
+
+def _main(spec_path: str, result_path: str) -> None:
+    task = json.loads(Path(spec_path).read_text())
+    import jax
+
+    jax.config.update("jax_enable_x64", task.get("dtype") == "float64")
+    if task.get("cache"):
+        jax.config.update("jax_compilation_cache_dir", task["cache"])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    if task["task"] == "forward":
+        result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"])
+    elif task["task"] == "gradient":
+        result = gradient_worker(task["batch"], task["ticks"], task["parallel"])
+    else:
+        raise ValueError(f"unknown bench task {task['task']!r}")
+    Path(result_path).write_text(json.dumps(result))
+
+
+if __name__ == "__main__":
+    import coopjax  # noqa: F401  (XLA flags before JAX starts)
+
+    _main(sys.argv[1], sys.argv[2])

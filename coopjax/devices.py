@@ -1,0 +1,102 @@
+"""Spreading a batch of scenarios over devices: a one-axis mesh.
+
+Every batched run (`coopjax.experiments.run_study`, `coopjax.montecarlo`, `coopjax.bench`)
+lays the scenario axis over all visible devices, `jax.devices()`, with the mesh axis
+``"batch"``: the scenarios and the loop states are split along their leading axis, the
+gains and the reference are replicated, and XLA partitions the vmapped program so that
+each device runs its share with no communication.  The same code runs on one CPU, one
+GPU, several GPUs, and on several hosts once `jax.distributed.initialize()` has been
+called (then `jax.devices()` lists every host's devices; each host builds the same
+batch from the same seed and hands in only the rows its devices hold).
+
+A batch whose size is not a multiple of the device count is padded by repeating its
+last scenario; `unpad` drops the copies again.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+BATCH_AXIS = "batch"
+
+
+def batch_mesh(devices=None) -> Mesh:
+    """A one-axis mesh named ``"batch"`` over `devices` (default: all of `jax.devices()`)."""
+    devices = jax.devices() if devices is None else list(devices)
+    if not devices:
+        raise ValueError("batch_mesh needs at least one device")
+    return Mesh(np.asarray(devices), (BATCH_AXIS,))
+
+
+def batch_sharding(mesh: Mesh) -> NamedSharding:
+    """Leading axis split over the mesh, the rest whole."""
+    return NamedSharding(mesh, PartitionSpec(BATCH_AXIS))
+
+
+def replicated(mesh: Mesh) -> NamedSharding:
+    return NamedSharding(mesh, PartitionSpec())
+
+
+def padded_size(n: int, mesh: Mesh) -> int:
+    """The smallest multiple of the mesh size that holds n scenarios."""
+    k = mesh.devices.size
+    return -(-n // k) * k
+
+
+def pad(tree, size: int):
+    """Repeat the last row of every leaf (leading axis = batch) up to `size` rows."""
+    def one(a):
+        a = np.asarray(a)
+        if a.shape[0] > size:
+            raise ValueError(f"cannot pad a batch of {a.shape[0]} down to {size}")
+        return np.concatenate([a, np.repeat(a[-1:], size - a.shape[0], axis=0)]) if a.shape[0] < size else a
+    return jax.tree_util.tree_map(one, tree)
+
+
+def unpad(tree, n: int):
+    """The first n rows of every leaf."""
+    return jax.tree_util.tree_map(lambda a: a[:n], tree)
+
+
+def _put(a, sharding: NamedSharding):
+    a = np.asarray(a)
+    if jax.process_count() == 1:
+        return jax.device_put(a, sharding)
+    # Several hosts: each one hands in the rows of its own devices.
+    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+
+def shard_batch(tree, mesh: Mesh):
+    """Place a batch pytree (every leaf with the same leading axis, a multiple of the mesh
+    size) on the mesh, split along the leading axis."""
+    k = mesh.devices.size
+    sizes = {np.shape(a)[0] for a in jax.tree_util.tree_leaves(tree)}
+    if len(sizes) != 1 or next(iter(sizes)) % k:
+        raise ValueError(f"every leaf needs one leading batch size divisible by the {k} devices, got {sorted(sizes)}")
+    sharding = batch_sharding(mesh)
+    return jax.tree_util.tree_map(lambda a: _put(a, sharding), tree)
+
+
+def replicate(tree, mesh: Mesh):
+    """Place a pytree whole on every device of the mesh."""
+    sharding = replicated(mesh)
+    return jax.tree_util.tree_map(lambda a: _put(a, sharding), tree)
+
+
+def gather(tree):
+    """Every leaf as a NumPy array on this host (all hosts' rows when there are several)."""
+    if jax.process_count() == 1:
+        return jax.tree_util.tree_map(np.asarray, tree)
+    from jax.experimental import multihost_utils
+
+    return jax.tree_util.tree_map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+
+
+def describe(mesh: Mesh) -> str:
+    """e.g. '2 devices (cpu) on 1 host'."""
+    devs = mesh.devices.reshape(-1)
+    kinds = sorted({f"{d.platform}: {d.device_kind}" for d in devs})
+    hosts = len({d.process_index for d in devs})
+    return f"{devs.size} device{'s' * (devs.size > 1)} ({', '.join(kinds)}) on {hosts} host{'s' * (hosts > 1)}"
