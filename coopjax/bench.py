@@ -250,11 +250,11 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     for d in dtypes:
         if d not in ("float32", "float64"):
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
-    if not sizes or min(sizes) < 1:
+    if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
     cache = os.environ.get("COOPJAX_JAX_CACHE")
     report = {"device": _device_info(), "throughput": [], "sizes": list(sizes)}
-    for d in dtypes:
+    for d in dtypes if sizes else ():
         report["throughput"] += _worker_process({"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks,
                                                  "parallel": parallel_compiles, "cache": cache})
         _save(report, out)

@@ -209,8 +209,8 @@ def cmd_bench(args) -> int:
         os.environ.pop("COOPJAX_JAX_CACHE", None)
     from coopjax import bench
 
-    sizes = tuple(int(v) for v in args.batch.split(","))
-    dtypes = tuple(args.dtypes.split(","))
+    sizes = tuple(int(v) for v in args.batch.split(",") if v)
+    dtypes = tuple(v for v in args.dtypes.split(",") if v)
     report = bench.run(sizes=sizes, dtypes=dtypes, ticks=args.ticks, grad_batch=args.grad_batch,
                        grad_ticks=args.grad_ticks, reference_scenarios=args.reference_scenarios,
                        reference_ticks=args.reference_ticks, parallel_compiles=args.parallel_compiles,
@@ -261,7 +261,7 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("bench", help="closed-loop throughput and gradient cost vs MuJoCo C + NumPy")
-    p.add_argument("--batch", default="1,32,1024,8192,32768", help="comma-separated batch sizes")
+    p.add_argument("--batch", default="1,32,1024,8192,32768", help="comma-separated batch sizes ('': no throughput rows)")
     p.add_argument("--dtypes", default="float32,float64", help="comma-separated: float32, float64")
     p.add_argument("--ticks", type=int, default=100, help="control ticks per timed chunk (default 100 = 1 s)")
     p.add_argument("--grad-batch", type=int, default=4096, help="batch of the gradient timing (0: skip)")
