@@ -15,10 +15,22 @@ import os
 CPU_FUSION_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
+def _jaxlib_version() -> tuple[int, ...]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return tuple(int(p) for p in version("jaxlib").split(".")[:2])
+    except (PackageNotFoundError, ValueError):
+        return (0, 0)
+
+
 def set_xla_cpu_flags() -> None:
-    """Append ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` (idempotent)."""
+    """Append ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` (idempotent).
+
+    Only for jaxlib < 0.11: jaxlib 0.11.2 (seen on the GPU machine) no longer knows the
+    flag and aborts on it."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
+    if _jaxlib_version() < (0, 11) and "xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_FUSION_FLAG}".strip()
 
 

@@ -137,7 +137,7 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int) -> list[dict]:
     return rows
 
 
-def gradient_worker(batch: int, grad_ticks: int, parallel: int) -> dict:
+def gradient_worker(batch: int, grad_ticks: int, parallel: int, repeats: int = 1) -> dict:
     """Time of the forward rollout and of value_and_grad of the batch loss w.r.t. the
     log-gains, over `grad_ticks` ticks and `batch` sampled people (float32 process)."""
     import jax
@@ -180,9 +180,8 @@ def gradient_worker(batch: int, grad_ticks: int, parallel: int) -> dict:
     compiled = _compile_all(lowered, parallel)
     out = {"batch": batch, "ticks": n_ticks, "dtype": str(t.dtype)}
     for key, (run, t_compile) in compiled.items():
-        jax.block_until_ready(run(*args))
-        times = []
-        for _ in range(2):
+        times = []  # one timed call each after the ahead-of-time compile (a 20 s rollout is long)
+        for _ in range(repeats):
             t0 = time.perf_counter()
             jax.block_until_ready(res := run(*args))
             times.append(time.perf_counter() - t0)
