@@ -115,8 +115,9 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int) -> list[dict]:
     for n in sizes:
         mesh, (g, sc, ref, loops) = inputs[n]
         run, t_compile = compiled[n]
-        chunk = lambda k, lp: run(g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks,  # noqa: E731
-                                                                          dtype=np.int32), mesh))
+        def chunk(k, lp, run=run, g=g, sc=sc, ref=ref, mesh=mesh):
+            return run(g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
+
         loops, out = chunk(0, loops)  # warm-up
         jax.block_until_ready((loops, out))
         times = []
@@ -217,7 +218,7 @@ def reference_rate(scenarios: int, ticks: int, seed: int = 0) -> dict:
     try:
         steps, t0 = 0, time.perf_counter()
         for i in range(scenarios):
-            sc = jax.tree_util.tree_map(lambda a: np.asarray(a)[i], people)
+            sc = jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i], people)
             steps += loop.rollout(gains, sc, base.reference, n_ticks=ticks, seed=i)["physics_steps"]
         seconds = time.perf_counter() - t0
     finally:

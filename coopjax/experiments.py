@@ -136,31 +136,66 @@ def chunks(n_ticks: int, chunk: int = CHUNK_TICKS) -> list[tuple[int, int]]:
     return [(a, min(a + chunk, n_ticks)) for a in range(0, n_ticks, chunk)]
 
 
+#: Scenarios per CPU device run together.  With jaxlib 0.10.2 the chunk program hangs on
+#: the CPU (every thread idle, the first result never ready) at 32 or more scenarios per
+#: program, and runs at 16; larger CPU batches therefore go in groups of this size through
+#: the same compiled program.  GPUs take the whole batch at once.
+CPU_GROUP = 16
+
+
+def batch_groups(size: int, mesh: Mesh) -> tuple[list[range], int]:
+    """The rows of a batch of `size` scenarios that run together, and the (padded) number
+    of scenarios of each group's program: the whole batch, or `CPU_GROUP` per CPU device."""
+    per = D.padded_size(size, mesh)
+    if mesh.devices.reshape(-1)[0].platform == "cpu":
+        per = min(per, CPU_GROUP * mesh.devices.size)
+    return [range(a, min(a + per, size)) for a in range(0, size, per)], per
+
+
+def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = True, desc: str = "closed loop"):
+    """Run the batch over its first `n_ticks` ticks, group by group (`batch_groups`) and
+    chunk by chunk; yields (rows, first tick, end tick, records, loops) after each chunk,
+    records and loops as device arrays of the padded group (rows beyond len(rows) are
+    padding copies)."""
+    from tqdm.auto import tqdm
+
+    mesh = program.mesh
+    size = len(study.labels)
+    groups, per = batch_groups(size, mesh)
+    take = lambda tree, rows: jax.tree_util.tree_map(lambda a: np.asarray(a)[rows.start:rows.stop], tree)  # noqa: E731
+    loops_all = initial_loops(study)
+    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
+    bar = tqdm(total=n_ticks * len(groups), unit="tick", desc=f"{desc} (the first chunk compiles)",
+               disable=not progress)
+    for rows in groups:
+        scenarios = D.shard_batch(D.pad(take(study.scenarios, rows), per), mesh)
+        loops = D.shard_batch(D.pad(take(loops_all, rows), per), mesh)
+        for a, b in chunks(n_ticks):  # a shorter last chunk compiles once more
+            ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
+            loops, out = program(gains, scenarios, reference, loops, ticks)
+            yield rows, a, b, out, loops
+            bar.set_description(f"{desc}, {size} scenarios on {D.describe(mesh)}"
+                                + (f", {len(groups)} groups of {per}" if len(groups) > 1 else ""))
+            bar.update(b - a)
+    bar.close()
+
+
 def run_study(study: Study, progress: bool = True, max_ticks: int | None = None, program=None) -> RO.Trajectory:
     """Roll the batch out in chunks of `CHUNK_TICKS` (one compiled program, `chunk_program`)
     with a progress bar, spread over the program's device mesh; returns the batched
     `Trajectory` (NumPy arrays) of the first `max_ticks` ticks (default: all)."""
-    from tqdm.auto import tqdm
-
     n_all = study.reference.n_ticks
     n = n_all if max_ticks is None else min(max_ticks, n_all)
     program = program or chunk_program(study)
-    mesh = program.mesh
     size = len(study.labels)
-    padded = D.padded_size(size, mesh)
-    scenarios = D.shard_batch(D.pad(study.scenarios, padded), mesh)
-    loops = D.shard_batch(D.pad(initial_loops(study), padded), mesh)
-    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
-    records = []
-    bar = tqdm(total=n, unit="tick", desc="closed loop (the first chunk compiles)", disable=not progress)
-    for a, b in chunks(n):  # a shorter last chunk compiles once more
-        loops, out = program(gains, scenarios, reference, loops, D.replicate(np.arange(a, b, dtype=np.int32), mesh))
-        records.append(D.unpad(D.gather(out), size))
-        bar.set_description(f"closed loop, {size} scenarios on {D.describe(mesh)}")
-        bar.update(b - a)
-    bar.close()
-    out = {k: np.concatenate([r[k] for r in records], axis=1) for k in records[0]}
-    final = D.unpad(D.gather(loops), size)
+    records, finals = {}, {}
+    for rows, _, _, out, loops in stream(study, program, n, progress):
+        records.setdefault(rows.start, []).append(D.unpad(D.gather(out), len(rows)))
+        finals[rows.start] = D.unpad(D.gather(loops), len(rows))
+    groups = sorted(records)
+    out = {k: np.concatenate([np.concatenate([r[k] for r in records[g]], axis=1) for g in groups], axis=0)
+           for k in records[groups[0]][0]}
+    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *[finals[g] for g in groups])
     t = np.broadcast_to(np.asarray(study.reference.t)[:n], (size, n))
     return RO.Trajectory(t=t, diverged=final.diverged, diverged_tick=final.diverged_tick, **out)
 

@@ -198,37 +198,25 @@ def run_montecarlo(study, progress: bool = True, program=None, transient_end: fl
     transient RMSE per component (B, S) and of |e_s|, |e_Θ| (B, 2), the largest torque
     saturation, saturated share of ticks, largest arm-weld violation and |f_H|, and the
     diverged flags and ticks."""
-    from tqdm.auto import tqdm
-
     from coopjax import devices as D
     from coopjax import experiments as E
     from coopjax.metrics import TRANSIENT_END
 
     transient_end = TRANSIENT_END if transient_end is None else transient_end
     program = program or E.chunk_program(study)
-    mesh = program.mesh
-    size = len(study.labels)
-    padded = D.padded_size(size, mesh)
-    scenarios = D.shard_batch(D.pad(study.scenarios, padded), mesh)
-    loops = D.shard_batch(D.pad(E.initial_loops(study), padded), mesh)
-    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
     t_all = np.asarray(study.reference.t)
     n = study.reference.n_ticks
-    sums = None
-    bar = tqdm(total=n, unit="tick", desc="Monte Carlo (the first chunk compiles)", disable=not progress)
-    for a, b in E.chunks(n):
-        ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
-        loops, out = program(gains, scenarios, reference, loops, ticks)
-        part = D.unpad(D.gather(_chunk_sums(out, jnp.asarray(t_all[a:b]), transient_end)), size)
-        if sums is None:
-            sums = part
-        else:
+    sums, finals = {}, {}
+    for rows, a, b, out, loops in E.stream(study, program, n, progress, desc="Monte Carlo"):
+        part = D.unpad(D.gather(_chunk_sums(out, jnp.asarray(t_all[a:b]), transient_end)), len(rows))
+        acc = sums.setdefault(rows.start, part)
+        if acc is not part:
             for k, v in part.items():
-                sums[k] = np.maximum(sums[k], v) if k.startswith("max") else sums[k] + v
-        bar.set_description(f"Monte Carlo, {size} scenarios on {D.describe(mesh)}")
-        bar.update(b - a)
-    bar.close()
-    final = D.unpad(D.gather(loops), size)
+                acc[k] = np.maximum(acc[k], v) if k.startswith("max") else acc[k] + v
+        finals[rows.start] = D.unpad(D.gather(loops), len(rows))
+    keys = sorted(sums)
+    sums = {k: np.concatenate([sums[g][k] for g in keys]) for k in sums[keys[0]]}
+    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *[finals[g] for g in keys])
     n_steady = max(int(np.sum(t_all >= transient_end)), 1)
     n_transient = max(int(np.sum(t_all < transient_end)), 1)
     return {

@@ -181,11 +181,12 @@ def step_with_human_wrench(plant: Plant, state: PlantState, tau, human_command, 
     return _state(d), human_wrench(plant, d)
 
 
-def weld_residuals(plant: Plant, state: PlantState) -> jax.Array:
+def weld_residuals(plant: Plant, state: PlantState, kin: mjx.Data | None = None) -> jax.Array:
     """(n + 1, 2) [position (m), angle (rad)] by which each weld (the arms', then the
-    hand's) is violated: distance and rotation angle between its two sites."""
+    hand's) is violated: distance and rotation angle between its two sites.  `kin`: the
+    `kinematics` of state.qpos, if already computed."""
     idx = plant.index
-    d = _kinematics(plant, state.qpos)
+    d = kinematics(plant, state.qpos) if kin is None else kin
     pairs = list(zip(idx.ee_sites, idx.grasp_sites)) + [(idx.hand_site, idx.human_grasp_site)]
     out = []
     for a, b in pairs:
@@ -222,6 +223,18 @@ def simulate(plant: Plant, state: PlantState, tau, human_command, human_holds, n
         return step(plant, s, tau, human_command, human_holds)
 
     return jax.lax.fori_loop(0, n_steps, body, state)
+
+
+def simulate_with_human_wrench(plant: Plant, state: PlantState, tau, human_command, human_holds, n_steps: int):
+    """`simulate`, and the human wrench f_H (6,) of the last step (`human_wrench`).  One
+    step body in the loop, so the compiled program holds one copy of the MJX step."""
+    zero = jnp.zeros(6, dtype=state.qpos.dtype)
+
+    def body(_, carry):
+        d = _step_data(plant, carry[0], tau, human_command, human_holds)
+        return _state(d), human_wrench(plant, d)
+
+    return jax.lax.fori_loop(0, n_steps, body, (state, zero))
 
 
 def torque_saturation(plant: Plant, tau: jax.Array) -> jax.Array:
@@ -292,7 +305,9 @@ def _site_jacobian(plant: Plant, d: mjx.Data, site: int) -> jax.Array:
     return jnp.concatenate([jacp.T, jacr.T], axis=0)
 
 
-def _kinematics(plant: Plant, qpos: jax.Array) -> mjx.Data:
+def kinematics(plant: Plant, qpos: jax.Array) -> mjx.Data:
+    """Positions of every body, site and centre of mass at qpos (mjx.kinematics and
+    com_pos): what `robot_terms`, `human_terms` and `weld_residuals` share."""
     d = mjx.kinematics(plant.model, plant.data.replace(qpos=qpos))
     return mjx.com_pos(plant.model, d)
 
@@ -302,13 +317,13 @@ def _robot_jacobian(plant: Plant, d: mjx.Data) -> jax.Array:
     return jnp.concatenate([_site_jacobian(plant, d, s)[:, dofs] for s in plant.index.ee_sites], axis=0)
 
 
-def robot_terms(plant: Plant, state: PlantState) -> RobotTerms:
+def robot_terms(plant: Plant, state: PlantState, kin: mjx.Data | None = None) -> RobotTerms:
     """B_R, b_R, p_i, J_R and J_R_dot gamma_dot from the robot encoders, computed from the
-    plant's own model (spec section 10)."""
+    plant's own model (spec section 10).  `kin`: `kinematics` of state.qpos, if at hand."""
     m = plant.model
     qpos_adr, dofs = plant.robot_qpos, plant.robot_dofs
     gamma_dot = state.qvel[dofs]
-    d = _kinematics(plant, state.qpos)
+    d = kinematics(plant, state.qpos) if kin is None else kin
     d = mjx.crb(m, d)
     inertia = mjx.full_m(m, d)[np.ix_(dofs, dofs)]
     d = mjx.com_vel(m, d.replace(qvel=state.qvel))
@@ -317,7 +332,7 @@ def robot_terms(plant: Plant, state: PlantState) -> RobotTerms:
     # J(gamma) gamma_dot along gamma_dot (only robot joints move the robot Jacobians).
     qpos_dot = jnp.zeros_like(state.qpos).at[qpos_adr].set(gamma_dot)
     _, jdot_qdot = jax.jvp(
-        lambda q: _robot_jacobian(plant, _kinematics(plant, q)) @ gamma_dot, (state.qpos,), (qpos_dot,)
+        lambda q: _robot_jacobian(plant, kinematics(plant, q)) @ gamma_dot, (state.qpos,), (qpos_dot,)
     )
     return RobotTerms(
         gamma=state.qpos[qpos_adr],
@@ -330,10 +345,11 @@ def robot_terms(plant: Plant, state: PlantState) -> RobotTerms:
     )
 
 
-def human_terms(plant: Plant, state: PlantState) -> HumanTerms:
-    """Link angles, deflections delta = eta - mu and J_H at the hand (spec section 10)."""
+def human_terms(plant: Plant, state: PlantState, kin: mjx.Data | None = None) -> HumanTerms:
+    """Link angles, deflections delta = eta - mu and J_H at the hand (spec section 10).
+    `kin`: `kinematics` of state.qpos, if at hand."""
     idx = plant.index
-    d = _kinematics(plant, state.qpos)
+    d = kinematics(plant, state.qpos) if kin is None else kin
     mu = state.qpos[np.asarray(idx.human_mu_qpos)]
     delta = state.qpos[np.asarray(idx.human_delta_qpos)]
     # Motor and deflection hinges are coaxial: the columns of either are d q / d eta.

@@ -155,16 +155,18 @@ class LoopState:
     diverged_tick: jax.Array
 
 
-def measure(plant: P.Plant, state: P.PlantState, noise: SensorNoise, key):
+def measure(plant: P.Plant, state: P.PlantState, noise: SensorNoise, key, kin=None):
     """The controller's measurements (spec §10) from the plant state, with sensor noise.
-    Returns (Measurements, HumanTerms, the noise-free x (S,)).
+    Returns (Measurements, HumanTerms, the noise-free x (S,)).  `kin`: the plant's
+    `kinematics` at state.qpos, if already computed (one pass serves every term).
 
     δ is the true deflection η - μ (plus noise): the person's motor angles are taken as
     known (the spec's A4.1 approximation δ ≈ η - η(0) fails once the arm follows the load).
     """
-    robot = P.robot_terms(plant, state)
+    kin = P.kinematics(plant, state.qpos) if kin is None else kin
+    robot = P.robot_terms(plant, state, kin)
     load = P.load_terms(plant, state)
-    human = P.human_terms(plant, state)
+    human = P.human_terms(plant, state, kin)
     k = jax.random.split(key, 6)
     nrm = lambda i, shape: jax.random.normal(k[i], shape, state.qpos.dtype)  # noqa: E731
     meas = C.Measurements(
@@ -229,7 +231,8 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
     def tick(carry: LoopState, k):
         t = reference.t[k]
         k_meas, k_force = jax.random.split(jax.random.fold_in(key, k))
-        meas, human, x_true = measure(plant, carry.plant, scenario.noise, k_meas)
+        kin = P.kinematics(plant, carry.plant.qpos)
+        meas, human, x_true = measure(plant, carry.plant, scenario.noise, k_meas, kin)
         ref = jax.tree_util.tree_map(lambda a: a[k], reference.refs)
         tau, ctrl, diag = C.controller_tick(ccfg, scenario.model, gains, carry.controller, meas, ref,
                                             scenario.adaptive)
@@ -243,8 +246,8 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         command = H.motor_command(person, carry.follow, human.jacobian, force)
         follow = H.follow_update(person, carry.follow, human.eta, dt)
 
-        state = P.simulate(plant, carry.plant, applied, command, person.holds, config.substeps - 1)
-        state, f_h = P.step_with_human_wrench(plant, state, applied, command, person.holds)
+        state, f_h = P.simulate_with_human_wrench(plant, carry.plant, applied, command, person.holds,
+                                                  config.substeps)
 
         finite = jnp.all(jnp.isfinite(state.qpos)) & jnp.all(jnp.isfinite(state.qvel))
         bad = ~finite | ~diag.ok | (jnp.max(jnp.abs(diag.e_p)) > config.max_error)
@@ -254,7 +257,7 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         new = LoopState(plant=state, controller=ctrl, follow=follow, queue=queue, diverged=stop,
                         diverged_tick=flagged.diverged_tick)
         new = _select(stop, flagged, new)
-        weld = P.weld_residuals(plant, carry.plant)
+        weld = P.weld_residuals(plant, carry.plant, kin)
         weld = weld.at[-1].multiply(person.holds)  # the hand weld counts only while it is on
         out = dict(x=x_true, x_ref=ref.x, tau=tau, saturation=jnp.max(jnp.maximum(jnp.abs(tau) - limit, 0.0)),
                    f_hat_h=diag.f_hat_h, f_h=f_h, weld=weld, lyapunov=diag.lyapunov, ok=diag.ok)

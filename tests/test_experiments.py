@@ -266,15 +266,18 @@ st = dataclasses.replace(st, gains=E.gain_sets()["sigma_500"], labels=tuple(st.l
                          scenarios=jax.tree_util.tree_map(lambda a: a[np.asarray(rows)], st.scenarios))
 program = E.chunk_program(st)
 assert program.mesh.devices.size == 2 and D.padded_size(len(rows), program.mesh) == 4
+E.CPU_GROUP = 1  # groups of one scenario per device: rows [0, 1] and [2] (padded)
+groups, per = E.batch_groups(len(rows), program.mesh)
+assert [list(g) for g in groups] == [[0, 1], [2]] and per == 2, (groups, per)
 traj = E.run_study(st, progress=False, max_ticks={ticks}, program=program)
 np.savez(sys.argv[1], x=traj.x, tau=traj.tau, diverged=traj.diverged, f_hat_h=traj.f_hat_h)
 """
 
 
 def test_a_batch_sharded_over_two_devices_gives_the_one_device_results(results, tmp_path):
-    """The batch split over a one-axis mesh of 2 (forced) CPU devices, with a padded odd
-    batch, reproduces the single-device rows (a fresh process: the device count is fixed
-    when JAX starts)."""
+    """The batch split over a one-axis mesh of 2 (forced) CPU devices, in groups through
+    one program with a padded last group, reproduces the single-device rows (a fresh
+    process: the device count is fixed when JAX starts)."""
     import os
     import subprocess
     import sys
@@ -317,3 +320,13 @@ def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
         dtau = np.abs(out["tau"] - traj.tau[i]).max()
         print(f"\n{label}: max |x_C - x_MJX| {dx:.2e}, max |τ_C - τ_MJX| {dtau:.2e} N m")
         assert dx < C_LOOP_X_TOL and dtau < C_LOOP_TAU_TOL
+
+
+def test_cpu_batches_run_in_groups_of_cpu_group_per_device():
+    from coopjax import devices as D
+
+    mesh = D.batch_mesh()
+    groups, per = E.batch_groups(40, mesh)
+    assert per == E.CPU_GROUP * mesh.devices.size == 16
+    assert [(g.start, g.stop) for g in groups] == [(0, 16), (16, 32), (32, 40)]
+    assert E.batch_groups(6, mesh) == ([range(0, 6)], 6)
