@@ -202,9 +202,11 @@ def run_montecarlo(study, progress: bool = True, program=None, transient_end: fl
     from coopjax import experiments as E
     from coopjax.metrics import TRANSIENT_END
 
-    transient_end = TRANSIENT_END if transient_end is None else transient_end
-    program = program or E.chunk_program(study)
     t_all = np.asarray(study.reference.t)
+    if transient_end is None:  # the paper's split; runs shorter than 2 x 5 s split at half their length
+        horizon = len(t_all) * study.config.controller.dt
+        transient_end = TRANSIENT_END if horizon >= 2 * TRANSIENT_END else 0.5 * horizon
+    program = program or E.chunk_program(study)
     n = study.reference.n_ticks
     sums, finals = {}, {}
     for rows, a, b, out, loops in E.stream(study, program, n, progress, desc="Monte Carlo"):
@@ -227,6 +229,7 @@ def run_montecarlo(study, progress: bool = True, program=None, transient_end: fl
         "max_abs_torque": sums["max_abs_torque"], "max_arm_weld": sums["max_arm_weld"], "max_f_h": sums["max_f_h"],
         "diverged": np.asarray(final.diverged), "diverged_tick": np.asarray(final.diverged_tick),
         "adaptive": np.array([a for _, a in study.labels]), "person": np.array([i for i, _ in study.labels]),
+        "transient_end": np.asarray(transient_end),
     }
 
 
@@ -245,7 +248,7 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
     transient error-norm RMSEs, the saturated share and the largest arm-weld violation,
     and the paired comparison per person: the share of people whose steady attitude-norm
     RMSE the adaptive laws lowered, and the median relative change."""
-    out = {"cases": {}}
+    out = {"cases": {}, "transient_end_s": float(metrics["transient_end"])}
     adaptive, diverged = metrics["adaptive"], metrics["diverged"]
     for case, on in (("without", False), ("with", True)):
         rows = adaptive == on
@@ -264,7 +267,7 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
         both = ~diverged[off] & ~diverged[on]  # people are in the same order in both halves
         a = metrics["steady_norm_rmse"][off][both, 1]
         b = metrics["steady_norm_rmse"][on][both, 1]
-        change = (b - a) / a
+        change = (b - a) / np.maximum(a, np.finfo(float).tiny)
         out["paired"] = {"people": int(both.sum()), "attitude_improved_share": float(np.mean(b < a)),
                          "attitude_change_median_pct": float(100 * np.median(change)),
                          "attitude_change_p5_pct": float(100 * np.percentile(change, 5)),
@@ -279,9 +282,9 @@ def format_summary(summary: dict) -> str:
         for name, s in stats.items():
             lines.append(f"| {case} adaptive | {name} | " + " | ".join(f"{s[k]:.4g}" for k in
                          ("mean", "p5", "p50", "p95", "cvar", "max")) + f" | {100 * s['diverged_share']:.1f}% |")
+    lines += ["", f"Steady state: t >= {summary['transient_end_s']:g} s; transient before."]
     p = summary.get("paired")
     if p:
-        lines.append("")
         lines.append(f"Paired over {p['people']} people (neither run diverged): the adaptive laws lower the steady "
                      f"attitude-norm RMSE for {100 * p['attitude_improved_share']:.1f}% of them; median change "
                      f"{p['attitude_change_median_pct']:+.1f}% (p5 {p['attitude_change_p5_pct']:+.1f}%, "

@@ -78,13 +78,15 @@ def montecarlo_distribution(metrics: dict, path: Path) -> Path:
     fig, axes = plt.subplots(1, 3 if paired else 2, figsize=(13.5 if paired else 9.0, 3.8))
     for j, (ax, unit, name) in enumerate(zip(axes, ("m", "rad"), ("|e_s|", "|e_Θ|"))):
         ok_all = norms[~diverged, j]
-        bins = np.geomspace(max(ok_all.min(), 1e-6), ok_all.max() * 1.01, 40) if ok_all.size else 10
+        positive = ok_all[ok_all > 0]
+        bins = np.geomspace(positive.min(), positive.max() * 1.01, 40) if positive.size > 1 else 10
         for lbl, on, c in cases:
             rows = (adaptive == on) & ~diverged
             n_div = int(((adaptive == on) & diverged).sum())
             ax.hist(norms[rows, j], bins=bins, alpha=0.55, color=c,
                     label=f"{lbl} (median {np.median(norms[rows, j]):.3g} {unit}; {n_div} diverged)")
-        ax.set_xscale("log")
+        if positive.size > 1:
+            ax.set_xscale("log")
         ax.set_xlabel(f"steady-state RMSE of {name} ({unit})")
         ax.set_ylabel("scenarios")
         ax.legend(fontsize=7)
@@ -92,6 +94,8 @@ def montecarlo_distribution(metrics: dict, path: Path) -> Path:
         off, on = ~adaptive, adaptive
         both = ~diverged[off] & ~diverged[on]
         a, b = norms[off][both, 1], norms[on][both, 1]
+        keep = (a > 0) & (b > 0)
+        a, b = a[keep], b[keep]
         ax = axes[2]
         ax.scatter(a, b, s=3, alpha=0.4)
         lim = [min(a.min(), b.min()), max(a.max(), b.max())] if a.size else [1e-3, 1]

@@ -58,3 +58,24 @@ def test_batch_statistics_exclude_diverged_and_give_cvar():
     assert allbad["count"] == 0 and np.isnan(allbad["mean"])
     with pytest.raises(ValueError, match="one batch size"):
         MC.batch_statistics(values, np.zeros(3, bool))
+
+
+def test_summary_table_and_plot_of_a_batch_with_diverged_and_zero_errors(tmp_path):
+    """`summarize`, `format_summary` and the distribution plot on per-scenario metrics of 3
+    people x (without, with): one adaptive run diverged, one error exactly zero (a run
+    that never leaves its reference); nothing divides by zero or fails on a log axis."""
+    from coopjax import plots
+
+    b = 6
+    norms = np.array([[0.01, 0.1], [0.02, 0.2], [0.0, 0.0], [0.005, 0.05], [0.0, 0.0], [0.01, 0.02]])
+    metrics = {"steady_norm_rmse": norms, "transient_norm_rmse": norms / 2, "saturated_share": np.zeros(b),
+               "max_arm_weld": np.full(b, 1e-4), "diverged": np.array([False, False, False, False, True, False]),
+               "adaptive": np.array([False] * 3 + [True] * 3), "transient_end": np.asarray(5.0)}
+    summary = MC.summarize(metrics)
+    assert summary["cases"]["with"]["steady_attitude_rad"]["diverged_share"] == pytest.approx(1 / 3)
+    assert summary["cases"]["without"]["steady_attitude_rad"]["count"] == 3
+    # people 0 and 2 are paired (person 1's adaptive run diverged): 0.1 -> 0.05 and 0 -> 0.02
+    assert summary["paired"]["people"] == 2 and summary["paired"]["attitude_improved_share"] == 0.5
+    text = MC.format_summary(summary)
+    assert "| with adaptive | steady_attitude_rad |" in text and "t >= 5 s" in text
+    assert plots.montecarlo_distribution(metrics, tmp_path / "d.png").stat().st_size > 0
