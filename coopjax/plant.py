@@ -312,6 +312,28 @@ def kinematics(plant: Plant, qpos: jax.Array) -> mjx.Data:
     return mjx.com_pos(plant.model, d)
 
 
+def _site_jacobian_dot(plant: Plant, d: mjx.Data, site: int) -> jax.Array:
+    """(6, nv) time derivative of a site's geometric Jacobian, rows [linear; angular], as
+    MuJoCo's mj_jacDot: with the offset o = p - c (c the subtree CoM of the site's root
+    body) and the point velocity v_p = v_c + ω × o from the body's cvel,
+    J̇p_i = ċdof_lin + ċdof_ang × o + cdof_ang × v_p and J̇r_i = ċdof_ang for the dofs on
+    the site's chain.  Needs `mjx.com_vel` (cvel, cdof_dot)."""
+    m = plant.model
+    body = int(np.asarray(m.site_bodyid)[site])
+    parent = np.asarray(m.body_parentid)
+    chain, b = [], body
+    while b > 0:
+        chain.append(b)
+        b = int(parent[b])
+    on_chain = jnp.asarray(np.isin(np.asarray(m.dof_bodyid), chain), d.qpos.dtype)[:, None]
+    offset = d.site_xpos[site] - d.subtree_com[int(np.asarray(m.body_rootid)[body])]
+    cvel = d.cvel[body]  # [ω; v] at the subtree CoM
+    point_vel = cvel[3:] + jnp.cross(cvel[:3], offset)
+    cdof, cdof_dot = d.cdof, d.cdof_dot  # (nv, 6) [angular; linear]
+    lin = cdof_dot[:, 3:] + jnp.cross(cdof_dot[:, :3], offset) + jnp.cross(cdof[:, :3], point_vel)
+    return jnp.concatenate([(on_chain * lin).T, (on_chain * cdof_dot[:, :3]).T], axis=0)
+
+
 def _robot_jacobian(plant: Plant, d: mjx.Data) -> jax.Array:
     dofs = plant.robot_dofs
     return jnp.concatenate([_site_jacobian(plant, d, s)[:, dofs] for s in plant.index.ee_sites], axis=0)
@@ -328,12 +350,9 @@ def robot_terms(plant: Plant, state: PlantState, kin: mjx.Data | None = None) ->
     inertia = mjx.full_m(m, d)[np.ix_(dofs, dofs)]
     d = mjx.com_vel(m, d.replace(qvel=state.qvel))
     d = mjx.rne(m, d)
-    # Bias acceleration: d/dt (J(gamma)) gamma_dot, as a directional derivative of
-    # J(gamma) gamma_dot along gamma_dot (only robot joints move the robot Jacobians).
-    qpos_dot = jnp.zeros_like(state.qpos).at[qpos_adr].set(gamma_dot)
-    _, jdot_qdot = jax.jvp(
-        lambda q: _robot_jacobian(plant, kinematics(plant, q)) @ gamma_dot, (state.qpos,), (qpos_dot,)
-    )
+    # Bias acceleration J̇_R γ̇ from the com-based velocities (as mj_jacDot); only robot
+    # joints move the robot Jacobians, so their columns alone are kept.
+    jdot_qdot = jnp.concatenate([_site_jacobian_dot(plant, d, s)[:, dofs] @ gamma_dot for s in plant.index.ee_sites])
     return RobotTerms(
         gamma=state.qpos[qpos_adr],
         gamma_dot=gamma_dot,
