@@ -195,6 +195,8 @@ def cmd_montecarlo(args) -> int:
     summary |= {"n_people": args.n, "seed": args.seed, "duration_s": args.duration, "gains": args.gains,
                 "dtype": dtype.name, "machine": machine_description(), "devices": devices.describe(mesh),
                 "wall_time_s": wall, "physics_steps_per_s_incl_compile": steps / wall}
+    if jax.process_index() != 0:  # several hosts: each holds every row after the gather; one writes
+        return 0
     files = montecarlo.write_outputs(study, metrics, summary, Path(args.out))
     print(montecarlo.format_summary(summary))
     print(f"{wall:.0f} s in all (compile included): {steps / wall:,.0f} physics steps/s")
