@@ -24,6 +24,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from coopjax.controller import ControllerState, Measurements, References, initial_state
 from coopjax.load import G0
 from coopjax.scene import DEFAULT_TIMESTEP, load_scene
 
@@ -154,38 +155,6 @@ def _x(m):
     return np.concatenate([m["load_pos"], m["load_rpy"], m["ee_pos"].reshape(-1)])
 
 
-@dataclasses.dataclass
-class _Meas:
-    """Measurements as a plain record (the field names of `controller.Measurements`)."""
-
-    gamma_dot: np.ndarray
-    robot_inertia: np.ndarray
-    robot_bias: np.ndarray
-    ee_pos: np.ndarray
-    robot_jacobian: np.ndarray
-    robot_bias_acceleration: np.ndarray
-    load_pos: np.ndarray
-    load_rpy: np.ndarray
-    load_vel: np.ndarray
-    load_ang_vel: np.ndarray
-    human_delta: np.ndarray
-    human_jacobian: np.ndarray
-
-
-@dataclasses.dataclass
-class _State:
-    e_int: np.ndarray
-    d_hat: np.ndarray
-    k_hat: np.ndarray
-
-
-@dataclasses.dataclass
-class _Ref:
-    x: np.ndarray
-    x_dot: np.ndarray
-    x_ddot: np.ndarray
-
-
 def _bump(x):
     return np.where(np.abs(x) < 1.0, (1.0 - x * x) ** 2, 0.0)
 
@@ -242,7 +211,7 @@ class CLoop:
         rpy = np.array([np.arctan2(rot[2, 1], rot[2, 2]), np.arcsin(np.clip(-rot[2, 0], -1, 1)),
                         np.arctan2(rot[1, 0], rot[0, 0])])
         mu, delta = d.qpos[self.mu_qpos].copy(), d.qpos[self.delta_qpos].copy()
-        meas = _Meas(gamma_dot=gamma_dot, robot_inertia=full[np.ix_(dofs, dofs)], robot_bias=d.qfrc_bias[dofs].copy(),
+        meas = Measurements(gamma_dot=gamma_dot, robot_inertia=full[np.ix_(dofs, dofs)], robot_bias=d.qfrc_bias[dofs].copy(),
                      ee_pos=d.site_xpos[list(self.idx.ee_sites)].copy(), robot_jacobian=np.vstack(jac),
                      robot_bias_acceleration=np.concatenate(bias_acc), load_pos=d.qpos[self.load_qpos[:3]].copy(),
                      load_rpy=rpy, load_vel=d.qvel[self.load_dofs[:3]].copy(),
@@ -254,7 +223,6 @@ class CLoop:
         """Run one scenario (an unbatched `Scenario`) for `n_ticks` (default: all of the
         reference).  Returns NumPy records: x (T, S) true state, x_ref (T, S), tau (T, N)
         commanded torques, ok (T,), and diverged, diverged_tick, physics_steps."""
-        from coopjax.controller import initial_state
 
         cfg, ccfg = self.config, self.config.controller
         person, noise = _np(scenario.human), _np(scenario.noise)
@@ -272,7 +240,7 @@ class CLoop:
         d.ctrl[:] = 0.0
         d.eq_active[self.idx.human_weld] = bool(person["holds"])
         s0 = initial_state(scenario.model)
-        state = _State(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat)))
+        state = ControllerState(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat)))
         follow = d.qpos[self.mu_qpos] + d.qpos[self.delta_qpos]
         rng = np.random.default_rng(seed)
         lead = int(np.round(float(person["assist_lead"]) / ccfg.dt))
@@ -284,16 +252,16 @@ class CLoop:
         adaptive = bool(np.asarray(scenario.adaptive))
         for tick in range(n_ticks):
             meas, eta, hand = self._measure(m, d)
-            x_true = _x(dataclasses.asdict(meas))
+            x_true = _x(_np(meas))
             if any(sd.values()):
-                meas.gamma_dot = meas.gamma_dot + sd["joint_rate"] * rng.standard_normal(meas.gamma_dot.shape)
-                for f, key in (("load_pos", "load_pos"), ("load_rpy", "load_rpy"), ("load_vel", "load_vel"),
-                               ("load_ang_vel", "load_ang_vel")):
-                    setattr(meas, f, getattr(meas, f) + sd[key] * rng.standard_normal(3))
-                meas.human_delta = meas.human_delta + sd["deflection"] * rng.standard_normal(7)
-            ref = _Ref(refs["x"][tick], refs["x_dot"][tick], refs["x_ddot"][tick])
+                noisy = {"gamma_dot": meas.gamma_dot + sd["joint_rate"] * rng.standard_normal(meas.gamma_dot.shape)}
+                for f in ("load_pos", "load_rpy", "load_vel", "load_ang_vel"):
+                    noisy[f] = getattr(meas, f) + sd[f] * rng.standard_normal(3)
+                noisy["human_delta"] = meas.human_delta + sd["deflection"] * rng.standard_normal(7)
+                meas = dataclasses.replace(meas, **noisy)
+            ref = References(refs["x"][tick], refs["x_dot"][tick], refs["x_ddot"][tick])
             tau, new, diag = controller_tick(ccfg, scenario.model, gains, state, meas, ref, adaptive)
-            state = _State(*new)
+            state = ControllerState(*new)
 
             t = t_all[tick]
             ahead = hand_ref[min(max(tick + lead, 0), total - 1)]
@@ -313,7 +281,7 @@ class CLoop:
             finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
             if not finite or not diag["ok"] or np.max(np.abs(diag["e_p"])) > cfg.max_error:
                 diverged, diverged_tick = True, tick
-                out = {key: (v[:tick + 1] if key != "x_ref" else v[:tick + 1]) for key, v in out.items()}
+                out = {key: v[:tick + 1] for key, v in out.items()}
                 break
         out.update(diverged=diverged, diverged_tick=diverged_tick, physics_steps=len(out["x"]) * cfg.substeps)
         return out
