@@ -228,13 +228,10 @@ def simulate(plant: Plant, state: PlantState, tau, human_command, human_holds, n
 def simulate_with_human_wrench(plant: Plant, state: PlantState, tau, human_command, human_holds, n_steps: int):
     """`simulate`, and the human wrench f_H (6,) of the last step (`human_wrench`).  One
     step body in the loop, so the compiled program holds one copy of the MJX step."""
-    zero = jnp.zeros(6, dtype=state.qpos.dtype)
-
     def body(_, carry):
-        d = _step_data(plant, carry[0], tau, human_command, human_holds)
-        return _state(d), human_wrench(plant, d)
+        return step_with_human_wrench(plant, carry[0], tau, human_command, human_holds)
 
-    return jax.lax.fori_loop(0, n_steps, body, (state, zero))
+    return jax.lax.fori_loop(0, n_steps, body, (state, jnp.zeros(6, dtype=state.qpos.dtype)))
 
 
 def torque_saturation(plant: Plant, tau: jax.Array) -> jax.Array:
