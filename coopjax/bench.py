@@ -83,9 +83,7 @@ def _batch_inputs(base, n: int, seed: int = 0):
     study = dataclasses.replace(base, scenarios=MC.sample_scenarios(seed, n, dtype=dtype),
                                 labels=tuple(("sampled", True) for _ in range(n)))
     mesh = D.batch_mesh()
-    padded = D.padded_size(n, mesh)
-    scenarios = D.shard_batch(D.pad(study.scenarios, padded), mesh)
-    loops = D.shard_batch(D.pad(E.initial_loops(study), padded), mesh)
+    scenarios, loops = E.placed_batch(study, mesh)
     return study, mesh, scenarios, loops
 
 

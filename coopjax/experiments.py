@@ -152,6 +152,17 @@ def batch_groups(size: int, mesh: Mesh) -> tuple[list[range], int]:
     return [range(a, min(a + per, size)) for a in range(0, size, per)], per
 
 
+def placed_batch(study: Study, mesh: Mesh, rows: range | None = None, per: int | None = None, loops=None):
+    """The scenarios and initial `LoopState`s of `rows` (default: all) of a study, padded to
+    `per` (default: the next multiple of the device count) and split over `mesh`.
+    `loops`: the study's `initial_loops`, if already computed."""
+    rows = range(len(study.labels)) if rows is None else rows
+    per = D.padded_size(len(rows), mesh) if per is None else per
+    loops = initial_loops(study) if loops is None else loops
+    return (D.shard_batch(D.pad(_take(study.scenarios, rows), per), mesh),
+            D.shard_batch(D.pad(_take(loops, rows), per), mesh))
+
+
 def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = True, desc: str = "closed loop"):
     """Run the batch over its first `n_ticks` ticks, group by group (`batch_groups`) and
     chunk by chunk; yields (rows, first tick, end tick, records, loops) after each chunk,
@@ -162,14 +173,12 @@ def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = T
     mesh = program.mesh
     size = len(study.labels)
     groups, per = batch_groups(size, mesh)
-    take = lambda tree, rows: jax.tree_util.tree_map(lambda a: np.asarray(a)[rows.start:rows.stop], tree)  # noqa: E731
     loops_all = initial_loops(study)
     gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
     bar = tqdm(total=n_ticks * len(groups), unit="tick", desc=f"{desc} (the first chunk compiles)",
                disable=not progress)
     for rows in groups:
-        scenarios = D.shard_batch(D.pad(take(study.scenarios, rows), per), mesh)
-        loops = D.shard_batch(D.pad(take(loops_all, rows), per), mesh)
+        scenarios, loops = placed_batch(study, mesh, rows, per, loops_all)
         for a, b in chunks(n_ticks):  # a shorter last chunk compiles once more
             ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
             loops, out = program(gains, scenarios, reference, loops, ticks)
@@ -188,20 +197,22 @@ def run_study(study: Study, progress: bool = True, max_ticks: int | None = None,
     n = n_all if max_ticks is None else min(max_ticks, n_all)
     program = program or chunk_program(study)
     size = len(study.labels)
-    records, finals = {}, {}
-    for rows, _, _, out, loops in stream(study, program, n, progress):
-        records.setdefault(rows.start, []).append(D.unpad(D.gather(out), len(rows)))
-        finals[rows.start] = D.unpad(D.gather(loops), len(rows))
-    groups = sorted(records)
-    out = {k: np.concatenate([np.concatenate([r[k] for r in records[g]], axis=1) for g in groups], axis=0)
-           for k in records[groups[0]][0]}
-    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *[finals[g] for g in groups])
+    groups, finals = [], []  # per group: its chunks' records (ticks axis), and its final loop state
+    for rows, a, b, out, loops in stream(study, program, n, progress):
+        if a == 0:
+            groups.append([])
+        groups[-1].append(D.unpad(D.gather(out), len(rows)))
+        if b == n:
+            finals.append(D.unpad(D.gather(loops), len(rows)))
+    out = {k: np.concatenate([np.concatenate([r[k] for r in g], axis=1) for g in groups], axis=0) for k in groups[0][0]}
+    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *finals)
     t = np.broadcast_to(np.asarray(study.reference.t)[:n], (size, n))
     return RO.Trajectory(t=t, diverged=final.diverged, diverged_tick=final.diverged_tick, **out)
 
 
-def _take(traj: RO.Trajectory, rows) -> RO.Trajectory:
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[list(rows)], traj)
+def _take(tree, rows):
+    """The rows `rows` (a range or list) of every leaf of a batched pytree, as NumPy."""
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[list(rows)], tree)
 
 
 def summarize(study: Study, traj: RO.Trajectory) -> dict:

@@ -208,17 +208,19 @@ def run_montecarlo(study, progress: bool = True, program=None, transient_end: fl
         transient_end = TRANSIENT_END if horizon >= 2 * TRANSIENT_END else 0.5 * horizon
     program = program or E.chunk_program(study)
     n = study.reference.n_ticks
-    sums, finals = {}, {}
+    groups, finals = [], []  # per group: its running sums and maxima, and its final loop state
     for rows, a, b, out, loops in E.stream(study, program, n, progress, desc="Monte Carlo"):
         part = D.unpad(D.gather(_chunk_sums(out, jnp.asarray(t_all[a:b]), transient_end)), len(rows))
-        acc = sums.setdefault(rows.start, part)
-        if acc is not part:
+        if a == 0:
+            groups.append(part)
+        else:
+            acc = groups[-1]
             for k, v in part.items():
                 acc[k] = np.maximum(acc[k], v) if k.startswith("max") else acc[k] + v
-        finals[rows.start] = D.unpad(D.gather(loops), len(rows))
-    keys = sorted(sums)
-    sums = {k: np.concatenate([sums[g][k] for g in keys]) for k in sums[keys[0]]}
-    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *[finals[g] for g in keys])
+        if b == n:
+            finals.append(D.unpad(D.gather(loops), len(rows)))
+    sums = {k: np.concatenate([g[k] for g in groups]) for k in groups[0]}
+    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *finals)
     n_steady = max(int(np.sum(t_all >= transient_end)), 1)
     n_transient = max(int(np.sum(t_all < transient_end)), 1)
     return {
