@@ -12,16 +12,21 @@ It prints one table (and writes it as JSON with ``--out``):
   controller, one scenario at a time on one CPU core) over the same kind of scenarios,
   and the ratio of each batched throughput to it.
 
-Every number comes from this run; the device is named.  Each precision runs in its own
-Python process (`jax_enable_x64` is process-wide).  Programs of one precision are
-compiled `parallel_compiles` at a time in threads (XLA compiles without holding the GIL),
-so compile times are wall-clock times under that concurrency.
+Every number comes from this run; the device is named.  Each precision, and the
+gradient, runs in its own Python process (`jax_enable_x64` is process-wide).  The
+processes start together, so their compiles overlap (programs of one process compile
+`parallel_compiles` at a time in threads; XLA compiles without holding the GIL) and
+compile times are wall-clock times under that concurrency.  Every timed section
+(warm-up included) holds one exclusive file lock, so no two timings share the device.
+The reference loop runs last, alone.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
+import fcntl
 import json
 import os
 import subprocess
@@ -61,6 +66,20 @@ def _memory(compiled) -> int | None:
         return None
 
 
+@contextlib.contextmanager
+def _timing_lock(path: str | None):
+    """Hold the bench's exclusive lock (a file shared by its worker processes) while timing."""
+    if path is None:
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def _compile_all(lowered: dict, parallel: int) -> dict:
     """{key: (compiled, seconds)}, compiling `parallel` programs at a time."""
     def one(item):
@@ -87,7 +106,7 @@ def _batch_inputs(base, n: int, seed: int = 0):
     return study, mesh, scenarios, loops
 
 
-def forward_worker(dtype: str, sizes, ticks: int, parallel: int) -> list[dict]:
+def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None) -> list[dict]:
     """Throughput rows of one precision (run inside a process of that precision)."""
     import jax
 
@@ -116,14 +135,15 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int) -> list[dict]:
         def chunk(k, lp, run=run, g=g, sc=sc, ref=ref, mesh=mesh):
             return run(g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
 
-        loops, out = chunk(0, loops)  # warm-up
-        jax.block_until_ready((loops, out))
-        times = []
-        for k in range(1, TIMED_CHUNKS + 1):
-            t0 = time.perf_counter()
-            loops, out = chunk(k, loops)
+        with _timing_lock(lock):
+            loops, out = chunk(0, loops)  # warm-up
             jax.block_until_ready((loops, out))
-            times.append(time.perf_counter() - t0)
+            times = []
+            for k in range(1, TIMED_CHUNKS + 1):
+                t0 = time.perf_counter()
+                loops, out = chunk(k, loops)
+                jax.block_until_ready((loops, out))
+                times.append(time.perf_counter() - t0)
         t = min(times)
         steps = n * ticks * base.config.substeps
         rows.append({"dtype": dtype, "batch": n, "ticks": ticks, "seconds_per_chunk": t,
@@ -136,7 +156,7 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int) -> list[dict]:
     return rows
 
 
-def gradient_worker(batch: int, grad_ticks: int, parallel: int, repeats: int = 1) -> dict:
+def gradient_worker(batch: int, grad_ticks: int, parallel: int, repeats: int = 1, lock: str | None = None) -> dict:
     """Time of the forward rollout and of value_and_grad of the batch loss w.r.t. the
     log-gains, over `grad_ticks` ticks and `batch` sampled people (float32 process)."""
     import jax
@@ -180,10 +200,11 @@ def gradient_worker(batch: int, grad_ticks: int, parallel: int, repeats: int = 1
     out = {"batch": batch, "ticks": n_ticks, "dtype": str(t.dtype)}
     for key, (run, t_compile) in compiled.items():
         times = []  # one timed call each after the ahead-of-time compile (a 20 s rollout is long)
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(res := run(*args))
-            times.append(time.perf_counter() - t0)
+        with _timing_lock(lock):
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                jax.block_until_ready(res := run(*args))
+                times.append(time.perf_counter() - t0)
         out[key] = {"seconds": min(times), "compile_s": t_compile, "program_bytes": _memory(run),
                     "peak_bytes": _peak_bytes()}
         if key == "gradient":
@@ -229,12 +250,12 @@ def reference_rate(scenarios: int, ticks: int, seed: int = 0) -> dict:
             "one_core": pinned}
 
 
-def _worker_process(task: dict) -> dict:
+def _worker_process(task: dict, env: dict) -> dict:
     """Run one task in a fresh Python process with its own precision; returns its JSON."""
     with tempfile.TemporaryDirectory() as tmp:
         spec, result = Path(tmp) / "task.json", Path(tmp) / "result.json"
         spec.write_text(json.dumps(task))
-        proc = subprocess.run([sys.executable, "-m", "coopjax.bench", str(spec), str(result)], env=os.environ.copy())
+        proc = subprocess.run([sys.executable, "-m", "coopjax.bench", str(spec), str(result)], env=env)
         if proc.returncode != 0 or not result.exists():
             raise RuntimeError(f"bench worker {task['task']} ({task.get('dtype')}) failed with exit code "
                                f"{proc.returncode}")
@@ -244,22 +265,44 @@ def _worker_process(task: dict) -> dict:
 def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: int = 100, grad_batch: int = 4096,
         grad_ticks: int = 2000, reference_scenarios: int = 4, reference_ticks: int = 500, parallel_compiles: int = 4,
         out: Path | None = None) -> dict:
-    """The whole benchmark (see the module docstring); returns the report."""
+    """The whole benchmark (see the module docstring); returns the report.  The report
+    is saved to `out` as each worker finishes; a failed worker is named after the others
+    have finished and been saved."""
     for d in dtypes:
         if d not in ("float32", "float64"):
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
     if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
-    cache = os.environ.get("COOPJAX_JAX_CACHE")
     report = {"device": _device_info(), "throughput": [], "sizes": list(sizes)}
-    for d in dtypes if sizes else ():
-        report["throughput"] += _worker_process({"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks,
-                                                 "parallel": parallel_compiles, "cache": cache})
-        _save(report, out)
-    if grad_batch:
-        report["gradient"] = _worker_process({"task": "gradient", "dtype": "float32", "batch": grad_batch,
-                                              "ticks": grad_ticks, "parallel": parallel_compiles, "cache": cache})
-        _save(report, out)
+    with tempfile.TemporaryDirectory() as tmp:
+        common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
+                  "lock": str(Path(tmp) / "timing.lock")}
+        tasks = {d: {"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks, **common}
+                 for d in (dtypes if sizes else ())}
+        if grad_batch:
+            tasks["gradient"] = {"task": "gradient", "dtype": "float32", "batch": grad_batch, "ticks": grad_ticks,
+                                 **common}
+        env = os.environ.copy()
+        if len(tasks) > 1:  # several processes share one accelerator: allocate on demand
+            env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+        rows, failures = {}, []
+        with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(tasks))) as pool:
+            futures = {pool.submit(_worker_process, task, env): key for key, task in tasks.items()}
+            for done in concurrent.futures.as_completed(futures):
+                key = futures[done]
+                try:
+                    result = done.result()
+                except RuntimeError as err:
+                    failures.append(str(err))
+                    continue
+                if key == "gradient":
+                    report["gradient"] = result
+                else:
+                    rows[key] = result
+                    report["throughput"] = [r for d in dtypes if d in rows for r in rows[d]]
+                _save(report, out)
+    if failures:
+        raise RuntimeError("; ".join(failures) + (f" (the other results are in {out})" if out else ""))
     if reference_scenarios:
         ref = reference_rate(reference_scenarios, reference_ticks)
         report["reference"] = ref
@@ -316,9 +359,9 @@ def _main(spec_path: str, result_path: str) -> None:
         jax.config.update("jax_compilation_cache_dir", task["cache"])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     if task["task"] == "forward":
-        result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"])
+        result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"))
     elif task["task"] == "gradient":
-        result = gradient_worker(task["batch"], task["ticks"], task["parallel"])
+        result = gradient_worker(task["batch"], task["ticks"], task["parallel"], lock=task.get("lock"))
     else:
         raise ValueError(f"unknown bench task {task['task']!r}")
     Path(result_path).write_text(json.dumps(result))

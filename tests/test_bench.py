@@ -4,6 +4,8 @@ small sizes (slow: it compiles the chunk program in both precisions and the grad
 from __future__ import annotations
 
 import json
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -23,6 +25,27 @@ def test_bench_refuses_bad_settings():
         bench.run(dtypes=("float16",))
     with pytest.raises(ValueError, match="batch sizes must be >= 1"):
         bench.run(sizes=(0,))
+
+
+def test_timed_sections_never_overlap(tmp_path):
+    """Bench workers compile side by side but time one at a time: two holders of the
+    timing lock never overlap (flock excludes separate opens, as in separate processes)."""
+    lock, spans = str(tmp_path / "timing.lock"), []
+
+    def timed():
+        with bench._timing_lock(lock):
+            t0 = time.perf_counter()
+            time.sleep(0.2)
+            spans.append((t0, time.perf_counter()))
+
+    threads = [threading.Thread(target=timed) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    spans.sort()
+    assert len(spans) == 3
+    assert all(a[1] <= b[0] for a, b in zip(spans, spans[1:])), spans
 
 
 @pytest.mark.slow
