@@ -39,6 +39,10 @@ import numpy as np
 
 SIMULATED_SCENARIO_S = 20.0  # "scenarios per second" counts scenarios of this length
 TIMED_CHUNKS = 3
+# jaxlib 0.10.2's CPU runtime never finishes the gradient program at batch 16 (every thread
+# idles, as the forward does at 32: `experiments.CPU_GROUP`); batch 8 runs.  On a CPU the
+# bench refuses a larger gradient batch instead of hanging.
+CPU_GRAD_BATCH = 8
 
 
 def _device_info() -> dict:
@@ -274,6 +278,9 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
     report = {"device": _device_info(), "throughput": [], "sizes": list(sizes)}
+    if report["device"]["platform"] == "cpu" and grad_batch > CPU_GRAD_BATCH * report["device"]["device_count"]:
+        raise ValueError(f"grad_batch (--grad-batch) must be <= {CPU_GRAD_BATCH} per CPU device, got {grad_batch}: "
+                         "larger gradient programs hang in this jaxlib's CPU runtime")
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
                   "lock": str(Path(tmp) / "timing.lock")}

@@ -25,6 +25,8 @@ def test_bench_refuses_bad_settings():
         bench.run(dtypes=("float16",))
     with pytest.raises(ValueError, match="batch sizes must be >= 1"):
         bench.run(sizes=(0,))
+    with pytest.raises(ValueError, match=r"grad_batch \(--grad-batch\) must be <= 8 per CPU device"):
+        bench.run(sizes=(), grad_batch=16)
 
 
 def test_timed_sections_never_overlap(tmp_path):
