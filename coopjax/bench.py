@@ -176,10 +176,8 @@ def gradient_worker(batch: int, grad_ticks: int, parallel: int, repeats: int = 1
     n_ticks = min(grad_ticks, base.reference.n_ticks)
     base = dataclasses.replace(base, reference=jax.tree_util.tree_map(lambda a: a[:n_ticks], base.reference))
     study, mesh, scenarios, loops = _batch_inputs(base, batch)
-    horizon = n_ticks * base.config.controller.dt
-    split = Mt.TRANSIENT_END if horizon > 2 * Mt.TRANSIENT_END else 0.5 * horizon  # short runs: the second half
+    split = Mt.transient_end_for(n_ticks * base.config.controller.dt)
     t = study.reference.t
-    steady = (t >= split).astype(t.dtype)
     padded = D.padded_size(batch, mesh)
     weight = jnp.asarray(np.arange(padded) < batch, t.dtype)  # the padding copies do not count
 
@@ -187,9 +185,7 @@ def gradient_worker(batch: int, grad_ticks: int, parallel: int, repeats: int = 1
         gains = Gn.from_log(log_gains)
         final, rec = jax.vmap(lambda sc, lp: RO.advance(study.plant, study.config, gains, sc, reference, lp,
                                                         jnp.arange(n_ticks, dtype=jnp.int32)))(scenarios, loops)
-        e = Mt.tracking_error(rec["x"], rec["x_ref"])
-        sq = jnp.stack([jnp.sum(e[..., :3] ** 2, -1), jnp.sum(e[..., 3:6] ** 2, -1)], -1)
-        rmse = jnp.sqrt(jnp.sum(steady[None, :, None] * sq, 1) / jnp.sum(steady))
+        rmse = Mt.norm_rmse(RO.trajectory(reference, final, rec), "steady", split)  # (B, 2)
         counted = weight * (~final.diverged).astype(weight.dtype)
         return jnp.sum(jnp.sum(rmse, -1) * counted) / jnp.maximum(jnp.sum(counted), 1.0)
 

@@ -19,6 +19,13 @@ from coopjax.controller import wrap_angle
 TRANSIENT_END = 5.0  # s, the paper's split between transient and steady state (footnote 4)
 
 
+def transient_end_for(horizon: float) -> float:
+    """The transient/steady split (s) for a run of `horizon` seconds: the paper's
+    TRANSIENT_END for runs of at least twice that, else half the run, so that both
+    windows hold ticks."""
+    return TRANSIENT_END if horizon >= 2 * TRANSIENT_END else 0.5 * horizon
+
+
 def component_names(n_arms: int) -> list[str]:
     """Names of the S components of x, in order."""
     names = ["s_x", "s_y", "s_z", "roll", "pitch", "yaw"]

@@ -200,12 +200,11 @@ def run_montecarlo(study, progress: bool = True, program=None, transient_end: fl
     diverged flags and ticks."""
     from coopjax import devices as D
     from coopjax import experiments as E
-    from coopjax.metrics import TRANSIENT_END
+    from coopjax.metrics import transient_end_for
 
     t_all = np.asarray(study.reference.t)
-    if transient_end is None:  # the paper's split; runs shorter than 2 x 5 s split at half their length
-        horizon = len(t_all) * study.config.controller.dt
-        transient_end = TRANSIENT_END if horizon >= 2 * TRANSIENT_END else 0.5 * horizon
+    if transient_end is None:
+        transient_end = transient_end_for(len(t_all) * study.config.controller.dt)
     program = program or E.chunk_program(study)
     n = study.reference.n_ticks
     groups, finals = [], []  # per group: its running sums and maxima, and its final loop state

@@ -51,3 +51,9 @@ def test_table_ii_variation_and_diverged_runs_are_excluded():
     assert "| steady state (t >= 5 s) | variation (%) | -50.0 |" in md
     with pytest.raises(ValueError, match="regime must be"):
         Mt.rmse(a, "late")
+
+
+def test_transient_end_is_the_papers_split_or_half_a_short_run():
+    assert Mt.transient_end_for(20.0) == Mt.TRANSIENT_END
+    assert Mt.transient_end_for(10.0) == Mt.TRANSIENT_END
+    assert Mt.transient_end_for(4.0) == 2.0
