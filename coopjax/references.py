@@ -139,11 +139,24 @@ def sample(waypoints: Waypoints, grasp_points, human_grasp_point, duration: floa
 
 @dataclasses.dataclass(frozen=True)
 class Workspace:
-    """Where the grasp points can go: arm i reaches points within `arm_reach[i]` of its
-    shoulder `arm_shoulders[i]` (the J2 axis), the person within `human_reach` of their
-    shoulder.  `margin` (< 1) keeps references off the fully stretched, singular arm;
+    """Where the grasp points can go.
+
+    Reach: arm i reaches points within `arm_reach[i]` of its shoulder `arm_shoulders[i]`
+    (the point of the J1 axis at the height of the J2 axis), the person within `human_reach`
+    of their shoulder.  `margin` (< 1) keeps references off the fully stretched arm;
     `human_margin` is tighter because the estimate (5) and the regressor of (10) go through
-    (J_H J_H^T)^-1, whose size grows without bound as the person's arm straightens."""
+    (J_H J_H^T)^-1, whose size grows without bound as the person's arm straightens.
+
+    Pose (given `mj_model` and `index`): an arm welded to the load must hold the grasp
+    pose, position and orientation, that the load's reference pose gives its end effector.
+    Reach alone does not say that it can (the orientation is fixed by the weld), so the
+    check solves that inverse kinematics along the reference, every `every` ticks from the
+    ``grasp`` keyframe on, and refuses a reference on which an arm cannot hold its grasp
+    or comes closer to a singular configuration than `min_arm_singular_value`: the
+    smallest singular value of the arm's 6 x N_i Jacobian J_i (world frame, m and rad
+    mixed as in (12)-(14)).  Near zero J_R^+ of the allocation (12)-(13) grows without
+    bound and the joint torques with it.
+    """
 
     arm_shoulders: tuple
     arm_reach: tuple
@@ -151,6 +164,10 @@ class Workspace:
     human_reach: float
     margin: float = 0.95
     human_margin: float = 0.85
+    mj_model: object = None
+    index: object = None
+    min_arm_singular_value: float = 0.05
+    every: int = 5
 
     def check(self, traj: ReferenceTrajectory) -> None:
         x = np.asarray(traj.refs.x)
@@ -163,6 +180,16 @@ class Workspace:
         dist = np.linalg.norm(np.asarray(traj.hand) - np.asarray(self.human_shoulder), axis=1)
         self._refuse(dist, self.human_reach, "the hand point q_r = s_r + R(Θ_r) r_H^B", "the person",
                      np.asarray(traj.t), self.human_margin)
+        if self.mj_model is not None:
+            t = np.asarray(traj.t)
+            sv = arm_conditioning(self.mj_model, self.index, x[:, :6], every=self.every)
+            low = np.argwhere(~(sv >= self.min_arm_singular_value))  # NaN: the pose cannot be held
+            if low.size:
+                k, i = (int(v) for v in low[0])
+                what = ("cannot hold its grasp pose" if not np.isfinite(sv[k, i]) else
+                        f"comes within {sv[k, i]:.3g} of a singular configuration (smallest singular value of J_{i + 1})")
+                raise ValueError(f"references.x (the load pose s_r, Θ_r) at t = {t[k * self.every]:.2f} s: arm {i + 1} "
+                                 f"{what}; allowed: >= {self.min_arm_singular_value:g}")
 
     def _refuse(self, dist, reach, what, who, t, margin=None):
         margin = self.margin if margin is None else margin
@@ -174,10 +201,60 @@ class Workspace:
                              f"{reach:.3f} m")
 
 
+#: Inverse kinematics of a welded grasp along a reference: residual that counts as held
+#: (m and rad), Newton iterations per sample, damping of the least squares.
+GRASP_IK_TOL, GRASP_IK_ITERATIONS, GRASP_IK_DAMPING = 1e-8, 60, 1e-8
+
+
+def arm_conditioning(mj_model, index, load_pose, every: int = 1) -> np.ndarray:
+    """Smallest singular value of each arm's Jacobian J_i (6 x N_i, world frame) at the
+    joint angles that hold its welded grasp pose while the load is at `load_pose`.
+
+    load_pose: (T, 6) rows [s; Θ] (m, rad; RPY with R = Rz Ry Rx).  Every `every`-th row is
+    solved by damped Newton on the 6-D pose error, from the ``grasp`` keyframe and then from
+    the previous row's solution (so the arm stays on one branch, as the closed loop does).
+    Returns (ceil(T / every), n_arms); NaN where the pose cannot be held
+    (residual > `GRASP_IK_TOL`)."""
+    import mujoco
+
+    m, d = mj_model, mujoco.MjData(mj_model)
+    d.qpos[:] = m.key_qpos[index.grasp_key]
+    load_q = np.asarray(index.load_qpos)
+    rows = np.asarray(load_pose, dtype=float)[::every]
+    out = np.zeros((len(rows), index.n_arms))
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    quat, err_quat = np.zeros(4), np.zeros(4)
+    for k, (s, theta) in enumerate(zip(rows[:, :3], rows[:, 3:6])):
+        d.qpos[load_q[:3]] = s
+        mujoco.mju_mat2Quat(quat, np.asarray(L.rpy_rotation(jnp.asarray(theta))).reshape(-1))
+        d.qpos[load_q[3:7]] = quat
+        for i in range(index.n_arms):
+            qadr, dofs = list(index.arm_qpos[i]), list(index.arm_dofs[i])
+            ee, target = index.ee_sites[i], index.grasp_sites[i]
+            for _ in range(GRASP_IK_ITERATIONS):
+                mujoco.mj_kinematics(m, d)
+                mujoco.mj_comPos(m, d)
+                rot_err = d.site_xmat[target].reshape(3, 3) @ d.site_xmat[ee].reshape(3, 3).T
+                mujoco.mju_mat2Quat(err_quat, rot_err.reshape(-1))
+                w = np.zeros(3)
+                mujoco.mju_quat2Vel(w, err_quat, 1.0)
+                err = np.concatenate([d.site_xpos[target] - d.site_xpos[ee], w])
+                mujoco.mj_jacSite(m, d, jacp, jacr, ee)
+                jac = np.vstack([jacp, jacr])[:, dofs]
+                if np.linalg.norm(err) < GRASP_IK_TOL:
+                    break
+                step = jac.T @ np.linalg.solve(jac @ jac.T + GRASP_IK_DAMPING * np.eye(6), err)
+                d.qpos[qadr] += np.clip(step, -0.2, 0.2)
+            out[k, i] = np.linalg.svd(jac, compute_uv=False)[-1] if np.linalg.norm(err) < GRASP_IK_TOL else np.nan
+    return out
+
+
 def workspace_of_scene(mj_model, index, samples: int = 4000, seed: int = 0) -> Workspace:
-    """Shoulders and reach measured on the MuJoCo model: the shoulder is each arm's second
-    joint anchor (the human's first), the reach the largest shoulder-to-grasp-point distance
-    over `samples` random joint configurations within the joint ranges."""
+    """Shoulders and reach measured on the MuJoCo model: an arm's shoulder is its J2 anchor
+    projected onto the J1 axis (on the HEBI arm the J2 anchor sits 0.0825 m off that axis and
+    turns with J1; the point on the axis does not, so the reach is a sphere about it), the
+    person's the anchor of their first joint; the reach is the largest shoulder-to-grasp-point
+    distance over `samples` random joint configurations within the joint ranges."""
     import mujoco
 
     data = mujoco.MjData(mj_model)
@@ -188,8 +265,11 @@ def workspace_of_scene(mj_model, index, samples: int = 4000, seed: int = 0) -> W
     def joint_of(qadr):
         return int(np.flatnonzero(mj_model.jnt_qposadr == qadr)[0])
 
-    def reach(qadrs, shoulder_joint, site):
-        anchor = data.xanchor[shoulder_joint].copy()
+    def on_axis(base_joint, shoulder_joint):
+        a1, u1 = data.xanchor[base_joint], data.xaxis[base_joint]
+        return a1 + np.dot(data.xanchor[shoulder_joint] - a1, u1) * u1
+
+    def reach(qadrs, anchor, site):
         lo, hi = mj_model.jnt_range[[joint_of(q) for q in qadrs]].T
         limited = mj_model.jnt_limited[[joint_of(q) for q in qadrs]].astype(bool)
         lo, hi = np.where(limited, lo, -np.pi), np.where(limited, hi, np.pi)
@@ -202,8 +282,8 @@ def workspace_of_scene(mj_model, index, samples: int = 4000, seed: int = 0) -> W
             best = max(best, float(np.linalg.norm(probe.site_xpos[site] - anchor)))
         return tuple(anchor.tolist()), best
 
-    arms = [reach(q, joint_of(q[1]), s) for q, s in zip(index.arm_qpos, index.ee_sites)]
+    arms = [reach(q, on_axis(joint_of(q[0]), joint_of(q[1])), s) for q, s in zip(index.arm_qpos, index.ee_sites)]
     human_q = tuple(index.human_mu_qpos) + tuple(index.human_delta_qpos)
-    h_anchor, h_reach = reach(human_q, joint_of(index.human_mu_qpos[0]), index.hand_site)
+    h_anchor, h_reach = reach(human_q, data.xanchor[joint_of(index.human_mu_qpos[0])].copy(), index.hand_site)
     return Workspace(arm_shoulders=tuple(a for a, _ in arms), arm_reach=tuple(r for _, r in arms),
-                     human_shoulder=h_anchor, human_reach=h_reach)
+                     human_shoulder=h_anchor, human_reach=h_reach, mj_model=mj_model, index=index)

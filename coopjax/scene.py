@@ -59,6 +59,16 @@ DEFAULT_TIMESTEP = 1e-3
 #: under the load's weight.
 WELD_SOLREF = (0.01, 1.0)
 WELD_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
+#: Reaching posture of the HEBI arm (HEBI's joint angles, rad) that the grasp inverse
+#: kinematics starts from and pulls towards: shoulder raised (J2 +0.6), elbow bent (J3
+#: +1.4), J4 0.8 rad past J3 - J2 (where the wrist bracket would hang as at q = 0) so that
+#: the wrist leans back towards the base, and J5 at +pi/2 so that J6 is not parallel to
+#: J2-J4 (at J5 = 0 the axes J2, J3, J4, J6 are parallel: a singular arm).  J1 is turned
+#: towards the grasp point.  Of the wrist postures tried, this one keeps both arms
+#: farthest from a singular configuration along the paper's reference (smallest singular
+#: value of J_i >= 0.10, `coopjax.references.arm_conditioning`); with the wrist hanging
+#: (J4 = J3 - J2) arm 2 cannot hold its grasp at the reference's far side.
+HEBI_GRASP_POSTURE = np.array([0.0, 0.6, 1.4, 1.6, math.pi / 2, 0.0])
 #: Inverse kinematics of the grasp configuration must reach this (m).
 IK_TOLERANCE = 1e-10
 
@@ -128,8 +138,13 @@ def build_spec(
     load_pos: Sequence[float] = DEFAULT_LOAD_POS,
     shoulder_offset: Sequence[float] = DEFAULT_SHOULDER_OFFSET,
     timestep: float = DEFAULT_TIMESTEP,
+    grasp_posture: Sequence[float] = HEBI_GRASP_POSTURE,
 ) -> mujoco.MjSpec:
     """The cooperative scene as an MjSpec, with welds and the ``grasp`` keyframe.
+
+    grasp_posture: (6,) HEBI joint angles the grasp inverse kinematics starts from and
+    pulls towards (J1 is turned towards the grasp point); it picks the arm's branch and
+    so the welded end-effector orientation.
 
     The welded sites are given the orientations of the solved grasp configuration, so
     the keyframe satisfies every weld (position and orientation) to `IK_TOLERANCE`.
@@ -149,6 +164,9 @@ def build_spec(
     spec.option.iterations = 1
     spec.option.ls_iterations = 8
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    # The arm file's parts (housings, brackets) are jointless bodies with HEBI's inertial
+    # values; fuse them into the moving bodies they are fixed to (seven bodies per arm).
+    spec.compiler.fusestatic = True
 
     for i, pl in enumerate(placements, start=1):
         frame = spec.worldbody.add_frame(pos=list(pl.base_pos), quat=_yaw_quat(pl.base_yaw))
@@ -169,7 +187,7 @@ def build_spec(
     spec.attach(mujoco.MjSpec.from_file(str(SCENES_DIR / HUMAN_FILE)), prefix="human_", frame=human_frame)
 
     model = spec.compile()
-    qpos, site_quats = _grasp_configuration(model, n)
+    qpos, site_quats = _grasp_configuration(model, placements, np.asarray(grasp_posture, dtype=float))
     for name, quat in site_quats.items():
         spec.site(name).quat = quat.tolist()
     for i in range(1, n + 1):
@@ -217,7 +235,7 @@ def _ik_position(model, data, site: str, target, dofs, qadr, rest, iters=400):
     return float(np.linalg.norm(target - data.site_xpos[sid]))
 
 
-def _grasp_configuration(model: mujoco.MjModel, n: int):
+def _grasp_configuration(model: mujoco.MjModel, placements: Sequence[ArmPlacement], posture: np.ndarray):
     """Joint angles that put every grasp point where the load's grasp sites are, and the
     orientations (in the load frame) the welded load sites must have to match them."""
     data = mujoco.MjData(model)
@@ -234,18 +252,14 @@ def _grasp_configuration(model: mujoco.MjModel, n: int):
         mujoco.mju_mulQuat(rel, load_quat_inv, world)
         return rel
 
-    # Elbow-up reaching posture of the HEBI arm: shoulder raised, elbow bent, wrist level.
-    arm_rest = np.array([0.0, -0.6, 1.4, -0.8, 0.0, 0.0])
-    for i in range(1, n + 1):
+    for i, pl in enumerate(placements, start=1):
         names = [f"r{i}_j{k}" for k in range(1, 7)]
         qadr = np.array([model.joint(nm).qposadr[0] for nm in names])
         dofs = np.array([model.joint(nm).dofadr[0] for nm in names])
         target = data.site_xpos[model.site(f"load_grasp_{i}").id].copy()
-        base = data.xpos[model.body(f"r{i}_base").id]
-        rest = arm_rest.copy()
+        rest = posture.copy()
         # Turn J1 towards the grasp point, in the base frame.
-        base_yaw = math.atan2(data.xmat[model.body(f"r{i}_base").id][3], data.xmat[model.body(f"r{i}_base").id][0])
-        rest[0] = math.atan2(target[1] - base[1], target[0] - base[0]) - base_yaw
+        rest[0] = math.atan2(target[1] - pl.base_pos[1], target[0] - pl.base_pos[0]) - pl.base_yaw
         data.qpos[qadr] = rest
         res = _ik_position(model, data, f"r{i}_ee", target, dofs, qadr, rest)
         if res > IK_TOLERANCE:
@@ -287,6 +301,15 @@ def write_scene_xml(path: Path | None = None, placements: Sequence[ArmPlacement]
     for site in root.iter("site"):
         if site.get("name", "").startswith("load_grasp_"):
             site.set("quat", full(model.site(site.get("name")).quat))
+    # The arms' inertials are sums of HEBI's parts (fused by the compiler): in full too.
+    for body in root.iter("body"):
+        inertial = body.find("inertial")
+        if inertial is not None:
+            b = model.body(body.get("name"))
+            inertial.set("pos", full(b.ipos))
+            inertial.set("quat", full(b.iquat))
+            inertial.set("mass", full(b.mass))
+            inertial.set("diaginertia", full(b.inertia))
     ET.indent(root)
     path.write_text(ET.tostring(root, encoding="unicode") + "\n")
     return path

@@ -82,3 +82,36 @@ def test_references_through_pitch_90_or_out_of_reach_are_refused():
     with pytest.raises(ValueError, match="hand point .* leaves the reachable workspace of the person"):
         R.sample(away, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 6.0, 0.01, workspace=ws)
     R.sample(E.PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 20.0, 0.01, workspace=ws)
+    # With the wrist hanging (J4 = J3 - J2) instead of leaning back, every point of the
+    # paper's reference is within reach of both shoulders, but on the sideways moves arm 1
+    # comes near a singular configuration and arm 2 cannot hold its welded grasp pose at
+    # all (13 s): the pose check refuses it.
+    hanging = scene.build_scene(grasp_posture=(0.0, 0.6, 1.4, 0.8, np.pi / 2, 0.0))
+    ws_hanging = R.workspace_of_scene(hanging, scene.index_scene(hanging), samples=500)
+    with pytest.raises(ValueError, match=r"references.x \(the load pose s_r, Θ_r\) at t = \d+.\d\d s: arm [12] "
+                                         r"(cannot hold its grasp pose|comes within)"):
+        R.sample(E.PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 20.0, 0.01, workspace=ws_hanging)
+
+
+# The paper's reference keeps both HEBI arms at least this far from a singular configuration
+# (smallest singular value of J_i at the welded grasp pose; 0.20 at the grasp keyframe).
+PAPER_REFERENCE_MIN_SINGULAR_VALUE = 0.10
+
+
+def test_arm_conditioning_holds_the_welded_grasp_along_the_paper_reference():
+    import mujoco
+
+    model, idx = scene.load_scene()
+    ref = R.sample(E.PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 20.0, 0.01)
+    pose = np.asarray(ref.refs.x)[:, :6]
+    sv = R.arm_conditioning(model, idx, pose, every=10)
+    assert sv.shape == (200, 2) and np.all(np.isfinite(sv))
+    assert sv.min() >= PAPER_REFERENCE_MIN_SINGULAR_VALUE
+    # At t = 0 the solution is the keyframe itself: J_i there has the same singular values.
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, idx.grasp_key)
+    mujoco.mj_forward(model, data)
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    mujoco.mj_jacSite(model, data, jacp, jacr, idx.ee_sites[0])
+    keyframe = np.linalg.svd(np.vstack([jacp, jacr])[:, list(idx.arm_dofs[0])], compute_uv=False)[-1]
+    assert sv[0, 0] == pytest.approx(keyframe, rel=1e-6)

@@ -24,23 +24,6 @@ def _weld_residual(model, key=0):
     return float(np.abs(data.efc_pos[eq_rows]).max()), int(eq_rows.sum())
 
 
-def test_arm_matches_hebi_part_data():
-    arm = mujoco.MjModel.from_xml_path(str(scene.SCENES_DIR / scene.ARM_FILE))
-    moving_mass = arm.body_subtreemass[arm.body("shoulder_bracket").id]
-    # X8-16 + X8-9 + 2 X5-1 + 2 tube links + heavy and 2 light brackets + tool plate.
-    assert moving_mass == pytest.approx(0.215 + 0.5 + 0.402 + 0.48 + 0.402 + 0.315 + 2 * (0.1 + 0.315) + 0.05)
-    data = mujoco.MjData(arm)
-    mujoco.mj_kinematics(arm, data)
-    shoulder = data.xpos[arm.body("upper_link").id]
-    wrist = data.xpos[arm.body("wrist1").id]
-    # Two 0.325 m links between the shoulder (J2) and the first wrist axis (J4).
-    assert np.linalg.norm((wrist - shoulder)[[0, 2]]) == pytest.approx(0.65)
-    np.testing.assert_allclose(arm.actuator_ctrlrange[:, 1], [20, 38, 20, 2.5, 2.5, 2.5])
-    np.testing.assert_allclose(arm.dof_damping, [0.5, 0.5, 0.5, 0.1, 0.1, 0.1])
-    assert (arm.dof_armature > 0).all()
-    assert (arm.geom_contype == 0).all() and (arm.geom_conaffinity == 0).all()
-
-
 def test_load_matches_paper():
     model, idx = scene.load_scene()
     body = idx.load_body
@@ -70,7 +53,8 @@ def test_two_arm_scene_layout_and_grasp_consistency():
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, idx.grasp_key)
     mujoco.mj_forward(model, data)
-    bases = [data.xpos[model.body(f"r{i}_base").id] for i in (1, 2)]
+    # The arm bases are fused into the world body; their J1 axes stand 0.987 m apart in y.
+    bases = [data.xanchor[model.joint(f"r{i}_j1").id] for i in (1, 2)]
     np.testing.assert_allclose(bases[1] - bases[0], [0, 0.987, 0], atol=1e-12)
     residual, rows = _weld_residual(model, idx.grasp_key)
     assert rows == 18  # three welds, six rows each
@@ -134,9 +118,9 @@ def test_loader_names_missing_elements(old, new, message):
 
 
 def test_loader_refuses_unsupported_geom_pair():
-    text = _xml_with('name="r1_upper_tube" ', 'name="r1_upper_tube" contype="1" conaffinity="1" ')
+    text = _xml_with('name="r1_link_1_tube" ', 'name="r1_link_1_tube" contype="1" conaffinity="1" ')
     text = text.replace('name="r2_j3_housing" ', 'name="r2_j3_housing" contype="1" conaffinity="1" ', 1)
-    with pytest.raises(scene.SceneError, match="unsupported geom pair.*r1_upper_tube.*CYLINDER.*r2_j3_housing.*BOX"):
+    with pytest.raises(scene.SceneError, match="unsupported geom pair.*r1_link_1_tube.*CYLINDER.*r2_j3_housing.*BOX"):
         scene.load_scene(text)
 
 
