@@ -68,7 +68,7 @@ WELD_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
 #: farthest from a singular configuration along the paper's reference (smallest singular
 #: value of J_i >= 0.10, `coopjax.references.arm_conditioning`); with the wrist hanging
 #: (J4 = J3 - J2) arm 2 cannot hold its grasp at the reference's far side.
-HEBI_GRASP_POSTURE = np.array([0.0, 0.6, 1.4, 1.6, math.pi / 2, 0.0])
+HEBI_GRASP_POSTURE = (0.0, 0.6, 1.4, 1.6, math.pi / 2, 0.0)
 #: Inverse kinematics of the grasp configuration must reach this (m).
 IK_TOLERANCE = 1e-10
 
@@ -301,7 +301,7 @@ def write_scene_xml(path: Path | None = None, placements: Sequence[ArmPlacement]
     for site in root.iter("site"):
         if site.get("name", "").startswith("load_grasp_"):
             site.set("quat", full(model.site(site.get("name")).quat))
-    # The arms' inertials are sums of HEBI's parts (fused by the compiler): in full too.
+    # Body inertials in full too: the arms' are sums of HEBI's parts, fused by the compiler.
     for body in root.iter("body"):
         inertial = body.find("inertial")
         if inertial is not None:

@@ -56,9 +56,15 @@ def _rod(mass):  # HEBI's link inertia (link.xacro)
 
 
 # The kit (A-2085-06.hrdf): each joint's actuator, then the parts riding on its output, as
-# (name, mass, transform from the output frame to the part frame, com, inertia).  The part
+# (name, transform from the output frame to the part frame, com, inertia; the mass is
+# MASS[name]), and the transform on to the next actuator's input frame.  The part
 # a joint's actuator housing belongs to is the previous output (it is bolted to it).
 IDENTITY = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+# J4 and J5 are the same stage: an X5-1 driving an X5LightRight bracket that carries the
+# next X5-1.
+WRIST_STAGE = ("X5-1", X5_OUTPUT, [
+    ("light bracket", IDENTITY, LIGHT_BRACKET_COM, _sphere(MASS["light bracket"])),
+    ("X5-1", LIGHT_BRACKET_OUTPUT, X5_COM, X5_INERTIA)], LIGHT_BRACKET_OUTPUT)
 KIT = [
     ("X8-9", X8_OUTPUT, [
         ("heavy bracket", IDENTITY, HEAVY_BRACKET_COM, _sphere(MASS["heavy bracket"])),
@@ -69,12 +75,8 @@ KIT = [
     ("X8-9", X8_OUTPUT, [
         ("link", IDENTITY, LINK_COM, _rod(MASS["link"])),
         ("X5-1", LINK_OUTPUT, X5_COM, X5_INERTIA)], LINK_OUTPUT),
-    ("X5-1", X5_OUTPUT, [
-        ("light bracket", IDENTITY, LIGHT_BRACKET_COM, _sphere(MASS["light bracket"])),
-        ("X5-1", LIGHT_BRACKET_OUTPUT, X5_COM, X5_INERTIA)], LIGHT_BRACKET_OUTPUT),
-    ("X5-1", X5_OUTPUT, [
-        ("light bracket", IDENTITY, LIGHT_BRACKET_COM, _sphere(MASS["light bracket"])),
-        ("X5-1", LIGHT_BRACKET_OUTPUT, X5_COM, X5_INERTIA)], LIGHT_BRACKET_OUTPUT),
+    WRIST_STAGE,  # J4
+    WRIST_STAGE,  # J5
     ("X5-1", X5_OUTPUT, [
         ("end effector", IDENTITY, (0.0, 0.0, 0.0), (0.4 * MASS["end effector"] * 0.1**2,) * 3 + (0.0,) * 3)],
      IDENTITY),
