@@ -1,8 +1,27 @@
 """coopjax: differentiable simulation and gain tuning of human-robot cooperative load
 manipulation (n robot arms and a person carrying one rigid load), in JAX and MJX.
 
-Stages, one module each: :mod:`coopjax.scene` (MJCF scenes and their index),
-:mod:`coopjax.plant` (the MJX world step and the quantities the controller measures).
+The stages, one module each, in the order data flows through them:
+
+* the world: :mod:`coopjax.scene` (MJCF scenes and their index), :mod:`coopjax.plant` (the
+  MJX world step and the quantities the controller measures);
+* the controller (``../shared/spec/controller.md``): :mod:`coopjax.load` (the load's
+  kinematics and dynamics in RPY, spec §1-2), :mod:`coopjax.gains` (the gain pytree,
+  Table I, files), :mod:`coopjax.controller` (one control tick, eqs. (1)-(14));
+* the task: :mod:`coopjax.references` (the load reference and the workspace check),
+  :mod:`coopjax.human` (the person: stiffness, following, intent);
+* the closed loop: :mod:`coopjax.rollout` (the 100 Hz tick over the 1 kHz plant, one
+  scenario as a `lax.scan`), :mod:`coopjax.batch` (a `Study` of many scenarios, chunk by
+  chunk over every device), :mod:`coopjax.devices` (the batch mesh);
+* the studies: :mod:`coopjax.experiments` (the paper's Section IV), :mod:`coopjax.montecarlo`
+  (sampled people), :mod:`coopjax.metrics` (Table II, RMSEs), :mod:`coopjax.plots`;
+* speed and checks: :mod:`coopjax.bench` (throughput, gradient cost, the plant against
+  MuJoCo C), :mod:`coopjax.baseline` (the controller in NumPy on MuJoCo C);
+* :mod:`coopjax.cli`: the ``coopjax`` command.
+
+Importing the package sets an XLA CPU flag that MJX needs (:mod:`coopjax._xla`), so import
+it before JAX starts computing.  Functions are pure on immutable pytrees; callers jit and
+vmap.
 """
 
 from coopjax._xla import set_xla_cpu_flags

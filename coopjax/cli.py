@@ -15,19 +15,33 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
-import time
 from pathlib import Path
 
-import coopjax  # noqa: F401  (XLA flags before JAX starts)
+import jax
+import mujoco
+import numpy as np
+
+from coopjax import bench, devices, experiments, montecarlo, scene
+from coopjax.scene import SceneError
+
+
+def _configure(dtype, cache: bool = True, distributed: bool = False) -> np.dtype:
+    """Process settings, before any array exists: jax.distributed (when asked), the
+    precision (MJX computes in JAX's default float: float64 turns on jax_enable_x64) and
+    the persistent compile cache.  Returns the dtype."""
+    if distributed:
+        jax.distributed.initialize()
+    dtype = np.dtype(dtype)
+    jax.config.update("jax_enable_x64", dtype == np.float64)
+    if cache:
+        _enable_cache()
+    return dtype
 
 
 def _enable_cache() -> str:
     """Turn on JAX's persistent compile cache (COOPJAX_JAX_CACHE, or ~/.cache/coopjax/jax);
     returns its folder."""
-    import jax
-
     cache = os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax"))
     os.environ["COOPJAX_JAX_CACHE"] = cache  # bench workers (subprocesses) share it
     jax.config.update("jax_compilation_cache_dir", cache)
@@ -35,25 +49,11 @@ def _enable_cache() -> str:
     return cache
 
 
-def machine_description() -> str:
-    """One line naming the CPU and the JAX device the numbers come from."""
-    import jax
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    dev = jax.devices()[0]
-    return f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform} ({dev.device_kind})"
+def _precision(args) -> str:
+    return "float32" if args.f32 else "float64"
 
 
 def cmd_scene(args) -> int:
-    import mujoco
-
-    from coopjax import scene
-
     if args.write or args.out:
         placements = scene.PAPER_PLACEMENTS if args.arms == 2 else scene.placements_on_circle(args.arms)
         path = scene.write_scene_xml(Path(args.out) if args.out else None, placements)
@@ -72,150 +72,52 @@ def cmd_scene(args) -> int:
 
 
 def cmd_plant(args) -> int:
-    import jax
-    import jax.numpy as jnp
-    import mujoco
-
-    from coopjax import plant as P
-    from coopjax import scene
-
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
-    if not args.no_cache:
-        _enable_cache()
-    pl = P.make_plant(timestep=args.timestep)
-    s0 = P.initial_state(pl)
-    cmd = P.initial_human_command(pl)
-    tau = jnp.zeros(len(pl.robot_dofs), dtype=s0.qpos.dtype)
-    n = args.steps
-    run = jax.jit(lambda pl, s: P.simulate(pl, s, tau, cmd, True, n))
-    t0 = time.perf_counter()
-    compiled = run.lower(pl, s0).compile()
-    t_compile = time.perf_counter() - t0
-    jax.block_until_ready(compiled(pl, s0))
-    t0 = time.perf_counter()
-    for _ in range(args.repeat):
-        out = compiled(pl, s0)
-    jax.block_until_ready(out)
-    mjx_rate = n * args.repeat / (time.perf_counter() - t0)
-
-    model, idx = scene.load_scene()
-    model.opt.timestep = args.timestep
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, idx.grasp_key)
-    t0 = time.perf_counter()
-    for _ in range(n * args.repeat):
-        mujoco.mj_step(model, data)
-    c_rate = n * args.repeat / (time.perf_counter() - t0)
-    dtype = "float64" if args.x64 else "float32"
-    print(f"machine: {machine_description()}")
-    print(f"plant: {idx.n_arms} arms, nq {model.nq}, nv {model.nv}, dt {args.timestep} s, {dtype}, batch 1")
-    print(f"  MJX compile of a {n}-step rollout: {t_compile:.1f} s")
-    print(f"  MJX:        {mjx_rate:10.0f} physics steps/s")
-    print(f"  MuJoCo C:   {c_rate:10.0f} physics steps/s (mj_step, one core)")
-    print(f"  ratio MJX / C: {mjx_rate / c_rate:.3f}")
+    dtype = _configure("float64" if args.x64 else "float32", cache=not args.no_cache)
+    print(bench.format_plant_speed(bench.plant_speed(args.steps, args.repeat, args.timestep, dtype)))
     return 0
 
 
 def cmd_experiments(args) -> int:
-    _setup(args)
-    from coopjax import experiments, metrics
-
-    print(f"machine: {machine_description()}")
+    dtype = _configure(_precision(args), cache=not args.no_cache)
+    print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
-          f"{args.duration:g} s each, {'float32' if args.f32 else 'float64'}")
-    summaries = experiments.main_job(args.out, duration=args.duration, progress=not args.quiet)
-    for name, summary in summaries.items():
-        if not isinstance(summary, dict):
-            continue
+          f"{args.duration:g} s each, {dtype.name}")
+    job = experiments.main_job(args.out, duration=args.duration, dtype=dtype, progress=not args.quiet)
+    for name, summary in job.summaries.items():
         print()
-        print(f"gains {name} (σ = {summary['sigma']:g}); Table II analogue, RMSE [m, rad], pooled over the "
-              f"non-diverged cases of the three behaviours:")
-        print(metrics.format_table_ii(summary["table_ii"]))
-        for case in summary["cases"]:
-            flag = "DIVERGED" if case["diverged"] else "ok"
-            print(f"  {case['behaviour']:15s} {'with' if case['adaptive'] else 'without':7s} adaptive: {flag:8s} "
-                  f"saturated {100 * case['saturated_share']:5.1f}% of ticks, max |τ|/limit "
-                  f"{case['max_torque_over_limit']:.2f}, arm welds <= {1e3 * case['max_arm_weld_m']:.2f} mm, "
-                  f"max |f_H| {case['max_f_h_N']:.1f} N, max |f̂_H| {case['max_f_hat_h_N']:.1f} N")
-        for b, tab in summary["per_behaviour"].items():
-            print(f"  {b:15s} steady-state attitude-norm RMSE {tab['steady_norm_without'][1]:.4f} -> "
-                  f"{tab['steady_norm_with'][1]:.4f} rad with adaptive ({tab['steady_norm_variation_pct'][1]:+.1f}%)"
-                  + ("" if tab["diverged_with"] == 0 else " [the adaptive run diverged; excluded]"))
-        print(f"  wrote {', '.join(summary['files'])}")
-    print(f"\ntotal {summaries['total_wall_time_s']:.0f} s")
+        print(experiments.format_summary(name, summary))
+    print(f"\ntotal {job.wall_time_s:.0f} s")
     return 0
 
 
-def _setup(args) -> None:
-    """Precision, compile cache and (when asked) jax.distributed, before any array exists."""
-    import jax
-
-    if getattr(args, "distributed", False):
-        jax.distributed.initialize()
-    if not args.f32:
-        jax.config.update("jax_enable_x64", True)
-    if not args.no_cache:
-        _enable_cache()
-
-
-def _gains_arg(value: str, dtype):
-    from coopjax import experiments
-    from coopjax.gains import load_gains
-
-    sets = experiments.gain_sets(dtype)
-    if value in sets:
-        return sets[value]
-    if Path(value).suffix == ".json":
-        return load_gains(value, n_arms=2, dtype=dtype)
-    raise ValueError(f"--gains must be one of {sorted(sets)} or a gains .json file, got {value!r}")
-
-
 def cmd_montecarlo(args) -> int:
-    _setup(args)
-    import jax
-
-    from coopjax import devices, montecarlo
-
-    if args.n < 1:
-        raise ValueError(f"--n must be >= 1, got {args.n}")
+    dtype = _configure(_precision(args), cache=not args.no_cache, distributed=args.distributed)
     cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
-    dtype = jax.dtypes.canonicalize_dtype(float)
-    gains = _gains_arg(args.gains, dtype)
-    t0 = time.perf_counter()
-    study = montecarlo.montecarlo_study(args.n, args.seed, duration=args.duration, gains=gains, cases=cases)
-    mesh = devices.batch_mesh()
-    print(f"machine: {machine_description()}")
-    print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {len(study.labels)} scenarios of "
-          f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, on {devices.describe(mesh)}")
-    metrics = montecarlo.run_montecarlo(study, progress=not args.quiet)
-    wall = time.perf_counter() - t0
-    summary = montecarlo.summarize(metrics)
-    steps = len(study.labels) * study.reference.n_ticks * study.config.substeps
-    summary |= {"n_people": args.n, "seed": args.seed, "duration_s": args.duration, "gains": args.gains,
-                "dtype": dtype.name, "machine": machine_description(), "devices": devices.describe(mesh),
-                "wall_time_s": wall, "physics_steps_per_s_incl_compile": steps / wall}
-    if jax.process_index() != 0:  # several hosts: each holds every row after the gather; one writes
+    print(f"machine: {devices.machine_description()}")
+    print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
+          f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, on "
+          f"{devices.describe(devices.batch_mesh())}")
+    summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype, args.out,
+                                  progress=not args.quiet)
+    if "files" not in summary:  # not the writing host
         return 0
-    files = montecarlo.write_outputs(study, metrics, summary, Path(args.out))
     print(montecarlo.format_summary(summary))
-    print(f"{wall:.0f} s in all (compile included): {steps / wall:,.0f} physics steps/s")
-    print(f"wrote {', '.join(str(f) for f in files)}")
+    print(f"{summary['wall_time_s']:.0f} s in all (compile included): "
+          f"{summary['physics_steps_per_s_incl_compile']:,.0f} physics steps/s")
+    print(f"wrote {', '.join(summary['files'])}")
     return 0
 
 
 def cmd_bench(args) -> int:
-    # float64 here for the NumPy/C reference loop; each precision's worker sets its own.
-    _setup(argparse.Namespace(f32=False, no_cache=args.no_cache, distributed=False))
+    # float64 here for the NumPy/C baseline; each precision's worker process sets its own.
+    _configure("float64", cache=not args.no_cache)
     if args.no_cache:
         os.environ.pop("COOPJAX_JAX_CACHE", None)
-    from coopjax import bench
-
     sizes = tuple(int(v) for v in args.batch.split(",") if v)
     dtypes = tuple(v for v in args.dtypes.split(",") if v)
     report = bench.run(sizes=sizes, dtypes=dtypes, ticks=args.ticks, grad_batch=args.grad_batch,
-                       grad_ticks=args.grad_ticks, reference_scenarios=args.reference_scenarios,
-                       reference_ticks=args.reference_ticks, parallel_compiles=args.parallel_compiles,
+                       grad_ticks=args.grad_ticks, baseline_scenarios=args.baseline_scenarios,
+                       baseline_ticks=args.baseline_ticks, parallel_compiles=args.parallel_compiles,
                        out=Path(args.out) if args.out else None)
     print(bench.format_report(report))
     return 0
@@ -242,7 +144,8 @@ def main(argv=None) -> int:
 
     p = sub.add_parser("experiments", help="the main job: the paper's experiments in simulation")
     p.add_argument("--out", default="experiments_out", help="output folder (default: experiments_out)")
-    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per scenario (default 20)")
+    p.add_argument("--duration", type=float, default=experiments.DURATION,
+                   help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
@@ -251,7 +154,8 @@ def main(argv=None) -> int:
     p = sub.add_parser("montecarlo", help="sampled human behaviours, with and without the adaptive laws")
     p.add_argument("--n", type=int, default=4096, help="sampled people (default 4096)")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (the same seed gives the same batch)")
-    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per scenario (default 20)")
+    p.add_argument("--duration", type=float, default=experiments.DURATION,
+                   help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
     p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
     p.add_argument("--cases", choices=("both", "with", "without"), default="both",
                    help="run each person with and/or without the adaptive laws (default both)")
@@ -267,17 +171,17 @@ def main(argv=None) -> int:
     p.add_argument("--dtypes", default="float32,float64", help="comma-separated: float32, float64")
     p.add_argument("--ticks", type=int, default=100, help="control ticks per timed chunk (default 100 = 1 s)")
     p.add_argument("--grad-batch", type=int, default=4096, help="batch of the gradient timing (0: skip)")
-    p.add_argument("--grad-ticks", type=int, default=2000, help="ticks of the gradient's rollout (2000 = 20 s)")
-    p.add_argument("--reference-scenarios", type=int, default=4, help="scenarios of the MuJoCo C + NumPy loop")
-    p.add_argument("--reference-ticks", type=int, default=500, help="ticks per reference scenario")
+    p.add_argument("--grad-ticks", type=int, default=experiments.DURATION_TICKS,
+                   help=f"ticks of the gradient's rollout (default {experiments.DURATION_TICKS} = "
+                        f"{experiments.DURATION:g} s)")
+    p.add_argument("--baseline-scenarios", type=int, default=4, help="scenarios of the MuJoCo C + NumPy baseline")
+    p.add_argument("--baseline-ticks", type=int, default=500, help="ticks per baseline scenario")
     p.add_argument("--parallel-compiles", type=int, default=4, help="programs compiled at once (threads)")
     p.add_argument("--out", help="also write the report as JSON here")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compiles)")
     p.set_defaults(func=cmd_bench)
 
     args = parser.parse_args(argv)
-    from coopjax.scene import SceneError
-
     try:
         return args.func(args)
     except (SceneError, ValueError) as err:

@@ -29,12 +29,12 @@ import numpy as np
 from coopjax import load as L
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import N_HUMAN_JOINTS, Gains, compositions
+from coopjax.scene import HUMAN_GRASP_POINT as PAPER_HUMAN_GRASP_POINT
+from coopjax.scene import PAPER_GRASP_POINTS
 
-#: The paper's load (spec §2) and grasp points in its body frame (spec §1).
+#: The paper's load (spec §2).  Its grasp points (spec §1) are the scene's.
 PAPER_LOAD_MASS = 2.117
 PAPER_LOAD_INERTIA = (0.0297, 0.0316, 0.0440)
-PAPER_GRASP_POINTS = ((0.0, -0.145, 0.0), (0.0, 0.145, 0.0))
-PAPER_HUMAN_GRASP_POINT = (0.153, 0.145, -0.085)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -462,7 +462,8 @@ def initial_state(model: ControllerModel) -> ControllerState:
 
 
 def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gains, state: ControllerState,
-                    meas: Measurements, ref: References, adaptive: jax.Array | bool = True):
+                    meas: Measurements, ref: References, adaptive: jax.Array | bool = True
+                    ) -> tuple[jax.Array, ControllerState, Diagnostics]:
     """One control tick in the order of spec §10.  Returns (τ (N,), next state, Diagnostics).
 
     `adaptive` False (a bool, or a traced bool for a batch mixing both cases) keeps d̂ and K̂

@@ -1,6 +1,6 @@
 """Spreading a batch of scenarios over devices: a one-axis mesh.
 
-Every batched run (`coopjax.experiments.run_study`, `coopjax.montecarlo`, `coopjax.bench`)
+Every batched run (`coopjax.batch`: the paper's study, the Monte Carlo, the bench, the tuner)
 lays the scenario axis over all visible devices, `jax.devices()`, with the mesh axis
 ``"batch"``: the scenarios and the loop states are split along their leading axis, the
 gains and the reference are replicated, and XLA partitions the vmapped program so that
@@ -14,6 +14,9 @@ last scenario; `unpad` drops the copies again.
 """
 
 from __future__ import annotations
+
+import os
+import platform
 
 import jax
 import numpy as np
@@ -100,3 +103,15 @@ def describe(mesh: Mesh) -> str:
     kinds = sorted({f"{d.platform}: {d.device_kind}" for d in devs})
     hosts = len({d.process_index for d in devs})
     return f"{devs.size} device{'s' * (devs.size > 1)} ({', '.join(kinds)}) on {hosts} host{'s' * (hosts > 1)}"
+
+
+def machine_description() -> str:
+    """One line naming the CPU and the JAX device the numbers come from."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    dev = jax.devices()[0]
+    return f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform} ({dev.device_kind})"

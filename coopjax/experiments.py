@@ -18,26 +18,27 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh
 
+from coopjax import batch as B
 from coopjax import controller as C
-from coopjax import devices as D
 from coopjax import human as H
 from coopjax import metrics as Mt
 from coopjax import plant as P
+from coopjax import plots
 from coopjax import references as R
 from coopjax import rollout as RO
-from coopjax.gains import Gains, table_i
+from coopjax.gains import Gains, load_gains, table_i
 from coopjax.scene import DEFAULT_LOAD_POS, load_scene
 
-DURATION = 20.0  # s
-CHUNK_TICKS = 100  # ticks per compiled chunk (1 s): progress is reported per chunk
+#: Length of the paper's runs (s): the reference ends holding still from 16 s to 20 s.
+DURATION = 20.0
+#: Control ticks of a run of DURATION at the controller's period.
+DURATION_TICKS = round(DURATION / C.ControllerConfig.dt)
 
 _S0 = np.asarray(DEFAULT_LOAD_POS)
 PAPER_WAYPOINTS = R.Waypoints(
@@ -56,174 +57,72 @@ def paper_behaviours(dtype=None) -> dict[str, H.HumanParams]:
             "disturb": H.disturb(dtype=dtype)}
 
 
-@dataclasses.dataclass(frozen=True)
-class Study:
-    """Everything the main job needs, built once: plant, loop settings, reference, gains,
-    the batch of scenarios (behaviour x adaptive) and their labels."""
+def gain_sets(dtype=None) -> dict[str, Gains]:
+    """The gains the main job runs: Table I as printed, and Table I with σ = 500.
 
-    plant: P.Plant
-    config: RO.LoopConfig
-    reference: R.ReferenceTrajectory
-    gains: Gains
-    scenarios: RO.Scenario
-    labels: tuple
+    With σ = 200 the quasi-static estimate d̂ ≈ -h/σ turns the adaptive law into extra
+    feedback on z2 through (J_H J_H^T)^-1 G_H^T M^-1 (up to 35 s^-1 at the grasp posture);
+    in the simulated plant this loses stability under the disturbing person (README).
+    σ = 500 lowers that gain 2.5x and keeps forward Euler of the leakage stable
+    (Γσ dt = 0.75 < 2), like the paper's "empirical trade-off value for the adaptive
+    parameters"."""
+    base = table_i(2, dtype=dtype)
+    return {"table_i": base,
+            "sigma_500": dataclasses.replace(base, sigma=jnp.asarray(500.0, dtype=base.sigma.dtype))}
 
 
-def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviours=BEHAVIOURS,
-                config: RO.LoopConfig | None = None) -> Study:
-    """The paper's three scenarios x {without, with} adaptive laws as one batch."""
-    plant = P.make_plant()
-    dtype = plant.data.qpos.dtype
+def named_gains(value: str, dtype=None) -> Gains:
+    """A gain set of `gain_sets` by name, or a gains JSON file (`coopjax.gains.load_gains`)."""
+    sets = gain_sets(dtype)
+    if value in sets:
+        return sets[value]
+    if Path(value).suffix == ".json":
+        return load_gains(value, n_arms=2, dtype=dtype)
+    raise ValueError(f"--gains must be one of {sorted(sets)} or a gains .json file, got {value!r}")
+
+
+def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = None,
+                config: RO.LoopConfig | None = None) -> B.Setup:
+    """The paper's setup (Section IV): the two-arm scene as the MJX plant, the loop
+    settings (default `LoopConfig()`), the reference of `PAPER_WAYPOINTS` over `duration`
+    seconds (checked against the scene's workspace) and the gains (default Table I), in
+    precision `dtype` (`batch.float_dtype`).  The paper's study, the Monte Carlo, the bench
+    and the tuner run their scenarios on it."""
+    dtype = B.float_dtype(dtype)
     config = config or RO.LoopConfig()
+    plant = P.make_plant()
     mj_model, index = load_scene()
     reference = R.sample(PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, duration,
                          config.controller.dt, workspace=R.workspace_of_scene(mj_model, index), dtype=dtype)
-    people = paper_behaviours(dtype)
+    gains = table_i(2, dtype=dtype) if gains is None else gains
+    return B.Setup(plant=plant, config=config, reference=reference, gains=gains, dtype=dtype)
+
+
+def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviours=BEHAVIOURS,
+                config: RO.LoopConfig | None = None, dtype=None, setup: B.Setup | None = None) -> B.Study:
+    """The paper's behaviours x {without, with} adaptive laws as one batch on the paper's
+    setup (`paper_setup(duration, dtype, gains, config)`, or `setup`); labels are
+    (behaviour, adaptive)."""
+    setup = setup or paper_setup(duration, dtype, gains, config)
+    people = paper_behaviours(setup.dtype)
     unknown = [b for b in behaviours if b not in people]
     if unknown:
         raise ValueError(f"unknown behaviour(s) {unknown}; allowed: {list(people)}")
-    scenarios, labels = [], []
-    for b in behaviours:
-        for adaptive in (False, True):
-            scenarios.append(RO.make_scenario(people[b], adaptive=adaptive, model=C.paper_model(dtype=dtype)))
-            labels.append((b, adaptive))
-    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *scenarios)
-    gains = table_i(2, dtype=dtype) if gains is None else gains
-    return Study(plant=plant, config=config, reference=reference, gains=gains, scenarios=stacked,
-                 labels=tuple(labels))
+    model = C.paper_model(dtype=setup.dtype)
+    labels = [(b, adaptive) for b in behaviours for adaptive in (False, True)]
+    scenarios = B.stack([RO.make_scenario(people[b], adaptive=a, model=model) for b, a in labels])
+    return B.Study.of(setup, scenarios, labels)
 
 
-@dataclasses.dataclass(frozen=True)
-class ChunkProgram:
-    """A jitted chunk step and the device mesh its batch is split over."""
-
-    step: Callable
-    mesh: Mesh
-
-    def __call__(self, gains, scenarios, reference, loops, ticks):
-        return self.step(gains, scenarios, reference, loops, ticks)
-
-    def compiled_count(self) -> int:
-        """How many programs the step has compiled (new shapes or settings add one)."""
-        return self.step._cache_size()
-
-
-def chunk_program(study: Study, mesh: Mesh | None = None) -> ChunkProgram:
-    """The jitted batch step over one chunk of ticks: (gains, scenarios, reference, loops,
-    ticks) -> (loops, records).  Every argument is traced, so new gains, scenario values or
-    references of the same shapes reuse the compiled program.  The scenarios, loop states
-    and records are split over `mesh` (default: all devices, `coopjax.devices`), the
-    gains, reference and ticks replicated."""
-    mesh = D.batch_mesh() if mesh is None else mesh
-    batch, whole = D.batch_sharding(mesh), D.replicated(mesh)
-
-    def run(gains, scenarios, reference, loops, ticks):
-        return jax.vmap(lambda sc, lp: RO.advance(study.plant, study.config, gains, sc, reference, lp, ticks))(
-            scenarios, loops)
-    return ChunkProgram(jax.jit(run, in_shardings=(whole, batch, whole, batch, whole), out_shardings=batch), mesh)
-
-
-def initial_loops(study: Study, scenarios=None):
-    """(B, ...) `LoopState`s of a batch of scenarios (NumPy, on the host)."""
-    scenarios = study.scenarios if scenarios is None else scenarios
-    init = jax.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, study.reference.n_ticks)))
-    return jax.tree_util.tree_map(np.asarray, init(scenarios))
-
-
-def chunks(n_ticks: int, chunk: int = CHUNK_TICKS) -> list[tuple[int, int]]:
-    """[(first, end), ...] tick ranges of at most `chunk` ticks."""
-    chunk = min(chunk, n_ticks)
-    return [(a, min(a + chunk, n_ticks)) for a in range(0, n_ticks, chunk)]
-
-
-#: Scenarios per CPU device run together.  With jaxlib 0.10.2 the chunk program hangs on
-#: the CPU (every thread idle, the first result never ready) at 32 or more scenarios per
-#: program, and runs at 16; larger CPU batches therefore go in groups of this size through
-#: the same compiled program.  GPUs take the whole batch at once.
-CPU_GROUP = 16
-
-
-def batch_groups(size: int, mesh: Mesh) -> tuple[list[range], int]:
-    """The rows of a batch of `size` scenarios that run together, and the (padded) number
-    of scenarios of each group's program: the whole batch, or `CPU_GROUP` per CPU device."""
-    per = D.padded_size(size, mesh)
-    if mesh.devices.reshape(-1)[0].platform == "cpu":
-        per = min(per, CPU_GROUP * mesh.devices.size)
-    return [range(a, min(a + per, size)) for a in range(0, size, per)], per
-
-
-def placed_batch(study: Study, mesh: Mesh, rows: range | None = None, per: int | None = None, loops=None):
-    """The scenarios and initial `LoopState`s of `rows` (default: all) of a study, padded to
-    `per` (default: the next multiple of the device count) and split over `mesh`.
-    `loops`: the study's `initial_loops`, if already computed."""
-    rows = range(len(study.labels)) if rows is None else rows
-    per = D.padded_size(len(rows), mesh) if per is None else per
-    loops = initial_loops(study) if loops is None else loops
-    return (D.shard_batch(D.pad(_take(study.scenarios, rows), per), mesh),
-            D.shard_batch(D.pad(_take(loops, rows), per), mesh))
-
-
-def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = True, desc: str = "closed loop"):
-    """Run the batch over its first `n_ticks` ticks, group by group (`batch_groups`) and
-    chunk by chunk; yields (rows, first tick, end tick, records, loops) after each chunk,
-    records and loops as device arrays of the padded group (rows beyond len(rows) are
-    padding copies)."""
-    from tqdm.auto import tqdm
-
-    mesh = program.mesh
-    size = len(study.labels)
-    groups, per = batch_groups(size, mesh)
-    loops_all = initial_loops(study)
-    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
-    bar = tqdm(total=n_ticks * len(groups), unit="tick", desc=f"{desc} (the first chunk compiles)",
-               disable=not progress)
-    for rows in groups:
-        scenarios, loops = placed_batch(study, mesh, rows, per, loops_all)
-        for a, b in chunks(n_ticks):  # a shorter last chunk compiles once more
-            ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
-            loops, out = program(gains, scenarios, reference, loops, ticks)
-            yield rows, a, b, out, loops
-            bar.set_description(f"{desc}, {size} scenarios on {D.describe(mesh)}"
-                                + (f", {len(groups)} groups of {per}" if len(groups) > 1 else ""))
-            bar.update(b - a)
-    bar.close()
-
-
-def run_study(study: Study, progress: bool = True, max_ticks: int | None = None, program=None) -> RO.Trajectory:
-    """Roll the batch out in chunks of `CHUNK_TICKS` (one compiled program, `chunk_program`)
-    with a progress bar, spread over the program's device mesh; returns the batched
-    `Trajectory` (NumPy arrays) of the first `max_ticks` ticks (default: all)."""
-    n_all = study.reference.n_ticks
-    n = n_all if max_ticks is None else min(max_ticks, n_all)
-    program = program or chunk_program(study)
-    size = len(study.labels)
-    groups, finals = [], []  # per group: its chunks' records (ticks axis), and its final loop state
-    for rows, a, b, out, loops in stream(study, program, n, progress):
-        if a == 0:
-            groups.append([])
-        groups[-1].append(D.unpad(D.gather(out), len(rows)))
-        if b == n:
-            finals.append(D.unpad(D.gather(loops), len(rows)))
-    out = {k: np.concatenate([np.concatenate([r[k] for r in g], axis=1) for g in groups], axis=0) for k in groups[0][0]}
-    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *finals)
-    t = np.broadcast_to(np.asarray(study.reference.t)[:n], (size, n))
-    return RO.Trajectory(t=t, diverged=final.diverged, diverged_tick=final.diverged_tick, **out)
-
-
-def _take(tree, rows):
-    """The rows `rows` (a range or list) of every leaf of a batched pytree, as NumPy."""
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[list(rows)], tree)
-
-
-def summarize(study: Study, traj: RO.Trajectory) -> dict:
+def summarize(study: B.Study, traj: RO.Trajectory) -> dict:
     """Table II pooled over the behaviours, a Table II per behaviour, and safety numbers."""
     without = [i for i, (_, a) in enumerate(study.labels) if not a]
     with_ = [i for i, (_, a) in enumerate(study.labels) if a]
-    result = {"table_ii": Mt.table_ii(_take(traj, without), _take(traj, with_)), "per_behaviour": {}, "cases": []}
+    result = {"table_ii": Mt.table_ii(B.take(traj, without), B.take(traj, with_)), "per_behaviour": {}, "cases": []}
     for b in dict.fromkeys(lbl[0] for lbl in study.labels):
         rows = [i for i, (bb, _) in enumerate(study.labels) if bb == b]
         off, on = [i for i in rows if not study.labels[i][1]], [i for i in rows if study.labels[i][1]]
-        result["per_behaviour"][b] = Mt.table_ii(_take(traj, off), _take(traj, on))
+        result["per_behaviour"][b] = Mt.table_ii(B.take(traj, off), B.take(traj, on))
     limit = np.asarray(study.plant.torque_limit)
     for i, (b, a) in enumerate(study.labels):
         result["cases"].append({
@@ -240,10 +139,8 @@ def summarize(study: Study, traj: RO.Trajectory) -> dict:
     return result
 
 
-def write_outputs(study: Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
+def write_outputs(study: B.Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
     """table_ii.md, results.json, table_ii.csv, trajectories.npz and fig4.png in out_dir."""
-    from coopjax import plots
-
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     md = Mt.format_table_ii(summary["table_ii"])
@@ -263,38 +160,46 @@ def write_outputs(study: Study, traj: RO.Trajectory, summary: dict, out_dir: Pat
     return paths
 
 
-def gain_sets(dtype=None) -> dict[str, Gains]:
-    """The gains the main job runs: Table I as printed, and Table I with σ = 500.
+def format_summary(name: str, summary: dict) -> str:
+    """One gain set's results as the CLI prints them: the Table II analogue, a line per
+    case (diverged, saturation, welds, forces) and the steady attitude change per behaviour."""
+    lines = [(f"gains {name} (σ = {summary['sigma']:g}); Table II analogue, RMSE [m, rad], pooled over the "
+              "non-diverged cases of the three behaviours:"), Mt.format_table_ii(summary["table_ii"])]
+    for case in summary["cases"]:
+        flag = "DIVERGED" if case["diverged"] else "ok"
+        lines.append(f"  {case['behaviour']:15s} {'with' if case['adaptive'] else 'without':7s} adaptive: {flag:8s} "
+                     f"saturated {100 * case['saturated_share']:5.1f}% of ticks, max |τ|/limit "
+                     f"{case['max_torque_over_limit']:.2f}, arm welds <= {1e3 * case['max_arm_weld_m']:.2f} mm, "
+                     f"max |f_H| {case['max_f_h_N']:.1f} N, max |f̂_H| {case['max_f_hat_h_N']:.1f} N")
+    for b, tab in summary["per_behaviour"].items():
+        lines.append(f"  {b:15s} steady-state attitude-norm RMSE {tab['steady_norm_without'][1]:.4f} -> "
+                     f"{tab['steady_norm_with'][1]:.4f} rad with adaptive ({tab['steady_norm_variation_pct'][1]:+.1f}%)"
+                     + ("" if tab["diverged_with"] == 0 else " [the adaptive run diverged; excluded]"))
+    lines.append(f"  wrote {', '.join(summary['files'])}")
+    return "\n".join(lines)
 
-    With σ = 200 the quasi-static estimate d̂ ≈ -h/σ turns the adaptive law into extra
-    feedback on z2 through (J_H J_H^T)^-1 G_H^T M^-1 (up to 35 s^-1 at the grasp posture);
-    in the simulated plant this loses stability under the disturbing person (README).
-    σ = 500 lowers that gain 2.5x and keeps forward Euler of the leakage stable
-    (Γσ dt = 0.75 < 2), like the paper's "empirical trade-off value for the adaptive
-    parameters"."""
-    base = table_i(2, dtype=dtype)
-    return {"table_i": base,
-            "sigma_500": dataclasses.replace(base, sigma=jnp.asarray(500.0, dtype=base.sigma.dtype))}
+
+class MainJob(NamedTuple):
+    """What `main_job` returns: {gain set: summary} and the job's wall time (s)."""
+
+    summaries: dict[str, dict]
+    wall_time_s: float
 
 
-def main_job(out_dir="experiments_out", duration: float = DURATION, progress: bool = True) -> dict:
+def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, progress: bool = True) -> MainJob:
     """`coopjax experiments`: for each of `gain_sets`, run the six cases, summarise and write
-    the outputs to out_dir/<gain set>/; returns {gain set: summary}.  One compiled program
-    serves both gain sets."""
+    the outputs to out_dir/<gain set>/.  One compiled program serves both gain sets."""
     t0 = time.perf_counter()
-    study = paper_study(duration)
-    program = chunk_program(study)
+    study = paper_study(duration, dtype=dtype)
+    program = B.chunk_program(study)
     summaries = {}
-    for name, gains in gain_sets(study.gains.sigma.dtype).items():
+    for name, gains in gain_sets(study.dtype).items():
         t1 = time.perf_counter()
         s = dataclasses.replace(study, gains=gains)
-        traj = run_study(s, progress=progress, program=program)
+        traj = B.run_study(s, progress=progress, program=program)
         summary = summarize(s, traj)
-        summary["gains"] = name
-        summary["sigma"] = float(gains.sigma)
-        summary["wall_time_s"] = time.perf_counter() - t1
-        summary["duration_s"] = duration
+        summary |= {"gains": name, "sigma": float(gains.sigma), "wall_time_s": time.perf_counter() - t1,
+                    "duration_s": duration, "dtype": study.dtype.name}
         summary["files"] = [str(p) for p in write_outputs(s, traj, summary, Path(out_dir) / name)]
         summaries[name] = summary
-    summaries["total_wall_time_s"] = time.perf_counter() - t0
-    return summaries
+    return MainJob(summaries, time.perf_counter() - t0)

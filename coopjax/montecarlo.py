@@ -14,13 +14,22 @@ percentiles, CVaR of the worst 10% and the share of diverged scenarios.
 from __future__ import annotations
 
 import dataclasses
+import json
+import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from coopjax import batch as B
 from coopjax import controller as C
+from coopjax import devices as D
+from coopjax import experiments as E
 from coopjax import human as H
+from coopjax import metrics as Mt
+from coopjax import plots
+from coopjax import rollout as RO
 from coopjax.rollout import Scenario, SensorNoise
 
 
@@ -146,88 +155,70 @@ def batch_statistics(values, diverged, worst_share: float = 0.1) -> dict:
 
 # ----------------------------------------------------------------------------- the run
 
+CASES = ("without", "with")
 
-def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRanges(), duration: float = 20.0,
-                     gains=None, cases=("without", "with"), dtype=None):
-    """A `Study` of n sampled people on the paper's reference, each run once per case of
-    `cases` ("without" / "with" the adaptive laws): 2n scenarios for both, people first
-    without then with.  Labels are (person index, adaptive)."""
-    from coopjax import experiments as E
 
-    unknown = [c for c in cases if c not in ("without", "with")]
+def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRanges(), duration: float = E.DURATION,
+                     gains=None, cases=CASES, dtype=None, setup: B.Setup | None = None) -> B.Study:
+    """A `Study` of n sampled people on the paper's setup (`experiments.paper_setup`, or
+    `setup`), each run once per case of `cases` ("without" / "with" the adaptive laws): 2n
+    scenarios for both, people first without then with.  Labels are (person index,
+    adaptive)."""
+    unknown = [c for c in cases if c not in CASES]
     if unknown or not cases:
-        raise ValueError(f"cases must be a non-empty subset of ('without', 'with'), got {cases}")
-    base = E.paper_study(duration, gains=gains, behaviours=("no interaction",))
-    dtype = base.plant.data.qpos.dtype if dtype is None else dtype
-    people = sample_scenarios(seed, n, ranges, dtype=dtype)
+        raise ValueError(f"cases must be a non-empty subset of {CASES}, got {cases}")
+    setup = setup or E.paper_setup(duration, dtype, gains)
+    people = sample_scenarios(seed, n, ranges, dtype=setup.dtype)
     parts, labels = [], []
     for case in cases:
         on = case == "with"
         parts.append(dataclasses.replace(people, adaptive=jnp.full(n, on)))
         labels += [(i, on) for i in range(n)]
-    scenarios = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *parts)
-    return dataclasses.replace(base, scenarios=scenarios, labels=tuple(labels))
+    return B.Study.of(setup, B.concatenate(parts), labels)
 
 
 @jax.jit
-def _chunk_sums(records: dict, t: jax.Array, transient_end) -> dict:
+def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> B.RunningSums:
     """Per-scenario sums over one chunk of ticks: squared errors per component and of the
-    norms in each regime, and running maxima.  records: (B, T, ...); t: (T,)."""
-    from coopjax.metrics import tracking_error
-
-    e = tracking_error(records["x"], records["x_ref"])
+    norms in each regime, counts, and running maxima.  records: (B, T, ...); t: (T,)."""
+    e = Mt.tracking_error(records.x, records.x_ref)
     sq = e**2
     norms = jnp.stack([jnp.sum(sq[..., :3], -1), jnp.sum(sq[..., 3:6], -1)], -1)
     steady = (t >= transient_end).astype(e.dtype)[None, :, None]
-    tau = records["tau"]
-    return {
-        "steady_sq": jnp.sum(steady * sq, 1), "transient_sq": jnp.sum((1 - steady) * sq, 1),
-        "steady_norm_sq": jnp.sum(steady * norms, 1), "transient_norm_sq": jnp.sum((1 - steady) * norms, 1),
-        "max_saturation": jnp.max(records["saturation"], 1),
-        "saturated_ticks": jnp.sum(records["saturation"] > 0, 1),
-        "max_abs_torque": jnp.max(jnp.abs(tau), (1, 2)),
-        "max_arm_weld": jnp.max(records["weld"][:, :, :-1, 0], (1, 2)),
-        "max_f_h": jnp.max(jnp.linalg.norm(records["f_h"][..., :3], axis=-1), 1),
-    }
+    sums = {"steady_sq": jnp.sum(steady * sq, 1), "transient_sq": jnp.sum((1 - steady) * sq, 1),
+            "steady_norm_sq": jnp.sum(steady * norms, 1), "transient_norm_sq": jnp.sum((1 - steady) * norms, 1),
+            "saturated_ticks": jnp.sum(records.saturation > 0, 1)}
+    maxima = {"max_saturation": jnp.max(records.saturation, 1),
+              "max_abs_torque": jnp.max(jnp.abs(records.tau), (1, 2)),
+              "max_arm_weld": jnp.max(records.weld[:, :, :-1, 0], (1, 2)),
+              "max_f_h": jnp.max(jnp.linalg.norm(records.f_h[..., :3], axis=-1), 1)}
+    return B.RunningSums(sums=sums, maxima=maxima)
 
 
-def run_montecarlo(study, progress: bool = True, program=None, transient_end: float | None = None) -> dict:
-    """Roll a Monte Carlo study out chunk by chunk (the main job's compiled program, spread
-    over all devices) and reduce every chunk on the devices to per-scenario metrics, so
-    that memory stays O(batch).  Returns NumPy arrays over the B scenarios: steady and
+def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgram | None = None,
+                   transient_end: float | None = None, cpu_group: int = B.CPU_GROUP) -> dict:
+    """Roll a Monte Carlo study out chunk by chunk (`batch.collect`, spread over all
+    devices) and reduce every chunk on the devices to per-scenario running sums, so that
+    memory stays O(batch).  Returns NumPy arrays over the B scenarios: steady and
     transient RMSE per component (B, S) and of |e_s|, |e_Θ| (B, 2), the largest torque
     saturation, saturated share of ticks, largest arm-weld violation and |f_H|, and the
     diverged flags and ticks."""
-    from coopjax import devices as D
-    from coopjax import experiments as E
-    from coopjax.metrics import transient_end_for
-
     t_all = np.asarray(study.reference.t)
     if transient_end is None:
-        transient_end = transient_end_for(len(t_all) * study.config.controller.dt)
-    program = program or E.chunk_program(study)
+        transient_end = Mt.transient_end_for(len(t_all) * study.config.controller.dt)
     n = study.reference.n_ticks
-    groups, finals = [], []  # per group: its running sums and maxima, and its final loop state
-    for rows, a, b, out, loops in E.stream(study, program, n, progress, desc="Monte Carlo"):
-        part = D.unpad(D.gather(_chunk_sums(out, jnp.asarray(t_all[a:b]), transient_end)), len(rows))
-        if a == 0:
-            groups.append(part)
-        else:
-            acc = groups[-1]
-            for k, v in part.items():
-                acc[k] = np.maximum(acc[k], v) if k.startswith("max") else acc[k] + v
-        if b == n:
-            finals.append(D.unpad(D.gather(loops), len(rows)))
-    sums = {k: np.concatenate([g[k] for g in groups]) for k in groups[0]}
-    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *finals)
+    acc, final = B.collect(study, program, reduce=lambda rec, t: _chunk_sums(rec, t, transient_end),
+                           combine=B.RunningSums.combine, progress=progress, desc="Monte Carlo", cpu_group=cpu_group)
+    sums, maxima = acc.sums, acc.maxima
     n_steady = max(int(np.sum(t_all >= transient_end)), 1)
     n_transient = max(int(np.sum(t_all < transient_end)), 1)
     return {
         "steady_rmse": np.sqrt(sums["steady_sq"] / n_steady), "transient_rmse": np.sqrt(sums["transient_sq"] / n_transient),
         "steady_norm_rmse": np.sqrt(sums["steady_norm_sq"] / n_steady),
         "transient_norm_rmse": np.sqrt(sums["transient_norm_sq"] / n_transient),
-        "max_saturation": sums["max_saturation"], "saturated_share": sums["saturated_ticks"] / n,
-        "max_abs_torque": sums["max_abs_torque"], "max_arm_weld": sums["max_arm_weld"], "max_f_h": sums["max_f_h"],
+        "max_saturation": maxima["max_saturation"], "saturated_share": sums["saturated_ticks"] / n,
+        "max_abs_torque": maxima["max_abs_torque"], "max_arm_weld": maxima["max_arm_weld"],
+        "max_f_h": maxima["max_f_h"],
         "diverged": np.asarray(final.diverged), "diverged_tick": np.asarray(final.diverged_tick),
         "adaptive": np.array([a for _, a in study.labels]), "person": np.array([i for i, _ in study.labels]),
         "transient_end": np.asarray(transient_end),
@@ -293,14 +284,9 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(study, metrics: dict, summary: dict, out_dir) -> list:
+def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list[Path]:
     """montecarlo.json (statistics), montecarlo.md (table), per_scenario.npz (the sampled
     people and their metrics) and distribution.png in out_dir."""
-    import json
-    from pathlib import Path
-
-    from coopjax import plots
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "montecarlo.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -312,3 +298,27 @@ def write_outputs(study, metrics: dict, summary: dict, out_dir) -> list:
     np.savez_compressed(out_dir / "per_scenario.npz", **metrics, **people)
     fig = plots.montecarlo_distribution(metrics, out_dir / "distribution.png")
     return [out_dir / n for n in ("montecarlo.json", "montecarlo.md", "per_scenario.npz")] + [fig]
+
+
+def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: str = "sigma_500", cases=CASES,
+             dtype=None, out_dir="montecarlo_out", progress: bool = True) -> dict:
+    """`coopjax montecarlo`: n sampled people (seed) x `cases` on the paper's setup with the
+    gain set or gains file `gains` (`experiments.named_gains`), over every device; writes
+    `write_outputs` to out_dir (on the first host) and returns the summary with the run's
+    settings, machine, wall time and files."""
+    if n < 1:
+        raise ValueError(f"--n must be >= 1, got {n}")
+    t0 = time.perf_counter()
+    dtype = B.float_dtype(dtype)
+    study = montecarlo_study(n, seed, duration=duration, gains=E.named_gains(gains, dtype), cases=cases, dtype=dtype)
+    mesh = D.batch_mesh()
+    metrics = run_montecarlo(study, progress=progress)
+    wall = time.perf_counter() - t0
+    summary = summarize(metrics)
+    steps = study.size * study.reference.n_ticks * study.config.substeps
+    summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains, "dtype": dtype.name,
+                "machine": D.machine_description(), "devices": D.describe(mesh), "wall_time_s": wall,
+                "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}
+    if jax.process_index() == 0:  # several hosts: each holds every row after the gather; one writes
+        summary["files"] = [str(f) for f in write_outputs(study, metrics, summary, Path(out_dir))]
+    return summary

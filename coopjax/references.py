@@ -18,6 +18,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from coopjax import load as L
@@ -215,8 +216,6 @@ def arm_conditioning(mj_model, index, load_pose, every: int = 1) -> np.ndarray:
     the previous row's solution (so the arm stays on one branch, as the closed loop does).
     Returns (ceil(T / every), n_arms); NaN where the pose cannot be held
     (residual > `GRASP_IK_TOL`)."""
-    import mujoco
-
     m, d = mj_model, mujoco.MjData(mj_model)
     d.qpos[:] = m.key_qpos[index.grasp_key]
     load_q = np.asarray(index.load_qpos)
@@ -255,8 +254,6 @@ def workspace_of_scene(mj_model, index, samples: int = 4000, seed: int = 0) -> W
     turns with J1; the point on the axis does not, so the reach is a sphere about it), the
     person's the anchor of their first joint; the reach is the largest shoulder-to-grasp-point
     distance over `samples` random joint configurations within the joint ranges."""
-    import mujoco
-
     data = mujoco.MjData(mj_model)
     data.qpos[:] = mj_model.key_qpos[index.grasp_key]
     mujoco.mj_forward(mj_model, data)

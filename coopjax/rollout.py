@@ -111,20 +111,20 @@ def make_scenario(human: H.HumanParams, adaptive: bool = True, model: C.Controll
 
 
 @pytree_dataclass
-class Trajectory:
-    """What a rollout records at every tick (T ticks), world frame.
+class TickRecord:
+    """What `advance` records at every tick of a chunk (T ticks), world frame.
 
-    t: (T,) s.  x, x_ref: (T, S) the true x (without sensor noise) and x_r at the tick,
-      before its torque acts.
+    x, x_ref: (T, S) the true x (without sensor noise) and x_r at the tick, before its
+      torque acts.
     tau: (T, N) commanded torque (before the actuators clip it).
     saturation: (T,) largest excess of |τ| over the effort limits (N m; 0 when within).
     f_hat_h: (T, 6) the estimate (5).  f_h: (T, 6) the true human wrench over the tick.
     weld: (T, n + 1, 2) weld violation [m, rad], arms then hand.
     lyapunov: (T, 3) the error part of V_A.  ok: (T,) controller diagnostics ok.
-    diverged: () bool.  diverged_tick: () first tick flagged (T where never).
+
+    A diverged scenario records zeros from the tick it is flagged on, never NaN.
     """
 
-    t: jax.Array
     x: jax.Array
     x_ref: jax.Array
     tau: jax.Array
@@ -134,6 +134,17 @@ class Trajectory:
     weld: jax.Array
     lyapunov: jax.Array
     ok: jax.Array
+
+
+@pytree_dataclass
+class Trajectory(TickRecord):
+    """A whole run: the `TickRecord` fields over all T ticks (leaves (T, ...)), their
+    times and the outcome.
+
+    t: (T,) s.  diverged: () bool.  diverged_tick: () first tick flagged (T where never).
+    """
+
+    t: jax.Array
     diverged: jax.Array
     diverged_tick: jax.Array
 
@@ -155,7 +166,8 @@ class LoopState:
     diverged_tick: jax.Array
 
 
-def measure(plant: P.Plant, state: P.PlantState, noise: SensorNoise, key, kin=None):
+def measure(plant: P.Plant, state: P.PlantState, noise: SensorNoise, key: jax.Array,
+            kin: P.mjx.Data | None = None) -> tuple[C.Measurements, P.HumanTerms, jax.Array]:
     """The controller's measurements (spec §10) from the plant state, with sensor noise.
     Returns (Measurements, HumanTerms, the noise-free x (S,)).  `kin`: the plant's
     `kinematics` at state.qpos, if already computed (one pass serves every term).
@@ -212,9 +224,10 @@ def initial_loop_state(plant: P.Plant, config: LoopConfig, scenario: Scenario, n
 
 
 def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario, reference: ReferenceTrajectory,
-            loop: LoopState, ticks: jax.Array):
+            loop: LoopState, ticks: jax.Array) -> tuple[LoopState, TickRecord]:
     """Run the closed loop over the control ticks `ticks` (consecutive indices into the
-    reference), from `loop`.  Returns (LoopState, per-tick records as a dict of (len(ticks), ...)).
+    reference), from `loop`.  Returns (the `LoopState` after the last tick, the
+    `TickRecord` of every tick, leaves (len(ticks), ...)).
     Chunks of equal length compile once; `rollout` is one chunk over every tick."""
     ccfg = config.controller
     dt = ccfg.dt
@@ -259,8 +272,8 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         new = _select(stop, flagged, new)
         weld = P.weld_residuals(plant, carry.plant, kin)
         weld = weld.at[-1].multiply(person.holds)  # the hand weld counts only while it is on
-        out = dict(x=x_true, x_ref=ref.x, tau=tau, saturation=jnp.max(jnp.maximum(jnp.abs(tau) - limit, 0.0)),
-                   f_hat_h=diag.f_hat_h, f_h=f_h, weld=weld, lyapunov=diag.lyapunov, ok=diag.ok)
+        out = TickRecord(x=x_true, x_ref=ref.x, tau=tau, saturation=jnp.max(jnp.maximum(jnp.abs(tau) - limit, 0.0)),
+                         f_hat_h=diag.f_hat_h, f_h=f_h, weld=weld, lyapunov=diag.lyapunov, ok=diag.ok)
         # A diverged scenario records zeros from the tick it is flagged, never NaN.
         out = jax.tree_util.tree_map(lambda a: jnp.where(stop, jnp.zeros_like(a), a), out)
         return new, out
@@ -279,9 +292,11 @@ def rollout(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
     loop = initial_loop_state(plant, config, scenario, reference.n_ticks)
     final, out = advance(plant, config, gains, scenario, reference, loop,
                          jnp.arange(reference.n_ticks, dtype=jnp.int32))
-    return trajectory(reference, final, out)
+    return trajectory(reference.t, final, out)
 
 
-def trajectory(reference: ReferenceTrajectory, final: LoopState, out: dict) -> Trajectory:
-    """Assemble a `Trajectory` from the records of `advance` (concatenated over chunks)."""
-    return Trajectory(t=reference.t, diverged=final.diverged, diverged_tick=final.diverged_tick, **out)
+def trajectory(t: jax.Array, final: LoopState, records: TickRecord) -> Trajectory:
+    """Assemble a `Trajectory` from the times t, the final `LoopState` and the
+    `TickRecord` of `advance` (concatenated over chunks)."""
+    fields = {f.name: getattr(records, f.name) for f in dataclasses.fields(TickRecord)}
+    return Trajectory(t=t, diverged=final.diverged, diverged_tick=final.diverged_tick, **fields)

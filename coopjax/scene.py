@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Sequence
 
@@ -90,10 +91,12 @@ class ArmPlacement:
     grasp_point: tuple[float, float, float]
 
 
+#: The paper's grasp points r_i^B of arms 1 and 2 in the load body frame (spec §1).
+PAPER_GRASP_POINTS = ((0.0, -0.145, 0.0), (0.0, 0.145, 0.0))
 #: The paper's hardware: robot 1 at the origin, robot 2 0.987 m along +y, both facing +x.
 PAPER_PLACEMENTS = (
-    ArmPlacement((0.0, 0.0, 0.0), 0.0, (0.0, -0.145, 0.0)),
-    ArmPlacement((0.0, 0.987, 0.0), 0.0, (0.0, 0.145, 0.0)),
+    ArmPlacement((0.0, 0.0, 0.0), 0.0, PAPER_GRASP_POINTS[0]),
+    ArmPlacement((0.0, 0.987, 0.0), 0.0, PAPER_GRASP_POINTS[1]),
 )
 #: Initial load pose: centre of gravity between the bases, 0.2 m up, level.
 DEFAULT_LOAD_POS = (0.42, 0.4935, 0.20)
@@ -288,8 +291,6 @@ def build_scene(placements: Sequence[ArmPlacement] = PAPER_PLACEMENTS, **kwargs)
 def write_scene_xml(path: Path | None = None, placements: Sequence[ArmPlacement] = PAPER_PLACEMENTS) -> Path:
     """Write the scene of `placements` as MJCF (default: regenerate ``scenes/cooperative.xml``,
     the paper's two-arm scene, from the part files)."""
-    import xml.etree.ElementTree as ET
-
     path = Path(path) if path is not None else SCENES_DIR / COOPERATIVE_FILE
     spec = build_spec(placements)
     model = spec.compile()

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from coopjax import batch as B
 from coopjax import experiments as E
 from coopjax import gains as Gn
 from coopjax import human as H
@@ -34,7 +35,7 @@ def study():
 
 @pytest.fixture(scope="module")
 def program(study):  # noqa: D103 (one compiled chunk program for the whole module)
-    return E.chunk_program(study)
+    return B.chunk_program(study)
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +44,7 @@ def results(study, program):
     out, sizes = {}, []
     for name, gains in E.gain_sets().items():
         s = dataclasses.replace(study, gains=gains)
-        traj = E.run_study(s, progress=False, program=program)
+        traj = B.run_study(s, progress=False, program=program)
         out[name] = (traj, E.summarize(s, traj))
         sizes.append(program.compiled_count())
     assert sizes[0] == sizes[-1]  # new gain values reuse the compiled program
@@ -155,7 +156,7 @@ def test_sensor_noise_is_seeded_per_scenario(study, program, results):
                                deflection=full(1e-3))
         keys = jnp.stack([jax.random.key_data(jax.random.PRNGKey(seed + i)) for i in range(n)])
         sc = dataclasses.replace(study.scenarios, noise=noise, key=keys)
-        return E.run_study(dataclasses.replace(study, scenarios=sc), progress=False, max_ticks=200, program=program)
+        return B.run_study(dataclasses.replace(study, scenarios=sc), progress=False, max_ticks=200, program=program)
 
     before = program.compiled_count()
     a, b, c = noisy(0), noisy(0), noisy(100)
@@ -175,7 +176,7 @@ def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
 
     sampled = MC.sample_scenarios(11, len(study.labels))
     before = program.compiled_count()
-    traj = E.run_study(dataclasses.replace(study, scenarios=sampled), progress=False, max_ticks=200,
+    traj = B.run_study(dataclasses.replace(study, scenarios=sampled), progress=False, max_ticks=200,
                        program=program)
     assert program.compiled_count() == before
     assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
@@ -239,16 +240,16 @@ def test_a_one_tick_measurement_delay_keeps_the_loop_stable():
     the undelayed run."""
     st = E.paper_study(duration=6.0, behaviours=("no interaction",), config=RO.LoopConfig(delay_ticks=1))
     st = dataclasses.replace(st, gains=E.gain_sets()["sigma_500"])
-    traj = E.run_study(st, progress=False)
+    traj = B.run_study(st, progress=False)
     ref = dataclasses.replace(st, config=RO.LoopConfig())
-    undelayed = E.run_study(ref, progress=False)
+    undelayed = B.run_study(ref, progress=False)
     assert not traj.diverged.any()
     pos, att = _errors(traj, 0)
     assert pos.max() < 0.01 and att.max() < 0.05
     assert np.abs(traj.x - undelayed.x).max() > 1e-6
 
 
-# ------------------------------------------------------------------ devices, reference loop
+# ------------------------------------------------------------------ devices, the MuJoCo C baseline
 
 SHARD_ROWS = [1, 4, 5]   # assist / disturb with adaptive, disturb without: 3 rows, padded to 4
 SHARD_TICKS = 30
@@ -258,18 +259,18 @@ os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_p
 import coopjax, dataclasses, jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", sys.argv[2])
-from coopjax import devices as D, experiments as E
+from coopjax import batch as B, devices as D, experiments as E
 assert jax.device_count() == 2, jax.devices()
 rows = {rows}
 st = E.paper_study()
 st = dataclasses.replace(st, gains=E.gain_sets()["sigma_500"], labels=tuple(st.labels[i] for i in rows),
                          scenarios=jax.tree_util.tree_map(lambda a: a[np.asarray(rows)], st.scenarios))
-program = E.chunk_program(st)
+program = B.chunk_program(st)
 assert program.mesh.devices.size == 2 and D.padded_size(len(rows), program.mesh) == 4
-E.CPU_GROUP = 1  # groups of one scenario per device: rows [0, 1] and [2] (padded)
-groups, per = E.batch_groups(len(rows), program.mesh)
+# groups of one scenario per device: rows [0, 1] and [2] (padded)
+groups, per = B.batch_groups(len(rows), program.mesh, cpu_group=1)
 assert [list(g) for g in groups] == [[0, 1], [2]] and per == 2, (groups, per)
-traj = E.run_study(st, progress=False, max_ticks={ticks}, program=program)
+traj = B.run_study(st, progress=False, max_ticks={ticks}, program=program, cpu_group=1)
 np.savez(sys.argv[1], x=traj.x, tau=traj.tau, diverged=traj.diverged, f_hat_h=traj.f_hat_h)
 """
 
@@ -304,10 +305,10 @@ C_LOOP_X_TOL, C_LOOP_TAU_TOL = 1e-4, 1e-2
 
 
 def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
-    """`coopjax.reference_loop.CLoop` (mj_step, the NumPy controller, MuJoCo C's own
+    """`coopjax.baseline.CLoop` (mj_step, the NumPy controller, MuJoCo C's own
     Jacobians, inertia and bias) over the six paper cases for 20 s against the MJX loop:
     an independent check of the plant interface, the measurements and the tick."""
-    from coopjax import reference_loop as NP
+    from coopjax import baseline as NP
 
     traj = results["sigma_500"][0]
     loop = NP.CLoop(study.config)
@@ -326,7 +327,7 @@ def test_cpu_batches_run_in_groups_of_cpu_group_per_device():
     from coopjax import devices as D
 
     mesh = D.batch_mesh()
-    groups, per = E.batch_groups(40, mesh)
-    assert per == E.CPU_GROUP * mesh.devices.size == 16
+    groups, per = B.batch_groups(40, mesh)
+    assert per == B.CPU_GROUP * mesh.devices.size == 16
     assert [(g.start, g.stop) for g in groups] == [(0, 16), (16, 32), (32, 40)]
-    assert E.batch_groups(6, mesh) == ([range(0, 6)], 6)
+    assert B.batch_groups(6, mesh) == ([range(0, 6)], 6)

@@ -1,4 +1,4 @@
-"""The reference loop: the controller in NumPy and the closed loop on MuJoCo C (`mj_step`).
+"""The baseline: the controller in NumPy and the closed loop on MuJoCo C (`mj_step`).
 
 Two uses:
 
@@ -26,6 +26,7 @@ import numpy as np
 
 from coopjax.controller import ControllerState, Measurements, References, initial_state
 from coopjax.load import G0
+from coopjax.rollout import LoopConfig
 from coopjax.scene import DEFAULT_TIMESTEP, load_scene
 
 
@@ -170,8 +171,6 @@ class CLoop:
     """
 
     def __init__(self, config=None, source=None, timestep: float = DEFAULT_TIMESTEP):
-        from coopjax.rollout import LoopConfig
-
         self.config = config or LoopConfig()
         if self.config.delay_ticks:
             raise ValueError("CLoop supports LoopConfig.delay_ticks = 0 only")

@@ -1,4 +1,4 @@
-"""The reference loop (`coopjax.reference_loop`): the NumPy controller against the JAX
+"""The baseline (`coopjax.baseline`): the NumPy controller against the JAX
 controller on the same inputs (an independent check of both), and its singular cases.
 The C closed loop against the MJX closed loop is in test_experiments (it shares that
 module's compiled program)."""
@@ -15,7 +15,7 @@ import pytest
 import _virtual as V
 from coopjax import controller as C
 from coopjax import gains as Gn
-from coopjax import reference_loop as NP
+from coopjax import baseline as NP
 
 # The same float64 control law written two ways (closed-form vs numerical inverses, (14)
 # vs allocation): agreement to round-off, relative to the size of the torque.

@@ -1,0 +1,301 @@
+"""The batched closed loop: many scenarios on one setup, chunk by chunk, over every device.
+
+A `Setup` is what every scenario of a batch shares (plant, loop settings, reference,
+gains, precision); a `Study` adds the batch itself (a stacked `Scenario` pytree and one
+label per row).  The paper's study (`coopjax.experiments`), the Monte Carlo
+(`coopjax.montecarlo`), the benchmark and the tuner all build a `Study` and run it here.
+
+The driver, in the order data flows through it:
+
+1. `chunk_program`: one jitted step, (gains, scenarios, reference, loops, ticks) ->
+   (loops, `TickRecord`s), the vmapped `rollout.advance` over `CHUNK_TICKS` ticks, with
+   the batch split over a device mesh (`coopjax.devices`).  Every argument is traced, so
+   other gains, people or references of the same shapes reuse the compiled program.
+2. `batch_groups` / `placed_batch`: the rows that run together (the whole batch on a GPU;
+   `cpu_group` per CPU device), padded to the group size and placed on the mesh.
+3. `stream`: the chunks of every group in order, with a progress bar.
+4. `collect`: reduces each chunk on the devices (`reduce`), brings it to the host, folds
+   the chunks of a group together (`combine`) and stacks the groups.  `run_study` keeps
+   every record (a `Trajectory`); `coopjax.montecarlo` keeps running sums
+   (`RunningSums`), so its memory stays O(batch).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Hashable, Iterator
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh
+
+from coopjax import devices as D
+from coopjax import plant as P
+from coopjax import rollout as RO
+from coopjax._pytree import pytree_dataclass
+from coopjax.gains import Gains
+from coopjax.references import ReferenceTrajectory
+
+#: Ticks per compiled chunk (1 s at 100 Hz): progress is reported, and Monte Carlo
+#: records are reduced, per chunk.
+CHUNK_TICKS = 100
+
+#: Scenarios per CPU device run together (the default `cpu_group`).  With jaxlib 0.10.2
+#: the chunk program hangs on the CPU (every thread idle, the first result never ready)
+#: at 32 or more scenarios per program, and runs at 16; larger CPU batches therefore go
+#: in groups of this size through the same compiled program.  GPUs take the whole batch.
+CPU_GROUP = 16
+
+
+def float_dtype(dtype=None) -> np.dtype:
+    """The precision of a run: float32 or float64 (default: JAX's default float).
+
+    MJX computes in JAX's default float, so the precision is one per process: float64
+    needs ``jax_enable_x64`` on (the CLI turns it on unless ``--f32``) and float32 needs it
+    off.  A precision the process cannot run is refused here, before any work."""
+    default = jax.dtypes.canonicalize_dtype(float)
+    dtype = default if dtype is None else np.dtype(dtype)
+    if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    if dtype != default:
+        raise ValueError(f"dtype {dtype} cannot run in this process, whose JAX default float is {default}: "
+                         f"set jax.config.update('jax_enable_x64', {dtype == np.float64}) before any array exists")
+    return dtype
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What every scenario of a batch shares.
+
+    plant: `Plant`.  config: `LoopConfig`.  reference: `ReferenceTrajectory` (T ticks).
+    gains: `Gains`.  dtype: the float precision of every array above (`float_dtype`).
+    """
+
+    plant: P.Plant
+    config: RO.LoopConfig
+    reference: ReferenceTrajectory
+    gains: Gains
+    dtype: np.dtype
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A batch of B scenarios on one setup.
+
+    plant, config, reference, gains, dtype: as in `Setup`.  scenarios: one `Scenario`
+    pytree, every leaf with leading axis B.  labels: (B,) hashable labels of the rows
+    (e.g. (behaviour, adaptive) or (person, adaptive)).
+    """
+
+    plant: P.Plant
+    config: RO.LoopConfig
+    reference: ReferenceTrajectory
+    gains: Gains
+    dtype: np.dtype
+    scenarios: RO.Scenario
+    labels: tuple[Hashable, ...]
+
+    def __post_init__(self):
+        sizes = {np.shape(a)[0] for a in jax.tree_util.tree_leaves(self.scenarios)}
+        if sizes != {len(self.labels)}:
+            raise ValueError(f"Study.scenarios must have one leading batch axis of len(labels) = {len(self.labels)}, "
+                             f"got {sorted(sizes)}")
+
+    @classmethod
+    def of(cls, setup: Setup, scenarios: RO.Scenario, labels) -> Study:
+        return cls(**{f.name: getattr(setup, f.name) for f in dataclasses.fields(Setup)}, scenarios=scenarios,
+                   labels=tuple(labels))
+
+    @property
+    def size(self) -> int:
+        return len(self.labels)
+
+
+def stack(scenarios) -> RO.Scenario:
+    """Stack single scenarios into one batched `Scenario` (leading axis = batch)."""
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *scenarios)
+
+
+def concatenate(batches) -> RO.Scenario:
+    """Concatenate batched scenarios along the batch axis."""
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *batches)
+
+
+def take(tree, rows):
+    """The rows `rows` (a range or list) of every leaf of a batched pytree, as NumPy."""
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[list(rows)], tree)
+
+
+# ----------------------------------------------------------------------------- program
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkProgram:
+    """A jitted chunk step and the device mesh its batch is split over."""
+
+    step: Callable
+    mesh: Mesh
+
+    def __call__(self, gains, scenarios, reference, loops, ticks) -> tuple[RO.LoopState, RO.TickRecord]:
+        return self.step(gains, scenarios, reference, loops, ticks)
+
+    def compiled_count(self) -> int:
+        """How many programs the step has compiled (new shapes or settings add one)."""
+        return self.step._cache_size()
+
+
+def chunk_program(setup: Setup | Study, mesh: Mesh | None = None) -> ChunkProgram:
+    """The jitted batch step over one chunk of ticks: (gains, scenarios, reference, loops,
+    ticks) -> (loops, records), the plant and loop settings of `setup` built in.  The
+    scenarios, loop states and records are split over `mesh` (default: all devices), the
+    gains, reference and ticks replicated."""
+    mesh = D.batch_mesh() if mesh is None else mesh
+    batch, whole = D.batch_sharding(mesh), D.replicated(mesh)
+    plant, config = setup.plant, setup.config
+
+    def run(gains, scenarios, reference, loops, ticks):
+        return jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
+    return ChunkProgram(jax.jit(run, in_shardings=(whole, batch, whole, batch, whole), out_shardings=batch), mesh)
+
+
+def initial_loops(study: Study) -> RO.LoopState:
+    """(B, ...) `LoopState`s of the study's scenarios (NumPy, on the host)."""
+    init = jax.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, study.reference.n_ticks)))
+    return jax.tree_util.tree_map(np.asarray, init(study.scenarios))
+
+
+def chunks(n_ticks: int, chunk: int = CHUNK_TICKS) -> list[tuple[int, int]]:
+    """[(first, end), ...] tick ranges of at most `chunk` ticks."""
+    if n_ticks < 1 or chunk < 1:
+        raise ValueError(f"n_ticks and chunk must be >= 1, got {n_ticks} and {chunk}")
+    chunk = min(chunk, n_ticks)
+    return [(a, min(a + chunk, n_ticks)) for a in range(0, n_ticks, chunk)]
+
+
+def batch_groups(size: int, mesh: Mesh, cpu_group: int = CPU_GROUP) -> tuple[list[range], int]:
+    """The rows of a batch of `size` scenarios that run together, and the (padded) number
+    of scenarios of each group's program: the whole batch, or `cpu_group` per CPU device."""
+    if cpu_group < 1:
+        raise ValueError(f"cpu_group must be >= 1, got {cpu_group}")
+    per = D.padded_size(size, mesh)
+    if mesh.devices.reshape(-1)[0].platform == "cpu":
+        per = min(per, cpu_group * mesh.devices.size)
+    return [range(a, min(a + per, size)) for a in range(0, size, per)], per
+
+
+def placed_batch(study: Study, mesh: Mesh, rows: range | None = None, per: int | None = None,
+                 loops: RO.LoopState | None = None) -> tuple[RO.Scenario, RO.LoopState]:
+    """The scenarios and initial `LoopState`s of `rows` (default: all) of a study, padded to
+    `per` (default: the next multiple of the device count) and split over `mesh`.
+    `loops`: the study's `initial_loops`, if already computed."""
+    rows = range(study.size) if rows is None else rows
+    per = D.padded_size(len(rows), mesh) if per is None else per
+    loops = initial_loops(study) if loops is None else loops
+    return (D.shard_batch(D.pad(take(study.scenarios, rows), per), mesh),
+            D.shard_batch(D.pad(take(loops, rows), per), mesh))
+
+
+@dataclasses.dataclass(frozen=True)
+class Chunk:
+    """One chunk of one group, as `stream` yields it.
+
+    rows: the study rows of the group.  first, end: its tick range.  records: the
+    `TickRecord` of the padded group (device arrays; rows beyond len(rows) are padding
+    copies).  loops: the group's `LoopState` after the chunk (likewise padded).
+    """
+
+    rows: range
+    first: int
+    end: int
+    records: RO.TickRecord
+    loops: RO.LoopState
+
+
+def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = True, desc: str = "closed loop",
+           cpu_group: int = CPU_GROUP) -> Iterator[Chunk]:
+    """Run the study over its first `n_ticks` ticks, group by group (`batch_groups`) and
+    chunk by chunk (`chunks`), yielding a `Chunk` after each."""
+    from tqdm.auto import tqdm
+
+    mesh = program.mesh
+    groups, per = batch_groups(study.size, mesh, cpu_group)
+    loops_all = initial_loops(study)
+    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
+    bar = tqdm(total=n_ticks * len(groups), unit="tick", desc=f"{desc} (the first chunk compiles)",
+               disable=not progress)
+    for rows in groups:
+        scenarios, loops = placed_batch(study, mesh, rows, per, loops_all)
+        for a, b in chunks(n_ticks):  # a shorter last chunk compiles once more
+            ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
+            loops, records = program(gains, scenarios, reference, loops, ticks)
+            yield Chunk(rows, a, b, records, loops)
+            bar.set_description(f"{desc}, {study.size} scenarios on {D.describe(mesh)}"
+                                + (f", {len(groups)} groups of {per}" if len(groups) > 1 else ""))
+            bar.update(b - a)
+    bar.close()
+
+
+# ----------------------------------------------------------------------------- collecting
+
+
+def concat_ticks(acc, part):
+    """`combine` of records: the chunks of a group one after the other (axis 1 = ticks)."""
+    return part if acc is None else jax.tree_util.tree_map(lambda x, y: np.concatenate([x, y], axis=1), acc, part)
+
+
+@pytree_dataclass
+class RunningSums:
+    """Per-scenario quantities that chunks fold together: `sums` add, `maxima` take the
+    larger (dicts of (B, ...) arrays)."""
+
+    sums: dict
+    maxima: dict
+
+    @staticmethod
+    def combine(acc: RunningSums | None, part: RunningSums) -> RunningSums:
+        if acc is None:
+            return part
+        return RunningSums(sums=jax.tree_util.tree_map(np.add, acc.sums, part.sums),
+                           maxima=jax.tree_util.tree_map(np.maximum, acc.maxima, part.maxima))
+
+
+def collect(study: Study, program: ChunkProgram | None = None, reduce: Callable | None = None,
+            combine: Callable = concat_ticks, n_ticks: int | None = None, progress: bool = True,
+            desc: str = "closed loop", cpu_group: int = CPU_GROUP) -> tuple[Any, RO.LoopState]:
+    """Run the study chunk by chunk and fold what each chunk leaves.
+
+    reduce(records, t) -> part: applied to each chunk on the devices (records: the padded
+      group's `TickRecord`, (B, T, ...); t: (T,) the chunk's times); default: the records.
+    combine(acc, part) -> acc: folds a group's chunks in order on the host (acc is None at
+      the first chunk); default `concat_ticks`.
+    Returns (the groups' folded parts stacked along the batch axis, the final `LoopState`s),
+    NumPy, over the study's B rows; n_ticks: the first ticks only (default: all).
+    """
+    n_all = study.reference.n_ticks
+    n = n_all if n_ticks is None else min(n_ticks, n_all)
+    program = program or chunk_program(study)
+    t_all = np.asarray(study.reference.t)
+    groups, finals = [], []
+    for c in stream(study, program, n, progress, desc, cpu_group):
+        part = c.records if reduce is None else reduce(c.records, jnp.asarray(t_all[c.first:c.end]))
+        part = D.unpad(D.gather(part), len(c.rows))
+        if c.first == 0:
+            groups.append(None)
+        groups[-1] = combine(groups[-1], part)
+        if c.end == n:
+            finals.append(D.unpad(D.gather(c.loops), len(c.rows)))
+    stacked = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *groups)
+    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *finals)
+    return stacked, final
+
+
+def run_study(study: Study, progress: bool = True, max_ticks: int | None = None, program: ChunkProgram | None = None,
+              cpu_group: int = CPU_GROUP) -> RO.Trajectory:
+    """Every record of the study's first `max_ticks` ticks (default: all), as one batched
+    `Trajectory` of NumPy arrays, leaves (B, T, ...)."""
+    records, final = collect(study, program, n_ticks=max_ticks, progress=progress, cpu_group=cpu_group)
+    n = records.x.shape[1]
+    t = np.broadcast_to(np.asarray(study.reference.t)[:n], (study.size, n))
+    return RO.trajectory(t, final, records)
