@@ -9,6 +9,8 @@
                    devices: statistics and a distribution plot in ``montecarlo_out/``.
 ``coopjax bench``  closed-loop throughput, gradient cost, memory and compile times against
                    the MuJoCo C + NumPy loop on one core, on this machine's device.
+``coopjax tune``   tune the gains by gradients through the closed loop over sampled people,
+                   validated on held-out people; resumable (``--resume DIR``).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import jax
 import mujoco
 import numpy as np
 
-from coopjax import bench, devices, experiments, montecarlo, scene
+from coopjax import bench, devices, experiments, montecarlo, scene, tune
 from coopjax.scene import SceneError
 
 
@@ -82,7 +84,9 @@ def cmd_experiments(args) -> int:
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
           f"{args.duration:g} s each, {dtype.name}")
-    job = experiments.main_job(args.out, duration=args.duration, dtype=dtype, progress=not args.quiet)
+    gains = {Path(g).stem if g.endswith(".json") else g: experiments.named_gains(g, dtype)
+             for g in (args.gains or experiments.gain_sets(dtype))}
+    job = experiments.main_job(args.out, duration=args.duration, dtype=dtype, progress=not args.quiet, gains=gains)
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -105,6 +109,23 @@ def cmd_montecarlo(args) -> int:
     print(f"{summary['wall_time_s']:.0f} s in all (compile included): "
           f"{summary['physics_steps_per_s_incl_compile']:,.0f} physics steps/s")
     print(f"wrote {', '.join(summary['files'])}")
+    return 0
+
+
+def cmd_tune(args) -> int:
+    dtype = _configure(_precision(args), cache=not args.no_cache)
+    config = tune.TuneConfig(
+        init=args.init, tie=args.tie, freeze=tuple(f for f in args.freeze.split(",") if f), batch=args.batch,
+        steps=args.steps, horizon=args.horizon, window=args.window, chunk=args.chunk, mode=args.mode,
+        objective=args.objective, alpha=args.alpha, lr=args.lr, warmup=args.warmup, clip=args.clip,
+        val_every=args.val_every, val_n=args.val_n, val_horizon=args.val_horizon, val_seed=args.val_seed,
+        seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight)
+    out = Path(args.resume or args.out)
+    print(f"machine: {devices.machine_description()}")
+    state = tune.tune(config, out, resume=bool(args.resume), progress=not args.quiet)
+    print((out / "summary.md").read_text())
+    print(f"best gains on validation: step {state.best_step}; wrote {out}/gains.json, history.csv, "
+          "learning_curve.png, summary.md")
     return 0
 
 
@@ -146,6 +167,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="experiments_out", help="output folder (default: experiments_out)")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
                    help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
+    p.add_argument("--gains", action="append", help="a gain set (table_i, sigma_500) or a gains .json file "
+                   "(repeat for several; default: table_i and sigma_500)")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
@@ -180,6 +203,40 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="also write the report as JSON here")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compiles)")
     p.set_defaults(func=cmd_bench)
+
+    d = tune.TuneConfig()
+    p = sub.add_parser("tune", help="tune the gains by gradients through the closed loop")
+    p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default) or a gains .json file")
+    p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
+                   help="one scalar per block and axis group (default) or every entry (--no-tie)")
+    p.add_argument("--freeze", default="", help="comma-separated gain fields kept fixed (gamma1, ..., sigma)")
+    p.add_argument("--batch", type=int, default=d.batch, help=f"people per step (default {d.batch})")
+    p.add_argument("--steps", type=int, default=d.steps, help=f"optimizer steps (default {d.steps})")
+    p.add_argument("--horizon", type=float, default=d.horizon, help=f"seconds of closed loop per step ({d.horizon:g})")
+    p.add_argument("--window", type=float, help="truncate the gradient to windows of this many seconds")
+    p.add_argument("--chunk", type=float, default=d.chunk, help=f"seconds per compiled chunk ({d.chunk:g})")
+    p.add_argument("--mode", choices=tune.MODES, default=d.mode, help="reverse (default) or forward mode")
+    p.add_argument("--objective", default=d.objective, help="mean (default) or cvar of the per-person loss")
+    p.add_argument("--alpha", type=float, default=d.alpha, help=f"CVaR share in (0, 1] (default {d.alpha:g})")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"peak Adam learning rate (default {d.lr:g})")
+    p.add_argument("--warmup", type=int, default=d.warmup, help=f"warmup steps (default {d.warmup})")
+    p.add_argument("--clip", type=float, default=d.clip, help=f"gradient global-norm clip (default {d.clip:g})")
+    p.add_argument("--margin-weight", type=float, default=d.margin_weight,
+                   help="weight of the stability-margin penalty (0: off; costs a Jacobian per person and step)")
+    p.add_argument("--val-every", type=int, default=d.val_every, help=f"validate every k steps ({d.val_every})")
+    p.add_argument("--val-n", type=int, default=d.val_n, help=f"held-out validation people ({d.val_n})")
+    p.add_argument("--val-horizon", type=float, default=d.val_horizon,
+                   help=f"seconds of each validation run (default {d.val_horizon:g})")
+    p.add_argument("--val-seed", type=int, default=d.val_seed, help=f"validation people's seed ({d.val_seed})")
+    p.add_argument("--seed", type=int, default=d.seed, help="training people's seed stream (default 0)")
+    p.add_argument("--group", type=int, help="scenarios per compiled program (default: whole batch on a GPU, "
+                   f"{tune.CPU_GRAD_GROUP} per CPU device)")
+    p.add_argument("--out", default="tune_out", help="run folder (default: tune_out)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings)")
+    p.add_argument("--f32", action="store_true", help="float32 instead of float64")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.set_defaults(func=cmd_tune)
 
     args = parser.parse_args(argv)
     try:

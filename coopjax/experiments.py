@@ -186,19 +186,21 @@ class MainJob(NamedTuple):
     wall_time_s: float
 
 
-def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, progress: bool = True) -> MainJob:
-    """`coopjax experiments`: for each of `gain_sets`, run the six cases, summarise and write
-    the outputs to out_dir/<gain set>/.  One compiled program serves both gain sets."""
+def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, progress: bool = True,
+             gains: dict[str, Gains] | None = None) -> MainJob:
+    """`coopjax experiments`: for each gain set of `gains` ({name: Gains}, default
+    `gain_sets`), run the six cases, summarise and write the outputs to out_dir/<name>/.
+    One compiled program serves every gain set."""
     t0 = time.perf_counter()
     study = paper_study(duration, dtype=dtype)
     program = B.chunk_program(study)
     summaries = {}
-    for name, gains in gain_sets(study.dtype).items():
+    for name, g in (gains or gain_sets(study.dtype)).items():
         t1 = time.perf_counter()
-        s = dataclasses.replace(study, gains=gains)
+        s = dataclasses.replace(study, gains=g)
         traj = B.run_study(s, progress=progress, program=program)
         summary = summarize(s, traj)
-        summary |= {"gains": name, "sigma": float(gains.sigma), "wall_time_s": time.perf_counter() - t1,
+        summary |= {"gains": name, "sigma": float(g.sigma), "wall_time_s": time.perf_counter() - t1,
                     "duration_s": duration, "dtype": study.dtype.name}
         summary["files"] = [str(p) for p in write_outputs(s, traj, summary, Path(out_dir) / name)]
         summaries[name] = summary

@@ -108,3 +108,39 @@ def montecarlo_distribution(metrics: dict, path: Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def learning_curve(history: list[dict], path: Path) -> Path:
+    """A tuning run: the training loss and the held-out validation loss against the step
+    and against the simulated scenario-seconds, and the validation diverged share and steady
+    attitude-norm RMSE (median, p95) against the step."""
+    plt = _matplotlib()
+    fig, axes = plt.subplots(1, 3, figsize=(14.0, 3.8))
+    steps = np.array([r["step"] for r in history], float)
+    secs = np.array([r["scenario_seconds"] for r in history], float)
+
+    def col(key):
+        return np.array([np.nan if r.get(key) is None else r[key] for r in history], float)
+
+    loss, val = col("loss"), col("val_loss")
+    for ax, x, label in ((axes[0], steps, "step"), (axes[1], secs, "simulated scenario-seconds (s)")):
+        ax.plot(x, loss, ".-", lw=1, label="training batch")
+        ok = ~np.isnan(val)
+        ax.plot(x[ok], val[ok], "o-", lw=1.5, label="held-out validation")
+        ax.set_xlabel(label)
+        ax.set_ylabel("objective (dimensionless)")
+        ax.legend(fontsize=8)
+    ok = ~np.isnan(col("val_diverged_share"))
+    ax = axes[2]
+    ax.plot(steps[ok], 100 * col("val_diverged_share")[ok], "o-", color="tab:red", label="diverged (%)")
+    ax.set_xlabel("step")
+    ax.set_ylabel("validation diverged share (%)", color="tab:red")
+    ax2 = ax.twinx()
+    ax2.plot(steps[ok], col("val_att_p50")[ok], "s-", color="tab:blue", label="median")
+    ax2.plot(steps[ok], col("val_att_p95")[ok], "s--", color="tab:blue", label="p95")
+    ax2.set_ylabel("steady attitude-norm RMSE (rad)", color="tab:blue")
+    ax2.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -231,7 +231,8 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
     Chunks of equal length compile once; `rollout` is one chunk over every tick."""
     ccfg = config.controller
     dt = ccfg.dt
-    if abs(float(plant.model.opt.timestep) * config.substeps - dt) > 1e-9:
+    timestep = plant.model.opt.timestep  # checked where the plant is concrete (not a jit argument)
+    if not isinstance(timestep, jax.core.Tracer) and abs(float(timestep) * config.substeps - dt) > 1e-9:
         raise ValueError(f"LoopConfig.substeps x plant timestep = {config.substeps} x {plant.model.opt.timestep} s "
                          f"must equal the control period controller.dt = {dt} s")
     person = scenario.human

@@ -104,3 +104,41 @@ def test_montecarlo_refuses_bad_arguments(tmp_path, capsys):
     assert "gains are missing key(s)" in capsys.readouterr().err
     assert cli.main(["montecarlo", "--gains", "fastest", "--quiet"]) == 2
     assert "--gains must be one of" in capsys.readouterr().err
+
+
+TUNE_SMALL = ["--steps", "2", "--batch", "2", "--horizon", "0.2", "--chunk", "0.1", "--val-n", "2", "--val-horizon",
+              "0.2", "--val-every", "1", "--group", "2", "--quiet"]  # the programs of tests/test_tune.py
+
+
+def test_tune_runs_writes_every_output_and_resumes(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli.main(["tune", *TUNE_SMALL, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "# Tuning run: 2 steps from sigma_500" in printed and "| best (step" in printed
+    for name in ("gains.json", "history.csv", "learning_curve.png", "summary.md", "checkpoint.npz"):
+        assert (out / name).stat().st_size > 0, name
+    rows = (out / "history.csv").read_text().splitlines()
+    assert rows[0].startswith("step,loss,grad_norm") and len(rows) == 1 + 3
+    assert cli.main(["tune", *TUNE_SMALL, "--resume", str(out)]) == 0  # already complete: the outputs again
+    assert cli.main(["tune", *TUNE_SMALL, "--lr", "0.2", "--resume", str(out)]) == 2
+    assert "the checkpoint is of another run: lr is 0.05 there, 0.2 now" in capsys.readouterr().err
+    assert cli.main(["tune", *TUNE_SMALL, "--lr", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "lr (--lr) must be > 0" in capsys.readouterr().err
+    assert cli.main(["tune", *TUNE_SMALL, "--objective", "median", "--out", str(tmp_path / "x")]) == 2
+    assert "objective (--objective) must be one of" in capsys.readouterr().err
+
+
+def test_experiments_runs_a_gains_file(tmp_path, capsys):
+    """`coopjax experiments --gains FILE` (the tuner's gains.json): the six cases with those
+    gains, in a folder named after the file (20 s: test_experiments' compiled program)."""
+    import json
+
+    from coopjax import experiments, gains
+
+    path = tmp_path / "tuned.json"
+    gains.save_gains(experiments.gain_sets()["sigma_500"], path)
+    assert cli.main(["experiments", "--gains", str(path), "--out", str(tmp_path / "exp"), "--quiet"]) == 0
+    assert "gains tuned (σ = 500)" in capsys.readouterr().out
+    results = json.loads((tmp_path / "exp" / "tuned" / "results.json").read_text())
+    assert results["sigma"] == 500 and len(results["cases"]) == 6
+    assert not (tmp_path / "exp" / "table_i").exists()

@@ -1,0 +1,711 @@
+"""Gain tuning by gradients through the closed loop (`coopjax tune`).
+
+The pieces, in the order a step uses them:
+
+* `GainSpace`: the tuned variable θ (a dict of arrays, one per gain field) and the smooth
+  map θ -> `Gains`.  θ = 0 is the initial gain set.  Γ1, Γ2, Γ3 and σ are log-scaled
+  (positive under any step); the adaptation gains are parametrised through their Euler
+  factors ρ = Γ σ dt, bounded by a logistic map (below).  With ``tie`` one scalar scales
+  each block and axis group (position, attitude, the arms' points; Γ_d; Γ_K; σ: 12 numbers
+  for two arms), otherwise every entry has its own (51 for two arms); frozen fields keep
+  their initial values.
+* `Engine`: the loss over a batch of people (`coopjax.objective`) and its gradient, run
+  chunk by chunk so that one compiled chunk program serves every horizon: reverse mode
+  chains the vector-Jacobian products of the chunks backwards from the stored chunk-start
+  states (nested checkpointing: the ticks inside a chunk are checkpointed too); forward
+  mode carries the tangents of every θ entry through the chunks (`jax.jvp`, memory
+  independent of the horizon).  A window of W ticks truncates the gradient: the state's
+  cotangent (or tangent) is cut at every window start, so each window is differentiated
+  from the states of the forward run.
+* `tune`: optax steps on fresh people from a training seed stream, validation on a fixed
+  held-out population every k steps, the best gains on validation kept, and everything
+  needed to continue saved atomically after every step (`resume`).
+
+The Euler bound.  The adaptive laws (10) advance by forward Euler over dt; their leakage
+part d̂ ← d̂ - dt Γ_d σ (d̂ - d̂_0) is stable for 0 < Γ_d σ dt < 2 and does not overshoot for
+< 1 (the README found Γσ dt >= 3 diverging).  The space keeps every factor
+ρ_j = Γ_j σ dt (Γ_d and Γ_K, each joint) inside (0, `EULER_BOUND` = 1) by construction:
+ρ = EULER_BOUND · sigmoid(u) and Γ = ρ / (σ dt), with u the tuned coordinate.  A frozen
+Γ_d or Γ_K therefore keeps its ρ (Γ σ fixed) when σ is tuned.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import io
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.flatten_util import ravel_pytree
+
+from coopjax import batch as B
+from coopjax import devices as D
+from coopjax import experiments as E
+from coopjax import gains as Gn
+from coopjax import margin as Mg
+from coopjax import metrics as Mt
+from coopjax import montecarlo as MC
+from coopjax import plots
+from coopjax import rollout as RO
+from coopjax._pytree import split_floats
+from coopjax.objective import TERMS, Objective
+
+#: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND).
+EULER_BOUND = 1.0
+#: Gradient rows per CPU program: jaxlib 0.10.2's CPU runtime hangs on the gradient program
+#: at 16 scenarios and runs at 8 (`batch.CPU_GROUP` for the forward).
+CPU_GRAD_GROUP = 8
+MODES = ("reverse", "forward")
+ADAPTIVE_FIELDS = ("gamma_d", "gamma_k")
+
+
+# ----------------------------------------------------------------------------- the tuned variable
+
+
+def _axis_groups(n_axes: int) -> np.ndarray:
+    """The tie groups of an x-axis block: 0 position (s), 1 attitude (Θ), 2 the arms' p_i."""
+    return np.concatenate([np.zeros(3, int), np.ones(3, int), np.full(n_axes - 6, 2)])
+
+
+def _groups(tie: bool, field: str, size: int) -> np.ndarray:
+    if field == "sigma":
+        return np.zeros((), int)
+    if not tie:
+        return np.arange(size)
+    return _axis_groups(size) if field in ("gamma1", "gamma2", "gamma3") else np.zeros(size, int)
+
+
+@dataclasses.dataclass(frozen=True)
+class SpaceSpec:
+    """The static settings of a `GainSpace`: dt (s), tie, freeze."""
+
+    dt: float
+    tie: bool
+    freeze: tuple[str, ...]
+
+
+def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
+    """θ -> Gains around `base` (`GainSpace`); pure, traceable in θ and base."""
+    def expand(field):
+        if field not in theta:
+            return jnp.zeros(jnp.shape(getattr(base, field)), base.sigma.dtype)
+        return theta[field][_groups(spec.tie, field, int(np.size(getattr(base, field))))]
+
+    sigma = base.sigma * jnp.exp(expand("sigma"))
+    out = {f: getattr(base, f) * jnp.exp(expand(f)) for f in ("gamma1", "gamma2", "gamma3")}
+    for f in ADAPTIVE_FIELDS:
+        rho0 = getattr(base, f) * base.sigma * spec.dt / EULER_BOUND
+        u = jnp.log(rho0) - jnp.log1p(-rho0) + expand(f)
+        out[f] = EULER_BOUND * jax.nn.sigmoid(u) / (sigma * spec.dt)
+    return Gn.Gains(**out, sigma=sigma)
+
+
+@dataclasses.dataclass(frozen=True)
+class GainSpace:
+    """θ -> `Gains` around an initial gain set (module docstring).
+
+    base: the initial `Gains` (θ = 0).  dt: the control period (s).  tie: one scalar per
+    block and axis group.  freeze: fields kept at their initial values.
+    """
+
+    base: Gn.Gains
+    dt: float
+    tie: bool = False
+    freeze: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        Gn.validate(self.base)
+        unknown = [f for f in self.freeze if f not in Gn.FIELDS]
+        if unknown:
+            raise ValueError(f"freeze (--freeze) names unknown field(s) {unknown}; allowed: {list(Gn.FIELDS)}")
+        if len(self.freeze) == len(Gn.FIELDS):
+            raise ValueError("freeze (--freeze) leaves nothing to tune")
+        sigma = float(self.base.sigma)
+        if sigma <= 0:
+            raise ValueError("gains.sigma must be > 0 to tune (the Euler factors Γ σ dt are the tuned coordinates)")
+        for f in ADAPTIVE_FIELDS:
+            rho = np.asarray(getattr(self.base, f), float) * sigma * self.dt
+            if not np.all(rho < EULER_BOUND):
+                raise ValueError(f"gains.{f} x sigma x dt = {rho.max():.3g} must be < {EULER_BOUND:g} (forward Euler "
+                                 f"of the adaptive law (10) stays stable and does not overshoot); lower {f} or sigma")
+
+    def groups(self, field: str) -> np.ndarray:
+        """Index of the θ entry that each entry of `field` uses."""
+        return _groups(self.tie, field, int(np.size(getattr(self.base, field))))
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        return tuple(f for f in Gn.FIELDS if f not in self.freeze)
+
+    def initial(self) -> dict[str, jax.Array]:
+        """θ = 0: the initial gains."""
+        dtype = self.base.sigma.dtype
+        return {f: jnp.zeros(int(self.groups(f).max()) + 1, dtype) for f in self.fields}
+
+    @property
+    def size(self) -> int:
+        return sum(int(self.groups(f).max()) + 1 for f in self.fields)
+
+    @property
+    def spec(self) -> SpaceSpec:
+        """The static part of the map (hashable): what a compiled program fixes."""
+        return SpaceSpec(dt=self.dt, tie=self.tie, freeze=self.freeze)
+
+    def gains(self, theta: dict) -> Gn.Gains:
+        """The gains of θ (smooth in θ; every Euler factor inside the bound)."""
+        return gains_of(self.spec, self.base, theta)
+
+    def describe(self) -> str:
+        mode = "tied (one scalar per block and axis group)" if self.tie else "every entry"
+        frozen = f", frozen: {', '.join(self.freeze)}" if self.freeze else ""
+        return f"{self.size} tuned numbers, {mode}{frozen}"
+
+
+# ----------------------------------------------------------------------------- loss and gradient
+
+
+@dataclasses.dataclass
+class Result:
+    """What `Engine.value_and_grad` returns: the batch loss, its gradient (θ-shaped; None
+    for a value alone), the per-scenario ℓ_i and diverged flags, and the gradient's norm."""
+
+    loss: float
+    grad: dict | None
+    losses: np.ndarray
+    diverged: np.ndarray
+    terms: dict
+
+    @property
+    def grad_norm(self) -> float:
+        return float(optax.global_norm(self.grad)) if self.grad is not None else float("nan")
+
+
+def _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
+    """One chunk of the batch: (the next `LoopState`s, the objective's per-scenario terms)."""
+    gains = gains_of(spec, base, theta)
+    new, rec = jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
+    return new, objective.chunk_terms(rec, t, transient_end, config.max_error)
+
+
+def _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild):
+    """The chunk as a function of (θ, the loop states' floating leaves)."""
+    def f(theta, floats):
+        new, terms = _chunk(config, objective, spec, plant, base, theta, rebuild(floats, others), scenarios, reference,
+                            ticks, t, transient_end)
+        new_floats, new_others, _ = split_floats(new)
+        return (new_floats, terms), new_others
+    return f
+
+
+_STATIC = ("config", "objective", "spec")
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def chunk_forward(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
+    """jit: (next loops, terms) of one chunk."""
+    return _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
+              g_floats, g_terms):
+    """jit: the chunk's vector-Jacobian product, (cotangents of the next floats and of the
+    terms) -> (cotangent of θ, cotangent of this chunk's floats)."""
+    floats, others, rebuild = split_floats(loops)
+    f = _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild)
+    _, pull, _ = jax.vjp(f, theta, floats, has_aux=True)
+    return pull((g_floats, g_terms))
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def chunk_jvp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
+              d_theta, d_floats):
+    """jit: the chunk with the tangents of every θ direction (leading axis P of d_theta and
+    d_floats): (next loops, terms, next tangents of the floats, tangents of the terms)."""
+    floats, others, rebuild = split_floats(loops)
+    f = _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild)
+
+    def one(dth, dfl):
+        return jax.jvp(f, (theta, floats), (dth, dfl), has_aux=True)
+    (new_floats, terms), (d_new, d_terms), new_others = jax.vmap(one, out_axes=(None, 0, None))(d_theta, d_floats)
+    return rebuild(new_floats, new_others), terms, d_new, d_terms
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_ticks"))
+def initial_loops(config, n_ticks, plant, scenarios):
+    """jit: the batch's initial `LoopState`s."""
+    return jax.vmap(lambda sc: RO.initial_loop_state(plant, config, sc, n_ticks))(scenarios)
+
+
+class Engine:
+    """The tuning loss over a batch of people on a `Setup`, and its gradient w.r.t. θ.
+
+    setup: the paper's setup (its full reference; the horizon picks how many ticks run).
+    space: `GainSpace`.  objective: `Objective`.  chunk_ticks: ticks per compiled chunk.
+    mode: "reverse" or "forward".  group: scenarios per program (default: the whole batch
+    on a GPU, `CPU_GRAD_GROUP` per CPU device).  The programs compile on first use and
+    serve every batch of the same group size, every horizon and every window.
+    """
+
+    def __init__(self, setup: B.Setup, space: GainSpace, objective: Objective, chunk_ticks: int = B.CHUNK_TICKS,
+                 mode: str = "reverse", group: int | None = None, mesh=None):
+        if mode not in MODES:
+            raise ValueError(f"mode (--mode) must be one of {MODES}, got {mode!r}")
+        if chunk_ticks < 1:
+            raise ValueError(f"chunk_ticks must be >= 1, got {chunk_ticks}")
+        self.setup, self.space, self.objective, self.mode = setup, space, objective, mode
+        self.chunk_ticks = chunk_ticks
+        self.mesh = D.batch_mesh() if mesh is None else mesh
+        cpu = self.mesh.devices.reshape(-1)[0].platform == "cpu"
+        self.group = group if group is not None else (CPU_GRAD_GROUP * self.mesh.devices.size if cpu else None)
+        # The programs are module-level jits keyed by the static settings, so every engine
+        # of the same settings and shapes shares them.  The inputs arrive placed (scenarios
+        # and states split over the mesh, θ and the reference replicated).
+        self._static = dict(config=setup.config, objective=objective, spec=space.spec)
+
+    # --- a whole batch
+    def _groups(self, size):
+        return B.batch_groups(size, self.mesh, cpu_group=self.group) if self.group else \
+            ([range(size)], D.padded_size(size, self.mesh))
+
+    def value_and_grad(self, theta: dict, scenarios: RO.Scenario, horizon_ticks: int, window_ticks: int | None = None,
+                       grad: bool = True) -> Result:
+        """The batch loss of `scenarios` over the first `horizon_ticks` ticks and (with
+        `grad`) its gradient w.r.t. θ, in this engine's mode, truncated to windows of
+        `window_ticks` (a multiple of the chunk) if given."""
+        setup, ref = self.setup, self.setup.reference
+        n_all = ref.n_ticks
+        if not 1 <= horizon_ticks <= n_all:
+            raise ValueError(f"horizon (--horizon) must be within the reference's {n_all * setup.config.controller.dt:g} s "
+                             f"and at least one tick, got {horizon_ticks} ticks")
+        if window_ticks is not None and (window_ticks < 1 or window_ticks % min(self.chunk_ticks, horizon_ticks)):
+            raise ValueError(f"window (--window) must be a positive multiple of the {self.chunk_ticks}-tick chunk, "
+                             f"got {window_ticks} ticks")
+        dt = setup.config.controller.dt
+        transient_end = Mt.transient_end_for(horizon_ticks * dt)
+        t_all = np.asarray(ref.t)
+        n_steady = max(int(np.sum(t_all[:horizon_ticks] >= transient_end)), 1)
+        max_error = setup.config.max_error
+        size = int(np.shape(scenarios.adaptive)[0])
+        study = B.Study.of(setup, scenarios, range(size))
+        loops_all = jax.tree_util.tree_map(np.asarray, initial_loops(setup.config, n_all, setup.plant, scenarios))
+        groups, per = self._groups(size)
+        whole = lambda tree: D.replicate(tree, self.mesh)  # noqa: E731
+        theta_d, ref_d, te = whole(theta), whole(ref), whole(np.asarray(transient_end, t_all.dtype))
+        fixed = (whole(setup.plant), whole(self.space.base))
+        spans = B.chunks(horizon_ticks, self.chunk_ticks)
+        spans_d = [(a, b, whole(np.arange(a, b, dtype=np.int32)), whole(t_all[a:b])) for a, b in spans]
+        cut = (lambda a: a > 0 and a % window_ticks == 0) if window_ticks else (lambda a: False)
+
+        forward_mode = grad and self.mode == "forward"
+        if forward_mode:
+            flat, unravel = ravel_pytree(theta)
+            basis = whole(jax.vmap(unravel)(jnp.eye(flat.size, dtype=flat.dtype)))
+        runs = []  # per group: (rows, placed scenarios, chunk-start states, summed terms, tangents of the terms)
+        for rows in groups:
+            sc, lp = B.placed_batch(study, self.mesh, rows, per, loops_all)
+            starts, terms, d_terms = [], None, None
+            if forward_mode:
+                d_floats = jax.tree_util.tree_map(lambda a: jnp.zeros((flat.size,) + a.shape, a.dtype),
+                                                  split_floats(lp)[0])
+            for a, _b, ticks, t in spans_d:
+                starts.append(lp)
+                if forward_mode:
+                    if cut(a):
+                        d_floats = jax.tree_util.tree_map(jnp.zeros_like, d_floats)
+                    lp, part, d_floats, d_part = chunk_jvp(**self._static, plant=fixed[0], base=fixed[1], theta=theta_d,
+                                                           loops=lp, scenarios=sc, reference=ref_d, ticks=ticks, t=t,
+                                                           transient_end=te, d_theta=basis, d_floats=d_floats)
+                    d_terms = d_part if d_terms is None else jax.tree_util.tree_map(jnp.add, d_terms, d_part)
+                else:
+                    lp, part = chunk_forward(**self._static, plant=fixed[0], base=fixed[1], theta=theta_d, loops=lp,
+                                             scenarios=sc, reference=ref_d, ticks=ticks, t=t, transient_end=te)
+                terms = part if terms is None else jax.tree_util.tree_map(jnp.add, terms, part)
+            runs.append((rows, sc, starts, terms, d_terms, lp))
+
+        def host(tree, n):
+            return D.unpad(D.gather(tree), n)
+        all_terms = {k: np.concatenate([host(r[3][k], len(r[0])) for r in runs]) for k in TERMS}
+        diverged = np.concatenate([host(r[5].diverged, len(r[0])) for r in runs])
+
+        def loss_of(terms):
+            return self.objective.finish(terms, diverged, horizon_ticks, n_steady, max_error)
+        (loss, losses), g_terms = jax.value_and_grad(loss_of, has_aux=True)(all_terms)
+        result = Result(loss=float(loss), grad=None, losses=np.asarray(losses), diverged=diverged,
+                        terms=all_terms)
+        if not grad:
+            return result
+
+        total = jax.tree_util.tree_map(jnp.zeros_like, theta)
+        offset = 0
+        for rows, sc, starts, terms, d_terms, final in runs:
+            n = len(rows)
+            g_group = {k: D.pad(np.asarray(g_terms[k])[offset:offset + n], per) for k in TERMS}
+            g_group = {k: np.where(np.arange(per) < n, v, 0.0).astype(v.dtype) for k, v in g_group.items()}
+            offset += n
+            if forward_mode:
+                contrib = sum(jnp.einsum("pb,b->p", d_terms[k], jnp.asarray(g_group[k])) for k in TERMS)
+                total = jax.tree_util.tree_map(jnp.add, total, unravel(contrib))
+                continue
+            g_terms_d = D.shard_batch(g_group, self.mesh)
+            g_floats = jax.tree_util.tree_map(jnp.zeros_like, split_floats(final)[0])
+            for (a, _b, ticks, t), lp in zip(reversed(spans_d), reversed(starts)):
+                g_theta, g_floats = chunk_vjp(**self._static, plant=fixed[0], base=fixed[1], theta=theta_d, loops=lp,
+                                              scenarios=sc, reference=ref_d, ticks=ticks, t=t, transient_end=te,
+                                              g_floats=g_floats, g_terms=g_terms_d)
+                total = jax.tree_util.tree_map(jnp.add, total, g_theta)
+                if cut(a):
+                    g_floats = jax.tree_util.tree_map(jnp.zeros_like, g_floats)
+        result.grad = jax.tree_util.tree_map(np.asarray, total)
+        return result
+
+
+def margin_penalty_program(setup: B.Setup, space: GainSpace, objective: Objective, settle_ticks: int = Mg.SETTLE_TICKS):
+    """jit(θ, people) -> (w_margin · mean_i penalty(ρ_i), its gradient w.r.t. θ): the
+    optional stability-margin term of the tuning loss (`Objective.margin`), per person at
+    the grasp equilibrium (`coopjax.margin`)."""
+    def penalty(theta, people):
+        gains = space.gains(theta)
+        radius = jax.vmap(lambda sc: Mg.stability_margin(setup.plant, setup.config, gains, sc, setup.reference,
+                                                          settle_ticks))(people)
+        return objective.margin * jnp.mean(objective.margin_penalty(jnp.where(jnp.isfinite(radius), radius, 2.0)))
+    return jax.jit(jax.value_and_grad(penalty))
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """The settings of a tuning run (saved with it; a resumed run must match them).
+
+    init: "table_i", "sigma_500" or a gains JSON file.  tie, freeze: `GainSpace`.
+    batch: people per step.  steps: optimizer steps.  horizon, window, chunk (s): the
+    rollout of a step, the truncation window (None: the whole horizon) and the compiled
+    chunk.  mode: "reverse" | "forward".  objective, alpha, weights (position, attitude,
+    saturation, divergence), margin_weight: `Objective`.
+    lr, warmup, clip: Adam with a linear warmup over `warmup` steps, cosine decay to lr/10,
+    and `clip_by_global_norm(clip)`.  val_every, val_n, val_horizon (s), val_seed: the
+    held-out validation.  seed: the training people's seed stream.  dtype: "float64" or
+    "float32".  group: scenarios per program (None: the engine's default).
+    """
+
+    init: str = "sigma_500"
+    tie: bool = True
+    freeze: tuple[str, ...] = ()
+    batch: int = 256
+    steps: int = 100
+    horizon: float = 5.0
+    window: float | None = None
+    chunk: float = 1.0
+    mode: str = "reverse"
+    objective: str = "mean"
+    alpha: float = 0.1
+    weights: tuple[float, float, float, float] = (100.0, 10.0, 1.0, 10.0)
+    margin_weight: float = 0.0
+    lr: float = 0.05
+    warmup: int = 5
+    clip: float = 1.0
+    val_every: int = 10
+    val_n: int = 512
+    val_horizon: float = E.DURATION
+    val_seed: int = 1_000_003
+    seed: int = 0
+    dtype: str = "float64"
+    group: int | None = None
+
+    def __post_init__(self):
+        checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
+                  ("val_every (--val-every)", self.val_every, 1), ("val_n (--val-n)", self.val_n, 1)]
+        for name, value, low in checks:
+            if not (isinstance(value, (int, np.integer)) and value >= low):
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        for name in ("horizon", "chunk", "val_horizon"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} (--{name.replace('_', '-')}) must be a positive number of seconds, got {v}")
+        if self.window is not None and not (math.isfinite(self.window) and self.window > 0):
+            raise ValueError(f"window (--window) must be a positive number of seconds, got {self.window}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr (--lr) must be > 0, got {self.lr}")
+        if not self.clip > 0:
+            raise ValueError(f"clip (--clip) must be > 0, got {self.clip}")
+        if self.warmup < 0:
+            raise ValueError(f"warmup (--warmup) must be >= 0, got {self.warmup}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode (--mode) must be one of {MODES}, got {self.mode!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
+        for name in ("seed", "val_seed"):
+            if not 0 <= getattr(self, name) < 2**32:
+                raise ValueError(f"{name} (--{name.replace('_', '-')}) must be in [0, 2^32), got {getattr(self, name)}")
+        self.make_objective()  # validates objective and alpha
+
+    def make_objective(self) -> Objective:
+        p, a, s, d = self.weights
+        return Objective(position=p, attitude=a, saturation=s, divergence=d, aggregate=self.objective, alpha=self.alpha,
+                         margin=self.margin_weight)
+
+    def to_json(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+
+
+def default_optimizer(config: TuneConfig) -> optax.GradientTransformation:
+    """Adam with warmup and cosine decay, after clipping the gradient's global norm."""
+    warmup = min(max(config.warmup, 1), config.steps)
+    schedule = optax.warmup_cosine_decay_schedule(0.0, config.lr, warmup, max(config.steps, warmup + 1),
+                                                  end_value=config.lr / 10)
+    return optax.chain(optax.clip_by_global_norm(config.clip), optax.adam(schedule))
+
+
+def training_seed(seed: int, step: int) -> int:
+    """The seed of the people of training step `step` (a stream independent of `val_seed`)."""
+    return int(np.random.SeedSequence([seed, step, 0x7475]).generate_state(1, np.uint32)[0])
+
+
+def _ticks(seconds: float, dt: float) -> int:
+    return max(1, round(seconds / dt))
+
+
+# --- checkpoint
+
+
+CHECKPOINT = "checkpoint.npz"
+
+
+def _atomic_write(path: Path, write: Callable[[io.IOBase], None], binary: bool = True) -> None:
+    """Write through a temporary file in the same folder and rename it into place."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb" if binary else "w") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@dataclasses.dataclass
+class RunState:
+    """Everything a run needs to continue: θ, the optimizer state, the next step, the best θ
+    on validation (and its score and step) and the history so far."""
+
+    theta: dict
+    opt_state: object
+    step: int
+    best_theta: dict
+    best_score: float
+    best_step: int
+    history: list
+
+
+def save_checkpoint(folder: Path, state: RunState, config: TuneConfig) -> None:
+    """checkpoint.npz (arrays and the history as JSON, one file, written atomically)."""
+    arrays = {f"theta.{k}": np.asarray(v) for k, v in state.theta.items()}
+    arrays |= {f"best.{k}": np.asarray(v) for k, v in state.best_theta.items()}
+    arrays |= {f"opt.{i}": np.asarray(v) for i, v in enumerate(jax.tree_util.tree_leaves(state.opt_state))}
+    meta = {"step": state.step, "best_score": state.best_score if math.isfinite(state.best_score) else None, "best_step": state.best_step,
+            "config": config.to_json(), "history": state.history}
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    _atomic_write(folder / CHECKPOINT, lambda f: np.savez(f, **arrays))
+
+
+def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) -> RunState:
+    """The run state saved in folder; refuses a corrupt file or one of another run."""
+    path = folder / CHECKPOINT
+    if not path.is_file():
+        raise ValueError(f"--resume {folder}: no {CHECKPOINT} there")
+    try:
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+        meta = json.loads(bytes(data.pop("meta")).decode())
+    except Exception as err:  # noqa: BLE001 (a zip, npy or JSON error: the file is unusable)
+        raise ValueError(f"--resume {folder}: {CHECKPOINT} is corrupt or incomplete ({type(err).__name__}: {err})") \
+            from err
+    saved = meta.get("config", {})
+    now = config.to_json()
+    diff = [k for k in now if saved.get(k) != now[k]]
+    if diff:
+        k = diff[0]
+        raise ValueError(f"--resume {folder}: the checkpoint is of another run: {k} is {saved.get(k)!r} there, "
+                         f"{now[k]!r} now" + (f" (and {len(diff) - 1} more setting(s))" if len(diff) > 1 else ""))
+    leaves0, treedef = jax.tree_util.tree_flatten(opt_state0)
+    opt = [data.get(f"opt.{i}") for i in range(len(leaves0))]
+    if any(o is None or np.shape(o) != np.shape(l0) for o, l0 in zip(opt, leaves0)) or \
+            any(k.startswith("opt.") and int(k[4:]) >= len(leaves0) for k in data):
+        raise ValueError(f"--resume {folder}: the optimizer state in {CHECKPOINT} does not match this run's")
+    theta, best = {}, {}
+    for k, v in theta0.items():
+        if np.shape(data.get(f"theta.{k}")) != np.shape(v) or np.shape(data.get(f"best.{k}")) != np.shape(v):
+            raise ValueError(f"--resume {folder}: θ[{k}] in {CHECKPOINT} does not have the shape {np.shape(v)}")
+        theta[k] = jnp.asarray(data[f"theta.{k}"], v.dtype)
+        best[k] = jnp.asarray(data[f"best.{k}"], v.dtype)
+    opt_state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(o, l0.dtype) for o, l0 in zip(opt, leaves0)])
+    return RunState(theta=theta, opt_state=opt_state, step=int(meta["step"]), best_theta=best,
+                    best_score=float("inf") if meta["best_score"] is None else float(meta["best_score"]), best_step=int(meta["best_step"]), history=meta["history"])
+
+
+# --- validation
+
+
+def validate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: int) -> dict:
+    """The held-out people's objective and Monte Carlo statistics at θ (forward only)."""
+    res = engine.value_and_grad(theta, people, horizon_ticks, grad=False)
+    n_steady = max(int(np.sum(np.asarray(engine.setup.reference.t)[:horizon_ticks]
+                              >= Mt.transient_end_for(horizon_ticks * engine.setup.config.controller.dt))), 1)
+    pos = np.sqrt(res.terms["pos_sq"] / n_steady)
+    att = np.sqrt(res.terms["att_sq"] / n_steady)
+    out = {"val_loss": res.loss, "val_diverged_share": float(res.diverged.mean())}
+    for name, v in (("att", att), ("pos", pos)):
+        st = MC.batch_statistics(v, res.diverged)
+        out |= {f"val_{name}_p50": float(st["p50"]), f"val_{name}_p95": float(st["p95"]),
+                f"val_{name}_cvar10": float(st["cvar"])}
+    return out
+
+
+def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario) -> np.ndarray:
+    """(B,) stability margins (`coopjax.margin`) of the people at these gains."""
+    f = jax.jit(jax.vmap(lambda sc: Mg.stability_margin(setup.plant, setup.config, gains, sc, setup.reference)))
+    return np.asarray(f(people))
+
+
+# --- the loop
+
+
+HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "scenario_seconds", "wall_s", "val_loss",
+                "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50", "val_pos_p95",
+                "val_pos_cvar10")
+
+
+def initial_gains(init: str, dtype) -> Gn.Gains:
+    """--init: a gain set of `experiments.gain_sets` or a gains JSON file (two arms)."""
+    try:
+        return E.named_gains(init, dtype)
+    except ValueError as err:
+        if "--gains must be one of" in str(err):
+            raise ValueError(f"--init must be one of {sorted(E.gain_sets(dtype))} or a gains .json file, "
+                             f"got {init!r}") from None
+        raise
+
+
+def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.GradientTransformation | None = None,
+         progress: bool = True, setup: B.Setup | None = None, ranges: MC.SamplerRanges | None = None,
+         stop_after: int | None = None) -> RunState:
+    """Run (or, with `resume`, continue) a tuning run into `out_dir` (see the module
+    docstring): after every step the checkpoint is saved; at the end `write_outputs`.
+    optimizer: any optax `GradientTransformation` (default `default_optimizer`).
+    ranges: the sampler's ranges for training and validation (default `SamplerRanges()`).
+    stop_after: stop after this many steps of this call (as a kill would; for tests)."""
+    from tqdm.auto import tqdm
+
+    out = Path(out_dir)
+    ranges = MC.SamplerRanges() if ranges is None else ranges
+    dtype = B.float_dtype(config.dtype)
+    setup = setup or E.paper_setup(E.DURATION, dtype)
+    dt = setup.config.controller.dt
+    space = GainSpace(initial_gains(config.init, dtype), dt, tie=config.tie, freeze=config.freeze)
+    objective = config.make_objective()
+    engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.mode, config.group)
+    margin_term = margin_penalty_program(setup, space, objective) if objective.margin > 0 else None
+    horizon, val_horizon = _ticks(config.horizon, dt), _ticks(config.val_horizon, dt)
+    window = _ticks(config.window, dt) if config.window else None
+    optimizer = optimizer or default_optimizer(config)
+    theta0 = space.initial()
+    opt0 = optimizer.init(theta0)
+    if resume:
+        state = load_checkpoint(out, config, theta0, opt0)
+    else:
+        if (out / CHECKPOINT).exists():
+            raise ValueError(f"--out {out} holds a tuning run already: pass --resume {out} to continue it, "
+                             "or name another folder")
+        out.mkdir(parents=True, exist_ok=True)
+        state = RunState(theta0, opt0, 0, theta0, float("inf"), -1, [])
+    (out / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
+    val_people = MC.sample_scenarios(config.val_seed, config.val_n, ranges, dtype=dtype)
+    scenario_s = state.history[-1]["scenario_seconds"] if state.history else 0.0
+    wall0 = time.perf_counter() - (state.history[-1]["wall_s"] if state.history else 0.0)
+
+    bar = tqdm(total=config.steps, initial=state.step, unit="step", desc="tune", disable=not progress)
+    done_here = 0
+    while state.step <= config.steps:
+        k = state.step
+        row = {key: None for key in HISTORY_KEYS} | {"step": k}
+        if k % config.val_every == 0 or k == config.steps:
+            v = validate(engine, state.theta, val_people, val_horizon)
+            scenario_s += config.val_n * val_horizon * dt
+            row |= v
+            if v["val_loss"] < state.best_score:
+                state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
+        if k < config.steps:
+            people = MC.sample_scenarios(training_seed(config.seed, k), config.batch, ranges, dtype=dtype)
+            res = engine.value_and_grad(state.theta, people, horizon, window)
+            if margin_term is not None:
+                value, g = margin_term(state.theta, people)
+                res.loss += float(value)
+                res.grad = jax.tree_util.tree_map(lambda a, b: a + np.asarray(b), res.grad, g)
+            updates, opt_state = optimizer.update(res.grad, state.opt_state, state.theta)
+            theta = optax.apply_updates(state.theta, updates)
+            scenario_s += config.batch * horizon * dt
+            row |= {"loss": res.loss, "grad_norm": res.grad_norm, "train_diverged_share": float(res.diverged.mean())}
+            state.theta, state.opt_state = theta, opt_state
+        row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0}
+        state.history.append(row)
+        state.step = k + 1
+        save_checkpoint(out, state, config)
+        bar.update(1 if k < config.steps else 0)
+        bar.set_postfix(loss=row["loss"], val_div=row["val_diverged_share"], grad=row["grad_norm"])
+        done_here += 1
+        if stop_after is not None and done_here >= stop_after:
+            bar.close()
+            return state
+    bar.close()
+    write_outputs(out, state, config, space)
+    return state
+
+
+def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace) -> list[Path]:
+    """gains.json (best on validation), history.csv, learning_curve.png, summary.md."""
+    best = space.gains(state.best_theta)
+    Gn.save_gains(best, out / "gains.json")
+
+    def write_csv(f):
+        w = csv.DictWriter(f, fieldnames=HISTORY_KEYS)
+        w.writeheader()
+        for row in state.history:
+            w.writerow({k: ("" if row.get(k) is None else row[k]) for k in HISTORY_KEYS})
+    _atomic_write(out / "history.csv", write_csv, binary=False)
+    fig = plots.learning_curve(state.history, out / "learning_curve.png")
+    (out / "summary.md").write_text(summary_text(state, config, space) + "\n")
+    return [out / "gains.json", out / "history.csv", fig, out / "summary.md"]
+
+
+def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
+    """What the run did and what its best gains give on the held-out people."""
+    vals = [r for r in state.history if r.get("val_loss") is not None]
+    first, best = vals[0], next(r for r in vals if r["step"] == state.best_step)
+    cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
+            "val_pos_p95", "val_pos_cvar10")
+    lines = [f"# Tuning run: {config.steps} steps from {config.init}", "",
+             f"{space.describe()}; {config.batch} people per step over {config.horizon:g} s "
+             f"({config.mode} mode{f', windows of {config.window:g} s' if config.window else ''}), objective "
+             f"{config.objective}{f' (alpha {config.alpha:g})' if config.objective == 'cvar' else ''}, lr {config.lr:g}, "
+             f"{config.dtype}; validation: {config.val_n} held-out people (seed {config.val_seed}) over "
+             f"{config.val_horizon:g} s every {config.val_every} steps.", "",
+             "| gains | " + " | ".join(cols) + " |", "|" + " --- |" * (len(cols) + 1),
+             "| initial (step 0) | " + " | ".join(f"{first[c]:.4g}" for c in cols) + " |",
+             f"| best (step {state.best_step}) | " + " | ".join(f"{best[c]:.4g}" for c in cols) + " |", "",
+             f"Simulated scenario-seconds: {state.history[-1]['scenario_seconds']:,.0f}; wall time "
+             f"{state.history[-1]['wall_s']:.0f} s.", "", "Best gains (gains.json):", "", "```",
+             json.dumps(Gn.gains_to_dict(space.gains(state.best_theta))), "```"]
+    return "\n".join(lines)

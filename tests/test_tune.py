@@ -1,0 +1,253 @@
+"""The tuner (issue 13): the tuned variable, the objective, the gradients, the stability
+margin, resuming and bad input.  float64 on the CPU; every engine here runs programs of
+GROUP people and chunks of CHUNK ticks, so the compiled chunk programs are shared."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from coopjax import experiments as E
+from coopjax import gains as Gn
+from coopjax import margin as Mg
+from coopjax import montecarlo as MC
+from coopjax import tune as T
+from coopjax.objective import Objective
+
+GROUP = 2         # people per compiled program
+CHUNK = 10        # ticks per compiled chunk
+HORIZON = 20      # ticks (0.2 s) of the gradient tests
+FD_EPS = 1e-5     # central differences in θ
+FD_RTOL = 1e-4    # the loss is smooth at these θ; measured agreement ~1e-7
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return E.paper_setup()
+
+
+@pytest.fixture(scope="module")
+def space():
+    return T.GainSpace(E.gain_sets()["sigma_500"], 0.01, tie=True)
+
+
+@pytest.fixture(scope="module")
+def people():
+    """Two sampled people who hold the load, one assisting and one disturbing; a shake makes
+    the short horizon informative."""
+    p = MC.sample_scenarios(5, GROUP)
+    h = dataclasses.replace(p.human, holds=jnp.ones(GROUP, bool), shake_force=jnp.full(GROUP, 20.0),
+                            shake_frequency=jnp.full(GROUP, 5.0))
+    return dataclasses.replace(p, human=h)
+
+
+@pytest.fixture(scope="module")
+def engines(setup, space):
+    return {m: T.Engine(setup, space, Objective(), chunk_ticks=CHUNK, mode=m, group=GROUP) for m in T.MODES}
+
+
+def _bump(theta, field, i, eps):
+    return {k: v.at[i].add(eps) if k == field else v for k, v in theta.items()}
+
+
+# ------------------------------------------------------------------ the tuned variable
+
+
+def test_gain_space_starts_at_the_initial_gains_and_keeps_every_euler_factor_bounded(space):
+    base = E.gain_sets()["sigma_500"]
+    g0 = space.gains(space.initial())
+    for f in Gn.FIELDS:
+        np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)
+    assert space.size == 12 and T.GainSpace(base, 0.01).size == 51
+    frozen = T.GainSpace(base, 0.01, freeze=("gamma1", "sigma"))
+    assert set(frozen.initial()) == {"gamma2", "gamma3", "gamma_d", "gamma_k"} and frozen.size == 51 - 13
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 10.0, 60.0):  # any θ, however far: positive gains, factors inside the bound
+        theta = {k: jnp.asarray(rng.normal(scale=scale, size=v.shape)) for k, v in space.initial().items()}
+        g = space.gains(theta)
+        assert all(np.all(np.asarray(getattr(g, f)) > 0) for f in Gn.FIELDS)
+        for f in T.ADAPTIVE_FIELDS:
+            rho = np.asarray(getattr(g, f)) * float(g.sigma) * 0.01
+            assert np.all(rho < T.EULER_BOUND), (scale, f, rho)
+    with pytest.raises(ValueError, match=r"gains.gamma_d x sigma x dt = 3 must be < 1"):
+        T.GainSpace(dataclasses.replace(base, gamma_d=jnp.full(7, 0.6)), 0.01)
+    with pytest.raises(ValueError, match=r"freeze \(--freeze\) names unknown field"):
+        T.GainSpace(base, 0.01, freeze=("gamma9",))
+
+
+# ------------------------------------------------------------------ the objective
+
+
+def test_the_objective_rises_as_a_person_pushes_the_loop_towards_divergence(setup, space, engines):
+    """The same person pushing ever harder at 0.05 s: every scenario is counted, the loss
+    rises with the push while the run stays bounded (the barrier and the errors), and the
+    pushes that diverge the run score exactly the bound, which no bounded run exceeds."""
+    forces = np.array([0.0, 60.0, 120.0, 5000.0])  # 150 N already diverges within the 0.2 s
+    p = MC.sample_scenarios(2, len(forces))
+    one = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), p)
+    h = dataclasses.replace(one.human, holds=jnp.ones(len(forces), bool), pulse_times=jnp.full((len(forces), 2), 0.05),
+                            pulse_width=jnp.full(len(forces), 0.3), pulse_forces=jnp.stack([forces, forces], 1),
+                            assist_gain=jnp.zeros(len(forces)), shake_force=jnp.zeros(len(forces)))
+    pushed = dataclasses.replace(one, human=h)
+    res = engines["reverse"].value_and_grad(space.initial(), pushed, HORIZON, grad=False)
+    bound = Objective().bound_score(setup.config.max_error)
+    print(f"\nloss per push {forces.tolist()} N: {res.losses.round(4).tolist()}, diverged {res.diverged.tolist()}")
+    assert res.diverged.tolist() == [False, False, False, True]
+    assert np.all(np.diff(res.losses) > 0)
+    assert res.terms["barrier_p"][1] == 0.0 < res.terms["barrier_p"][2]  # the barrier acts before the bound
+    assert res.losses[-1] == pytest.approx(bound) and np.all(res.losses[:-1] < bound)
+    assert res.loss == pytest.approx(res.losses.mean())
+    cvar = dataclasses.replace(Objective(), aggregate="cvar", alpha=0.5).aggregate_loss(jnp.asarray(res.losses))
+    assert float(cvar) == pytest.approx(res.losses[2:].mean())
+
+
+def test_the_barrier_is_zero_below_its_onset_and_one_at_the_bound():
+    o = Objective()
+    r = jnp.asarray([0.0, 0.25, 0.5, 1.0])
+    np.testing.assert_allclose(o.barrier(r), [0.0, 0.0, (0.25 / 0.75) ** 2, 1.0], rtol=1e-12)
+    with pytest.raises(ValueError, match=r"objective \(--objective\) must be one of"):
+        Objective(aggregate="median")
+    with pytest.raises(ValueError, match=r"alpha \(--alpha\) must be in \(0, 1\]"):
+        Objective(alpha=1.5)
+
+
+# ------------------------------------------------------------------ gradients
+
+
+@pytest.fixture(scope="module")
+def reverse(engines, space, people):
+    return engines["reverse"].value_and_grad(space.initial(), people, HORIZON)
+
+
+def test_reverse_gradient_matches_central_differences(engines, space, people, reverse):
+    theta = space.initial()
+    assert not reverse.diverged.any() and np.isfinite(reverse.loss)
+    for field, i in (("gamma1", 1), ("gamma2", 0), ("gamma3", 2), ("gamma_d", 0), ("gamma_k", 0), ("sigma", 0)):
+        plus = engines["reverse"].value_and_grad(_bump(theta, field, i, FD_EPS), people, HORIZON, grad=False).loss
+        minus = engines["reverse"].value_and_grad(_bump(theta, field, i, -FD_EPS), people, HORIZON, grad=False).loss
+        fd = (plus - minus) / (2 * FD_EPS)
+        g = float(reverse.grad[field][i])
+        print(f"\nd loss / d θ[{field}][{i}]: reverse {g:+.8e}, central difference {fd:+.8e}")
+        assert abs(g - fd) <= FD_RTOL * max(abs(fd), 1e-6 * reverse.loss)
+
+
+def test_forward_mode_equals_reverse_mode_and_windows_truncate_both_alike(engines, space, people, reverse):
+    theta = space.initial()
+    fwd = engines["forward"].value_and_grad(theta, people, HORIZON)
+    assert fwd.loss == pytest.approx(reverse.loss, rel=1e-12)  # another program: round-off apart
+    for k in theta:
+        np.testing.assert_allclose(fwd.grad[k], reverse.grad[k], rtol=1e-8, atol=1e-12 * reverse.grad_norm)
+    w_rev = engines["reverse"].value_and_grad(theta, people, HORIZON, window_ticks=CHUNK)
+    w_fwd = engines["forward"].value_and_grad(theta, people, HORIZON, window_ticks=CHUNK)
+    assert w_rev.loss == reverse.loss  # the windows change the gradient, not the value
+    for k in theta:
+        np.testing.assert_allclose(w_fwd.grad[k], w_rev.grad[k], rtol=1e-8, atol=1e-12 * w_rev.grad_norm)
+    assert any(not np.allclose(w_rev.grad[k], reverse.grad[k]) for k in theta)
+    with pytest.raises(ValueError, match=r"window \(--window\) must be a positive multiple"):
+        engines["reverse"].value_and_grad(theta, people, HORIZON, window_ticks=7)
+    with pytest.raises(ValueError, match=r"horizon \(--horizon\) must be within"):
+        engines["reverse"].value_and_grad(theta, people, 10**6)
+
+
+# ------------------------------------------------------------------ the stability margin
+
+
+def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
+    """σ = 500 (Euler factors Γσ dt = 0.75) is locally stable at the grasp equilibrium;
+    Γ_d σ dt = 3 makes the Euler step of the d̂ leakage unstable (factor 1 - 3 = -2)."""
+    person = jax.tree_util.tree_map(lambda a: a[0], MC.sample_scenarios(5, 1))
+    stable = E.gain_sets()["sigma_500"]
+    unstable = dataclasses.replace(stable, gamma_d=jnp.full(7, 0.6))
+    f = jax.jit(lambda g: Mg.stability_margin(setup.plant, setup.config, g, person, setup.reference, settle_ticks=50))
+    rho_stable, rho_unstable = float(f(stable)), float(f(unstable))
+    print(f"\nstability margin: sigma_500 {rho_stable:.5f}, Γ_d σ dt = 3: {rho_unstable:.5f}")
+    assert rho_stable < 1.0 < rho_unstable
+    assert Objective(margin=1.0).margin_penalty(jnp.asarray(rho_stable)) == 0.0
+
+
+# ------------------------------------------------------------------ the run: resume, outputs, bad input
+
+
+def _config(**kw):
+    base = dict(init="sigma_500", batch=GROUP, steps=4, horizon=HORIZON * 0.01, chunk=CHUNK * 0.01, val_every=2,
+                val_n=GROUP, val_horizon=HORIZON * 0.01, lr=0.05, warmup=1, group=GROUP)
+    return T.TuneConfig(**(base | kw))
+
+
+def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
+    config = _config()
+    whole = T.tune(config, tmp_path / "whole", progress=False)
+    T.tune(config, tmp_path / "split", progress=False, stop_after=2)  # as if killed after two steps
+    half = json.loads(bytes(np.load(tmp_path / "split" / T.CHECKPOINT)["meta"]).decode())
+    assert half["step"] == 2 and not (tmp_path / "split" / "gains.json").exists()
+    resumed = T.tune(config, tmp_path / "split", resume=True, progress=False)
+    assert resumed.step == whole.step == config.steps + 1
+    for k in whole.theta:
+        np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
+        np.testing.assert_array_equal(resumed.best_theta[k], whole.best_theta[k])
+    drop = lambda h: [{k: v for k, v in r.items() if k != "wall_s"} for r in h]  # noqa: E731
+    assert drop(resumed.history) == drop(whole.history)
+    for name in ("gains.json", "history.csv", "learning_curve.png", "summary.md", "config.json"):
+        assert (tmp_path / "whole" / name).stat().st_size > 0, name
+    assert (tmp_path / "whole" / "gains.json").read_text() == (tmp_path / "split" / "gains.json").read_text()
+    best = Gn.load_gains(tmp_path / "whole" / "gains.json", n_arms=2)
+    assert all(np.all(np.isfinite(np.asarray(getattr(best, f)))) for f in Gn.FIELDS)
+    losses = [r["loss"] for r in whole.history if r["loss"] is not None]
+    assert len(losses) == config.steps and all(np.isfinite(losses))
+    with pytest.raises(ValueError, match="holds a tuning run already"):
+        T.tune(config, tmp_path / "whole", progress=False)
+
+
+def test_bad_runs_and_checkpoints_are_refused(tmp_path):
+    with pytest.raises(ValueError, match=r"lr \(--lr\) must be > 0"):
+        _config(lr=0.0)
+    with pytest.raises(ValueError, match=r"batch \(--batch\) must be an integer >= 1"):
+        _config(batch=0)
+    with pytest.raises(ValueError, match=r"objective \(--objective\) must be one of"):
+        _config(objective="median")
+    with pytest.raises(ValueError, match=r"alpha \(--alpha\) must be in \(0, 1\]"):
+        _config(alpha=0.0)
+    with pytest.raises(ValueError, match=r"--init must be one of"):
+        T.initial_gains("fastest", np.float64)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / T.CHECKPOINT).write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="is corrupt or incomplete"):
+        T.tune(_config(), run, resume=True, progress=False)
+    with pytest.raises(ValueError, match=r"no checkpoint.npz there"):
+        T.tune(_config(), tmp_path / "nothing", resume=True, progress=False)
+    three = tmp_path / "three_arms.json"
+    Gn.save_gains(Gn.table_i(3), three)
+    with pytest.raises(ValueError, match=r"gains.gamma1 must have shape \(12,\)"):
+        T.initial_gains(str(three), np.float64)
+    fast = tmp_path / "fast.json"
+    Gn.save_gains(dataclasses.replace(Gn.table_i(2), gamma_d=jnp.full(7, 0.6)), fast)
+    with pytest.raises(ValueError, match=r"gains.gamma_d x sigma x dt = 1.2 must be < 1"):
+        T.tune(_config(init=str(fast)), tmp_path / "fast", progress=False)
+
+
+def test_a_checkpoint_of_another_run_is_refused(tmp_path):
+    config = _config(steps=1, val_every=1)
+    T.tune(config, tmp_path / "a", progress=False, stop_after=1)
+    with pytest.raises(ValueError, match=r"the checkpoint is of another run: lr is 0.05 there, 0.1 now"):
+        T.tune(dataclasses.replace(config, lr=0.1), tmp_path / "a", resume=True, progress=False)
+
+
+@pytest.mark.slow
+def test_the_margin_penalty_adds_its_value_and_gradient(setup, space, people):
+    """`Objective.margin` > 0: the penalty program's value is zero for σ = 500 (margin held)
+    and positive with a Γ_d σ dt = 3 start, with a finite gradient (a Jacobian per person and
+    its eigenvalues, differentiated: slow to compile)."""
+    objective = Objective(margin=1.0)
+    term = T.margin_penalty_program(setup, space, objective, settle_ticks=20)
+    value, grad = term(space.initial(), people)
+    assert float(value) == 0.0
+    rough = T.GainSpace(dataclasses.replace(E.gain_sets()["sigma_500"], gamma_d=jnp.full(7, 0.19)), 0.01, tie=True)
+    theta = rough.initial() | {"gamma_d": jnp.asarray([30.0])}  # Γ_d σ dt -> the bound 1 (Euler factor -> 0)
+    value, grad = T.margin_penalty_program(setup, rough, objective, settle_ticks=20)(theta, people)
+    assert np.isfinite(float(value)) and all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(grad))
