@@ -63,9 +63,10 @@ from coopjax.objective import TERMS, Objective
 
 #: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND).
 EULER_BOUND = 1.0
-#: Gradient rows per CPU program: jaxlib 0.10.2's CPU runtime hangs on the gradient program
-#: at 16 scenarios and runs at 8 (`batch.CPU_GROUP` for the forward).
-CPU_GRAD_GROUP = 8
+#: Gradient rows per CPU program: jaxlib 0.10.2's CPU runtime hangs (every thread idle, the
+#: result never ready) on the chunk VJP at 8 scenarios and runs it at 2 (the tests); like
+#: `batch.CPU_GROUP` for the forward, larger CPU batches go through it in groups.
+CPU_GRAD_GROUP = 2
 MODES = ("reverse", "forward")
 ADAPTIVE_FIELDS = ("gamma_d", "gamma_k")
 
@@ -490,6 +491,9 @@ def _atomic_write(path: Path, write: Callable[[io.IOBase], None], binary: bool =
     try:
         with os.fdopen(fd, "wb" if binary else "w") as f:
             write(f)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make a run folder private
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -574,10 +578,13 @@ def validate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: in
     return out
 
 
-def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario) -> np.ndarray:
-    """(B,) stability margins (`coopjax.margin`) of the people at these gains."""
-    f = jax.jit(jax.vmap(lambda sc: Mg.stability_margin(setup.plant, setup.config, gains, sc, setup.reference)))
-    return np.asarray(f(people))
+def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: int = Mg.SETTLE_TICKS) -> np.ndarray:
+    """(B,) stability margins (`coopjax.margin`) of the people at these gains, one person
+    per call of one compiled program (a vmapped batch of Jacobians hangs jaxlib 0.10.2's
+    CPU runtime at 32 people)."""
+    f = jax.jit(lambda g, sc: Mg.stability_margin(setup.plant, setup.config, g, sc, setup.reference, settle_ticks))
+    n = int(np.shape(people.adaptive)[0])
+    return np.array([float(f(gains, jax.tree_util.tree_map(lambda a, i=i: a[i], people))) for i in range(n)])
 
 
 # --- the loop

@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     study = MC.montecarlo_study(args.n, args.seed, gains=E.named_gains(args.gains), cases=("with",))
     metrics = MC.run_montecarlo(study, progress=False)
     diverged = np.asarray(metrics["diverged"])
-    radius = T.margins(study, study.gains, study.scenarios)
+    radius = T.margins(study, study.gains, study.scenarios, settle_ticks=50)
     holds = np.asarray(study.scenarios.human.holds)
     unstable = radius > 1.0
     table = {"unstable_diverged": int(np.sum(unstable & diverged)), "unstable_bounded": int(np.sum(unstable & ~diverged)),
