@@ -275,6 +275,24 @@ class Engine:
         # and states split over the mesh, θ and the reference replicated).
         self._static = dict(config=setup.config, objective=objective, spec=space.spec)
 
+    def check(self, horizon_ticks: int, window_ticks: int | None = None) -> None:
+        """Refuse a horizon outside the reference or a window that is not a multiple of the
+        chunk (called by `value_and_grad`, and by `tune` before any work)."""
+        n_all = self.setup.reference.n_ticks
+        if not 1 <= horizon_ticks <= n_all:
+            raise ValueError(f"horizon (--horizon) must be within the reference's "
+                             f"{n_all * self.setup.config.controller.dt:g} s and at least one tick, "
+                             f"got {horizon_ticks} ticks")
+        if window_ticks is not None and (window_ticks < 1 or window_ticks % min(self.chunk_ticks, horizon_ticks)):
+            raise ValueError(f"window (--window) must be a positive multiple of the {self.chunk_ticks}-tick chunk, "
+                             f"got {window_ticks} ticks")
+
+    def steady_window(self, horizon_ticks: int) -> tuple[float, int]:
+        """(the transient/steady split (s), the number of steady ticks) of a horizon."""
+        transient_end = Mt.transient_end_for(horizon_ticks * self.setup.config.controller.dt)
+        t = np.asarray(self.setup.reference.t)[:horizon_ticks]
+        return transient_end, max(int(np.sum(t >= transient_end)), 1)
+
     # --- a whole batch
     def _groups(self, size):
         return B.batch_groups(size, self.mesh, cpu_group=self.group) if self.group else \
@@ -285,18 +303,11 @@ class Engine:
         """The batch loss of `scenarios` over the first `horizon_ticks` ticks and (with
         `grad`) its gradient w.r.t. θ, in this engine's mode, truncated to windows of
         `window_ticks` (a multiple of the chunk) if given."""
+        self.check(horizon_ticks, window_ticks)
         setup, ref = self.setup, self.setup.reference
         n_all = ref.n_ticks
-        if not 1 <= horizon_ticks <= n_all:
-            raise ValueError(f"horizon (--horizon) must be within the reference's {n_all * setup.config.controller.dt:g} s "
-                             f"and at least one tick, got {horizon_ticks} ticks")
-        if window_ticks is not None and (window_ticks < 1 or window_ticks % min(self.chunk_ticks, horizon_ticks)):
-            raise ValueError(f"window (--window) must be a positive multiple of the {self.chunk_ticks}-tick chunk, "
-                             f"got {window_ticks} ticks")
-        dt = setup.config.controller.dt
-        transient_end = Mt.transient_end_for(horizon_ticks * dt)
+        transient_end, n_steady = self.steady_window(horizon_ticks)
         t_all = np.asarray(ref.t)
-        n_steady = max(int(np.sum(t_all[:horizon_ticks] >= transient_end)), 1)
         max_error = setup.config.max_error
         size = int(np.shape(scenarios.adaptive)[0])
         study = B.Study.of(setup, scenarios, range(size))
@@ -566,8 +577,7 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
 def validate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: int) -> dict:
     """The held-out people's objective and Monte Carlo statistics at θ (forward only)."""
     res = engine.value_and_grad(theta, people, horizon_ticks, grad=False)
-    n_steady = max(int(np.sum(np.asarray(engine.setup.reference.t)[:horizon_ticks]
-                              >= Mt.transient_end_for(horizon_ticks * engine.setup.config.controller.dt))), 1)
+    _, n_steady = engine.steady_window(horizon_ticks)
     pos = np.sqrt(res.terms["pos_sq"] / n_steady)
     att = np.sqrt(res.terms["att_sq"] / n_steady)
     out = {"val_loss": res.loss, "val_diverged_share": float(res.diverged.mean())}
@@ -627,6 +637,8 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     margin_term = margin_penalty_program(setup, space, objective) if objective.margin > 0 else None
     horizon, val_horizon = _ticks(config.horizon, dt), _ticks(config.val_horizon, dt)
     window = _ticks(config.window, dt) if config.window else None
+    engine.check(horizon, window)  # bad settings are refused before any work
+    engine.check(val_horizon)
     optimizer = optimizer or default_optimizer(config)
     theta0 = space.initial()
     opt0 = optimizer.init(theta0)

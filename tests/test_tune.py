@@ -214,6 +214,9 @@ def test_bad_runs_and_checkpoints_are_refused(tmp_path):
         _config(alpha=0.0)
     with pytest.raises(ValueError, match=r"--init must be one of"):
         T.initial_gains("fastest", np.float64)
+    with pytest.raises(ValueError, match=r"window \(--window\) must be a positive multiple"):
+        T.tune(_config(window=0.07), tmp_path / "window", progress=False)  # 7 ticks, chunks of 10
+    assert not (tmp_path / "window" / T.CHECKPOINT).exists()  # refused before any work
     run = tmp_path / "run"
     run.mkdir()
     (run / T.CHECKPOINT).write_bytes(b"not a zip file")
