@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import dataclasses
 import fcntl
 import json
 import os
@@ -46,18 +45,13 @@ from coopjax import baseline as BL
 from coopjax import batch as B
 from coopjax import devices as D
 from coopjax import experiments as E
-from coopjax import gains as Gn
-from coopjax import metrics as Mt
 from coopjax import montecarlo as MC
 from coopjax import plant as P
-from coopjax import rollout as RO
 from coopjax import scene
+from coopjax import tune as T
+from coopjax.objective import Objective
 
 TIMED_CHUNKS = 3
-# jaxlib 0.10.2's CPU runtime never finishes the gradient program at batch 16 (every thread
-# idles, as the forward does at 32: `batch.CPU_GROUP`); batch 8 runs.  On a CPU the
-# bench refuses a larger gradient batch instead of hanging.
-CPU_GRAD_BATCH = 8
 
 
 def _device_info() -> dict:
@@ -157,53 +151,69 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
     return rows
 
 
-def gradient_worker(batch: int, grad_ticks: int, parallel: int, repeats: int = 1, lock: str | None = None) -> dict:
-    """Time of the forward rollout and of value_and_grad of the batch loss w.r.t. the
-    log-gains, over `grad_ticks` ticks and `batch` sampled people (float32 process)."""
+def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = None) -> dict:
+    """The tuner's gradient (`coopjax.tune.Engine`: the objective over `batch` sampled
+    people and `grad_ticks` ticks w.r.t. the 12 tied gain coordinates at σ = 500, in
+    `mode`) against the forward value of the same rollout (float32 process).
+
+    Each program is first called over one chunk (its compile, plus one chunk of work:
+    ``compile_s`` = that call minus a chunk's share of the timed call), then timed once
+    over the whole horizon.  The process's allocator peak after each timed call is that
+    mode's device memory (each mode runs in its own process)."""
     setup = E.paper_setup(E.DURATION, "float32")
-    n_ticks = min(grad_ticks, setup.reference.n_ticks)
-    setup = dataclasses.replace(setup, reference=jax.tree_util.tree_map(lambda a: a[:n_ticks], setup.reference))
-    study, mesh, scenarios, loops = _batch_inputs(setup, batch)
     dt = setup.config.controller.dt
-    split = Mt.transient_end_for(n_ticks * dt)
-    t = study.reference.t
-    padded = D.padded_size(batch, mesh)
-    weight = jnp.asarray(np.arange(padded) < batch, t.dtype)  # the padding copies do not count
-
-    def loss(log_gains, scenarios, reference, loops):
-        gains = Gn.from_log(log_gains)
-        final, rec = jax.vmap(lambda sc, lp: RO.advance(study.plant, study.config, gains, sc, reference, lp,
-                                                        jnp.arange(n_ticks, dtype=jnp.int32)))(scenarios, loops)
-        rmse = Mt.norm_rmse(RO.trajectory(reference.t, final, rec), "steady", split)  # (B, 2)
-        counted = weight * (~final.diverged).astype(weight.dtype)
-        return jnp.sum(jnp.sum(rmse, -1) * counted) / jnp.maximum(jnp.sum(counted), 1.0)
-
-    batch_s, whole = D.batch_sharding(mesh), D.replicated(mesh)
-    shard = dict(in_shardings=(whole, batch_s, whole, batch_s), out_shardings=whole)
-    lg = D.replicate(Gn.to_log(E.gain_sets(t.dtype)["sigma_500"]), mesh)
-    args = (lg, scenarios, D.replicate(study.reference, mesh), loops)
-    lowered = {"forward": jax.jit(loss, **shard).lower(*args),
-               "gradient": jax.jit(jax.value_and_grad(loss), in_shardings=shard["in_shardings"],
-                                   out_shardings=(whole, whole)).lower(*args)}
-    compiled = _compile_all(lowered, parallel)
-    out = {"batch": batch, "ticks": n_ticks, "simulated_s": n_ticks * dt, "dtype": str(t.dtype)}
-    for key, (run, t_compile) in compiled.items():
-        times = []  # one timed call each after the ahead-of-time compile (a 20 s rollout is long)
+    space = T.GainSpace(E.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
+    engine = T.Engine(setup, space, Objective(), mode=mode)
+    ticks = min(grad_ticks, setup.reference.n_ticks)
+    chunk = min(engine.chunk_ticks, ticks)
+    people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
+    theta = space.initial()
+    out = {"batch": batch, "ticks": ticks, "simulated_s": ticks * dt, "dtype": setup.dtype.name, "mode": mode,
+           "chunk_ticks": chunk, "tuned_numbers": space.size}
+    for key, grad in (("forward", False), (mode + "_gradient", True)):
+        t0 = time.perf_counter()
+        engine.value_and_grad(theta, people, chunk, grad=grad)
+        first = time.perf_counter() - t0
         with _timing_lock(lock):
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                jax.block_until_ready(res := run(*args))
-                times.append(time.perf_counter() - t0)
-        out[key] = {"seconds": min(times), "compile_s": t_compile, "program_bytes": _memory(run),
+            t0 = time.perf_counter()
+            res = engine.value_and_grad(theta, people, ticks, grad=grad)
+            seconds = time.perf_counter() - t0
+        out[key] = {"seconds": seconds, "compile_s": max(first - seconds * chunk / ticks, 0.0),
                     "peak_bytes": _peak_bytes()}
-        if key == "gradient":
-            value, grad = res
-            out["loss"] = float(value)
-            out["gradient_finite"] = bool(all(np.all(np.isfinite(np.asarray(g)))
-                                              for g in jax.tree_util.tree_leaves(grad)))
-        print(f"  {key}: {min(times):.2f} s (compile {t_compile:.0f} s)", file=sys.stderr, flush=True)
-    out["ratio"] = out["gradient"]["seconds"] / out["forward"]["seconds"]
+        print(f"  {mode} {key}: {seconds:.2f} s (compile about {out[key]['compile_s']:.0f} s)", file=sys.stderr,
+              flush=True)
+    out |= {"loss": res.loss, "grad_norm": res.grad_norm, "diverged_share": float(res.diverged.mean()),
+            "gradient_finite": bool(all(np.all(np.isfinite(g)) for g in jax.tree_util.tree_leaves(res.grad))),
+            "ratio": out[mode + "_gradient"]["seconds"] / out["forward"]["seconds"]}
     return out
+
+
+def compile_profile(batch: int, ticks: int, dtype: str) -> dict:
+    """The forward chunk program (`batch.chunk_program`) of `batch` people and `ticks`
+    ticks: its StableHLO size, its lowering and compile times (run with the persistent
+    cache off, so the compile is cold) and one timed chunk, under this process's
+    ``XLA_FLAGS``."""
+    setup = E.paper_setup(E.DURATION, dtype)
+    gains = E.gain_sets(setup.dtype)["sigma_500"]
+    study, mesh, scenarios, loops = _batch_inputs(setup, batch)
+    program = B.chunk_program(study, mesh)
+    args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
+    span = D.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
+    t0 = time.perf_counter()
+    lowered = program.step.lower(*args, span)
+    t_lower = time.perf_counter() - t0
+    text = lowered.as_text()
+    t0 = time.perf_counter()
+    run = lowered.compile()
+    t_compile = time.perf_counter() - t0
+    jax.block_until_ready(run(*args, span))
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(*args, span))
+    seconds = time.perf_counter() - t0
+    return {"batch": batch, "ticks": ticks, "dtype": dtype, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "hlo_chars": len(text), "hlo_lines": text.count("\n"), "lower_s": t_lower, "compile_s": t_compile,
+            "seconds_per_chunk": seconds,
+            "physics_steps_per_s": batch * ticks * setup.config.substeps / seconds}
 
 
 def baseline_rate(scenarios: int, ticks: int, seed: int = 0) -> dict:
@@ -285,6 +295,8 @@ def _worker_process(task: dict, env: dict) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         spec, result = Path(tmp) / "task.json", Path(tmp) / "result.json"
         spec.write_text(json.dumps(task))
+        if task.get("xla_flags"):
+            env = env | {"XLA_FLAGS": f"{env.get('XLA_FLAGS', '')} {task['xla_flags']}".strip()}
         proc = subprocess.run([sys.executable, "-m", "coopjax.bench", str(spec), str(result)], env=env)
         if proc.returncode != 0 or not result.exists():
             raise RuntimeError(f"bench worker {task['task']} ({task.get('dtype')}) failed with exit code "
@@ -293,47 +305,59 @@ def _worker_process(task: dict, env: dict) -> dict:
 
 
 def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: int = 100, grad_batch: int = 4096,
-        grad_ticks: int = E.DURATION_TICKS, baseline_scenarios: int = 4, baseline_ticks: int = 500, parallel_compiles: int = 4,
-        out: Path | None = None) -> dict:
+        grad_ticks: int = E.DURATION_TICKS, grad_modes=("reverse", "forward"), forward_mode_ticks: int | None = None,
+        baseline_scenarios: int = 4, baseline_ticks: int = 500, parallel_compiles: int = 4,
+        compile_flags=(), compile_batch: int = 4096, out: Path | None = None) -> dict:
     """The whole benchmark (see the module docstring); returns the report.  The report
     is saved to `out` as each worker finishes; a failed worker is named after the others
-    have finished and been saved."""
+    have finished and been saved.
+
+    grad_modes: the tuner's gradient modes to time ("reverse", "forward"), each in its
+    own process.  forward_mode_ticks: the horizon of the forward-mode row (default
+    `grad_ticks`; its cost grows with the 12 tangents it carries).  compile_flags: for each
+    entry (an ``XLA_FLAGS`` string, "" for the defaults) one cold-compile profile
+    (`compile_profile`) of the float32 chunk program at `compile_batch`, run after the
+    rest, two at a time."""
     for d in dtypes:
         if d not in ("float32", "float64"):
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
     if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
-    report = {"device": _device_info(), "throughput": [], "sizes": list(sizes)}
-    if report["device"]["platform"] == "cpu" and grad_batch > CPU_GRAD_BATCH * report["device"]["device_count"]:
-        raise ValueError(f"grad_batch (--grad-batch) must be <= {CPU_GRAD_BATCH} per CPU device, got {grad_batch}: "
-                         "larger gradient programs hang in this jaxlib's CPU runtime")
+    unknown = [m for m in grad_modes if m not in T.MODES]
+    if unknown:
+        raise ValueError(f"grad_modes (--grad-modes) must be among {T.MODES}, got {unknown}")
+    if grad_batch < 0 or grad_ticks < 1 or (forward_mode_ticks is not None and forward_mode_ticks < 1):
+        raise ValueError(f"grad_batch must be >= 0 and the gradient ticks >= 1, got {grad_batch}, {grad_ticks}, "
+                         f"{forward_mode_ticks}")
+    report = {"device": _device_info(), "throughput": [], "sizes": list(sizes), "date": time.strftime("%Y-%m-%d")}
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
                   "lock": str(Path(tmp) / "timing.lock")}
         tasks = {d: {"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks, **common}
                  for d in (dtypes if sizes else ())}
-        if grad_batch:
-            tasks["gradient"] = {"task": "gradient", "dtype": "float32", "batch": grad_batch, "ticks": grad_ticks,
-                                 **common}
+        for m in (grad_modes if grad_batch else ()):
+            horizon = forward_mode_ticks if (m == "forward" and forward_mode_ticks) else grad_ticks
+            tasks[f"gradient_{m}"] = {"task": "gradient", "dtype": "float32", "batch": grad_batch, "ticks": horizon,
+                                      "mode": m, **common}
         env = os.environ.copy()
         if len(tasks) > 1:  # several processes share one accelerator: allocate on demand
             env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-        rows, failures = {}, []
-        with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(tasks))) as pool:
-            futures = {pool.submit(_worker_process, task, env): key for key, task in tasks.items()}
-            for done in concurrent.futures.as_completed(futures):
-                key = futures[done]
-                try:
-                    result = done.result()
-                except RuntimeError as err:
-                    failures.append(str(err))
-                    continue
-                if key == "gradient":
-                    report["gradient"] = result
-                else:
-                    rows[key] = result
-                    report["throughput"] = [r for d in dtypes if d in rows for r in rows[d]]
-                _save(report, out)
+        rows = {}
+
+        def file(key, task, result):
+            if task["task"] == "gradient":
+                report.setdefault("gradient", {})[task["mode"]] = result
+            elif task["task"] == "compile":
+                report.setdefault("compile", []).append(result)
+            else:
+                rows[key] = result
+                report["throughput"] = [r for d in dtypes if d in rows for r in rows[d]]
+            _save(report, out)
+        failures = _run_tasks(tasks, env, file)
+        if compile_flags:
+            profiles = {f"compile_{i}": {"task": "compile", "dtype": "float32", "batch": compile_batch,
+                                         "ticks": ticks, "xla_flags": flags} for i, flags in enumerate(compile_flags)}
+            failures += _run_tasks(profiles, env, file, parallel=2)
     if failures:
         raise RuntimeError("; ".join(failures) + (f" (the other results are in {out})" if out else ""))
     if baseline_scenarios:
@@ -343,6 +367,25 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
             row["ratio_to_baseline"] = row["physics_steps_per_s"] / base["physics_steps_per_s"]
     _save(report, out)
     return report
+
+
+def _run_tasks(tasks: dict, env: dict, file, parallel: int | None = None) -> list[str]:
+    """Run bench worker processes side by side (`parallel` at a time; default all),
+    handing each result to ``file(key, task, result)`` as it arrives; returns the
+    failures' messages."""
+    failures = []
+    with concurrent.futures.ThreadPoolExecutor(max_workers=parallel or max(1, len(tasks))) as pool:
+        futures = {pool.submit(_worker_process, task, env): key for key, task in tasks.items()}
+        for done in concurrent.futures.as_completed(futures):
+            key = futures[done]
+            try:
+                file(key, tasks[key], done.result())
+            except RuntimeError as err:
+                if tasks[key]["task"] == "compile":  # e.g. a flag this XLA does not know: a row, not a failure
+                    file(key, tasks[key], {"xla_flags": tasks[key]["xla_flags"], "error": str(err)})
+                else:
+                    failures.append(str(err))
+    return failures
 
 
 def _save(report: dict, out: Path | None) -> None:
@@ -368,13 +411,24 @@ def format_report(report: dict) -> str:
         lines.append(f"| {r['dtype']} | {r['batch']} | {r['physics_steps_per_s']:,.0f} | {r['scenarios_per_s']:,.2f} | "
                      f"{'n/a' if ratio is None else f'{ratio:,.1f}'} | {r['compile_s']:.0f} | "
                      f"{_mb(r['program_bytes'])} | {_mb(r['peak_bytes'])} |")
-    g = report.get("gradient")
-    if g:
-        lines += ["", f"gradient of the batch loss w.r.t. the log-gains, {g['batch']} scenarios x {g['ticks']} ticks "
-                      f"({g['simulated_s']:g} s), {g['dtype']}: {g['gradient']['seconds']:.2f} s vs forward "
-                      f"{g['forward']['seconds']:.2f} s = {g['ratio']:.2f}x; compile {g['gradient']['compile_s']:.0f} s "
-                      f"(forward {g['forward']['compile_s']:.0f} s); program memory {_mb(g['gradient']['program_bytes'])} "
-                      f"MiB, peak {_mb(g['gradient']['peak_bytes'])} MiB; gradient finite: {g['gradient_finite']}"]
+    for mode, g in report.get("gradient", {}).items():
+        grad = g[f"{mode}_gradient"]
+        lines += ["", f"{mode}-mode gradient of the tuning objective w.r.t. the {g['tuned_numbers']} tied gain "
+                      f"coordinates, {g['batch']} people x {g['ticks']} ticks ({g['simulated_s']:g} s), {g['dtype']}: "
+                      f"{grad['seconds']:.2f} s vs forward {g['forward']['seconds']:.2f} s = {g['ratio']:.2f}x; "
+                      f"compile about {grad['compile_s']:.0f} s (forward {g['forward']['compile_s']:.0f} s); peak device "
+                      f"memory {_mb(grad['peak_bytes'])} MiB; gradient finite: {g['gradient_finite']}"]
+    if report.get("compile"):
+        lines += ["", "cold compile of the float32 forward chunk program:", "",
+                  "| XLA_FLAGS | batch x ticks | StableHLO lines | lower (s) | compile (s) | physics steps/s |",
+                  "|" + " --- |" * 6]
+        for c in report["compile"]:
+            flags = c["xla_flags"] or "(defaults)"
+            if "error" in c:
+                lines.append(f"| {flags} | failed: {c['error']} | | | | |")
+            else:
+                lines.append(f"| {flags} | {c['batch']} x {c['ticks']} | {c['hlo_lines']:,} | {c['lower_s']:.1f} | "
+                             f"{c['compile_s']:.1f} | {c['physics_steps_per_s']:,.0f} |")
     ref = report.get("baseline")
     if ref:
         lines += ["", f"baseline: MuJoCo C mj_step + NumPy controller, {ref['scenarios']} scenarios x {ref['ticks']} "
@@ -392,7 +446,9 @@ def _main(spec_path: str, result_path: str) -> None:
     if task["task"] == "forward":
         result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"))
     elif task["task"] == "gradient":
-        result = gradient_worker(task["batch"], task["ticks"], task["parallel"], lock=task.get("lock"))
+        result = gradient_worker(task["batch"], task["ticks"], task["mode"], lock=task.get("lock"))
+    elif task["task"] == "compile":
+        result = compile_profile(task["batch"], task["ticks"], task["dtype"])
     else:
         raise ValueError(f"unknown bench task {task['task']!r}")
     Path(result_path).write_text(json.dumps(result))

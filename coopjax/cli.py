@@ -122,7 +122,7 @@ def cmd_tune(args) -> int:
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight)
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
-    state = tune.tune(config, out, resume=bool(args.resume), progress=not args.quiet)
+    state = tune.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
     print((out / "summary.md").read_text())
     print(f"best gains on validation: step {state.best_step}; wrote {out}/gains.json, history.csv, "
           "learning_curve.png, summary.md")
@@ -137,7 +137,9 @@ def cmd_bench(args) -> int:
     sizes = tuple(int(v) for v in args.batch.split(",") if v)
     dtypes = tuple(v for v in args.dtypes.split(",") if v)
     report = bench.run(sizes=sizes, dtypes=dtypes, ticks=args.ticks, grad_batch=args.grad_batch,
-                       grad_ticks=args.grad_ticks, baseline_scenarios=args.baseline_scenarios,
+                       grad_ticks=args.grad_ticks, grad_modes=tuple(v for v in args.grad_modes.split(",") if v),
+                       forward_mode_ticks=args.forward_mode_ticks, compile_flags=tuple(args.compile_flags or ()),
+                       compile_batch=args.compile_batch, baseline_scenarios=args.baseline_scenarios,
                        baseline_ticks=args.baseline_ticks, parallel_compiles=args.parallel_compiles,
                        out=Path(args.out) if args.out else None)
     print(bench.format_report(report))
@@ -197,6 +199,13 @@ def main(argv=None) -> int:
     p.add_argument("--grad-ticks", type=int, default=experiments.DURATION_TICKS,
                    help=f"ticks of the gradient's rollout (default {experiments.DURATION_TICKS} = "
                         f"{experiments.DURATION:g} s)")
+    p.add_argument("--grad-modes", default="reverse,forward", help="comma-separated gradient modes of the tuner to time "
+                   "(reverse, forward)")
+    p.add_argument("--forward-mode-ticks", type=int, help="horizon of the forward-mode row (default: --grad-ticks)")
+    p.add_argument("--compile-flags", action="append", metavar="XLA_FLAGS",
+                   help="profile a cold compile of the float32 chunk program under these XLA flags ('' for the "
+                        "defaults; repeat to compare)")
+    p.add_argument("--compile-batch", type=int, default=4096, help="batch of the compile profiles (default 4096)")
     p.add_argument("--baseline-scenarios", type=int, default=4, help="scenarios of the MuJoCo C + NumPy baseline")
     p.add_argument("--baseline-ticks", type=int, default=500, help="ticks per baseline scenario")
     p.add_argument("--parallel-compiles", type=int, default=4, help="programs compiled at once (threads)")
@@ -233,6 +242,8 @@ def main(argv=None) -> int:
                    f"{tune.CPU_GRAD_GROUP} per CPU device)")
     p.add_argument("--out", default="tune_out", help="run folder (default: tune_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings)")
+    p.add_argument("--time-budget", type=float, metavar="SECONDS",
+                   help="stop (outputs written, resumable) once the run's wall time, summed over resumes, reaches this")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")

@@ -618,12 +618,15 @@ def initial_gains(init: str, dtype) -> Gn.Gains:
 
 def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.GradientTransformation | None = None,
          progress: bool = True, setup: B.Setup | None = None, ranges: MC.SamplerRanges | None = None,
-         stop_after: int | None = None) -> RunState:
+         stop_after: int | None = None, time_budget_s: float | None = None) -> RunState:
     """Run (or, with `resume`, continue) a tuning run into `out_dir` (see the module
     docstring): after every step the checkpoint is saved; at the end `write_outputs`.
     optimizer: any optax `GradientTransformation` (default `default_optimizer`).
     ranges: the sampler's ranges for training and validation (default `SamplerRanges()`).
-    stop_after: stop after this many steps of this call (as a kill would; for tests)."""
+    stop_after: stop after this many steps of this call (as a kill would; for tests).
+    time_budget_s: stop, with the outputs written, after the step at which the run's wall
+    time (summed over every resumed call, compiles included: the history's ``wall_s``)
+    reaches this many seconds; a later ``resume`` with a larger budget goes on."""
     from tqdm.auto import tqdm
 
     out = Path(out_dir)
@@ -688,6 +691,8 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         if stop_after is not None and done_here >= stop_after:
             bar.close()
             return state
+        if time_budget_s is not None and row["wall_s"] >= time_budget_s:
+            break
     bar.close()
     write_outputs(out, state, config, space)
     return state
@@ -715,7 +720,8 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
     first, best = vals[0], next(r for r in vals if r["step"] == state.best_step)
     cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
             "val_pos_p95", "val_pos_cvar10")
-    lines = [f"# Tuning run: {config.steps} steps from {config.init}", "",
+    done = min(state.step, config.steps)
+    lines = [f"# Tuning run: {done} {'' if done == config.steps else f'of {config.steps} '}steps from {config.init}", "",
              f"{space.describe()}; {config.batch} people per step over {config.horizon:g} s "
              f"({config.mode} mode{f', windows of {config.window:g} s' if config.window else ''}), objective "
              f"{config.objective}{f' (alpha {config.alpha:g})' if config.objective == 'cvar' else ''}, lr {config.lr:g}, "

@@ -25,8 +25,8 @@ def test_bench_refuses_bad_settings():
         bench.run(dtypes=("float16",))
     with pytest.raises(ValueError, match="batch sizes must be >= 1"):
         bench.run(sizes=(0,))
-    with pytest.raises(ValueError, match=r"grad_batch \(--grad-batch\) must be <= 8 per CPU device"):
-        bench.run(sizes=(), grad_batch=16)
+    with pytest.raises(ValueError, match=r"grad_modes \(--grad-modes\) must be among"):
+        bench.run(sizes=(), grad_modes=("sideways",))
 
 
 def test_timed_sections_never_overlap(tmp_path):
@@ -54,6 +54,7 @@ def test_timed_sections_never_overlap(tmp_path):
 def test_bench_prints_and_writes_every_number(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert cli.main(["bench", "--batch", "1,3", "--ticks", "5", "--grad-batch", "3", "--grad-ticks", "20",
+                     "--compile-flags", "", "--compile-batch", "2",
                      "--baseline-scenarios", "1", "--baseline-ticks", "20", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "device:" in printed and "| float32 | 3 |" in printed and "| float64 | 1 |" in printed
@@ -62,5 +63,13 @@ def test_bench_prints_and_writes_every_number(tmp_path, capsys):
     for row in report["throughput"]:
         assert row["physics_steps_per_s"] > 0 and row["compile_s"] > 0 and row["ratio_to_baseline"] > 0
         assert row["scenarios_per_s"] == pytest.approx(row["physics_steps_per_s"] / 20000)
-    g = report["gradient"]
-    assert g["gradient_finite"] and np.isfinite(g["loss"]) and g["ratio"] > 1.0
+    for mode in ("reverse", "forward"):
+        g = report["gradient"][mode]
+        assert g["gradient_finite"] and np.isfinite(g["loss"]) and g["grad_norm"] > 0 and g["ratio"] > 1.0
+        assert g["forward"]["seconds"] > 0 and g[f"{mode}_gradient"]["compile_s"] >= 0
+    assert report["gradient"]["reverse"]["loss"] == pytest.approx(report["gradient"]["forward"]["loss"], rel=1e-5)
+    assert report["gradient"]["reverse"]["grad_norm"] == pytest.approx(report["gradient"]["forward"]["grad_norm"],
+                                                                      rel=1e-3)
+    (c,) = report["compile"]
+    assert c["hlo_lines"] > 1000 and c["compile_s"] > 0 and c["physics_steps_per_s"] > 0
+    assert "forward-mode gradient" in printed and "cold compile" in printed

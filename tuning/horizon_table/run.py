@@ -6,7 +6,11 @@ laws on), and its global norm: median, spread (min-max, and the coefficient of v
 and how far the 5 gradients point alike (mean cosine to their mean).  With --window the
 gradient is truncated to windows of that many seconds.
 
-    python tuning/horizon_table/run.py --batch 4 --out tuning/horizon_table   # CPU, ~15 min
+    python tuning/horizon_table/run.py --batch 2 --out tuning/horizon_table   # CPU, ~35 min
+
+Rows of other horizons already in OUT/horizon_table.json from a run of the same settings
+(batch, batches, seed, precision, window) are kept, so the table can be filled one
+horizon at a time (``--horizons 20``).
 """
 
 from __future__ import annotations
@@ -73,6 +77,15 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     report = {"machine": D.machine_description(), "batch": args.batch, "batches": args.batches, "seed": args.seed,
               "dtype": setup.dtype.name, "gains": "sigma_500", "tie": True, "rows": rows}
+    same = ("batch", "batches", "seed", "dtype", "gains", "tie")
+    if (out / "horizon_table.json").exists():
+        old = json.loads((out / "horizon_table.json").read_text())
+        if all(old.get(k) == report[k] for k in same):
+            mine = {(r["horizon_s"], r["window_s"]) for r in rows}
+            kept = [r for r in old["rows"] if (r["horizon_s"], r["window_s"]) not in mine]
+            rows = report["rows"] = sorted(kept + rows, key=lambda r: (r["window_s"] or 0.0, r["horizon_s"]))
+            if old["machine"] != report["machine"]:
+                report["machine"] = f"{old['machine']} (earlier rows); {report['machine']}"
     (out / "horizon_table.json").write_text(json.dumps(report, indent=2) + "\n")
     lines = [f"Reverse-mode gradient of the tuning objective w.r.t. the 12 tied log-gain coordinates at σ = 500, "
              f"{args.batches} batches of {args.batch} fresh people each, {setup.dtype.name}, {report['machine']}"
