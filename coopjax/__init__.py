@@ -20,12 +20,16 @@ The stages, one module each, in the order data flows through them:
 * :mod:`coopjax.cli`: the ``coopjax`` command.
 
 Importing the package sets an XLA CPU flag that MJX needs (:mod:`coopjax._xla`), so import
-it before JAX starts computing.  Functions are pure on immutable pytrees; callers jit and
+it before JAX starts computing; `coopjax.configure` then sets the precision and the
+persistent compile cache (what every ``coopjax`` command does first).  Functions are pure on immutable pytrees; callers jit and
 vmap.
 """
 
-from coopjax._xla import set_xla_cpu_flags
+from coopjax._xla import set_gl_backend, set_xla_cpu_flags
 
 set_xla_cpu_flags()
+set_gl_backend()
+
+from coopjax.devices import configure as configure  # after the flags: it imports JAX
 
 __version__ = "0.1.0"

@@ -1,16 +1,23 @@
-"""Process-level settings that must be in place before JAX initialises its backends.
+"""Process-level settings that must be in place before JAX initialises its backends (and
+before MuJoCo picks its OpenGL backend).
 
 XLA's CPU fusion emitters make MJX kinematics exponentially slow in the depth of the
 kinematic tree (measured with jax 0.10: 0.02 s at depth 6, 78 s at depth 9).  Turning them
 off removes the blow-up; the GPU backend is not affected.  Importing :mod:`coopjax` appends
 the flag to ``XLA_FLAGS`` unless the user already chose a value for it.
+
+MuJoCo picks its offscreen OpenGL backend from ``MUJOCO_GL`` when it is imported.  With no
+display and no choice made, `set_gl_backend` picks EGL on a machine with an NVIDIA GPU and
+OSMesa where its library is installed (``coopjax render`` and the notebooks' frames).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes.util
 import io
 import os
+from pathlib import Path
 
 CPU_FUSION_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
@@ -39,3 +46,20 @@ def import_mjx():
     with contextlib.redirect_stdout(io.StringIO()):
         from mujoco import mjx
     return mjx
+
+
+def set_gl_backend() -> str | None:
+    """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) for offscreen rendering when neither
+    a display nor a user's choice is there: ``egl`` with an NVIDIA GPU, else ``osmesa``
+    if libOSMesa is installed; returns the backend (None: left to MuJoCo)."""
+    backend = os.environ.get("MUJOCO_GL")
+    if not backend and not os.environ.get("DISPLAY"):
+        if Path("/dev/nvidia0").exists() and ctypes.util.find_library("EGL"):
+            backend = "egl"
+        elif ctypes.util.find_library("OSMesa"):
+            backend = "osmesa"
+        if backend:
+            os.environ["MUJOCO_GL"] = backend
+    if backend in ("egl", "osmesa"):
+        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    return backend

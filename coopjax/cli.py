@@ -20,35 +20,10 @@ import os
 import sys
 from pathlib import Path
 
-import jax
 import mujoco
-import numpy as np
 
 from coopjax import bench, devices, experiments, montecarlo, scene, tune
 from coopjax.scene import SceneError
-
-
-def _configure(dtype, cache: bool = True, distributed: bool = False) -> np.dtype:
-    """Process settings, before any array exists: jax.distributed (when asked), the
-    precision (MJX computes in JAX's default float: float64 turns on jax_enable_x64) and
-    the persistent compile cache.  Returns the dtype."""
-    if distributed:
-        jax.distributed.initialize()
-    dtype = np.dtype(dtype)
-    jax.config.update("jax_enable_x64", dtype == np.float64)
-    if cache:
-        _enable_cache()
-    return dtype
-
-
-def _enable_cache() -> str:
-    """Turn on JAX's persistent compile cache (COOPJAX_JAX_CACHE, or ~/.cache/coopjax/jax);
-    returns its folder."""
-    cache = os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax"))
-    os.environ["COOPJAX_JAX_CACHE"] = cache  # bench workers (subprocesses) share it
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    return cache
 
 
 def _precision(args) -> str:
@@ -74,13 +49,13 @@ def cmd_scene(args) -> int:
 
 
 def cmd_plant(args) -> int:
-    dtype = _configure("float64" if args.x64 else "float32", cache=not args.no_cache)
+    dtype = devices.configure("float64" if args.x64 else "float32", cache=not args.no_cache)
     print(bench.format_plant_speed(bench.plant_speed(args.steps, args.repeat, args.timestep, dtype)))
     return 0
 
 
 def cmd_experiments(args) -> int:
-    dtype = _configure(_precision(args), cache=not args.no_cache)
+    dtype = devices.configure(_precision(args), cache=not args.no_cache)
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
           f"{args.duration:g} s each, {dtype.name}")
@@ -95,7 +70,7 @@ def cmd_experiments(args) -> int:
 
 
 def cmd_montecarlo(args) -> int:
-    dtype = _configure(_precision(args), cache=not args.no_cache, distributed=args.distributed)
+    dtype = devices.configure(_precision(args), cache=not args.no_cache, distributed=args.distributed)
     cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
     print(f"machine: {devices.machine_description()}")
     print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
@@ -113,7 +88,7 @@ def cmd_montecarlo(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    dtype = _configure(_precision(args), cache=not args.no_cache)
+    dtype = devices.configure(_precision(args), cache=not args.no_cache)
     config = tune.TuneConfig(
         init=args.init, tie=args.tie, freeze=tuple(f for f in args.freeze.split(",") if f), batch=args.batch,
         steps=args.steps, horizon=args.horizon, window=args.window, chunk=args.chunk, mode=args.mode,
@@ -129,9 +104,30 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from coopjax import render
+
+    dtype = devices.configure(_precision(args), cache=not args.no_cache)
+    width, height = _size(args.size)
+    adaptive = {"both": (False, True), "with": (True,), "without": (False,)}[args.adaptive]
+    study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype)
+    path = render.render(study, args.out, args.fps, width, height)
+    print(f"wrote {path}: {', '.join(str(label) for label in study.labels)} side by side, {args.duration:g} s "
+          f"at {args.fps:g} frames/s")
+    return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size must be WIDTHxHEIGHT in pixels (e.g. 320x240), got {text!r}") from None
+    return w, h
+
+
 def cmd_bench(args) -> int:
     # float64 here for the NumPy/C baseline; each precision's worker process sets its own.
-    _configure("float64", cache=not args.no_cache)
+    devices.configure("float64", cache=not args.no_cache)
     if args.no_cache:
         os.environ.pop("COOPJAX_JAX_CACHE", None)
     sizes = tuple(int(v) for v in args.batch.split(",") if v)
@@ -212,6 +208,21 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="also write the report as JSON here")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compiles)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("render", help="render a case offscreen into a GIF or MP4 (with and without the adaptive laws)")
+    p.add_argument("--case", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}")
+    p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed)")
+    p.add_argument("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0)")
+    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
+    p.add_argument("--adaptive", choices=("both", "with", "without"), default="both",
+                   help="with and without the adaptive laws side by side (default), or one of them")
+    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
+    p.add_argument("--fps", type=float, default=20.0, help="frames per simulated second (default 20)")
+    p.add_argument("--size", default="320x240", help="panel size WIDTHxHEIGHT (default 320x240)")
+    p.add_argument("--out", default="render.gif", help="a .gif or .mp4 file (default render.gif)")
+    p.add_argument("--f32", action="store_true", help="float32 instead of float64")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.set_defaults(func=cmd_render)
 
     d = tune.TuneConfig()
     p = sub.add_parser("tune", help="tune the gains by gradients through the closed loop")

@@ -17,12 +17,41 @@ from __future__ import annotations
 
 import os
 import platform
+from pathlib import Path
 
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 BATCH_AXIS = "batch"
+
+
+def configure(dtype="float64", cache: bool = True, distributed: bool = False) -> np.dtype:
+    """Process settings, before any array exists (the CLI's commands and the notebooks
+    start here): jax.distributed (when asked), the precision (MJX computes in JAX's default
+    float: float64 turns on jax_enable_x64) and the persistent compile cache
+    (`enable_cache`).  Returns the dtype."""
+    if distributed:
+        jax.distributed.initialize()
+    dtype = np.dtype(dtype)
+    if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    jax.config.update("jax_enable_x64", dtype == np.float64)
+    if cache:
+        enable_cache()
+    return dtype
+
+
+def enable_cache() -> str:
+    """Turn on JAX's persistent compile cache in COOPJAX_JAX_CACHE (default
+    ~/.cache/coopjax/jax; delete the folder to clear it) and return the folder.  Programs
+    that took over a second to compile are kept, keyed by their HLO and the JAX and XLA
+    versions, so a second run of the same command skips its compiles."""
+    cache = os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax"))
+    os.environ["COOPJAX_JAX_CACHE"] = cache  # bench workers (subprocesses) share it
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return cache
 
 
 def batch_mesh(devices=None) -> Mesh:

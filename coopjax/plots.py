@@ -10,9 +10,9 @@ COLOURS = ("tab:red", "tab:green", "tab:blue")  # x / y / z and roll / pitch / y
 
 
 def _matplotlib():
-    import matplotlib
-
-    matplotlib.use("Agg")
+    """pyplot, without choosing a backend: matplotlib falls back to Agg where there is no
+    display, and a notebook keeps its inline backend (the figures here are saved to files
+    and closed, so they never show up in the notebook)."""
     import matplotlib.pyplot as plt
 
     return plt

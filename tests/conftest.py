@@ -19,6 +19,7 @@ CACHE_DIR = Path(os.environ.get("COOPJAX_JAX_CACHE", Path(__file__).resolve().pa
 def pytest_configure(config):
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_compilation_cache_dir", str(CACHE_DIR))
+    os.environ["COOPJAX_JAX_CACHE"] = str(CACHE_DIR)  # subprocesses (notebook kernels, the CLI) share it
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 

@@ -14,7 +14,6 @@ import pytest
 
 from coopjax import experiments as E
 from coopjax import gains as Gn
-from coopjax import margin as Mg
 from coopjax import montecarlo as MC
 from coopjax import tune as T
 from coopjax.objective import Objective
@@ -160,11 +159,10 @@ def test_forward_mode_equals_reverse_mode_and_windows_truncate_both_alike(engine
 def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
     """σ = 500 (Euler factors Γσ dt = 0.75) is locally stable at the grasp equilibrium;
     Γ_d σ dt = 3 makes the Euler step of the d̂ leakage unstable (factor 1 - 3 = -2)."""
-    person = jax.tree_util.tree_map(lambda a: a[0], MC.sample_scenarios(5, 1))
+    person = MC.sample_scenarios(5, 1)
     stable = E.gain_sets()["sigma_500"]
     unstable = dataclasses.replace(stable, gamma_d=jnp.full(7, 0.6))
-    f = jax.jit(lambda g: Mg.stability_margin(setup.plant, setup.config, g, person, setup.reference, settle_ticks=50))
-    rho_stable, rho_unstable = float(f(stable)), float(f(unstable))
+    (rho_stable,), (rho_unstable,) = (T.margins(setup, g, person, settle_ticks=50) for g in (stable, unstable))
     print(f"\nstability margin: sigma_500 {rho_stable:.5f}, Γ_d σ dt = 3: {rho_unstable:.5f}")
     assert rho_stable < 1.0 < rho_unstable
     assert Objective(margin=1.0).margin_penalty(jnp.asarray(rho_stable)) == 0.0
