@@ -46,6 +46,7 @@ from coopjax import batch as B
 from coopjax import devices as D
 from coopjax import experiments as E
 from coopjax import montecarlo as MC
+from coopjax import outputs
 from coopjax import plant as P
 from coopjax import scene
 from coopjax import tune as T
@@ -329,6 +330,8 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     if grad_batch < 0 or grad_ticks < 1 or (forward_mode_ticks is not None and forward_mode_ticks < 1):
         raise ValueError(f"grad_batch must be >= 0 and the gradient ticks >= 1, got {grad_batch}, {grad_ticks}, "
                          f"{forward_mode_ticks}")
+    if out is not None:
+        outputs.output_file(out)  # refused now, not after the run
     report = {"device": _device_info(), "throughput": [], "sizes": list(sizes), "date": time.strftime("%Y-%m-%d")}
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
@@ -359,7 +362,8 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
                                          "ticks": ticks, "xla_flags": flags} for i, flags in enumerate(compile_flags)}
             failures += _run_tasks(profiles, env, file, parallel=2)
     if failures:
-        raise RuntimeError("; ".join(failures) + (f" (the other results are in {out})" if out else ""))
+        saved = out is not None and Path(out).exists()
+        raise RuntimeError("; ".join(failures) + (f" (the other results are in {out})" if saved else ""))
     if baseline_scenarios:
         base = baseline_rate(baseline_scenarios, baseline_ticks)
         report["baseline"] = base
@@ -390,8 +394,7 @@ def _run_tasks(tasks: dict, env: dict, file, parallel: int | None = None) -> lis
 
 def _save(report: dict, out: Path | None) -> None:
     if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2) + "\n")
+        outputs.write_json(out, report)
 
 
 def _mb(b) -> str:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import mujoco
 
-from coopjax import bench, devices, experiments, montecarlo, scene, tune
+from coopjax import bench, devices, experiments, montecarlo, outputs, scene, tune
 from coopjax.scene import SceneError
 
 
@@ -33,6 +33,10 @@ def _precision(args) -> str:
 def cmd_scene(args) -> int:
     if args.write or args.out:
         placements = scene.PAPER_PLACEMENTS if args.arms == 2 else scene.placements_on_circle(args.arms)
+        if args.out:
+            outputs.output_file(args.out, suffixes=(".xml",))
+        elif args.arms != 2:
+            raise ValueError(f"--arms {args.arms} needs --out: --write rebuilds the committed two-arm scene")
         path = scene.write_scene_xml(Path(args.out) if args.out else None, placements)
         print(f"wrote {path}")
         return 0

@@ -16,7 +16,6 @@ equilibrium 50 ms behind their arm (`coopjax.human`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -28,6 +27,7 @@ from coopjax import batch as B
 from coopjax import controller as C
 from coopjax import human as H
 from coopjax import metrics as Mt
+from coopjax import outputs
 from coopjax import plant as P
 from coopjax import plots
 from coopjax import references as R
@@ -141,18 +141,18 @@ def summarize(study: B.Study, traj: RO.Trajectory) -> dict:
 
 def write_outputs(study: B.Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
     """table_ii.md, results.json, table_ii.csv, trajectories.npz and fig4.png in out_dir."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = outputs.output_dir(out_dir)
     paths = []
     md = Mt.format_table_ii(summary["table_ii"])
-    (out_dir / "table_ii.md").write_text(md + "\n")
-    (out_dir / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    outputs.write_text(out_dir / "table_ii.md", md + "\n")
+    outputs.write_json(out_dir / "results.json", summary)
     t2 = summary["table_ii"]
-    with open(out_dir / "table_ii.csv", "w") as f:
-        f.write("regime,case," + ",".join(t2["components"] + ["norm_pos", "norm_att"]) + "\n")
-        for regime in ("transient", "steady"):
-            for case in ("without", "with", "variation_pct"):
-                vals = t2[f"{regime}_{case}"] + t2[f"{regime}_norm_{case}"]
-                f.write(f"{regime},{case}," + ",".join(f"{v:.6g}" for v in vals) + "\n")
+    rows = ["regime,case," + ",".join(t2["components"] + ["norm_pos", "norm_att"])]
+    for regime in ("transient", "steady"):
+        for case in ("without", "with", "variation_pct"):
+            vals = t2[f"{regime}_{case}"] + t2[f"{regime}_norm_{case}"]
+            rows.append(f"{regime},{case}," + ",".join(f"{v:.6g}" for v in vals))
+    outputs.write_text(out_dir / "table_ii.csv", "\n".join(rows) + "\n")
     np.savez_compressed(out_dir / "trajectories.npz", labels=np.array([f"{b}|{a}" for b, a in study.labels]),
                         **{k: np.asarray(getattr(traj, k)) for k in traj.__dataclass_fields__})
     paths += [out_dir / n for n in ("table_ii.md", "results.json", "table_ii.csv", "trajectories.npz")]
@@ -192,6 +192,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     `gain_sets`), run the six cases, summarise and write the outputs to out_dir/<name>/.
     One compiled program serves every gain set."""
     t0 = time.perf_counter()
+    outputs.output_dir(out_dir)  # refused now, not after the run
     study = paper_study(duration, dtype=dtype)
     program = B.chunk_program(study)
     summaries = {}

@@ -14,7 +14,6 @@ percentiles, CVaR of the worst 10% and the share of diverged scenarios.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from coopjax import controller as C
 from coopjax import devices as D
 from coopjax import experiments as E
 from coopjax import human as H
+from coopjax import outputs
 from coopjax import metrics as Mt
 from coopjax import plots
 from coopjax import rollout as RO
@@ -260,10 +260,11 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
         a = metrics["steady_norm_rmse"][off][both, 1]
         b = metrics["steady_norm_rmse"][on][both, 1]
         change = (b - a) / np.maximum(a, np.finfo(float).tiny)
-        out["paired"] = {"people": int(both.sum()), "attitude_improved_share": float(np.mean(b < a)),
-                         "attitude_change_median_pct": float(100 * np.median(change)),
-                         "attitude_change_p5_pct": float(100 * np.percentile(change, 5)),
-                         "attitude_change_p95_pct": float(100 * np.percentile(change, 95))}
+        pct = (lambda q: float(100 * np.percentile(change, q))) if both.any() else (lambda q: float("nan"))
+        out["paired"] = {"people": int(both.sum()),
+                         "attitude_improved_share": float(np.mean(b < a)) if both.any() else float("nan"),
+                         "attitude_change_median_pct": pct(50), "attitude_change_p5_pct": pct(5),
+                         "attitude_change_p95_pct": pct(95)}
     return _jsonable(out)
 
 
@@ -272,11 +273,17 @@ def format_summary(summary: dict) -> str:
     lines = ["| case | metric | mean | p5 | p50 | p95 | CVaR 10% | max | diverged |", "|" + " --- |" * 9]
     for case, stats in summary["cases"].items():
         for name, s in stats.items():
+            if s["count"] == 0:
+                lines.append(f"| {case} adaptive | {name} | no statistic: every scenario diverged | | | | | | "
+                             f"{100 * s['diverged_share']:.1f}% |")
+                continue
             lines.append(f"| {case} adaptive | {name} | " + " | ".join(f"{s[k]:.4g}" for k in
                          ("mean", "p5", "p50", "p95", "cvar", "max")) + f" | {100 * s['diverged_share']:.1f}% |")
     lines += ["", f"Steady state: t >= {summary['transient_end_s']:g} s; transient before."]
     p = summary.get("paired")
-    if p:
+    if p and p["people"] == 0:
+        lines.append("Paired: no person stayed bounded in both runs, so there is no paired statistic.")
+    elif p:
         lines.append(f"Paired over {p['people']} people (neither run diverged): the adaptive laws lower the steady "
                      f"attitude-norm RMSE for {100 * p['attitude_improved_share']:.1f}% of them; median change "
                      f"{p['attitude_change_median_pct']:+.1f}% (p5 {p['attitude_change_p5_pct']:+.1f}%, "
@@ -287,10 +294,9 @@ def format_summary(summary: dict) -> str:
 def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list[Path]:
     """montecarlo.json (statistics), montecarlo.md (table), per_scenario.npz (the sampled
     people and their metrics) and distribution.png in out_dir."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "montecarlo.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out_dir / "montecarlo.md").write_text(format_summary(summary) + "\n")
+    out_dir = outputs.output_dir(out_dir)
+    outputs.write_json(out_dir / "montecarlo.json", summary)
+    outputs.write_text(out_dir / "montecarlo.md", format_summary(summary) + "\n")
     people = {f"human_{k}": np.asarray(getattr(study.scenarios.human, k)) for k in H.HumanParams.__dataclass_fields__}
     people |= {"model_mass": np.asarray(study.scenarios.model.mass),
                "model_inertia": np.asarray(study.scenarios.model.inertia),
@@ -308,6 +314,8 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     settings, machine, wall time and files."""
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
+    if jax.process_index() == 0:
+        outputs.output_dir(out_dir)  # refused now, not after the run
     t0 = time.perf_counter()
     dtype = B.float_dtype(dtype)
     study = montecarlo_study(n, seed, duration=duration, gains=E.named_gains(gains, dtype), cases=cases, dtype=dtype)

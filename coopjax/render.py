@@ -33,6 +33,7 @@ from coopjax import batch as B
 from coopjax import experiments as E
 from coopjax import load as L
 from coopjax import montecarlo as MC
+from coopjax import outputs
 from coopjax import rollout as RO
 from coopjax import scene
 
@@ -159,11 +160,8 @@ def write_animation(images: np.ndarray, path, fps: float) -> Path:
     """Write (F, H, W, 3) frames as a GIF (looping) or, for a .mp4 path, an MP4."""
     import imageio.v3 as iio
 
-    path = Path(path)
+    path = outputs.output_file(path, suffixes=(".gif", ".mp4"))
     suffix = path.suffix.lower()
-    if suffix not in (".gif", ".mp4"):
-        raise ValueError(f"--out must end in .gif or .mp4, got {path.name!r}")
-    path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".gif":
         iio.imwrite(path, images, duration=1000.0 / fps, loop=0)
     else:
@@ -206,6 +204,7 @@ def case_study(case: str | None = None, person: int | None = None, seed: int = 0
 def render(study: B.Study, out, fps: float = 20.0, width: int = 320, height: int = 240) -> Path:
     """Run `study`, draw its scenarios side by side at `fps` frames per second of
     simulated time (over the reference's whole duration) and write them to `out`."""
+    outputs.output_file(out, suffixes=(".gif", ".mp4"))  # refused now, not after the run
     dt = study.config.controller.dt
     if not 0 < fps <= 1 / dt:
         raise ValueError(f"--fps must be in (0, {1 / dt:g}] (the control rate), got {fps}")

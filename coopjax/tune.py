@@ -34,13 +34,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
-import io
 import json
 import math
-import os
-import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -56,6 +52,7 @@ from coopjax import gains as Gn
 from coopjax import margin as Mg
 from coopjax import metrics as Mt
 from coopjax import montecarlo as MC
+from coopjax import outputs
 from coopjax import plots
 from coopjax import rollout as RO
 from coopjax._pytree import split_floats
@@ -496,21 +493,6 @@ def _ticks(seconds: float, dt: float) -> int:
 CHECKPOINT = "checkpoint.npz"
 
 
-def _atomic_write(path: Path, write: Callable[[io.IOBase], None], binary: bool = True) -> None:
-    """Write through a temporary file in the same folder and rename it into place."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make a run folder private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 @dataclasses.dataclass
 class RunState:
     """Everything a run needs to continue: θ, the optimizer state, the next step, the best θ
@@ -533,7 +515,7 @@ def save_checkpoint(folder: Path, state: RunState, config: TuneConfig) -> None:
     meta = {"step": state.step, "best_score": state.best_score if math.isfinite(state.best_score) else None, "best_step": state.best_step,
             "config": config.to_json(), "history": state.history}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    _atomic_write(folder / CHECKPOINT, lambda f: np.savez(f, **arrays))
+    outputs.atomic_write(folder / CHECKPOINT, lambda f: np.savez(f, **arrays))
 
 
 def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) -> RunState:
@@ -645,15 +627,16 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     optimizer = optimizer or default_optimizer(config)
     theta0 = space.initial()
     opt0 = optimizer.init(theta0)
+    if not resume or out.is_dir():  # a missing --resume folder is refused by load_checkpoint
+        outputs.output_dir(out, "--resume" if resume else "--out")
     if resume:
         state = load_checkpoint(out, config, theta0, opt0)
     else:
         if (out / CHECKPOINT).exists():
             raise ValueError(f"--out {out} holds a tuning run already: pass --resume {out} to continue it, "
                              "or name another folder")
-        out.mkdir(parents=True, exist_ok=True)
         state = RunState(theta0, opt0, 0, theta0, float("inf"), -1, [])
-    (out / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
+    outputs.write_json(out / "config.json", config.to_json())
     val_people = MC.sample_scenarios(config.val_seed, config.val_n, ranges, dtype=dtype)
     scenario_s = state.history[-1]["scenario_seconds"] if state.history else 0.0
     wall0 = time.perf_counter() - (state.history[-1]["wall_s"] if state.history else 0.0)
@@ -708,9 +691,9 @@ def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpa
         w.writeheader()
         for row in state.history:
             w.writerow({k: ("" if row.get(k) is None else row[k]) for k in HISTORY_KEYS})
-    _atomic_write(out / "history.csv", write_csv, binary=False)
+    outputs.atomic_write(out / "history.csv", write_csv, binary=False)
     fig = plots.learning_curve(state.history, out / "learning_curve.png")
-    (out / "summary.md").write_text(summary_text(state, config, space) + "\n")
+    outputs.write_text(out / "summary.md", summary_text(state, config, space) + "\n")
     return [out / "gains.json", out / "history.csv", fig, out / "summary.md"]
 
 

@@ -1,0 +1,74 @@
+"""Output paths refused before any work, atomic writes, strict JSON (issue #17)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from coopjax import cli, montecarlo, outputs
+
+
+def test_unwritable_or_wrong_kind_outputs_are_refused_naming_the_flag(tmp_path):
+    a_file = tmp_path / "taken"
+    a_file.write_text("x")
+    with pytest.raises(ValueError, match=r"--out .*taken is a file, not a folder"):
+        outputs.output_dir(a_file)
+    with pytest.raises(ValueError, match=r"--out /proc/coopjax_x cannot be written"):
+        outputs.output_dir("/proc/coopjax_x")
+    with pytest.raises(ValueError, match=r"--out .* is a folder: name a file"):
+        outputs.output_file(tmp_path)
+    with pytest.raises(ValueError, match=r"--out must end in .gif or .mp4"):
+        outputs.output_file(tmp_path / "movie.avi", suffixes=(".gif", ".mp4"))
+    assert outputs.output_dir(tmp_path / "new" / "folder").is_dir()
+
+
+@pytest.mark.parametrize("argv", [
+    ["montecarlo", "--n", "2", "--out", "{file}", "--quiet"],
+    ["experiments", "--out", "{file}", "--quiet"],
+    ["bench", "--batch", "1", "--grad-batch", "0", "--out", "/proc/coopjax_x/bench.json"],
+    ["scene", "--arms", "3", "--out", "/proc/coopjax_x/three.xml"],
+    ["render", "--case", "disturb", "--out", "{file}/r.gif"],
+    ["tune", "--steps", "1", "--out", "{file}"],
+])
+def test_every_command_refuses_its_output_before_any_work(argv, tmp_path, capsys):
+    """Each answers in well under a second (no compile), with exit code 2 and the flag."""
+    a_file = tmp_path / "taken"
+    a_file.write_text("x")
+    assert cli.main([a.replace("{file}", str(a_file)) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and ("cannot be written" in err or "not a folder" in err), err
+
+
+def test_scene_arms_without_out_is_refused(capsys):
+    assert cli.main(["scene", "--write", "--arms", "3"]) == 2
+    assert "--arms 3 needs --out" in capsys.readouterr().err
+
+
+def test_atomic_write_leaves_the_old_file_when_the_writer_fails(tmp_path):
+    path = tmp_path / "results.json"
+    outputs.write_text(path, "old\n")
+
+    def broken(f):
+        f.write("half")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        outputs.atomic_write(path, broken, binary=False)
+    assert path.read_text() == "old\n"
+    assert os.listdir(tmp_path) == ["results.json"]  # no temporary file left behind
+
+
+def test_a_batch_where_everyone_diverged_writes_strict_json_and_says_so(tmp_path):
+    metrics = {"adaptive": np.array([False, True]), "diverged": np.array([True, True]), "transient_end": 5.0,
+               "steady_norm_rmse": np.ones((2, 2)), "transient_norm_rmse": np.ones((2, 2)),
+               "saturated_share": np.zeros(2), "max_arm_weld": np.zeros(2)}
+    summary = montecarlo.summarize(metrics)
+    path = outputs.write_json(tmp_path / "montecarlo.json", summary)
+    text = path.read_text()
+    assert "NaN" not in text
+    stats = json.loads(text)["cases"]["with"]["steady_attitude_rad"]
+    assert stats["p50"] is None and stats["count"] == 0 and stats["diverged_share"] == 1.0
+    assert "no statistic: every scenario diverged" in montecarlo.format_summary(summary)
