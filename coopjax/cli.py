@@ -121,6 +121,13 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _integers(text: str, flag: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated integers (e.g. 1,32,1024), got {text!r}") from None
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -134,8 +141,10 @@ def cmd_bench(args) -> int:
     devices.configure("float64", cache=not args.no_cache)
     if args.no_cache:
         os.environ.pop("COOPJAX_JAX_CACHE", None)
-    sizes = tuple(int(v) for v in args.batch.split(",") if v)
+    sizes = _integers(args.batch, "--batch")
     dtypes = tuple(v for v in args.dtypes.split(",") if v)
+    if sizes and not dtypes:
+        raise ValueError("--dtypes must name float32 and/or float64 for the throughput rows (or pass --batch '')")
     report = bench.run(sizes=sizes, dtypes=dtypes, ticks=args.ticks, grad_batch=args.grad_batch,
                        grad_ticks=args.grad_ticks, grad_modes=tuple(v for v in args.grad_modes.split(",") if v),
                        forward_mode_ticks=args.forward_mode_ticks, compile_flags=tuple(args.compile_flags or ()),

@@ -140,7 +140,13 @@ def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gain
     unknown = sorted(set(values) - set(FIELDS))
     if unknown:
         raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS)}")
-    return validate(Gains(**{f: jnp.asarray(values[f], dtype=dtype) for f in FIELDS}), n_arms)
+    arrays = {}
+    for f in FIELDS:
+        try:
+            arrays[f] = np.asarray(values[f], dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"gains.{f} must be a number or a list of numbers, got {values[f]!r}") from None
+    return validate(Gains(**{f: jnp.asarray(a, dtype=dtype) for f, a in arrays.items()}), n_arms)
 
 
 def save_gains(gains: Gains, path: str | Path) -> None:
@@ -151,6 +157,10 @@ def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains
     """Read a gains JSON file written by `save_gains` (or by hand) and validate it."""
     try:
         values = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"gains file {path} does not exist") from None
+    except OSError as err:
+        raise ValueError(f"gains file {path} cannot be read: {err.strerror or err}") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"gains file {path} is not valid JSON: {err}") from err
     if not isinstance(values, dict):

@@ -76,7 +76,21 @@ class SamplerRanges:
                     raise ValueError(f"SamplerRanges.{f.name} must be in [0, 1], got {v}")
             elif not (len(v) == 2 and np.isfinite(v).all() and v[0] <= v[1]):
                 raise ValueError(f"SamplerRanges.{f.name} must be a finite (low, high) with low <= high, got {v}")
+            elif f.name in _LOWER_BOUNDS:
+                bound, strict = _LOWER_BOUNDS[f.name]
+                if v[0] < bound or (strict and v[0] == bound):
+                    raise ValueError(f"SamplerRanges.{f.name} must have low {'>' if strict else '>='} {bound:g} "
+                                     f"(a physical person, load and sensor), got {v}")
 
+
+#: Physical lower bounds of the sampled ranges, (bound, strict): positive stiffness, lag and
+#: pulse width, a load model whose mass and inertia stay positive (relative error > -1),
+#: non-negative forces, gains, times, damping and noise.
+_LOWER_BOUNDS = {"stiffness_shoulder_elbow": (0.0, True), "stiffness_wrist": (0.0, True), "damping_ratio": (0.0, False),
+                 "follow_time": (0.0, True), "assist_gain": (0.0, False), "assist_lead": (0.0, False),
+                 "max_force": (0.0, False), "pulse_force": (0.0, False), "pulse_time": (0.0, False),
+                 "pulse_width": (0.0, True), "shake_force": (0.0, False), "shake_frequency": (0.0, False),
+                 "mass_error": (-1.0, True), "inertia_error": (-1.0, True), "noise_scale": (0.0, False)}
 
 #: Standard deviations at noise_scale 1: motion capture 1 mm / 2 mrad, velocities from it,
 #: encoder rates and the deflection estimate.
@@ -92,8 +106,10 @@ def _unit(key, shape):
 def sample_scenarios(seed: int, n: int, ranges: SamplerRanges = SamplerRanges(), adaptive: bool = True,
                      base_model: C.ControllerModel | None = None, dtype=None) -> Scenario:
     """n scenarios as one stacked `Scenario` (every leaf has leading axis n), from `seed`."""
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"n (--n) must be an integer >= 1, got {n!r}")
+    if not (isinstance(seed, (int, np.integer)) and 0 <= seed < 2**32):
+        raise ValueError(f"seed (--seed) must be an integer in [0, 2^32), got {seed!r}")
     dtype = jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype
     keys = iter(jax.random.split(jax.random.PRNGKey(seed), 24))
     r = ranges

@@ -43,8 +43,16 @@ class Waypoints:
         for name, v in (("positions", p), ("rpy", a)):
             if v.shape != (t.size, 3) or not np.all(np.isfinite(v)):
                 raise ValueError(f"waypoints.{name} must be finite with shape ({t.size}, 3), got shape {v.shape}")
-        if np.any(np.abs(np.cos(a[:, 1])) <= 1e-3):
-            raise ValueError("waypoints.rpy pitch (column 1) must stay inside (-90°, 90°)")
+        # Each minimum-jerk segment moves monotonically from one waypoint to the next, so
+        # pitch stays inside (-90°, 90°) everywhere exactly when it does at every waypoint;
+        # a waypoint beyond ±90° would make the segment to it cross the singularity between
+        # two samples.
+        bad = np.flatnonzero(np.abs(a[:, 1]) >= np.pi / 2 - 1e-3)
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(f"waypoints.rpy pitch (column 1) must lie inside (-90°, 90°) at every waypoint (the "
+                             f"segments between waypoints then stay inside); waypoint {k} has "
+                             f"{np.degrees(a[k, 1]):.1f}°")
 
 
 def _min_jerk(tau):
@@ -119,8 +127,11 @@ def sample(waypoints: Waypoints, grasp_points, human_grasp_point, duration: floa
            workspace=None, dtype=None) -> ReferenceTrajectory:
     """Sample the consistent references at t = 0, dt, ..., < duration, and refuse them if they
     reach pitch ±90° or (given a `Workspace`) leave the reach of an arm or of the person."""
-    if not (duration > 0 and dt > 0):
-        raise ValueError(f"duration and dt must be > 0 s, got {duration}, {dt}")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite number of seconds > 0, got {dt}")
+    if not (np.isfinite(duration) and duration >= dt):
+        raise ValueError(f"duration (--duration) must be a finite number of seconds, at least one control tick "
+                         f"({dt:g} s), got {duration}")
     n = int(round(duration / dt))
     t = jnp.arange(n, dtype=dtype or jnp.result_type(float)) * dt
     gp = jnp.asarray(grasp_points, dtype=t.dtype)

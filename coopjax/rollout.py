@@ -54,10 +54,11 @@ class LoopConfig:
     checkpoint: bool = True
 
     def __post_init__(self):
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            raise ValueError(f"LoopConfig.substeps must be an integer >= 1, got {self.substeps!r}")
-        if not (isinstance(self.delay_ticks, int) and self.delay_ticks >= 0):
-            raise ValueError(f"LoopConfig.delay_ticks must be an integer >= 0, got {self.delay_ticks!r}")
+        for name, low in (("substeps", 1), ("delay_ticks", 0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
+                raise ValueError(f"LoopConfig.{name} must be an integer >= {low}, got {v!r}")
+            object.__setattr__(self, name, int(v))  # NumPy integers too; the field is static
         if not self.max_error > 0:
             raise ValueError(f"LoopConfig.max_error must be > 0, got {self.max_error!r}")
 

@@ -287,6 +287,17 @@ def test_non_finite_measurements_give_a_flag_and_zero_torque(rng, tick):
     np.testing.assert_array_equal(new.e_int, state.e_int)
 
 
+def test_waypoints_past_pitch_90_are_refused_even_between_samples():
+    """A waypoint at pitch 100°: the segment to it crosses 90° between samples (a sampled
+    check can step over it); the waypoint check refuses it, naming the waypoint."""
+    from coopjax.references import Waypoints
+
+    with pytest.raises(ValueError, match=r"waypoints.rpy pitch \(column 1\) must lie inside \(-90°, 90°\) .* "
+                                         r"waypoint 1 has 100.0°"):
+        Waypoints(times=(0.0, 1.0), positions=((0, 0, 0), (0, 0, 0)), rpy=((0, 0, 0), (0, np.radians(100), 0)))
+    Waypoints(times=(0.0, 1.0), positions=((0, 0, 0), (0, 0, 0)), rpy=((0, 0, 0), (0, np.radians(80), 0)))
+
+
 def test_references_through_pitch_90_are_refused():
     x = np.zeros((50, 12))
     x[:, 4] = np.linspace(0.0, np.pi / 2, 50)

@@ -41,7 +41,19 @@ def test_bad_ranges_are_refused():
         MC.SamplerRanges(no_interaction_share=1.5)
     with pytest.raises(ValueError, match="SamplerRanges.follow_time must be a finite"):
         MC.SamplerRanges(follow_time=(0.1, 0.0))
-    with pytest.raises(ValueError, match="n must be >= 1"):
+    with pytest.raises(ValueError, match=r"SamplerRanges.mass_error must have low > -1"):
+        MC.SamplerRanges(mass_error=(-1.5, 0.1))  # a negative load mass in the controller's model
+    with pytest.raises(ValueError, match=r"SamplerRanges.inertia_error must have low > -1"):
+        MC.SamplerRanges(inertia_error=(-1.0, 0.0))
+    with pytest.raises(ValueError, match=r"SamplerRanges.noise_scale must have low >= 0"):
+        MC.SamplerRanges(noise_scale=(-0.5, 1.0))
+    with pytest.raises(ValueError, match=r"SamplerRanges.stiffness_wrist must have low > 0"):
+        MC.SamplerRanges(stiffness_wrist=(0.0, 10.0))
+    with pytest.raises(ValueError, match=r"seed \(--seed\) must be an integer in \[0, 2\^32\)"):
+        MC.sample_scenarios(2**32, 2)
+    with pytest.raises(ValueError, match=r"n \(--n\) must be an integer >= 1"):
+        MC.sample_scenarios(0, 2.5)
+    with pytest.raises(ValueError, match=r"n \(--n\) must be an integer >= 1"):
         MC.sample_scenarios(0, 0)
 
 
