@@ -214,20 +214,29 @@ class Chunk:
 
 
 def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = True, desc: str = "closed loop",
-           cpu_group: int = CPU_GROUP) -> Iterator[Chunk]:
+           cpu_group: int = CPU_GROUP, start: Progress | None = None) -> Iterator[Chunk]:
     """Run the study over its first `n_ticks` ticks, group by group (`batch_groups`) and
-    chunk by chunk (`chunks`), yielding a `Chunk` after each."""
+    chunk by chunk (`chunks`), yielding a `Chunk` after each; from `start` (a `Progress`)
+    if given: its group, from its next chunk with its loop states."""
     from tqdm.auto import tqdm
 
     mesh = program.mesh
     groups, per = batch_groups(study.size, mesh, cpu_group)
     loops_all = initial_loops(study)
     gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
-    bar = tqdm(total=n_ticks * len(groups), unit="tick", desc=f"{desc} (the first chunk compiles)",
+    done = 0 if start is None else start.group * n_ticks + start.first
+    bar = tqdm(total=n_ticks * len(groups), initial=done, unit="tick", desc=f"{desc} (the first chunk compiles)",
                disable=not progress)
-    for rows in groups:
+    for g, rows in enumerate(groups):
+        if start is not None and g < start.group:
+            continue
         scenarios, loops = placed_batch(study, mesh, rows, per, loops_all)
+        first = 0
+        if start is not None and g == start.group and start.loops is not None:
+            loops, first = D.shard_batch(start.loops, mesh), start.first
         for a, b in chunks(n_ticks):  # a shorter last chunk compiles once more
+            if a < first:
+                continue
             ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
             loops, records = program(gains, scenarios, reference, loops, ticks)
             yield Chunk(rows, a, b, records, loops)
@@ -235,6 +244,24 @@ def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = T
                                 + (f", {len(groups)} groups of {per}" if len(groups) > 1 else ""))
             bar.update(b - a)
     bar.close()
+
+
+@dataclasses.dataclass
+class Progress:
+    """Where a `collect` run stands after a chunk, enough to continue it (host arrays).
+
+    group: the group in progress.  first: the first tick of its next chunk.  parts,
+    finals: the folded parts and final `LoopState`s of the groups before it.  acc: the
+    group's folded part so far.  loops: its padded `LoopState` after the chunk (None at the
+    start of a group).
+    """
+
+    group: int = 0
+    first: int = 0
+    parts: list = dataclasses.field(default_factory=list)
+    finals: list = dataclasses.field(default_factory=list)
+    acc: Any = None
+    loops: Any = None
 
 
 # ----------------------------------------------------------------------------- collecting
@@ -263,13 +290,17 @@ class RunningSums:
 
 def collect(study: Study, program: ChunkProgram | None = None, reduce: Callable | None = None,
             combine: Callable = concat_ticks, n_ticks: int | None = None, progress: bool = True,
-            desc: str = "closed loop", cpu_group: int = CPU_GROUP) -> tuple[Any, RO.LoopState]:
+            desc: str = "closed loop", cpu_group: int = CPU_GROUP, start: Progress | None = None,
+            on_chunk: Callable[[Progress], None] | None = None) -> tuple[Any, RO.LoopState]:
     """Run the study chunk by chunk and fold what each chunk leaves.
 
     reduce(records, t) -> part: applied to each chunk on the devices (records: the padded
       group's `TickRecord`, (B, T, ...); t: (T,) the chunk's times); default: the records.
     combine(acc, part) -> acc: folds a group's chunks in order on the host (acc is None at
       the first chunk); default `concat_ticks`.
+    start: a `Progress` to continue from (what `on_chunk` was last handed).
+    on_chunk(progress): called after every chunk with where the run stands (to save it:
+      a run continued from it gives the same result as one never stopped).
     Returns (the groups' folded parts stacked along the batch axis, the final `LoopState`s),
     NumPy, over the study's B rows; n_ticks: the first ticks only (default: all).
     """
@@ -277,17 +308,23 @@ def collect(study: Study, program: ChunkProgram | None = None, reduce: Callable 
     n = n_all if n_ticks is None else min(n_ticks, n_all)
     program = program or chunk_program(study)
     t_all = np.asarray(study.reference.t)
-    groups, finals = [], []
-    for c in stream(study, program, n, progress, desc, cpu_group):
+    state = dataclasses.replace(start) if start is not None else Progress()
+    state.parts, state.finals = list(state.parts), list(state.finals)
+    for c in stream(study, program, n, progress, desc, cpu_group, start):
         part = c.records if reduce is None else reduce(c.records, jnp.asarray(t_all[c.first:c.end]))
-        part = D.unpad(D.gather(part), len(c.rows))
-        if c.first == 0:
-            groups.append(None)
-        groups[-1] = combine(groups[-1], part)
+        state.acc = combine(None if c.first == 0 else state.acc, D.unpad(D.gather(part), len(c.rows)))
         if c.end == n:
-            finals.append(D.unpad(D.gather(c.loops), len(c.rows)))
-    stacked = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *groups)
-    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *finals)
+            state.parts.append(state.acc)
+            state.finals.append(D.unpad(D.gather(c.loops), len(c.rows)))
+            state.group, state.first, state.acc, state.loops = state.group + 1, 0, None, None
+        else:
+            state.first = c.end
+            if on_chunk is not None:
+                state.loops = D.gather(c.loops)
+        if on_chunk is not None:
+            on_chunk(state)
+    stacked = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *state.parts)
+    final = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *state.finals)
     return stacked, final
 
 

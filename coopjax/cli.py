@@ -80,8 +80,8 @@ def cmd_montecarlo(args) -> int:
     print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
           f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, on "
           f"{devices.describe(devices.batch_mesh())}")
-    summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype, args.out,
-                                  progress=not args.quiet)
+    summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
+                                  args.resume or args.out, progress=not args.quiet, resume=bool(args.resume))
     if "files" not in summary:  # not the writing host
         return 0
     print(montecarlo.format_summary(summary))
@@ -194,6 +194,7 @@ def main(argv=None) -> int:
     p.add_argument("--cases", choices=("both", "with", "without"), default="both",
                    help="run each person with and/or without the adaptive laws (default both)")
     p.add_argument("--out", default="montecarlo_out", help="output folder (default: montecarlo_out)")
+    p.add_argument("--resume", metavar="DIR", help="continue the killed run in DIR (same settings)")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64 (fast on a GPU)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")

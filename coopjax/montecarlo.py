@@ -14,6 +14,7 @@ percentiles, CVaR of the worst 10% and the share of diverged scenarios.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from pathlib import Path
 
@@ -26,8 +27,8 @@ from coopjax import controller as C
 from coopjax import devices as D
 from coopjax import experiments as E
 from coopjax import human as H
-from coopjax import outputs
 from coopjax import metrics as Mt
+from coopjax import outputs
 from coopjax import plots
 from coopjax import rollout as RO
 from coopjax.rollout import Scenario, SensorNoise
@@ -172,6 +173,8 @@ def batch_statistics(values, diverged, worst_share: float = 0.1) -> dict:
 # ----------------------------------------------------------------------------- the run
 
 CASES = ("without", "with")
+#: The Monte Carlo's progress file in its run folder (removed once the run is complete).
+PROGRESS = "progress.npz"
 
 
 def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRanges(), duration: float = E.DURATION,
@@ -212,19 +215,29 @@ def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> B.Runnin
 
 
 def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgram | None = None,
-                   transient_end: float | None = None, cpu_group: int = B.CPU_GROUP) -> dict:
+                   transient_end: float | None = None, cpu_group: int = B.CPU_GROUP,
+                   checkpoint: Path | None = None) -> dict:
     """Roll a Monte Carlo study out chunk by chunk (`batch.collect`, spread over all
     devices) and reduce every chunk on the devices to per-scenario running sums, so that
     memory stays O(batch).  Returns NumPy arrays over the B scenarios: steady and
     transient RMSE per component (B, S) and of |e_s|, |e_Θ| (B, 2), the largest torque
     saturation, saturated share of ticks, largest arm-weld violation and |f_H|, and the
-    diverged flags and ticks."""
+    diverged flags and ticks.
+
+    checkpoint: a file (``.npz``) where the progress is saved after every chunk, and from
+    which a run continues if it exists (the same result as a run never stopped)."""
     t_all = np.asarray(study.reference.t)
     if transient_end is None:
         transient_end = Mt.transient_end_for(len(t_all) * study.config.controller.dt)
     n = study.reference.n_ticks
+    start = save = None
+    if checkpoint is not None:
+        template = B.initial_loops(study)
+        start = load_progress(checkpoint, template) if Path(checkpoint).exists() else None
+        save = functools.partial(save_progress, checkpoint)
     acc, final = B.collect(study, program, reduce=lambda rec, t: _chunk_sums(rec, t, transient_end),
-                           combine=B.RunningSums.combine, progress=progress, desc="Monte Carlo", cpu_group=cpu_group)
+                           combine=B.RunningSums.combine, progress=progress, desc="Monte Carlo", cpu_group=cpu_group,
+                           start=start, on_chunk=save)
     sums, maxima = acc.sums, acc.maxima
     n_steady = max(int(np.sum(t_all >= transient_end)), 1)
     n_transient = max(int(np.sum(t_all < transient_end)), 1)
@@ -239,6 +252,50 @@ def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgra
         "adaptive": np.array([a for _, a in study.labels]), "person": np.array([i for i, _ in study.labels]),
         "transient_end": np.asarray(transient_end),
     }
+
+
+def save_progress(path: Path, progress: B.Progress) -> None:
+    """A `batch.Progress` of `run_montecarlo` (running sums and loop states) as one npz,
+    written atomically."""
+    arrays = {"group": np.asarray(progress.group), "first": np.asarray(progress.first),
+              "n_parts": np.asarray(len(progress.parts))}
+
+    def put(prefix, sums):
+        arrays.update({f"{prefix}/sums/{k}": v for k, v in sums.sums.items()})
+        arrays.update({f"{prefix}/maxima/{k}": v for k, v in sums.maxima.items()})
+    for g, (part, final) in enumerate(zip(progress.parts, progress.finals)):
+        put(f"part{g}", part)
+        arrays.update({f"final{g}/{i}": leaf for i, leaf in enumerate(jax.tree_util.tree_leaves(final))})
+    if progress.acc is not None:
+        put("acc", progress.acc)
+        arrays.update({f"loops/{i}": leaf for i, leaf in enumerate(jax.tree_util.tree_leaves(progress.loops))})
+    outputs.atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def load_progress(path: Path, loops_template: RO.LoopState) -> B.Progress:
+    """The `batch.Progress` saved by `save_progress`; `loops_template` gives the LoopState
+    structure (any batch size)."""
+    try:
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as err:  # noqa: BLE001 (a zip or npy error: the file is unusable)
+        raise ValueError(f"--resume: {path} is corrupt or incomplete ({type(err).__name__}: {err})") from err
+    treedef = jax.tree_util.tree_structure(loops_template)
+
+    def sums(prefix):
+        pick = lambda kind: {k.split("/", 2)[2]: v for k, v in data.items()  # noqa: E731
+                             if k.startswith(f"{prefix}/{kind}/")}
+        return B.RunningSums(sums=pick("sums"), maxima=pick("maxima"))
+
+    def loops(prefix):
+        leaves = [data[f"{prefix}/{i}"] for i in range(treedef.num_leaves)]
+        return jax.tree_util.tree_unflatten(treedef, leaves)
+    n_parts = int(data["n_parts"])
+    has_acc = any(k.startswith("acc/") for k in data)
+    return B.Progress(group=int(data["group"]), first=int(data["first"]),
+                      parts=[sums(f"part{g}") for g in range(n_parts)],
+                      finals=[loops(f"final{g}") for g in range(n_parts)],
+                      acc=sums("acc") if has_acc else None, loops=loops("loops") if has_acc else None)
 
 
 def _jsonable(d):
@@ -323,26 +380,42 @@ def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list
 
 
 def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: str = "sigma_500", cases=CASES,
-             dtype=None, out_dir="montecarlo_out", progress: bool = True) -> dict:
+             dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False) -> dict:
     """`coopjax montecarlo`: n sampled people (seed) x `cases` on the paper's setup with the
     gain set or gains file `gains` (`experiments.named_gains`), over every device; writes
     `write_outputs` to out_dir (on the first host) and returns the summary with the run's
-    settings, machine, wall time and files."""
+    settings, machine, wall time and files.
+
+    The run folder is claimed first (`outputs.claim_run_folder`: another run's files are
+    refused); the progress is saved after every chunk (``progress.npz``), and ``resume``
+    continues a killed run to the same result.  The manifest, written last, says the run
+    is complete."""
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
-    if jax.process_index() == 0:
-        outputs.output_dir(out_dir)  # refused now, not after the run
+    settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases),
+                "dtype": np.dtype(B.float_dtype(dtype)).name}
+    first_host = jax.process_index() == 0
+    out_dir = Path(out_dir)
     t0 = time.perf_counter()
     dtype = B.float_dtype(dtype)
-    study = montecarlo_study(n, seed, duration=duration, gains=E.named_gains(gains, dtype), cases=cases, dtype=dtype)
+    gain_set = E.named_gains(gains, dtype)
+    sample_scenarios(seed, 1, dtype=dtype)  # the seed and the ranges are checked before the folder is claimed
+    if first_host:  # refused now, not after the run
+        outputs.claim_run_folder(out_dir, "coopjax montecarlo", settings, resume)
+    study = montecarlo_study(n, seed, duration=duration, gains=gain_set, cases=cases, dtype=dtype)
     mesh = D.batch_mesh()
-    metrics = run_montecarlo(study, progress=progress)
+    checkpoint = out_dir / PROGRESS if first_host and jax.process_count() == 1 else None
+    metrics = run_montecarlo(study, progress=progress, checkpoint=checkpoint)
     wall = time.perf_counter() - t0
     summary = summarize(metrics)
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains, "dtype": dtype.name,
                 "machine": D.machine_description(), "devices": D.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}
-    if jax.process_index() == 0:  # several hosts: each holds every row after the gather; one writes
-        summary["files"] = [str(f) for f in write_outputs(study, metrics, summary, Path(out_dir))]
+    if first_host:  # several hosts: each holds every row after the gather; one writes
+        files = write_outputs(study, metrics, summary, out_dir)
+        summary["files"] = [str(f) for f in files]
+        outputs.write_manifest(out_dir, "coopjax montecarlo", settings, complete=True, files=files)
+        if checkpoint is not None:
+            checkpoint.unlink(missing_ok=True)
     return summary

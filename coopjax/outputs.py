@@ -90,3 +90,59 @@ def strict_json(value):
 def write_json(path, value) -> Path:
     """`value` as strict JSON (`strict_json`), atomically."""
     return write_text(path, json.dumps(strict_json(value), indent=2, allow_nan=False) + "\n")
+
+
+# ----------------------------------------------------------------------------- run folders
+
+MANIFEST = "manifest.json"
+
+
+def versions() -> dict:
+    """The versions a result depends on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("coopjax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: str = "--out") -> Path:
+    """Make `folder` this run's: refuse a folder that holds another run's files (naming
+    them and what to do), accept the same run's folder only with ``resume``, and write the
+    manifest marked incomplete.  `settings` (JSON-able) identify the run."""
+    folder = output_dir(folder, "--resume" if resume else flag)
+    manifest = folder / MANIFEST
+    others = sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
+    if manifest.exists():
+        try:
+            old = json.loads(manifest.read_text())
+        except (OSError, ValueError):
+            old = {}
+        same = old.get("command") == command and old.get("settings") == strict_json(settings)
+        if not same:
+            raise ValueError(f"{flag} {folder} holds the files of another run ({old.get('command')!r} with "
+                             f"{old.get('settings')}): name another folder, or clear it first")
+        if not resume and old.get("complete"):
+            raise ValueError(f"{flag} {folder} holds this run already, complete ({', '.join(others)}): "
+                             "name another folder or clear it")
+        if not resume:
+            raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "
+                             "to continue it, or clear it")
+    elif others:
+        raise ValueError(f"{flag} {folder} holds files of something else ({', '.join(others[:6])}"
+                         f"{', ...' if len(others) > 6 else ''}): name an empty or new folder")
+    elif resume:
+        raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
+    write_manifest(folder, command, settings, complete=False)
+    return folder
+
+
+def write_manifest(folder, command: str, settings: dict, complete: bool, files=()) -> Path:
+    """manifest.json: the command, its settings, the versions, and whether the run is
+    complete (written last, so a folder whose manifest says complete holds every file)."""
+    return write_json(Path(folder) / MANIFEST, {"command": command, "settings": settings, "complete": complete,
+                                                "files": [Path(f).name for f in files], "versions": versions()})

@@ -72,3 +72,43 @@ def test_a_batch_where_everyone_diverged_writes_strict_json_and_says_so(tmp_path
     stats = json.loads(text)["cases"]["with"]["steady_attitude_rad"]
     assert stats["p50"] is None and stats["count"] == 0 and stats["diverged_share"] == 1.0
     assert "no statistic: every scenario diverged" in montecarlo.format_summary(summary)
+
+
+def test_a_killed_monte_carlo_resumes_to_the_same_result(tmp_path):
+    """3 people x 2 cases over 20 s (the CLI test's program): a run stopped after 7 of its
+    20 chunks (as a kill would leave it: progress.npz, the manifest incomplete) and
+    resumed gives the same numbers, bit for bit, as a run never stopped."""
+    whole = montecarlo.main_job(3, 4, out_dir=tmp_path / "whole", progress=False)
+
+    class Killed(Exception):
+        pass
+
+    calls = []
+    save = montecarlo.save_progress
+
+    def save_then_die(path, progress):
+        save(path, progress)
+        calls.append(progress.first)
+        if len(calls) == 7:
+            raise Killed
+
+    import unittest.mock
+
+    with unittest.mock.patch.object(montecarlo, "save_progress", save_then_die), pytest.raises(Killed):
+        montecarlo.main_job(3, 4, out_dir=tmp_path / "split", progress=False)
+    manifest = json.loads((tmp_path / "split" / "manifest.json").read_text())
+    assert not manifest["complete"] and (tmp_path / "split" / montecarlo.PROGRESS).exists()
+    with pytest.raises(ValueError, match="holds an incomplete run of these settings: pass --resume"):
+        montecarlo.main_job(3, 4, out_dir=tmp_path / "split", progress=False)
+    with pytest.raises(ValueError, match="holds the files of another run"):
+        montecarlo.main_job(3, 5, out_dir=tmp_path / "split", progress=False, resume=True)
+    resumed = montecarlo.main_job(3, 4, out_dir=tmp_path / "split", progress=False, resume=True)
+    for key in ("cases", "paired"):
+        assert resumed[key] == whole[key]
+    a = np.load(tmp_path / "whole" / "per_scenario.npz")
+    b = np.load(tmp_path / "split" / "per_scenario.npz")
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    manifest = json.loads((tmp_path / "split" / "manifest.json").read_text())
+    assert manifest["complete"] and "montecarlo.json" in manifest["files"]
+    assert not (tmp_path / "split" / montecarlo.PROGRESS).exists()
