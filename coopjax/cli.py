@@ -65,7 +65,8 @@ def cmd_experiments(args) -> int:
           f"{args.duration:g} s each, {dtype.name}")
     gains = {Path(g).stem if g.endswith(".json") else g: experiments.named_gains(g, dtype)
              for g in (args.gains or experiments.gain_sets(dtype))}
-    job = experiments.main_job(args.out, duration=args.duration, dtype=dtype, progress=not args.quiet, gains=gains)
+    job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype, progress=not args.quiet,
+                               gains=gains, resume=bool(args.resume))
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -176,6 +177,7 @@ def main(argv=None) -> int:
 
     p = sub.add_parser("experiments", help="the main job: the paper's experiments in simulation")
     p.add_argument("--out", default="experiments_out", help="output folder (default: experiments_out)")
+    p.add_argument("--resume", metavar="DIR", help="continue the killed job in DIR from its first gain set not written")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
                    help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
     p.add_argument("--gains", action="append", help="a gain set (table_i, sigma_500) or a gains .json file "

@@ -16,6 +16,7 @@ equilibrium 50 ms behind their arm (`coopjax.human`).
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -25,6 +26,7 @@ import numpy as np
 
 from coopjax import batch as B
 from coopjax import controller as C
+from coopjax import gains as Gn
 from coopjax import human as H
 from coopjax import metrics as Mt
 from coopjax import outputs
@@ -139,6 +141,10 @@ def summarize(study: B.Study, traj: RO.Trajectory) -> dict:
     return result
 
 
+#: What `write_outputs` writes into a gain set's folder.
+OUTPUT_FILES = ("table_ii.md", "results.json", "table_ii.csv", "trajectories.npz", "fig4.png")
+
+
 def write_outputs(study: B.Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
     """table_ii.md, results.json, table_ii.csv, trajectories.npz and fig4.png in out_dir."""
     out_dir = outputs.output_dir(out_dir)
@@ -155,8 +161,8 @@ def write_outputs(study: B.Study, traj: RO.Trajectory, summary: dict, out_dir: P
     outputs.write_text(out_dir / "table_ii.csv", "\n".join(rows) + "\n")
     np.savez_compressed(out_dir / "trajectories.npz", labels=np.array([f"{b}|{a}" for b, a in study.labels]),
                         **{k: np.asarray(getattr(traj, k)) for k in traj.__dataclass_fields__})
-    paths += [out_dir / n for n in ("table_ii.md", "results.json", "table_ii.csv", "trajectories.npz")]
-    paths.append(plots.figure_4(study.labels, traj, out_dir / "fig4.png"))
+    paths += [out_dir / n for n in OUTPUT_FILES[:-1]]
+    paths.append(plots.figure_4(study.labels, traj, out_dir / OUTPUT_FILES[-1]))
     return paths
 
 
@@ -187,22 +193,48 @@ class MainJob(NamedTuple):
 
 
 def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, progress: bool = True,
-             gains: dict[str, Gains] | None = None) -> MainJob:
+             gains: dict[str, Gains] | None = None, resume: bool = False) -> MainJob:
     """`coopjax experiments`: for each gain set of `gains` ({name: Gains}, default
     `gain_sets`), run the six cases, summarise and write the outputs to out_dir/<name>/.
-    One compiled program serves every gain set."""
+    One compiled program serves every gain set.
+
+    The run folder is claimed before the first compile (`outputs.claim_run_folder`:
+    another run's files are refused); the manifest lists the gain sets done so far, so
+    ``resume`` continues a killed job from the first gain set not written, and says
+    complete once all are."""
     t0 = time.perf_counter()
-    outputs.output_dir(out_dir)  # refused now, not after the run
     study = paper_study(duration, dtype=dtype)
+    gains = gains or gain_sets(study.dtype)
+    settings = {"duration": duration, "dtype": study.dtype.name,
+                "gains": {name: Gn.gains_to_dict(g) for name, g in gains.items()}}
+    done = _done_gain_sets(Path(out_dir)) if resume else []  # before the claim rewrites the manifest
+    out_dir = outputs.claim_run_folder(out_dir, "coopjax experiments", settings, resume)
     program = B.chunk_program(study)
-    summaries = {}
-    for name, g in (gains or gain_sets(study.dtype)).items():
+    summaries, files = {}, []
+    for name, g in gains.items():
+        folder = Path(out_dir) / name
+        if name in done:
+            summaries[name] = json.loads((folder / "results.json").read_text())
+            summaries[name]["files"] = [str(folder / f) for f in OUTPUT_FILES]
+            files += [folder / f for f in OUTPUT_FILES]
+            continue
         t1 = time.perf_counter()
         s = dataclasses.replace(study, gains=g)
         traj = B.run_study(s, progress=progress, program=program)
         summary = summarize(s, traj)
         summary |= {"gains": name, "sigma": float(g.sigma), "wall_time_s": time.perf_counter() - t1,
                     "duration_s": duration, "dtype": study.dtype.name}
-        summary["files"] = [str(p) for p in write_outputs(s, traj, summary, Path(out_dir) / name)]
+        summary["files"] = [str(p) for p in write_outputs(s, traj, summary, folder)]
         summaries[name] = summary
+        files += [Path(f) for f in summary["files"]]
+        done.append(name)
+        outputs.write_manifest(out_dir, "coopjax experiments", settings, complete=len(done) == len(gains),
+                               files=files, extra={"done": done})
     return MainJob(summaries, time.perf_counter() - t0)
+
+
+def _done_gain_sets(out_dir: Path) -> list[str]:
+    try:
+        return list(json.loads((out_dir / outputs.MANIFEST).read_text()).get("done", []))
+    except (OSError, ValueError):
+        return []

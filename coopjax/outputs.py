@@ -112,7 +112,8 @@ def versions() -> dict:
 
 def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: str = "--out") -> Path:
     """Make `folder` this run's: refuse a folder that holds another run's files (naming
-    them and what to do), accept the same run's folder only with ``resume``, and write the
+    them and what to do) and an incomplete run of the same settings unless ``resume``; a
+    complete run of the same settings is written over (the same files).  Writes the
     manifest marked incomplete.  `settings` (JSON-able) identify the run."""
     folder = output_dir(folder, "--resume" if resume else flag)
     manifest = folder / MANIFEST
@@ -126,10 +127,7 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
         if not same:
             raise ValueError(f"{flag} {folder} holds the files of another run ({old.get('command')!r} with "
                              f"{old.get('settings')}): name another folder, or clear it first")
-        if not resume and old.get("complete"):
-            raise ValueError(f"{flag} {folder} holds this run already, complete ({', '.join(others)}): "
-                             "name another folder or clear it")
-        if not resume:
+        if not resume and not old.get("complete"):
             raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "
                              "to continue it, or clear it")
     elif others:
@@ -141,8 +139,12 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
     return folder
 
 
-def write_manifest(folder, command: str, settings: dict, complete: bool, files=()) -> Path:
+def write_manifest(folder, command: str, settings: dict, complete: bool, files=(), extra: dict | None = None) -> Path:
     """manifest.json: the command, its settings, the versions, and whether the run is
-    complete (written last, so a folder whose manifest says complete holds every file)."""
-    return write_json(Path(folder) / MANIFEST, {"command": command, "settings": settings, "complete": complete,
-                                                "files": [Path(f).name for f in files], "versions": versions()})
+    complete (written last, so a folder whose manifest says complete holds every file);
+    `extra`: what the command needs to resume (e.g. the parts done)."""
+    folder = Path(folder)
+    names = [str(Path(f).resolve().relative_to(folder.resolve())) if Path(f).resolve().is_relative_to(folder.resolve())
+             else Path(f).name for f in files]
+    return write_json(folder / MANIFEST, {"command": command, "settings": settings, "complete": complete,
+                                          "files": names, "versions": versions(), **(extra or {})})

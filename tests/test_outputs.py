@@ -112,3 +112,50 @@ def test_a_killed_monte_carlo_resumes_to_the_same_result(tmp_path):
     manifest = json.loads((tmp_path / "split" / "manifest.json").read_text())
     assert manifest["complete"] and "montecarlo.json" in manifest["files"]
     assert not (tmp_path / "split" / montecarlo.PROGRESS).exists()
+
+
+def test_run_folders_refuse_other_runs_and_resume_their_own(tmp_path):
+    settings = {"n": 2}
+    folder = outputs.claim_run_folder(tmp_path / "run", "coopjax montecarlo", settings, resume=False)
+    with pytest.raises(ValueError, match="holds an incomplete run of these settings: pass --resume"):
+        outputs.claim_run_folder(folder, "coopjax montecarlo", settings, resume=False)
+    with pytest.raises(ValueError, match=r"holds the files of another run \('coopjax montecarlo' with \{'n': 2\}\)"):
+        outputs.claim_run_folder(folder, "coopjax montecarlo", {"n": 3}, resume=True)
+    outputs.claim_run_folder(folder, "coopjax montecarlo", settings, resume=True)
+    outputs.write_manifest(folder, "coopjax montecarlo", settings, complete=True, files=[folder / "a.json"])
+    outputs.claim_run_folder(folder, "coopjax montecarlo", settings, resume=False)  # the same run again: written over
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match=r"holds files of something else \(notes.txt\)"):
+        outputs.claim_run_folder(other, "coopjax experiments", settings, resume=False)
+    with pytest.raises(ValueError, match="--resume .*empty: no run there"):
+        outputs.claim_run_folder(tmp_path / "empty", "coopjax experiments", settings, resume=True)
+
+
+def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path):
+    from coopjax import experiments
+
+    calls = []
+    write = experiments.write_outputs
+
+    def write_then_die(*args):
+        calls.append(args[-1].name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return write(*args)
+
+    import unittest.mock
+
+    with unittest.mock.patch.object(experiments, "write_outputs", write_then_die), pytest.raises(KeyboardInterrupt):
+        experiments.main_job(tmp_path / "exp", progress=False)
+    manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
+    assert manifest["done"] == ["table_i"] and not manifest["complete"]
+    first = (tmp_path / "exp" / "table_i" / "table_ii.md").read_text()
+    with unittest.mock.patch.object(experiments.B, "run_study", wraps=experiments.B.run_study) as runs:
+        job = experiments.main_job(tmp_path / "exp", progress=False, resume=True)
+    assert runs.call_count == 1  # only sigma_500 ran again
+    manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["done"] == ["table_i", "sigma_500"]
+    assert (tmp_path / "exp" / "table_i" / "table_ii.md").read_text() == first
+    assert set(job.summaries) == {"table_i", "sigma_500"} and "table_i/table_ii.md" in manifest["files"]
