@@ -313,7 +313,15 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
     transient error-norm RMSEs, the saturated share and the largest arm-weld violation,
     and the paired comparison per person: the share of people whose steady attitude-norm
     RMSE the adaptive laws lowered, and the median relative change."""
-    out = {"cases": {}, "transient_end_s": float(metrics["transient_end"])}
+    n = len(metrics["diverged"])
+    keys = [k for k in ("steady_rmse", "transient_rmse", "steady_norm_rmse", "transient_norm_rmse", "max_saturation",
+                        "saturated_share", "max_abs_torque", "max_arm_weld", "max_f_h") if k in metrics]
+    values = np.concatenate([np.reshape(np.asarray(metrics[k], float), (n, -1)) for k in keys] or [np.zeros((n, 0))],
+                            axis=1)
+    finite = np.all(np.isfinite(values), axis=1)  # a diverged scenario is frozen: its metrics stay finite
+    out = {"cases": {}, "transient_end_s": float(metrics["transient_end"]),
+           "scenarios": n, "diverged_scenarios": int(np.sum(metrics["diverged"])),
+           "nonfinite_scenarios": int(np.sum(~finite))}
     adaptive, diverged = metrics["adaptive"], metrics["diverged"]
     for case, on in (("without", False), ("with", True)):
         rows = adaptive == on
@@ -353,6 +361,9 @@ def format_summary(summary: dict) -> str:
             lines.append(f"| {case} adaptive | {name} | " + " | ".join(f"{s[k]:.4g}" for k in
                          ("mean", "p5", "p50", "p95", "cvar", "max")) + f" | {100 * s['diverged_share']:.1f}% |")
     lines += ["", f"Steady state: t >= {summary['transient_end_s']:g} s; transient before."]
+    if "nonfinite_scenarios" in summary:
+        lines.append(f"Of {summary['scenarios']} scenarios, {summary['diverged_scenarios']} diverged (flagged and frozen) "
+                     f"and {summary['nonfinite_scenarios']} have a non-finite metric.")
     p = summary.get("paired")
     if p and p["people"] == 0:
         lines.append("Paired: no person stayed bounded in both runs, so there is no paired statistic.")

@@ -81,6 +81,7 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
     assert "3 sampled people x 2 case(s) = 6 scenarios" in printed and "| with adaptive | steady_attitude_rad |" in printed
     summary = json.loads((out_dir / "montecarlo.json").read_text())
     assert set(summary["cases"]) == {"without", "with"} and summary["seed"] == 4
+    assert summary["scenarios"] == 6 and summary["nonfinite_scenarios"] == 0  # a divergence is flagged, never NaN
     for case in summary["cases"].values():
         s = case["steady_attitude_rad"]
         assert s["count"] + round(3 * s["diverged_share"]) == 3

@@ -72,6 +72,9 @@ def test_a_batch_where_everyone_diverged_writes_strict_json_and_says_so(tmp_path
     stats = json.loads(text)["cases"]["with"]["steady_attitude_rad"]
     assert stats["p50"] is None and stats["count"] == 0 and stats["diverged_share"] == 1.0
     assert "no statistic: every scenario diverged" in montecarlo.format_summary(summary)
+    assert summary["diverged_scenarios"] == 2 and summary["nonfinite_scenarios"] == 0
+    metrics["max_f_h"] = np.array([1.0, np.nan])
+    assert montecarlo.summarize(metrics)["nonfinite_scenarios"] == 1
 
 
 def test_a_killed_monte_carlo_resumes_to_the_same_result(tmp_path):
