@@ -99,7 +99,8 @@ def cmd_tune(args) -> int:
         steps=args.steps, horizon=args.horizon, window=args.window, chunk=args.chunk, mode=args.mode,
         objective=args.objective, alpha=args.alpha, lr=args.lr, warmup=args.warmup, clip=args.clip,
         val_every=args.val_every, val_n=args.val_n, val_horizon=args.val_horizon, val_seed=args.val_seed,
-        seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight)
+        seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
+        val_margin=args.val_margin)
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
     state = tune.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
@@ -264,6 +265,8 @@ def main(argv=None) -> int:
     p.add_argument("--val-horizon", type=float, default=d.val_horizon,
                    help=f"seconds of each validation run (default {d.val_horizon:g})")
     p.add_argument("--val-seed", type=int, default=d.val_seed, help=f"validation people's seed ({d.val_seed})")
+    p.add_argument("--val-margin", type=int, default=d.val_margin,
+                   help="validation people whose stability margin is computed at each validation (0: none)")
     p.add_argument("--seed", type=int, default=d.seed, help="training people's seed stream (default 0)")
     p.add_argument("--group", type=int, help="scenarios per compiled program (default: whole batch on a GPU, "
                    f"{tune.CPU_GRAD_GROUP} per CPU device)")

@@ -407,7 +407,9 @@ class TuneConfig:
     lr, warmup, clip: Adam with a linear warmup over `warmup` steps, cosine decay to lr/10,
     and `clip_by_global_norm(clip)`.  val_every, val_n, val_horizon (s), val_seed: the
     held-out validation.  seed: the training people's seed stream.  dtype: "float64" or
-    "float32".  group: scenarios per program (None: the engine's default).
+    "float32".  group: scenarios per program (None: the engine's default).  val_margin: how
+    many of the validation people get their stability margin (`coopjax.margin`) at each
+    validation (0: none; one Jacobian of the tick per person).
     """
 
     init: str = "sigma_500"
@@ -433,6 +435,7 @@ class TuneConfig:
     seed: int = 0
     dtype: str = "float64"
     group: int | None = None
+    val_margin: int = 0
 
     def __post_init__(self):
         checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
@@ -456,6 +459,9 @@ class TuneConfig:
             raise ValueError(f"mode (--mode) must be one of {MODES}, got {self.mode!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
+        if not (isinstance(self.val_margin, (int, np.integer)) and 0 <= self.val_margin <= self.val_n):
+            raise ValueError(f"val_margin (--val-margin) must be an integer in [0, val_n = {self.val_n}], "
+                             f"got {self.val_margin!r}")
         for name in ("seed", "val_seed"):
             if not 0 <= getattr(self, name) < 2**32:
                 raise ValueError(f"{name} (--{name.replace('_', '-')}) must be in [0, 2^32), got {getattr(self, name)}")
@@ -532,7 +538,8 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
             from err
     saved = meta.get("config", {})
     now = config.to_json()
-    diff = [k for k in now if saved.get(k) != now[k]]
+    defaults = TuneConfig().to_json()  # a setting added since the checkpoint was written ran at its default
+    diff = [k for k in now if saved.get(k, defaults[k]) != now[k]]
     if diff:
         k = diff[0]
         raise ValueError(f"--resume {folder}: the checkpoint is of another run: {k} is {saved.get(k)!r} there, "
@@ -584,7 +591,7 @@ def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: 
 
 HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "scenario_seconds", "wall_s", "val_loss",
                 "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50", "val_pos_p95",
-                "val_pos_cvar10")
+                "val_pos_cvar10", "val_margin_p50", "val_margin_max")
 
 
 def initial_gains(init: str, dtype) -> Gn.Gains:
@@ -648,6 +655,9 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         row = {key: None for key in HISTORY_KEYS} | {"step": k}
         if k % config.val_every == 0 or k == config.steps:
             v = validate(engine, state.theta, val_people, val_horizon)
+            if config.val_margin:
+                radius = margins(setup, space.gains(state.theta), B.take(val_people, range(config.val_margin)))
+                v |= {"val_margin_p50": float(np.median(radius)), "val_margin_max": float(np.max(radius))}
             scenario_s += config.val_n * val_horizon * dt
             row |= v
             if v["val_loss"] < state.best_score:
@@ -702,7 +712,7 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
     vals = [r for r in state.history if r.get("val_loss") is not None]
     first, best = vals[0], next(r for r in vals if r["step"] == state.best_step)
     cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
-            "val_pos_p95", "val_pos_cvar10")
+            "val_pos_p95", "val_pos_cvar10") + (("val_margin_p50", "val_margin_max") if config.val_margin else ())
     done = min(state.step, config.steps)
     lines = [f"# Tuning run: {done} {'' if done == config.steps else f'of {config.steps} '}steps from {config.init}", "",
              f"{space.describe()}; {config.batch} people per step over {config.horizon:g} s "

@@ -67,7 +67,7 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
 
 def test_experiments_refuses_a_bad_duration(capsys):
     assert cli.main(["experiments", "--duration", "-1", "--quiet"]) == 2
-    assert "duration and dt must be > 0 s" in capsys.readouterr().err
+    assert "duration (--duration) must be a finite number of seconds" in capsys.readouterr().err
 
 
 def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):

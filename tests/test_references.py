@@ -66,7 +66,7 @@ def test_grasp_point_references_are_consistent_with_the_load_reference():
 
 
 def test_references_through_pitch_90_or_out_of_reach_are_refused():
-    with pytest.raises(ValueError, match=r"waypoints.rpy pitch \(column 1\) must stay inside"):
+    with pytest.raises(ValueError, match=r"waypoints.rpy pitch \(column 1\) must lie inside"):
         R.Waypoints(times=(0, 1), positions=((0, 0, 0), (0, 0, 0)), rpy=((0, 0, 0), (0, np.pi / 2, 0)))
     with pytest.raises(ValueError, match="waypoints.times must start at 0 and increase strictly"):
         R.Waypoints(times=(0, 2, 1), positions=((0, 0, 0),) * 3, rpy=((0, 0, 0),) * 3)

@@ -203,12 +203,15 @@ def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
 
 def test_a_run_out_of_time_budget_writes_its_outputs_and_resumes(tmp_path):
     """A spent --time-budget stops after the step that spent it, with the best-so-far
-    outputs written; a resume without a budget ends where an uninterrupted run ends."""
-    config = _config(steps=2, val_every=1)
+    outputs written; a resume without a budget ends where an uninterrupted run ends.  The
+    validation reports the stability margin of one held-out person (below 1 at σ = 500)."""
+    config = _config(steps=2, val_every=1, val_margin=1)
     stopped = T.tune(config, tmp_path / "run", progress=False, time_budget_s=0.0)
     assert stopped.step == 1
     assert (tmp_path / "run" / "gains.json").exists()
     assert "# Tuning run: 1 of 2 steps" in (tmp_path / "run" / "summary.md").read_text()
+    assert 0.9 < stopped.history[0]["val_margin_max"] < 1.0
+    assert "val_margin_max" in (tmp_path / "run" / "summary.md").read_text()
     resumed = T.tune(config, tmp_path / "run", resume=True, progress=False)
     whole = T.tune(config, tmp_path / "whole", progress=False)
     assert resumed.step == whole.step == 3
