@@ -100,27 +100,27 @@ def _compile_all(lowered: dict, parallel: int) -> dict:
         return dict(pool.map(one, lowered.items()))
 
 
-def _batch_inputs(setup: B.Setup, n: int, seed: int = 0):
-    """A study of n sampled people (adaptive laws on) and its sharded inputs."""
+def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0):
+    """The forward chunk program of n sampled people (adaptive laws on, σ = 500), its
+    placed arguments (gains, scenarios, reference, loop states) and the first chunk's
+    ticks, and the mesh."""
     study = B.Study.of(setup, MC.sample_scenarios(seed, n, dtype=setup.dtype), (("sampled", True),) * n)
     mesh = D.batch_mesh()
     scenarios, loops = B.placed_batch(study, mesh)
-    return study, mesh, scenarios, loops
+    args = (D.replicate(E.gain_sets(setup.dtype)["sigma_500"], mesh), scenarios, D.replicate(study.reference, mesh),
+            loops)
+    return B.chunk_program(study, mesh), args, D.replicate(np.arange(0, ticks, dtype=np.int32), mesh), mesh
 
 
 def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None) -> list[dict]:
     """Throughput rows of one precision (run inside a process of that precision)."""
     setup = E.paper_setup(E.DURATION, dtype)
-    gains = E.gain_sets(setup.dtype)["sigma_500"]
     n_ticks = setup.reference.n_ticks
     if (TIMED_CHUNKS + 1) * ticks > n_ticks:
         raise ValueError(f"ticks must be <= {n_ticks // (TIMED_CHUNKS + 1)} for a {E.DURATION:g} s reference")
     inputs, lowered = {}, {}
     for n in sizes:
-        study, mesh, scenarios, loops = _batch_inputs(setup, n)
-        program = B.chunk_program(study, mesh)
-        args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
-        ticks0 = D.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
+        program, args, ticks0, mesh = _chunk_inputs(setup, n, ticks)
         inputs[n] = (mesh, args)
         lowered[n] = program.step.lower(*args, ticks0)
     compiled = _compile_all(lowered, parallel)
@@ -195,11 +195,7 @@ def compile_profile(batch: int, ticks: int, dtype: str) -> dict:
     cache off, so the compile is cold) and one timed chunk, under this process's
     ``XLA_FLAGS``."""
     setup = E.paper_setup(E.DURATION, dtype)
-    gains = E.gain_sets(setup.dtype)["sigma_500"]
-    study, mesh, scenarios, loops = _batch_inputs(setup, batch)
-    program = B.chunk_program(study, mesh)
-    args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
-    span = D.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
+    program, args, span, _ = _chunk_inputs(setup, batch, ticks)
     t0 = time.perf_counter()
     lowered = program.step.lower(*args, span)
     t_lower = time.perf_counter() - t0

@@ -212,7 +212,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     program = B.chunk_program(study)
     summaries, files = {}, []
     for name, g in gains.items():
-        folder = Path(out_dir) / name
+        folder = out_dir / name
         if name in done:
             summaries[name] = json.loads((folder / "results.json").read_text())
             summaries[name]["files"] = [str(folder / f) for f in OUTPUT_FILES]
@@ -224,9 +224,10 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
         summary = summarize(s, traj)
         summary |= {"gains": name, "sigma": float(g.sigma), "wall_time_s": time.perf_counter() - t1,
                     "duration_s": duration, "dtype": study.dtype.name}
-        summary["files"] = [str(p) for p in write_outputs(s, traj, summary, folder)]
+        written = write_outputs(s, traj, summary, folder)
+        summary["files"] = [str(p) for p in written]
         summaries[name] = summary
-        files += [Path(f) for f in summary["files"]]
+        files += written
         done.append(name)
         outputs.write_manifest(out_dir, "coopjax experiments", settings, complete=len(done) == len(gains),
                                files=files, extra={"done": done})

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from coopjax import outputs
 from coopjax._pytree import pytree_dataclass
 
 #: Table I as read in spec section 9, axis order [s_x s_y s_z | φ θ ψ | p_i x y z].
@@ -150,7 +151,7 @@ def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gain
 
 
 def save_gains(gains: Gains, path: str | Path) -> None:
-    Path(path).write_text(json.dumps(gains_to_dict(gains), indent=2) + "\n")
+    outputs.write_json(path, gains_to_dict(gains))
 
 
 def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains:

@@ -232,8 +232,7 @@ def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgra
     n = study.reference.n_ticks
     start = save = None
     if checkpoint is not None:
-        template = B.initial_loops(study)
-        start = load_progress(checkpoint, template) if Path(checkpoint).exists() else None
+        start = load_progress(checkpoint, B.initial_loops(study)) if Path(checkpoint).exists() else None
         save = functools.partial(save_progress, checkpoint)
     acc, final = B.collect(study, program, reduce=lambda rec, t: _chunk_sums(rec, t, transient_end),
                            combine=B.RunningSums.combine, progress=progress, desc="Monte Carlo", cpu_group=cpu_group,
@@ -275,11 +274,7 @@ def save_progress(path: Path, progress: B.Progress) -> None:
 def load_progress(path: Path, loops_template: RO.LoopState) -> B.Progress:
     """The `batch.Progress` saved by `save_progress`; `loops_template` gives the LoopState
     structure (any batch size)."""
-    try:
-        with np.load(path) as z:
-            data = {k: z[k] for k in z.files}
-    except Exception as err:  # noqa: BLE001 (a zip or npy error: the file is unusable)
-        raise ValueError(f"--resume: {path} is corrupt or incomplete ({type(err).__name__}: {err})") from err
+    data = outputs.load_npz(path)
     treedef = jax.tree_util.tree_structure(loops_template)
 
     def sums(prefix):
@@ -296,16 +291,6 @@ def load_progress(path: Path, loops_template: RO.LoopState) -> B.Progress:
                       parts=[sums(f"part{g}") for g in range(n_parts)],
                       finals=[loops(f"final{g}") for g in range(n_parts)],
                       acc=sums("acc") if has_acc else None, loops=loops("loops") if has_acc else None)
-
-
-def _jsonable(d):
-    if isinstance(d, dict):
-        return {k: _jsonable(v) for k, v in d.items()}
-    if isinstance(d, np.ndarray):
-        return d.tolist()
-    if isinstance(d, (np.floating, np.integer)):
-        return d.item()
-    return d
 
 
 def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
@@ -346,7 +331,7 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
                          "attitude_improved_share": float(np.mean(b < a)) if both.any() else float("nan"),
                          "attitude_change_median_pct": pct(50), "attitude_change_p5_pct": pct(5),
                          "attitude_change_p95_pct": pct(95)}
-    return _jsonable(out)
+    return outputs.strict_json(out)
 
 
 def format_summary(summary: dict) -> str:
@@ -403,17 +388,15 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     is complete."""
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
-    settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases),
-                "dtype": np.dtype(B.float_dtype(dtype)).name}
-    first_host = jax.process_index() == 0
-    out_dir = Path(out_dir)
     t0 = time.perf_counter()
     dtype = B.float_dtype(dtype)
-    gain_set = E.named_gains(gains, dtype)
-    sample_scenarios(seed, 1, dtype=dtype)  # the seed and the ranges are checked before the folder is claimed
+    settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name}
+    first_host = jax.process_index() == 0
+    out_dir = Path(out_dir)
+    # Every input is checked in building the study (no compile yet), then the folder is claimed.
+    study = montecarlo_study(n, seed, duration=duration, gains=E.named_gains(gains, dtype), cases=cases, dtype=dtype)
     if first_host:  # refused now, not after the run
         outputs.claim_run_folder(out_dir, "coopjax montecarlo", settings, resume)
-    study = montecarlo_study(n, seed, duration=duration, gains=gain_set, cases=cases, dtype=dtype)
     mesh = D.batch_mesh()
     checkpoint = out_dir / PROGRESS if first_host and jax.process_count() == 1 else None
     metrics = run_montecarlo(study, progress=progress, checkpoint=checkpoint)

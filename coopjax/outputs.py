@@ -71,6 +71,16 @@ def write_text(path, text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text), binary=False)
 
 
+def load_npz(path) -> dict:
+    """Every array of an ``.npz`` (a checkpoint) as a dict; a file that cannot be read as
+    one is refused as corrupt, naming it (``--resume``)."""
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as err:  # noqa: BLE001 (a zip or npy error: the file is unusable)
+        raise ValueError(f"--resume: {path} is corrupt or incomplete ({type(err).__name__}: {err})") from err
+
+
 def strict_json(value):
     """`value` with NumPy arrays and scalars as lists and numbers, and every NaN or
     infinity as None (JSON has no NaN)."""

@@ -152,8 +152,8 @@ def draw(frames: Frames, width: int = 320, height: int = 240, model=None,
 def _stamp(panel: np.ndarray, diverged: bool) -> None:
     """A thin red frame around a panel whose scenario has diverged."""
     if diverged:
-        panel[:3], panel[-3:], panel[:, :3], panel[:, -3:] = 255, 255, 255, 255
-        panel[:3, :, 1:], panel[-3:, :, 1:], panel[:, :3, 1:], panel[:, -3:, 1:] = 0, 0, 0, 0
+        for edge in (np.s_[:3], np.s_[-3:], np.s_[:, :3], np.s_[:, -3:]):
+            panel[edge] = (255, 0, 0)
 
 
 def write_animation(images: np.ndarray, path, fps: float) -> Path:

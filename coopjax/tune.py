@@ -529,13 +529,11 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
     path = folder / CHECKPOINT
     if not path.is_file():
         raise ValueError(f"--resume {folder}: no {CHECKPOINT} there")
+    data = outputs.load_npz(path)
     try:
-        with np.load(path) as z:
-            data = {k: z[k] for k in z.files}
         meta = json.loads(bytes(data.pop("meta")).decode())
-    except Exception as err:  # noqa: BLE001 (a zip, npy or JSON error: the file is unusable)
-        raise ValueError(f"--resume {folder}: {CHECKPOINT} is corrupt or incomplete ({type(err).__name__}: {err})") \
-            from err
+    except (KeyError, ValueError) as err:
+        raise ValueError(f"--resume: {path} is corrupt or incomplete ({type(err).__name__}: {err})") from err
     saved = meta.get("config", {})
     now = config.to_json()
     defaults = TuneConfig().to_json()  # a setting added since the checkpoint was written ran at its default
