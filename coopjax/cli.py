@@ -9,8 +9,11 @@
                    devices: statistics and a distribution plot in ``montecarlo_out/``.
 ``coopjax bench``  closed-loop throughput, gradient cost, memory and compile times against
                    the MuJoCo C + NumPy loop on one core, on this machine's device.
-``coopjax tune``   tune the gains by gradients through the closed loop over sampled people,
-                   validated on held-out people; resumable (``--resume DIR``).
+``coopjax tune``   tune the gains by gradients (or by CMA-ES, ``--method cmaes``) through the
+                   closed loop over sampled people, validated on held-out people; resumable
+                   (``--resume DIR``).
+``coopjax compare``  gain sets side by side on the same held-out people (their Monte Carlo
+                   folders and tuning runs): the tuning study's table and cost figure.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from pathlib import Path
 
 import mujoco
 
-from coopjax import bench, devices, experiments, montecarlo, outputs, scene, tune
+from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tune
 from coopjax.scene import SceneError
 
 
@@ -100,13 +103,22 @@ def cmd_tune(args) -> int:
         objective=args.objective, alpha=args.alpha, lr=args.lr, warmup=args.warmup, clip=args.clip,
         val_every=args.val_every, val_n=args.val_n, val_horizon=args.val_horizon, val_seed=args.val_seed,
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
-        val_margin=args.val_margin)
+        val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
+        es_sigma=args.es_sigma)
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
     state = tune.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
     print((out / "summary.md").read_text())
     print(f"best gains on validation: step {state.best_step}; wrote {out}/gains.json, history.csv, "
           "learning_curve.png, summary.md")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    devices.configure("float64", cache=not args.no_cache)
+    report = compare.main_job([compare.Entry.parse(e) for e in args.entry], Path(args.out), args.margin_n)
+    print((Path(args.out) / "compare.md").read_text())
+    print(f"wrote {', '.join(report['files'])}")
     return 0
 
 
@@ -217,7 +229,7 @@ def main(argv=None) -> int:
     p.add_argument("--forward-mode-ticks", type=int, help="horizon of the forward-mode row (default: --grad-ticks)")
     p.add_argument("--compile-flags", action="append", metavar="XLA_FLAGS",
                    help="profile a cold compile of the float32 chunk program under these XLA flags ('' for the "
-                        "defaults; repeat to compare)")
+                        "defaults; repeat to compare; write flags as --compile-flags=--xla_...)")
     p.add_argument("--compile-batch", type=int, default=4096, help="batch of the compile profiles (default 4096)")
     p.add_argument("--baseline-scenarios", type=int, default=4, help="scenarios of the MuJoCo C + NumPy baseline")
     p.add_argument("--baseline-ticks", type=int, default=500, help="ticks per baseline scenario")
@@ -242,6 +254,15 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_render)
 
     d = tune.TuneConfig()
+    p = sub.add_parser("compare", help="gain sets side by side on the same held-out people")
+    p.add_argument("--entry", action="append", default=[], metavar="NAME=MONTECARLO_DIR[,RUN_DIR]",
+                   help="a gain set: its `coopjax montecarlo` folder and, if tuned, its `coopjax tune` run (repeat)")
+    p.add_argument("--margin-n", type=int, default=0,
+                   help="held-out people (the first ones) whose stability margin is computed per entry (0: none)")
+    p.add_argument("--out", default="compare_out", help="output folder (default: compare_out)")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.set_defaults(func=cmd_compare)
+
     p = sub.add_parser("tune", help="tune the gains by gradients through the closed loop")
     p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default) or a gains .json file")
     p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
@@ -258,6 +279,13 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=d.lr, help=f"peak Adam learning rate (default {d.lr:g})")
     p.add_argument("--warmup", type=int, default=d.warmup, help=f"warmup steps (default {d.warmup})")
     p.add_argument("--clip", type=float, default=d.clip, help=f"gradient global-norm clip (default {d.clip:g})")
+    p.add_argument("--method", choices=tune.METHODS, default=d.method,
+                   help="gradient (default: Adam on the gradient) or cmaes (CMA-ES on the values, the baseline)")
+    p.add_argument("--popsize", type=int, help="CMA-ES candidates per generation (default: pycma's 4 + 3 ln P)")
+    p.add_argument("--es-sigma", type=float, default=d.es_sigma,
+                   help=f"CMA-ES initial step size in θ (default {d.es_sigma:g}, about ±35%% on a gain)")
+    p.add_argument("--person-clip", type=float, metavar="K",
+                   help="clip each person's share of the gradient to K times the median share's norm (default: off)")
     p.add_argument("--margin-weight", type=float, default=d.margin_weight,
                    help="weight of the stability-margin penalty (0: off; costs a Jacobian per person and step)")
     p.add_argument("--val-every", type=int, default=d.val_every, help=f"validate every k steps ({d.val_every})")

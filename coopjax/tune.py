@@ -47,6 +47,7 @@ from jax.flatten_util import ravel_pytree
 
 from coopjax import batch as B
 from coopjax import devices as D
+from coopjax import es as ES
 from coopjax import experiments as E
 from coopjax import gains as Gn
 from coopjax import margin as Mg
@@ -65,6 +66,8 @@ EULER_BOUND = 1.0
 #: `batch.CPU_GROUP` for the forward, larger CPU batches go through it in groups.
 CPU_GRAD_GROUP = 2
 MODES = ("reverse", "forward")
+#: How a run searches: Adam on the gradient, or CMA-ES (`coopjax.es`) on the values alone.
+METHODS = ("gradient", "cmaes")
 ADAPTIVE_FIELDS = ("gamma_d", "gamma_k")
 
 
@@ -176,23 +179,55 @@ class GainSpace:
 @dataclasses.dataclass
 class Result:
     """What `Engine.value_and_grad` returns: the batch loss, its gradient (θ-shaped; None
-    for a value alone), the per-scenario ℓ_i and diverged flags, and the gradient's norm."""
+    for a value alone), the per-scenario ℓ_i and diverged flags, the summed objective terms,
+    and with a gradient, per person: the norm of that person's share of it (after the
+    exclusions, before `person_clip`) and whether it was excluded as non-finite."""
 
     loss: float
     grad: dict | None
     losses: np.ndarray
     diverged: np.ndarray
     terms: dict
+    person_norms: np.ndarray | None = None
+    nonfinite: np.ndarray | None = None
 
     @property
     def grad_norm(self) -> float:
         return float(optax.global_norm(self.grad)) if self.grad is not None else float("nan")
 
 
+def combine_person_gradients(shares: np.ndarray, diverged: np.ndarray, person_clip: float | None = None
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The batch gradient from each person's share of it: (its sum (P,), the shares' norms
+    (n,), the non-finite mask (n,)).
+
+    shares: (n, P) person i's term of the batch-loss gradient (the aggregate's weight
+    included).  A diverged person is scored at the constant ℓ_bound, so its share is 0 by
+    the objective; it is set to 0 here rather than computed, because the derivative of a
+    step from a state at the divergence bound can overflow (0 · inf = NaN) and would poison
+    the sum.  A person not flagged diverged whose share is still non-finite is excluded and
+    counted (never a silent NaN).  person_clip κ (None: off): every share is scaled down to
+    at most κ times the median norm of the non-zero shares, so that one person near the
+    divergence bound, whose sensitivity grows without limit over a long horizon, cannot set
+    the step's direction alone."""
+    shares = np.where(np.asarray(diverged)[:, None], 0.0, shares)
+    nonfinite = ~np.all(np.isfinite(shares), axis=1)
+    shares = np.where(nonfinite[:, None], 0.0, shares)
+    norms = np.linalg.norm(shares, axis=1)
+    if person_clip is not None and np.any(norms > 0):
+        bound = person_clip * np.median(norms[norms > 0])
+        shares = shares * np.minimum(1.0, bound / np.maximum(norms, np.finfo(norms.dtype).tiny))[:, None]
+    return shares.sum(0), norms, nonfinite
+
+
 def _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
-    """One chunk of the batch: (the next `LoopState`s, the objective's per-scenario terms)."""
-    gains = gains_of(spec, base, theta)
-    new, rec = jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
+    """One chunk of the batch: (the next `LoopState`s, the objective's per-scenario terms).
+    theta: one row per scenario (leaves (B, ...)), so that the people of a batch never share
+    a derivative: the θ cotangent comes out per person, and a population of gain sets (one
+    candidate per group of rows) runs in the same program."""
+    def one(th, sc, lp):
+        return RO.advance(plant, config, gains_of(spec, base, th), sc, reference, lp, ticks)
+    new, rec = jax.vmap(one)(theta, scenarios, loops)
     return new, objective.chunk_terms(rec, t, transient_end, config.max_error)
 
 
@@ -219,7 +254,7 @@ def chunk_forward(config, objective, spec, plant, base, theta, loops, scenarios,
 def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
               g_floats, g_terms):
     """jit: the chunk's vector-Jacobian product, (cotangents of the next floats and of the
-    terms) -> (cotangent of θ, cotangent of this chunk's floats)."""
+    terms) -> (cotangent of the θ rows (per person), cotangent of this chunk's floats)."""
     floats, others, rebuild = split_floats(loops)
     f = _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild)
     _, pull, _ = jax.vjp(f, theta, floats, has_aux=True)
@@ -229,12 +264,15 @@ def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, ref
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def chunk_jvp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
               d_theta, d_floats):
-    """jit: the chunk with the tangents of every θ direction (leading axis P of d_theta and
-    d_floats): (next loops, terms, next tangents of the floats, tangents of the terms)."""
+    """jit: the chunk with the tangents of every θ direction (leading axis P of d_theta, the
+    same direction for every row, and of d_floats): (next loops, terms, next tangents of the
+    floats, tangents of the terms, (P, B) per person)."""
     floats, others, rebuild = split_floats(loops)
     f = _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild)
+    rows = jax.tree_util.tree_leaves(theta)[0].shape[0]
 
     def one(dth, dfl):
+        dth = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (rows,) + a.shape), dth)
         return jax.jvp(f, (theta, floats), (dth, dfl), has_aux=True)
     (new_floats, terms), (d_new, d_terms), new_others = jax.vmap(one, out_axes=(None, 0, None))(d_theta, d_floats)
     return rebuild(new_floats, new_others), terms, d_new, d_terms
@@ -252,14 +290,18 @@ class Engine:
     setup: the paper's setup (its full reference; the horizon picks how many ticks run).
     space: `GainSpace`.  objective: `Objective`.  chunk_ticks: ticks per compiled chunk.
     mode: "reverse" or "forward".  group: scenarios per program (default: the whole batch
-    on a GPU, `CPU_GRAD_GROUP` per CPU device).  The programs compile on first use and
-    serve every batch of the same group size, every horizon and every window.
+    on a GPU, `CPU_GRAD_GROUP` per CPU device).  person_clip: `combine_person_gradients`'s
+    κ (None: off).  The programs compile on first use and serve every batch of the same
+    group size, every horizon and every window.
     """
 
     def __init__(self, setup: B.Setup, space: GainSpace, objective: Objective, chunk_ticks: int = B.CHUNK_TICKS,
-                 mode: str = "reverse", group: int | None = None, mesh=None):
+                 mode: str = "reverse", group: int | None = None, mesh=None, person_clip: float | None = None):
         if mode not in MODES:
             raise ValueError(f"mode (--mode) must be one of {MODES}, got {mode!r}")
+        if person_clip is not None and not (math.isfinite(person_clip) and person_clip > 0):
+            raise ValueError(f"person_clip (--person-clip) must be a positive number, got {person_clip}")
+        self.person_clip = person_clip
         if chunk_ticks < 1:
             raise ValueError(f"chunk_ticks must be >= 1, got {chunk_ticks}")
         self.setup, self.space, self.objective, self.mode = setup, space, objective, mode
@@ -296,34 +338,43 @@ class Engine:
             ([range(size)], D.padded_size(size, self.mesh))
 
     def value_and_grad(self, theta: dict, scenarios: RO.Scenario, horizon_ticks: int, window_ticks: int | None = None,
-                       grad: bool = True) -> Result:
+                       grad: bool = True, per_person: bool = False) -> Result:
         """The batch loss of `scenarios` over the first `horizon_ticks` ticks and (with
         `grad`) its gradient w.r.t. θ, in this engine's mode, truncated to windows of
-        `window_ticks` (a multiple of the chunk) if given."""
+        `window_ticks` (a multiple of the chunk) if given; the people's shares of it are
+        combined by `combine_person_gradients` (this engine's `person_clip`).
+        per_person: θ holds one row per scenario (leaves (n, ...)), e.g. a population of
+        candidates each repeated over its people; values only (grad=False)."""
         self.check(horizon_ticks, window_ticks)
+        if per_person and grad:
+            raise ValueError("per-person θ rows give values only: pass grad=False")
         setup, ref = self.setup, self.setup.reference
         n_all = ref.n_ticks
         transient_end, n_steady = self.steady_window(horizon_ticks)
         t_all = np.asarray(ref.t)
         max_error = setup.config.max_error
         size = int(np.shape(scenarios.adaptive)[0])
+        thetas = theta if per_person else jax.tree_util.tree_map(
+            lambda a: np.broadcast_to(np.asarray(a), (size,) + np.shape(a)), theta)
         study = B.Study.of(setup, scenarios, range(size))
         loops_all = jax.tree_util.tree_map(np.asarray, initial_loops(setup.config, n_all, setup.plant, scenarios))
         groups, per = self._groups(size)
         whole = lambda tree: D.replicate(tree, self.mesh)  # noqa: E731
-        theta_d, ref_d, te = whole(theta), whole(ref), whole(np.asarray(transient_end, t_all.dtype))
+        ref_d, te = whole(ref), whole(np.asarray(transient_end, t_all.dtype))
         fixed = (whole(setup.plant), whole(self.space.base))
         spans = B.chunks(horizon_ticks, self.chunk_ticks)
         spans_d = [(a, b, whole(np.arange(a, b, dtype=np.int32)), whole(t_all[a:b])) for a, b in spans]
         cut = (lambda a: a > 0 and a % window_ticks == 0) if window_ticks else (lambda a: False)
+        common = dict(**self._static, plant=fixed[0], base=fixed[1], reference=ref_d, transient_end=te)
 
         forward_mode = grad and self.mode == "forward"
+        flat, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: a[0], thetas))
         if forward_mode:
-            flat, unravel = ravel_pytree(theta)
             basis = whole(jax.vmap(unravel)(jnp.eye(flat.size, dtype=flat.dtype)))
-        runs = []  # per group: (rows, placed scenarios, chunk-start states, summed terms, tangents of the terms)
+        runs = []  # per group: (rows, θ rows, scenarios, chunk-start states, terms, tangents of the terms, final)
         for rows in groups:
             sc, lp = B.placed_batch(study, self.mesh, rows, per, loops_all)
+            th = D.shard_batch(D.pad(B.take(thetas, rows), per), self.mesh)
             starts, terms, d_terms = [], None, None
             if forward_mode:
                 d_floats = jax.tree_util.tree_map(lambda a: jnp.zeros((flat.size,) + a.shape, a.dtype),
@@ -333,20 +384,18 @@ class Engine:
                 if forward_mode:
                     if cut(a):
                         d_floats = jax.tree_util.tree_map(jnp.zeros_like, d_floats)
-                    lp, part, d_floats, d_part = chunk_jvp(**self._static, plant=fixed[0], base=fixed[1], theta=theta_d,
-                                                           loops=lp, scenarios=sc, reference=ref_d, ticks=ticks, t=t,
-                                                           transient_end=te, d_theta=basis, d_floats=d_floats)
+                    lp, part, d_floats, d_part = chunk_jvp(**common, theta=th, loops=lp, scenarios=sc, ticks=ticks,
+                                                           t=t, d_theta=basis, d_floats=d_floats)
                     d_terms = d_part if d_terms is None else jax.tree_util.tree_map(jnp.add, d_terms, d_part)
                 else:
-                    lp, part = chunk_forward(**self._static, plant=fixed[0], base=fixed[1], theta=theta_d, loops=lp,
-                                             scenarios=sc, reference=ref_d, ticks=ticks, t=t, transient_end=te)
+                    lp, part = chunk_forward(**common, theta=th, loops=lp, scenarios=sc, ticks=ticks, t=t)
                 terms = part if terms is None else jax.tree_util.tree_map(jnp.add, terms, part)
-            runs.append((rows, sc, starts, terms, d_terms, lp))
+            runs.append((rows, th, sc, starts, terms, d_terms, lp))
 
         def host(tree, n):
             return D.unpad(D.gather(tree), n)
-        all_terms = {k: np.concatenate([host(r[3][k], len(r[0])) for r in runs]) for k in TERMS}
-        diverged = np.concatenate([host(r[5].diverged, len(r[0])) for r in runs])
+        all_terms = {k: np.concatenate([host(r[4][k], len(r[0])) for r in runs]) for k in TERMS}
+        diverged = np.concatenate([host(r[6].diverged, len(r[0])) for r in runs])
 
         def loss_of(terms):
             return self.objective.finish(terms, diverged, horizon_ticks, n_steady, max_error)
@@ -356,27 +405,30 @@ class Engine:
         if not grad:
             return result
 
-        total = jax.tree_util.tree_map(jnp.zeros_like, theta)
-        offset = 0
-        for rows, sc, starts, terms, d_terms, final in runs:
+        shares, offset = [], 0  # per group: (rows, P) each person's share of the gradient
+        for rows, th, sc, starts, terms, d_terms, final in runs:
             n = len(rows)
             g_group = {k: D.pad(np.asarray(g_terms[k])[offset:offset + n], per) for k in TERMS}
             g_group = {k: np.where(np.arange(per) < n, v, 0.0).astype(v.dtype) for k, v in g_group.items()}
             offset += n
-            if forward_mode:
-                contrib = sum(jnp.einsum("pb,b->p", d_terms[k], jnp.asarray(g_group[k])) for k in TERMS)
-                total = jax.tree_util.tree_map(jnp.add, total, unravel(contrib))
+            if forward_mode:  # (P, per) tangents of the terms, weighted per person
+                share = sum(np.asarray(D.gather(d_terms[k])).T * g_group[k][:, None] for k in TERMS)
+                shares.append(share[:n])
                 continue
             g_terms_d = D.shard_batch(g_group, self.mesh)
             g_floats = jax.tree_util.tree_map(jnp.zeros_like, split_floats(final)[0])
+            total = jax.tree_util.tree_map(jnp.zeros_like, th)
             for (a, _b, ticks, t), lp in zip(reversed(spans_d), reversed(starts)):
-                g_theta, g_floats = chunk_vjp(**self._static, plant=fixed[0], base=fixed[1], theta=theta_d, loops=lp,
-                                              scenarios=sc, reference=ref_d, ticks=ticks, t=t, transient_end=te,
+                g_theta, g_floats = chunk_vjp(**common, theta=th, loops=lp, scenarios=sc, ticks=ticks, t=t,
                                               g_floats=g_floats, g_terms=g_terms_d)
                 total = jax.tree_util.tree_map(jnp.add, total, g_theta)
                 if cut(a):
                     g_floats = jax.tree_util.tree_map(jnp.zeros_like, g_floats)
-        result.grad = jax.tree_util.tree_map(np.asarray, total)
+            rows_flat = jax.vmap(lambda row: ravel_pytree(row)[0])(total)
+            shares.append(host(rows_flat, n))
+        summed, norms, nonfinite = combine_person_gradients(np.concatenate(shares), diverged, self.person_clip)
+        result.grad = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(summed, flat.dtype)))
+        result.person_norms, result.nonfinite = norms, nonfinite
         return result
 
 
@@ -409,7 +461,11 @@ class TuneConfig:
     held-out validation.  seed: the training people's seed stream.  dtype: "float64" or
     "float32".  group: scenarios per program (None: the engine's default).  val_margin: how
     many of the validation people get their stability margin (`coopjax.margin`) at each
-    validation (0: none; one Jacobian of the tick per person).
+    validation (0: none; one Jacobian of the tick per person).  person_clip: each person's
+    share of a step's gradient is clipped to this many times the median share's norm
+    (`combine_person_gradients`; None: off).  method: "gradient" (Adam on the gradient) or
+    "cmaes" (`coopjax.es`: every generation scores `popsize` candidates, None: pycma's
+    default, on the step's `batch` people; es_sigma: its initial step size in θ).
     """
 
     init: str = "sigma_500"
@@ -436,6 +492,10 @@ class TuneConfig:
     dtype: str = "float64"
     group: int | None = None
     val_margin: int = 0
+    person_clip: float | None = None
+    method: str = "gradient"
+    popsize: int | None = None
+    es_sigma: float = ES.SIGMA0
 
     def __post_init__(self):
         checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
@@ -453,10 +513,21 @@ class TuneConfig:
             raise ValueError(f"lr (--lr) must be > 0, got {self.lr}")
         if not self.clip > 0:
             raise ValueError(f"clip (--clip) must be > 0, got {self.clip}")
+        if self.person_clip is not None and not (math.isfinite(self.person_clip) and self.person_clip > 0):
+            raise ValueError(f"person_clip (--person-clip) must be a positive number, got {self.person_clip}")
         if self.warmup < 0:
             raise ValueError(f"warmup (--warmup) must be >= 0, got {self.warmup}")
         if self.mode not in MODES:
             raise ValueError(f"mode (--mode) must be one of {MODES}, got {self.mode!r}")
+        if self.method not in METHODS:
+            raise ValueError(f"method (--method) must be one of {METHODS}, got {self.method!r}")
+        if self.method == "cmaes" and self.margin_weight:
+            raise ValueError("margin_weight (--margin-weight) is a term of the gradient method; "
+                             "it is not offered with --method cmaes")
+        if self.popsize is not None and not (isinstance(self.popsize, (int, np.integer)) and self.popsize >= 2):
+            raise ValueError(f"popsize (--popsize) must be an integer >= 2, got {self.popsize!r}")
+        if not (math.isfinite(self.es_sigma) and self.es_sigma > 0):
+            raise ValueError(f"es_sigma (--es-sigma) must be a positive number, got {self.es_sigma}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
         if not (isinstance(self.val_margin, (int, np.integer)) and 0 <= self.val_margin <= self.val_n):
@@ -517,7 +588,10 @@ def save_checkpoint(folder: Path, state: RunState, config: TuneConfig) -> None:
     """checkpoint.npz (arrays and the history as JSON, one file, written atomically)."""
     arrays = {f"theta.{k}": np.asarray(v) for k, v in state.theta.items()}
     arrays |= {f"best.{k}": np.asarray(v) for k, v in state.best_theta.items()}
-    arrays |= {f"opt.{i}": np.asarray(v) for i, v in enumerate(jax.tree_util.tree_leaves(state.opt_state))}
+    if isinstance(state.opt_state, ES.CMAES):
+        arrays["cmaes"] = np.frombuffer(state.opt_state.to_bytes(), dtype=np.uint8)
+    else:
+        arrays |= {f"opt.{i}": np.asarray(v) for i, v in enumerate(jax.tree_util.tree_leaves(state.opt_state))}
     meta = {"step": state.step, "best_score": state.best_score if math.isfinite(state.best_score) else None, "best_step": state.best_step,
             "config": config.to_json(), "history": state.history}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
@@ -542,18 +616,23 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
         k = diff[0]
         raise ValueError(f"--resume {folder}: the checkpoint is of another run: {k} is {saved.get(k)!r} there, "
                          f"{now[k]!r} now" + (f" (and {len(diff) - 1} more setting(s))" if len(diff) > 1 else ""))
-    leaves0, treedef = jax.tree_util.tree_flatten(opt_state0)
-    opt = [data.get(f"opt.{i}") for i in range(len(leaves0))]
-    if any(o is None or np.shape(o) != np.shape(l0) for o, l0 in zip(opt, leaves0)) or \
-            any(k.startswith("opt.") and int(k[4:]) >= len(leaves0) for k in data):
-        raise ValueError(f"--resume {folder}: the optimizer state in {CHECKPOINT} does not match this run's")
+    if isinstance(opt_state0, ES.CMAES):
+        if "cmaes" not in data:
+            raise ValueError(f"--resume {folder}: {CHECKPOINT} holds no CMA-ES state")
+        opt_state = ES.CMAES.from_bytes(bytes(data.pop("cmaes")))
+    else:
+        leaves0, treedef = jax.tree_util.tree_flatten(opt_state0)
+        opt = [data.get(f"opt.{i}") for i in range(len(leaves0))]
+        if any(o is None or np.shape(o) != np.shape(l0) for o, l0 in zip(opt, leaves0)) or \
+                any(k.startswith("opt.") and int(k[4:]) >= len(leaves0) for k in data):
+            raise ValueError(f"--resume {folder}: the optimizer state in {CHECKPOINT} does not match this run's")
+        opt_state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(o, l0.dtype) for o, l0 in zip(opt, leaves0)])
     theta, best = {}, {}
     for k, v in theta0.items():
         if np.shape(data.get(f"theta.{k}")) != np.shape(v) or np.shape(data.get(f"best.{k}")) != np.shape(v):
             raise ValueError(f"--resume {folder}: θ[{k}] in {CHECKPOINT} does not have the shape {np.shape(v)}")
         theta[k] = jnp.asarray(data[f"theta.{k}"], v.dtype)
         best[k] = jnp.asarray(data[f"best.{k}"], v.dtype)
-    opt_state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(o, l0.dtype) for o, l0 in zip(opt, leaves0)])
     return RunState(theta=theta, opt_state=opt_state, step=int(meta["step"]), best_theta=best,
                     best_score=float("inf") if meta["best_score"] is None else float(meta["best_score"]), best_step=int(meta["best_step"]), history=meta["history"])
 
@@ -587,9 +666,27 @@ def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: 
 # --- the loop
 
 
-HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "scenario_seconds", "wall_s", "val_loss",
+HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "grad_nonfinite", "person_grad_p50",
+                "person_grad_max", "es_best", "es_step_size", "scenario_seconds", "wall_s", "val_loss",
                 "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50", "val_pos_p95",
                 "val_pos_cvar10", "val_margin_p50", "val_margin_max")
+
+
+def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scenario, horizon_ticks: int) -> dict:
+    """One CMA-ES generation: its λ candidates, each scored by the objective's aggregate
+    over the same `people` (λ x n rows of one batched run, one θ row per scenario), told
+    to `es`.  Returns the history's fields: the candidates' mean score ("loss"), the best
+    score, the diverged share over every row, pycma's step size, and the rows run."""
+    candidates = es.ask(generation)
+    lam, n = len(candidates), int(np.shape(people.adaptive)[0])
+    thetas = [es.theta(x) for x in candidates]
+    rows = {f: np.repeat(np.stack([th[f] for th in thetas]), n, axis=0) for f in thetas[0]}
+    tiled = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * lam), people)
+    res = engine.value_and_grad(rows, tiled, horizon_ticks, grad=False, per_person=True)
+    scores = np.array([float(engine.objective.aggregate_loss(jnp.asarray(ls))) for ls in res.losses.reshape(lam, n)])
+    es.tell(candidates, scores)
+    return {"loss": float(scores.mean()), "es_best": float(scores.min()),
+            "train_diverged_share": float(res.diverged.mean()), "es_step_size": es.step_size, "rows": lam * n}
 
 
 def initial_gains(init: str, dtype) -> Gn.Gains:
@@ -623,15 +720,19 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     dt = setup.config.controller.dt
     space = GainSpace(initial_gains(config.init, dtype), dt, tie=config.tie, freeze=config.freeze)
     objective = config.make_objective()
-    engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.mode, config.group)
+    engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.mode, config.group,
+                    person_clip=config.person_clip)
     margin_term = margin_penalty_program(setup, space, objective) if objective.margin > 0 else None
     horizon, val_horizon = _ticks(config.horizon, dt), _ticks(config.val_horizon, dt)
     window = _ticks(config.window, dt) if config.window else None
     engine.check(horizon, window)  # bad settings are refused before any work
     engine.check(val_horizon)
-    optimizer = optimizer or default_optimizer(config)
     theta0 = space.initial()
-    opt0 = optimizer.init(theta0)
+    if config.method == "cmaes":
+        opt0 = ES.CMAES(theta0, config.es_sigma, config.popsize, config.seed)
+    else:
+        optimizer = optimizer or default_optimizer(config)
+        opt0 = optimizer.init(theta0)
     if not resume or out.is_dir():  # a missing --resume folder is refused by load_checkpoint
         outputs.output_dir(out, "--resume" if resume else "--out")
     if resume:
@@ -662,6 +763,11 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                 state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
         if k < config.steps:
             people = MC.sample_scenarios(training_seed(config.seed, k), config.batch, ranges, dtype=dtype)
+        if k < config.steps and config.method == "cmaes":
+            row |= es_generation(engine, state.opt_state, k, people, horizon)
+            state.theta = jax.tree_util.tree_map(jnp.asarray, state.opt_state.theta(state.opt_state.mean()))
+            scenario_s += row.pop("rows") * horizon * dt
+        elif k < config.steps:
             res = engine.value_and_grad(state.theta, people, horizon, window)
             if margin_term is not None:
                 value, g = margin_term(state.theta, people)
@@ -670,7 +776,11 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
             updates, opt_state = optimizer.update(res.grad, state.opt_state, state.theta)
             theta = optax.apply_updates(state.theta, updates)
             scenario_s += config.batch * horizon * dt
-            row |= {"loss": res.loss, "grad_norm": res.grad_norm, "train_diverged_share": float(res.diverged.mean())}
+            live = res.person_norms[~res.diverged]
+            row |= {"loss": res.loss, "grad_norm": res.grad_norm, "train_diverged_share": float(res.diverged.mean()),
+                    "grad_nonfinite": int(res.nonfinite.sum()),
+                    "person_grad_p50": float(np.median(live)) if live.size else None,
+                    "person_grad_max": float(np.max(live)) if live.size else None}
             state.theta, state.opt_state = theta, opt_state
         row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0}
         state.history.append(row)
@@ -712,10 +822,17 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
     cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
             "val_pos_p95", "val_pos_cvar10") + (("val_margin_p50", "val_margin_max") if config.val_margin else ())
     done = min(state.step, config.steps)
-    lines = [f"# Tuning run: {done} {'' if done == config.steps else f'of {config.steps} '}steps from {config.init}", "",
-             f"{space.describe()}; {config.batch} people per step over {config.horizon:g} s "
-             f"({config.mode} mode{f', windows of {config.window:g} s' if config.window else ''}), objective "
-             f"{config.objective}{f' (alpha {config.alpha:g})' if config.objective == 'cvar' else ''}, lr {config.lr:g}, "
+    if config.method == "cmaes":
+        search = (f"CMA-ES (pycma, λ = {state.opt_state.popsize}, initial step {config.es_sigma:g} in θ), every "
+                  f"candidate scored on the step's {config.batch} people over {config.horizon:g} s")
+    else:
+        search = (f"{config.batch} people per step over {config.horizon:g} s ({config.mode} mode"
+                  f"{f', windows of {config.window:g} s' if config.window else ''}"
+                  f"{f', person clip {config.person_clip:g}' if config.person_clip else ''}), lr {config.lr:g}")
+    lines = [f"# Tuning run ({config.method}): {done} {'' if done == config.steps else f'of {config.steps} '}steps "
+             f"from {config.init}", "",
+             f"{space.describe()}; {search}, objective "
+             f"{config.objective}{f' (alpha {config.alpha:g})' if config.objective == 'cvar' else ''}, "
              f"{config.dtype}; validation: {config.val_n} held-out people (seed {config.val_seed}) over "
              f"{config.val_horizon:g} s every {config.val_every} steps.", "",
              "| gains | " + " | ".join(cols) + " |", "|" + " --- |" * (len(cols) + 1),

@@ -115,7 +115,7 @@ def test_tune_runs_writes_every_output_and_resumes(tmp_path, capsys):
     out = tmp_path / "run"
     assert cli.main(["tune", *TUNE_SMALL, "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "# Tuning run: 2 steps from sigma_500" in printed and "| best (step" in printed
+    assert "# Tuning run (gradient): 2 steps from sigma_500" in printed and "| best (step" in printed
     for name in ("gains.json", "history.csv", "learning_curve.png", "summary.md", "checkpoint.npz"):
         assert (out / name).stat().st_size > 0, name
     rows = (out / "history.csv").read_text().splitlines()
@@ -127,6 +127,18 @@ def test_tune_runs_writes_every_output_and_resumes(tmp_path, capsys):
     assert "lr (--lr) must be > 0" in capsys.readouterr().err
     assert cli.main(["tune", *TUNE_SMALL, "--objective", "median", "--out", str(tmp_path / "x")]) == 2
     assert "objective (--objective) must be one of" in capsys.readouterr().err
+    assert cli.main(["tune", *TUNE_SMALL, "--person-clip", "-1", "--out", str(tmp_path / "x")]) == 2
+    assert "person_clip (--person-clip) must be a positive number" in capsys.readouterr().err
+
+
+def test_tune_cmaes_runs_the_baseline(tmp_path, capsys):
+    out = tmp_path / "es"
+    assert cli.main(["tune", *TUNE_SMALL, "--method", "cmaes", "--popsize", "2", "--out", str(out)]) == 0
+    assert "# Tuning run (cmaes): 2 steps from sigma_500" in capsys.readouterr().out
+    rows = (out / "history.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3 and "es_step_size" in rows[0]
+    assert cli.main(["tune", *TUNE_SMALL, "--method", "cmaes", "--popsize", "1", "--out", str(tmp_path / "y")]) == 2
+    assert "popsize (--popsize) must be an integer >= 2" in capsys.readouterr().err
 
 
 def test_experiments_runs_a_gains_file(tmp_path, capsys):

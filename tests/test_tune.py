@@ -153,6 +153,60 @@ def test_forward_mode_equals_reverse_mode_and_windows_truncate_both_alike(engine
         engines["reverse"].value_and_grad(theta, people, 10**6)
 
 
+def test_a_person_who_diverges_adds_nothing_to_the_gradient_and_no_nan(engines, space, people):
+    """A diverged person is scored at the constant bound, so the batch gradient of
+    [p, that person] is exactly half that of [p, p], in both modes, and finite, even where
+    that person's own derivative is not.  Here the person's push turns NaN at 0.02 s (in
+    float64 the stand-in for a float32 step from the divergence bound overflowing, as on the
+    GPU): its raw share of the gradient is NaN (0 · NaN), which a shared θ cotangent summed
+    into every entry before the per-person rows."""
+    theta = space.initial()
+    p0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), people)
+    h = p0.human
+    burst = jnp.array([0.0, jnp.nan])
+    wild = dataclasses.replace(p0, human=dataclasses.replace(
+        h, pulse_times=jnp.full((GROUP, 2), 0.02), pulse_width=jnp.full(GROUP, 0.3),
+        pulse_forces=jnp.stack([burst, burst], 1)))
+    calm = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), wild)
+    for mode, engine in engines.items():
+        pair = engine.value_and_grad(theta, calm, HORIZON)
+        mixed = engine.value_and_grad(theta, wild, HORIZON)
+        print(f"\n{mode}: diverged {mixed.diverged.tolist()}, share norms {mixed.person_norms.tolist()}")
+        assert mixed.diverged.tolist() == [False, True] and not pair.diverged.any()
+        assert not mixed.nonfinite.any() and mixed.person_norms[1] == 0.0
+        for k in theta:
+            assert np.all(np.isfinite(mixed.grad[k]))
+            np.testing.assert_allclose(mixed.grad[k], 0.5 * pair.grad[k], rtol=1e-9, atol=1e-14 * pair.grad_norm)
+
+
+def test_person_shares_are_masked_excluded_and_clipped():
+    shares = np.array([[1.0, 0.0], [0.0, 2.0], [np.nan, 1.0], [3.0, 4.0], [np.inf, 0.0], [300.0, 400.0]])
+    diverged = np.array([False, False, False, False, True, False])
+    total, norms, nonfinite = T.combine_person_gradients(shares, diverged)
+    assert nonfinite.tolist() == [False, False, True, False, False, False]  # the diverged one is not counted
+    np.testing.assert_allclose(norms, [1.0, 2.0, 0.0, 5.0, 0.0, 500.0])
+    np.testing.assert_allclose(total, [304.0, 406.0])
+    clipped, _, _ = T.combine_person_gradients(shares, diverged, person_clip=2.0)  # bound 2 x median(1, 2, 5, 500)
+    np.testing.assert_allclose(clipped, [1.0 + 3.0 + 4.2, 2.0 + 4.0 + 5.6])
+    with pytest.raises(ValueError, match=r"person_clip \(--person-clip\) must be a positive number"):
+        T.TuneConfig(person_clip=0.0)
+
+
+def test_per_person_theta_rows_score_each_row_with_its_own_gains(engines, space, people):
+    """A population in one program: row i runs with its own θ_i, as θ_i alone would."""
+    theta = space.initial()
+    other = {k: v + 0.3 for k, v in theta.items()}
+    rows = {k: jnp.stack([theta[k], other[k]]) for k in theta}
+    p0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), people)
+    engine = engines["reverse"]
+    both = engine.value_and_grad(rows, p0, HORIZON, grad=False, per_person=True)
+    for i, th in enumerate((theta, other)):
+        assert both.losses[i] == pytest.approx(engine.value_and_grad(th, p0, HORIZON, grad=False).losses[0], rel=1e-12)
+    assert both.losses[0] != both.losses[1]
+    with pytest.raises(ValueError, match="values only"):
+        engine.value_and_grad(rows, p0, HORIZON, per_person=True)
+
+
 # ------------------------------------------------------------------ the stability margin
 
 
@@ -209,7 +263,7 @@ def test_a_run_out_of_time_budget_writes_its_outputs_and_resumes(tmp_path):
     stopped = T.tune(config, tmp_path / "run", progress=False, time_budget_s=0.0)
     assert stopped.step == 1
     assert (tmp_path / "run" / "gains.json").exists()
-    assert "# Tuning run: 1 of 2 steps" in (tmp_path / "run" / "summary.md").read_text()
+    assert "# Tuning run (gradient): 1 of 2 steps" in (tmp_path / "run" / "summary.md").read_text()
     assert 0.9 < stopped.history[0]["val_margin_max"] < 1.0
     assert "val_margin_max" in (tmp_path / "run" / "summary.md").read_text()
     resumed = T.tune(config, tmp_path / "run", resume=True, progress=False)
@@ -270,3 +324,33 @@ def test_the_margin_penalty_adds_its_value_and_gradient(setup, space, people):
     theta = rough.initial() | {"gamma_d": jnp.asarray([30.0])}  # Γ_d σ dt -> the bound 1 (Euler factor -> 0)
     value, grad = T.margin_penalty_program(setup, rough, objective, settle_ticks=20)(theta, people)
     assert np.isfinite(float(value)) and all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(grad))
+
+
+def test_the_cmaes_baseline_scores_its_candidates_on_the_step_people_and_resumes(tmp_path, engines, space):
+    """CMA-ES (`--method cmaes`) on the same θ, objective and training stream: generation 0's
+    best score is the best of its candidates each scored alone on step 0's people, its
+    scenario-seconds count every candidate, and a killed and resumed run draws the same
+    candidates as the uninterrupted one."""
+    config = _config(method="cmaes", popsize=3, steps=3, val_every=1)
+    whole = T.tune(config, tmp_path / "whole", progress=False)
+    T.tune(config, tmp_path / "split", progress=False, stop_after=2)
+    resumed = T.tune(config, tmp_path / "split", resume=True, progress=False)
+    for k in whole.theta:
+        np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
+    drop = lambda h: [{k: v for k, v in r.items() if k != "wall_s"} for r in h]  # noqa: E731
+    assert drop(resumed.history) == drop(whole.history)
+
+    es = T.ES.CMAES(space.initial(), config.es_sigma, config.popsize, config.seed)
+    people = MC.sample_scenarios(T.training_seed(config.seed, 0), config.batch)
+    alone = [engines["reverse"].value_and_grad(es.theta(x), people, HORIZON, grad=False).loss for x in es.ask(0)]
+    first = whole.history[0]
+    assert first["es_best"] == pytest.approx(min(alone), rel=1e-12)
+    assert first["loss"] == pytest.approx(np.mean(alone), rel=1e-12)
+    per_generation = config.popsize * config.batch * config.horizon + config.val_n * config.val_horizon
+    assert first["scenario_seconds"] == pytest.approx(per_generation)
+    assert first["grad_norm"] is None and first["es_step_size"] > 0
+    assert "CMA-ES (pycma, λ = 3" in (tmp_path / "whole" / "summary.md").read_text()
+    with pytest.raises(ValueError, match=r"margin_weight \(--margin-weight\) is a term of the gradient method"):
+        _config(method="cmaes", margin_weight=1.0)
+    with pytest.raises(ValueError, match=r"method \(--method\) must be one of"):
+        _config(method="nelder-mead")

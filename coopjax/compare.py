@@ -1,0 +1,173 @@
+"""`coopjax compare`: gain sets side by side on the same held-out people (the tuning study's table).
+
+Each entry is a gain set's Monte Carlo folder (`coopjax montecarlo --gains ...`: the same
+people with and without the adaptive laws) and, for a tuned set, the tuning run that made
+it.  The table gives, with the adaptive laws on: the diverged share; the median, p95 and
+CVaR10 of the steady attitude-norm and position-norm RMSE (over the people who stay
+bounded); the saturated share of the ticks (median); the stability margin (the spectral
+radius of the error dynamics at the grasp equilibrium, `coopjax.margin`, over the first
+`margin_n` people; < 1 is locally stable); the paired change of the attitude-norm RMSE
+against the same people without the adaptive laws; and what the tuner spent (simulated
+scenario-seconds, wall time).  The figure puts every run's held-out loss against its
+scenario-seconds on one axis.
+
+Every entry must hold the same people (seed, count, duration, precision): the command
+refuses a mix and names the field.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from coopjax import batch as B
+from coopjax import experiments as E
+from coopjax import montecarlo as MC
+from coopjax import outputs
+from coopjax import plots
+from coopjax import tune as T
+
+#: Fields of montecarlo.json that say which people a folder holds.
+PEOPLE_FIELDS = ("seed", "n_people", "duration_s", "dtype")
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """One gain set: its name, its Monte Carlo folder and (tuned sets) its tuning run folder."""
+
+    name: str
+    montecarlo: Path
+    run: Path | None = None
+
+    @staticmethod
+    def parse(text: str) -> Entry:
+        """NAME=MONTECARLO_DIR[,RUN_DIR] (the --entry syntax; the name may hold '=', as in
+        "σ = 500", the folders may not)."""
+        name, sep, rest = text.rpartition("=")
+        name = name.strip()
+        if not sep or not name or not rest:
+            raise ValueError(f"--entry must be NAME=MONTECARLO_DIR[,RUN_DIR], got {text!r}")
+        mc, _, run = rest.partition(",")
+        return Entry(name, Path(mc), Path(run) if run else None)
+
+
+def _read_montecarlo(folder: Path) -> dict:
+    path = folder / "montecarlo.json"
+    if not path.is_file():
+        raise ValueError(f"--entry {folder}: no montecarlo.json there (run `coopjax montecarlo --out {folder}`)")
+    report = json.loads(path.read_text())
+    if "with" not in report.get("cases", {}) or "without" not in report["cases"]:
+        raise ValueError(f"--entry {folder}: the Monte Carlo needs both cases, with and without the adaptive laws")
+    return report
+
+
+def _read_history(run: Path) -> list[dict]:
+    path = run / "history.csv"
+    if not path.is_file():
+        raise ValueError(f"--entry run folder {run}: no history.csv there (a finished `coopjax tune` run)")
+    with open(path) as f:
+        return [{k: (float(v) if v not in ("", None) else None) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def row(entry: Entry, margin_n: int = 0) -> dict:
+    """The table's numbers for one entry (see the module docstring)."""
+    report = _read_montecarlo(entry.montecarlo)
+    w, wo = report["cases"]["with"], report["cases"]["without"]
+    out = {"name": entry.name, "gains": report["gains"], "people": report["n_people"],
+           "diverged_share": w["steady_attitude_rad"]["diverged_share"],
+           "diverged_share_without": wo["steady_attitude_rad"]["diverged_share"]}
+    for key, metric in (("att", "steady_attitude_rad"), ("pos", "steady_position_m")):
+        for stat in ("p50", "p95", "cvar"):
+            out[f"{key}_{stat}"] = w[metric][stat]
+            out[f"{key}_{stat}_without"] = wo[metric][stat]
+    out["saturated_p50"] = w["saturated_share"]["p50"]
+    out |= {f"paired_{k}": v for k, v in report["paired"].items()}
+    if margin_n:
+        out |= margins(report, margin_n)
+    if entry.run is not None:
+        last = _read_history(entry.run)[-1]
+        out |= {"scenario_seconds": last["scenario_seconds"], "wall_s": last["wall_s"]}
+    return out
+
+
+def margins(report: dict, n: int) -> dict:
+    """The stability margins of the first n of the report's people at its gains."""
+    dtype = np.dtype(report["dtype"])
+    setup = E.paper_setup(E.DURATION, dtype)
+    people = MC.sample_scenarios(report["seed"], report["n_people"], dtype=dtype)
+    radius = T.margins(setup, E.named_gains(report["gains"], dtype), B.take(people, range(min(n, report["n_people"]))))
+    return {"margin_p50": float(np.median(radius)), "margin_max": float(np.max(radius)),
+            "margin_unstable_share": float(np.mean(radius >= 1.0)), "margin_people": len(radius)}
+
+
+def check_same_people(reports: dict[str, dict]) -> None:
+    """Refuse entries whose Monte Carlo folders hold different people."""
+    first_name, first = next(iter(reports.items()))
+    for name, rep in reports.items():
+        for field in PEOPLE_FIELDS:
+            if rep.get(field) != first.get(field):
+                raise ValueError(f"--entry {name} holds other people than {first_name}: {field} is {rep.get(field)!r} "
+                                 f"there, {first.get(field)!r} in {first_name}")
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f}%"
+
+
+def _milli(x) -> str:  # rad -> mrad, m -> mm
+    return "n/a" if x is None else f"{1e3 * x:.1f}"
+
+
+def table_markdown(rows: list[dict]) -> str:
+    """The study's table (units in the header)."""
+    margin = any("margin_p50" in r for r in rows)
+    head = ["gains", "diverged (adaptive on)", "steady attitude RMSE median / p95 / CVaR10 (mrad)",
+            "without the adaptive laws (mrad)", "steady position RMSE median / p95 / CVaR10 (mm)",
+            "saturated ticks (median)", "paired attitude change (median; improved)"]
+    head += ["stability margin median / max (unstable)"] if margin else []
+    head += ["tuner's scenario-seconds", "tuner's wall time (s)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for r in rows:
+        change = r.get("paired_attitude_change_median_pct")
+        cells = [r["name"], _pct(r["diverged_share"]),
+                 f"{_milli(r['att_p50'])} / {_milli(r['att_p95'])} / {_milli(r['att_cvar'])}",
+                 f"{_milli(r['att_p50_without'])} / {_milli(r['att_p95_without'])} / {_milli(r['att_cvar_without'])}",
+                 f"{_milli(r['pos_p50'])} / {_milli(r['pos_p95'])} / {_milli(r['pos_cvar'])}",
+                 _pct(r["saturated_p50"]),
+                 ("n/a" if change is None else f"{change:+.1f}% ({r['paired_people']} people; "
+                  f"{_pct(r.get('paired_attitude_improved_share'))} improved)")]
+        if margin:
+            cells.append(f"{r['margin_p50']:.4f} / {r['margin_max']:.4f} ({_pct(r['margin_unstable_share'])} of "
+                         f"{r['margin_people']})" if "margin_p50" in r else "n/a")
+        cells += [f"{r['scenario_seconds']:,.0f}" if "scenario_seconds" in r else "-",
+                  f"{r['wall_s']:,.0f}" if "wall_s" in r else "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
+    """Write compare.json, compare.md and (where tuning runs are named) tuners.png into out."""
+    if not entries:
+        raise ValueError("--entry: name at least one gain set")
+    if margin_n < 0:
+        raise ValueError(f"--margin-n must be >= 0, got {margin_n}")
+    out = outputs.output_dir(out, "--out")
+    check_same_people({e.name: _read_montecarlo(e.montecarlo) for e in entries})
+    rows = [row(e, margin_n) for e in entries]
+    report = {"entries": [{"name": e.name, "montecarlo": str(e.montecarlo), "run": str(e.run) if e.run else None}
+                          for e in entries], "rows": rows}
+    files = [outputs.write_json(out / "compare.json", report)]
+    people = _read_montecarlo(entries[0].montecarlo)
+    text = (f"Held-out people: {people['n_people']} (seed {people['seed']}), {people['duration_s']:g} s, "
+            f"{people['dtype']}; RMSEs over the steady window and the people who stay bounded.\n\n"
+            + table_markdown(rows) + "\n")
+    files.append(outputs.write_text(out / "compare.md", text))
+    runs = {e.name: _read_history(e.run) for e in entries if e.run is not None}
+    if runs:
+        files.append(plots.tuners_against_cost(runs, out / "tuners.png"))
+    report["files"] = [str(f) for f in files]
+    return report

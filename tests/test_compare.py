@@ -1,0 +1,57 @@
+"""`coopjax compare` (the tuning study's table): the rows are the Monte Carlo folders'
+numbers, entries of other people are refused, the cost figure is drawn from the runs.
+Reads the committed CPU tuning run (tuning/cpu_first) and its held-out Monte Carlo folders;
+no compile."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from coopjax import compare as C
+from coopjax.cli import main
+
+RUN = Path(__file__).resolve().parent.parent / "tuning" / "cpu_first"
+
+
+def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):
+    entries = [C.Entry.parse(f"σ = 500={RUN / 'heldout_sigma_500'}"),
+               C.Entry.parse(f"tuned={RUN / 'heldout_tuned'},{RUN}")]
+    report = C.main_job(entries, tmp_path / "out")
+    rows = {r["name"]: r for r in report["rows"]}
+    for name, folder in (("σ = 500", "heldout_sigma_500"), ("tuned", "heldout_tuned")):
+        mc = json.loads((RUN / folder / "montecarlo.json").read_text())
+        w = mc["cases"]["with"]
+        assert rows[name]["diverged_share"] == w["steady_attitude_rad"]["diverged_share"]
+        assert rows[name]["att_cvar"] == w["steady_attitude_rad"]["cvar"]
+        assert rows[name]["pos_p95"] == w["steady_position_m"]["p95"]
+        assert rows[name]["att_p50_without"] == mc["cases"]["without"]["steady_attitude_rad"]["p50"]
+        assert rows[name]["paired_attitude_change_median_pct"] == mc["paired"]["attitude_change_median_pct"]
+    assert "scenario_seconds" not in rows["σ = 500"]
+    assert rows["tuned"]["scenario_seconds"] == 2480.0 and rows["tuned"]["wall_s"] > 0
+    md = (tmp_path / "out" / "compare.md").read_text()
+    assert "| tuned | 0.0% | 32.1 / 59.0 / 59.1 |" in md and "| σ = 500 | 43.8% |" in md
+    assert (tmp_path / "out" / "tuners.png").stat().st_size > 0
+
+
+def test_entries_of_other_people_and_bad_entries_are_refused(tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(RUN / "heldout_tuned", other)
+    mc = json.loads((other / "montecarlo.json").read_text())
+    (other / "montecarlo.json").write_text(json.dumps(mc | {"seed": 78}))
+    with pytest.raises(ValueError, match=r"--entry b holds other people than a: seed is 78 there, 77 in a"):
+        C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'}"), C.Entry.parse(f"b={other}")], tmp_path / "o")
+    with pytest.raises(ValueError, match=r"--entry must be NAME=MONTECARLO_DIR\[,RUN_DIR\]"):
+        C.Entry.parse("just-a-folder")
+    with pytest.raises(ValueError, match="no montecarlo.json there"):
+        C.main_job([C.Entry.parse(f"a={tmp_path}")], tmp_path / "o")
+    with pytest.raises(ValueError, match="no history.csv there"):
+        C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'},{tmp_path}")], tmp_path / "o")
+
+
+def test_the_command_prints_the_table(tmp_path, capsys):
+    assert main(["compare", "--entry", f"tuned={RUN / 'heldout_tuned'}", "--out", str(tmp_path / "c")]) == 0
+    assert "| tuned | 0.0% |" in capsys.readouterr().out
