@@ -85,7 +85,8 @@ def cmd_montecarlo(args) -> int:
           f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, on "
           f"{devices.describe(devices.batch_mesh())}")
     summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
-                                  args.resume or args.out, progress=not args.quiet, resume=bool(args.resume))
+                                  args.resume or args.out, progress=not args.quiet, resume=bool(args.resume),
+                                  ranges=args.ranges, delay_ticks=args.delay_ticks)
     if "files" not in summary:  # not the writing host
         return 0
     print(montecarlo.format_summary(summary))
@@ -208,6 +209,11 @@ def main(argv=None) -> int:
     p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
     p.add_argument("--cases", choices=("both", "with", "without"), default="both",
                    help="run each person with and/or without the adaptive laws (default both)")
+    p.add_argument("--ranges", choices=sorted(montecarlo.RANGE_PRESETS), default="training",
+                   help="the sampler's ranges: training (default, the tuner's) or beyond (stiffer, slower people, "
+                        "load mass off by up to 25%%)")
+    p.add_argument("--delay-ticks", type=int, default=0,
+                   help="control ticks (10 ms) between a measurement and its torque reaching the motors (default 0)")
     p.add_argument("--out", default="montecarlo_out", help="output folder (default: montecarlo_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the killed run in DIR (same settings)")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64 (fast on a GPU)")

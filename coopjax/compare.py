@@ -31,8 +31,10 @@ from coopjax import outputs
 from coopjax import plots
 from coopjax import tune as T
 
-#: Fields of montecarlo.json that say which people a folder holds.
-PEOPLE_FIELDS = ("seed", "n_people", "duration_s", "dtype")
+#: Fields of montecarlo.json that say which people a folder holds, with the values of
+#: folders written before a field existed.
+PEOPLE_FIELDS = {"seed": None, "n_people": None, "duration_s": None, "dtype": None, "ranges": "training",
+                 "delay_ticks": 0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,10 +110,11 @@ def check_same_people(reports: dict[str, dict]) -> None:
     """Refuse entries whose Monte Carlo folders hold different people."""
     first_name, first = next(iter(reports.items()))
     for name, rep in reports.items():
-        for field in PEOPLE_FIELDS:
-            if rep.get(field) != first.get(field):
-                raise ValueError(f"--entry {name} holds other people than {first_name}: {field} is {rep.get(field)!r} "
-                                 f"there, {first.get(field)!r} in {first_name}")
+        for field, default in PEOPLE_FIELDS.items():
+            mine, theirs = rep.get(field, default), first.get(field, default)
+            if mine != theirs:
+                raise ValueError(f"--entry {name} holds other people than {first_name}: {field} is {mine!r} "
+                                 f"there, {theirs!r} in {first_name}")
 
 
 def _pct(x) -> str:
@@ -162,8 +165,9 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
                           for e in entries], "rows": rows}
     files = [outputs.write_json(out / "compare.json", report)]
     people = _read_montecarlo(entries[0].montecarlo)
-    text = (f"Held-out people: {people['n_people']} (seed {people['seed']}), {people['duration_s']:g} s, "
-            f"{people['dtype']}; RMSEs over the steady window and the people who stay bounded.\n\n"
+    text = (f"Held-out people: {people['n_people']} (seed {people['seed']}, ranges {people.get('ranges', 'training')}, "
+            f"delay {people.get('delay_ticks', 0)} ticks), {people['duration_s']:g} s, {people['dtype']}; RMSEs over "
+            "the steady window and the people who stay bounded.\n\n"
             + table_markdown(rows) + "\n")
     files.append(outputs.write_text(out / "compare.md", text))
     runs = {e.name: _read_history(e.run) for e in entries if e.run is not None}

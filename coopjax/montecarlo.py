@@ -93,6 +93,22 @@ _LOWER_BOUNDS = {"stiffness_shoulder_elbow": (0.0, True), "stiffness_wrist": (0.
                  "pulse_width": (0.0, True), "shake_force": (0.0, False), "shake_frequency": (0.0, False),
                  "mass_error": (-1.0, True), "inertia_error": (-1.0, True), "noise_scale": (0.0, False)}
 
+#: Named sampler ranges (`coopjax montecarlo --ranges`): "training", the defaults the tuner
+#: trains and validates on; "beyond", past them where the tuning study checks robustness
+#: (shoulder and elbow stiffness up to 100 N m/rad, the person's lag up to 0.3 s, the
+#: controller's load mass off by up to ±25%).
+RANGE_PRESETS = {"training": SamplerRanges(),
+                 "beyond": SamplerRanges(stiffness_shoulder_elbow=(10.0, 100.0), follow_time=(0.03, 0.3),
+                                         mass_error=(-0.25, 0.25))}
+
+
+def named_ranges(name: str) -> SamplerRanges:
+    """A `RANGE_PRESETS` entry (--ranges)."""
+    if name not in RANGE_PRESETS:
+        raise ValueError(f"--ranges must be one of {sorted(RANGE_PRESETS)}, got {name!r}")
+    return RANGE_PRESETS[name]
+
+
 #: Standard deviations at noise_scale 1: motion capture 1 mm / 2 mrad, velocities from it,
 #: encoder rates and the deflection estimate.
 NOMINAL_NOISE = dict(load_pos=1e-3, load_rpy=2e-3, load_vel=5e-3, load_ang_vel=1e-2, joint_rate=1e-3,
@@ -376,9 +392,12 @@ def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list
 
 
 def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: str = "sigma_500", cases=CASES,
-             dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False) -> dict:
-    """`coopjax montecarlo`: n sampled people (seed) x `cases` on the paper's setup with the
-    gain set or gains file `gains` (`experiments.named_gains`), over every device; writes
+             dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False,
+             ranges: str = "training", delay_ticks: int = 0) -> dict:
+    """`coopjax montecarlo`: n sampled people (seed, from the `RANGE_PRESETS` entry
+    `ranges`) x `cases` on the paper's setup with the gain set or gains file `gains`
+    (`experiments.named_gains`) and `delay_ticks` control ticks of measurement-to-torque
+    delay (`LoopConfig.delay_ticks`), over every device; writes
     `write_outputs` to out_dir (on the first host) and returns the summary with the run's
     settings, machine, wall time and files.
 
@@ -388,13 +407,17 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     is complete."""
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
+    if not (isinstance(delay_ticks, (int, np.integer)) and delay_ticks >= 0):
+        raise ValueError(f"--delay-ticks must be an integer >= 0, got {delay_ticks!r}")
     t0 = time.perf_counter()
     dtype = B.float_dtype(dtype)
-    settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name}
+    settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name,
+                "ranges": ranges, "delay_ticks": delay_ticks}
     first_host = jax.process_index() == 0
     out_dir = Path(out_dir)
     # Every input is checked in building the study (no compile yet), then the folder is claimed.
-    study = montecarlo_study(n, seed, duration=duration, gains=E.named_gains(gains, dtype), cases=cases, dtype=dtype)
+    setup = E.paper_setup(duration, dtype, E.named_gains(gains, dtype), config=RO.LoopConfig(delay_ticks=delay_ticks))
+    study = montecarlo_study(n, seed, named_ranges(ranges), cases=cases, setup=setup)
     if first_host:  # refused now, not after the run
         outputs.claim_run_folder(out_dir, "coopjax montecarlo", settings, resume)
     mesh = D.batch_mesh()
@@ -404,6 +427,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     summary = summarize(metrics)
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains, "dtype": dtype.name,
+                "ranges": ranges, "delay_ticks": delay_ticks,
                 "machine": D.machine_description(), "devices": D.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}
     if first_host:  # several hosts: each holds every row after the gather; one writes

@@ -91,3 +91,27 @@ def test_summary_table_and_plot_of_a_batch_with_diverged_and_zero_errors(tmp_pat
     text = MC.format_summary(summary)
     assert "| with adaptive | steady_attitude_rad |" in text and "t >= 5 s" in text
     assert plots.montecarlo_distribution(metrics, tmp_path / "d.png").stat().st_size > 0
+
+
+def test_the_beyond_ranges_and_the_delay_reach_the_study(tmp_path, monkeypatch):
+    """`--ranges beyond --delay-ticks 1`: the study's people come from the wider ranges and
+    its loop carries the delay (the run itself is stopped before any compile)."""
+    seen = {}
+
+    def stop(study, **kw):
+        seen["study"] = study
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(MC, "run_montecarlo", stop)
+    with pytest.raises(KeyboardInterrupt):
+        MC.main_job(n=400, seed=3, duration=1.0, out_dir=tmp_path / "mc", ranges="beyond", delay_ticks=1)
+    study = seen["study"]
+    assert study.config.delay_ticks == 1
+    k = np.asarray(study.scenarios.human.stiffness)[:, :4]
+    lag = np.asarray(study.scenarios.human.follow_time)
+    mass = np.asarray(study.scenarios.model.mass) / 2.117 - 1
+    assert 60.0 < k.max() <= 100.0 and 0.08 < lag.max() <= 0.3 and 0.1 < np.abs(mass).max() <= 0.25
+    with pytest.raises(ValueError, match=r"--ranges must be one of \['beyond', 'training'\]"):
+        MC.main_job(n=2, out_dir=tmp_path / "x", ranges="wide")
+    with pytest.raises(ValueError, match=r"--delay-ticks must be an integer >= 0"):
+        MC.main_job(n=2, out_dir=tmp_path / "y", delay_ticks=-1)
