@@ -26,6 +26,7 @@ import numpy as np
 
 from coopjax import batch as B
 from coopjax import experiments as E
+from coopjax import gains as Gn
 from coopjax import montecarlo as MC
 from coopjax import outputs
 from coopjax import plots
@@ -152,6 +153,26 @@ def table_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+#: Axes whose error poles the gains table shows (spec §9's axis groups): index, name.
+POLE_AXES = ((0, "position"), (3, "roll/pitch"), (5, "yaw"), (6, "arm points x, y"), (8, "arm points z"))
+
+
+def gains_table(gain_sets: dict, dt: float = 0.01) -> str:
+    """What the gain sets are, side by side: the error poles of spec §9 per axis group
+    (rad/s, the error dynamics with a perfect human-wrench estimate), σ, and the Euler
+    factors Γ σ dt of the adaptive laws (their median over the joints)."""
+    head = ["gains"] + [f"poles {name} (rad/s)" for _, name in POLE_AXES] + ["σ", "Γ_d σ dt", "Γ_K σ dt"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for name, g in gain_sets.items():
+        poles = Gn.error_poles(g)
+        sigma = float(np.asarray(g.sigma))
+        cells = [name] + [", ".join(f"{p:.3g}" for p in poles[i]) for i, _ in POLE_AXES]
+        cells += [f"{sigma:.4g}", f"{np.median(np.asarray(g.gamma_d)) * sigma * dt:.3f}",
+                  f"{np.median(np.asarray(g.gamma_k)) * sigma * dt:.3f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
     """Write compare.json, compare.md and (where tuning runs are named) tuners.png into out."""
     if not entries:
@@ -165,10 +186,12 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
                           for e in entries], "rows": rows}
     files = [outputs.write_json(out / "compare.json", report)]
     people = _read_montecarlo(entries[0].montecarlo)
+    gain_sets = {e.name: E.named_gains(_read_montecarlo(e.montecarlo)["gains"]) for e in entries}
     text = (f"Held-out people: {people['n_people']} (seed {people['seed']}, ranges {people.get('ranges', 'training')}, "
             f"delay {people.get('delay_ticks', 0)} ticks), {people['duration_s']:g} s, {people['dtype']}; RMSEs over "
             "the steady window and the people who stay bounded.\n\n"
-            + table_markdown(rows) + "\n")
+            + table_markdown(rows) + "\n\nThe gain sets (spec §9's error poles, σ and the adaptive laws' Euler "
+            "factors):\n\n" + gains_table(gain_sets) + "\n")
     files.append(outputs.write_text(out / "compare.md", text))
     runs = {e.name: _read_history(e.run) for e in entries if e.run is not None}
     if runs:
