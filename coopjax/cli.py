@@ -269,7 +269,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("tune", help="tune the gains by gradients through the closed loop")
+    p = sub.add_parser("tune", help="tune the gains by gradients (or CMA-ES) through the closed loop")
     p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default) or a gains .json file")
     p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
                    help="one scalar per block and axis group (default) or every entry (--no-tie)")
