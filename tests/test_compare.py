@@ -17,6 +17,12 @@ from coopjax.cli import main
 RUN = Path(__file__).resolve().parent.parent / "tuning" / "cpu_first"
 
 
+@pytest.fixture(autouse=True)
+def _in_the_repository(monkeypatch):
+    """montecarlo.json names a gains file as the command was given it (relative to the root)."""
+    monkeypatch.chdir(RUN.parent.parent)
+
+
 def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):
     entries = [C.Entry.parse(f"σ = 500={RUN / 'heldout_sigma_500'}"),
                C.Entry.parse(f"tuned={RUN / 'heldout_tuned'},{RUN}")]
