@@ -30,6 +30,7 @@ from coopjax import gains as Gn
 from coopjax import montecarlo as MC
 from coopjax import outputs
 from coopjax import plots
+from coopjax import rollout as RO
 from coopjax import tune as T
 
 #: Fields of montecarlo.json that say which people a folder holds, with the values of
@@ -76,11 +77,12 @@ def _read_history(run: Path) -> list[dict]:
         return [{k: (float(v) if v not in ("", None) else None) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def row(entry: Entry, margin_n: int = 0) -> dict:
-    """The table's numbers for one entry (see the module docstring)."""
-    report = _read_montecarlo(entry.montecarlo)
+def row(name: str, report: dict, history: list[dict] | None = None, radius: np.ndarray | None = None) -> dict:
+    """The table's numbers for one entry (see the module docstring): its Monte Carlo
+    report, the history of the run that made it (if tuned) and its people's stability
+    margins (if computed)."""
     w, wo = report["cases"]["with"], report["cases"]["without"]
-    out = {"name": entry.name, "gains": report["gains"], "people": report["n_people"],
+    out = {"name": name, "gains": report["gains"], "people": report["n_people"],
            "diverged_share": w["steady_attitude_rad"]["diverged_share"],
            "diverged_share_without": wo["steady_attitude_rad"]["diverged_share"]}
     for key, metric in (("att", "steady_attitude_rad"), ("pos", "steady_position_m")):
@@ -89,22 +91,23 @@ def row(entry: Entry, margin_n: int = 0) -> dict:
             out[f"{key}_{stat}_without"] = wo[metric][stat]
     out["saturated_p50"] = w["saturated_share"]["p50"]
     out |= {f"paired_{k}": v for k, v in report["paired"].items()}
-    if margin_n:
-        out |= margins(report, margin_n)
-    if entry.run is not None:
-        last = _read_history(entry.run)[-1]
-        out |= {"scenario_seconds": last["scenario_seconds"], "wall_s": last["wall_s"]}
+    if radius is not None:
+        out |= {"margin_p50": float(np.median(radius)), "margin_max": float(np.max(radius)),
+                "margin_unstable_share": float(np.mean(radius >= 1.0)), "margin_people": len(radius)}
+    if history is not None:
+        out |= {"scenario_seconds": history[-1]["scenario_seconds"], "wall_s": history[-1]["wall_s"]}
     return out
 
 
-def margins(report: dict, n: int) -> dict:
-    """The stability margins of the first n of the report's people at its gains."""
+def margin_people(report: dict, n: int) -> tuple[B.Setup, object]:
+    """The setup and the first n people of a report's Monte Carlo (its seed, ranges and
+    delay), for their stability margins."""
     dtype = np.dtype(report["dtype"])
-    setup = E.paper_setup(E.DURATION, dtype)
-    people = MC.sample_scenarios(report["seed"], report["n_people"], dtype=dtype)
-    radius = T.margins(setup, E.named_gains(report["gains"], dtype), B.take(people, range(min(n, report["n_people"]))))
-    return {"margin_p50": float(np.median(radius)), "margin_max": float(np.max(radius)),
-            "margin_unstable_share": float(np.mean(radius >= 1.0)), "margin_people": len(radius)}
+    config = RO.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
+    setup = E.paper_setup(E.DURATION, dtype, config=config)
+    ranges = MC.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
+    people = MC.sample_scenarios(report["seed"], report["n_people"], ranges, dtype=dtype)
+    return setup, B.take(people, range(min(n, report["n_people"])))
 
 
 def check_same_people(reports: dict[str, dict]) -> None:
@@ -174,27 +177,36 @@ def gains_table(gain_sets: dict, dt: float = 0.01) -> str:
 
 
 def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
-    """Write compare.json, compare.md and (where tuning runs are named) tuners.png into out."""
+    """Write compare.json, compare.md and (where tuning runs are named) tuners.png into out.
+    Every folder and gains file is read before the margins are computed."""
     if not entries:
         raise ValueError("--entry: name at least one gain set")
     if margin_n < 0:
         raise ValueError(f"--margin-n must be >= 0, got {margin_n}")
+    names = [e.name for e in entries]
+    if len(set(names)) < len(names):
+        raise ValueError(f"--entry names must differ, got {names}")
     out = outputs.output_dir(out, "--out")
-    check_same_people({e.name: _read_montecarlo(e.montecarlo) for e in entries})
-    rows = [row(e, margin_n) for e in entries]
+    reports = {e.name: _read_montecarlo(e.montecarlo) for e in entries}
+    check_same_people(reports)
+    histories = {e.name: _read_history(e.run) for e in entries if e.run is not None}
+    gain_sets = {name: E.named_gains(rep["gains"], np.dtype(rep["dtype"])) for name, rep in reports.items()}
+    people = next(iter(reports.values()))
+    radii = {}
+    if margin_n:  # every entry holds the same people (checked above)
+        setup, first = margin_people(people, margin_n)
+        radii = {name: T.margins(setup, gains, first) for name, gains in gain_sets.items()}
+    rows = [row(name, rep, histories.get(name), radii.get(name)) for name, rep in reports.items()]
     report = {"entries": [{"name": e.name, "montecarlo": str(e.montecarlo), "run": str(e.run) if e.run else None}
                           for e in entries], "rows": rows}
     files = [outputs.write_json(out / "compare.json", report)]
-    people = _read_montecarlo(entries[0].montecarlo)
-    gain_sets = {e.name: E.named_gains(_read_montecarlo(e.montecarlo)["gains"]) for e in entries}
     text = (f"Held-out people: {people['n_people']} (seed {people['seed']}, ranges {people.get('ranges', 'training')}, "
             f"delay {people.get('delay_ticks', 0)} ticks), {people['duration_s']:g} s, {people['dtype']}; RMSEs over "
             "the steady window and the people who stay bounded.\n\n"
             + table_markdown(rows) + "\n\nThe gain sets (spec §9's error poles, σ and the adaptive laws' Euler "
             "factors):\n\n" + gains_table(gain_sets) + "\n")
     files.append(outputs.write_text(out / "compare.md", text))
-    runs = {e.name: _read_history(e.run) for e in entries if e.run is not None}
-    if runs:
-        files.append(plots.tuners_against_cost(runs, out / "tuners.png"))
+    if histories:
+        files.append(plots.tuners_against_cost(histories, out / "tuners.png"))
     report["files"] = [str(f) for f in files]
     return report

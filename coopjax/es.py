@@ -37,6 +37,14 @@ class _Normal:
         return self.rng.standard_normal(shape)
 
 
+def check_settings(sigma0: float, popsize: int | None) -> None:
+    """Refuse an initial step size that is not a positive number or a population below 2."""
+    if not (np.isfinite(sigma0) and sigma0 > 0):
+        raise ValueError(f"es_sigma (--es-sigma) must be a positive number, got {sigma0}")
+    if popsize is not None and not (isinstance(popsize, (int, np.integer)) and popsize >= 2):
+        raise ValueError(f"popsize (--popsize) must be an integer >= 2, got {popsize!r}")
+
+
 class CMAES:
     """CMA-ES over the flat θ of `theta0` (a dict of arrays; the search starts at θ0).
 
@@ -44,10 +52,7 @@ class CMAES:
     run's seed; generation k draws from the stream (seed, k)."""
 
     def __init__(self, theta0: dict, sigma0: float = SIGMA0, popsize: int | None = None, seed: int = 0):
-        if not (np.isfinite(sigma0) and sigma0 > 0):
-            raise ValueError(f"es_sigma (--es-sigma) must be a positive number, got {sigma0}")
-        if popsize is not None and popsize < 2:
-            raise ValueError(f"popsize (--popsize) must be an integer >= 2, got {popsize}")
+        check_settings(sigma0, popsize)
         self._layout = [(k, np.shape(v), np.asarray(v).dtype) for k, v in sorted(theta0.items())]
         flat = np.concatenate([np.ravel(np.asarray(theta0[k], np.float64)) for k, _, _ in self._layout])
         self.seed = seed

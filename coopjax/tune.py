@@ -196,6 +196,12 @@ class Result:
         return float(optax.global_norm(self.grad)) if self.grad is not None else float("nan")
 
 
+def check_person_clip(person_clip: float | None) -> None:
+    """Refuse a `combine_person_gradients` κ that is neither None nor a positive number."""
+    if person_clip is not None and not (math.isfinite(person_clip) and person_clip > 0):
+        raise ValueError(f"person_clip (--person-clip) must be a positive number, got {person_clip}")
+
+
 def combine_person_gradients(shares: np.ndarray, diverged: np.ndarray, person_clip: float | None = None
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The batch gradient from each person's share of it: (its sum (P,), the shares' norms
@@ -299,8 +305,7 @@ class Engine:
                  mode: str = "reverse", group: int | None = None, mesh=None, person_clip: float | None = None):
         if mode not in MODES:
             raise ValueError(f"mode (--mode) must be one of {MODES}, got {mode!r}")
-        if person_clip is not None and not (math.isfinite(person_clip) and person_clip > 0):
-            raise ValueError(f"person_clip (--person-clip) must be a positive number, got {person_clip}")
+        check_person_clip(person_clip)
         self.person_clip = person_clip
         if chunk_ticks < 1:
             raise ValueError(f"chunk_ticks must be >= 1, got {chunk_ticks}")
@@ -513,8 +518,7 @@ class TuneConfig:
             raise ValueError(f"lr (--lr) must be > 0, got {self.lr}")
         if not self.clip > 0:
             raise ValueError(f"clip (--clip) must be > 0, got {self.clip}")
-        if self.person_clip is not None and not (math.isfinite(self.person_clip) and self.person_clip > 0):
-            raise ValueError(f"person_clip (--person-clip) must be a positive number, got {self.person_clip}")
+        check_person_clip(self.person_clip)
         if self.warmup < 0:
             raise ValueError(f"warmup (--warmup) must be >= 0, got {self.warmup}")
         if self.mode not in MODES:
@@ -524,10 +528,7 @@ class TuneConfig:
         if self.method == "cmaes" and self.margin_weight:
             raise ValueError("margin_weight (--margin-weight) is a term of the gradient method; "
                              "it is not offered with --method cmaes")
-        if self.popsize is not None and not (isinstance(self.popsize, (int, np.integer)) and self.popsize >= 2):
-            raise ValueError(f"popsize (--popsize) must be an integer >= 2, got {self.popsize!r}")
-        if not (math.isfinite(self.es_sigma) and self.es_sigma > 0):
-            raise ValueError(f"es_sigma (--es-sigma) must be a positive number, got {self.es_sigma}")
+        ES.check_settings(self.es_sigma, self.popsize)
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
         if not (isinstance(self.val_margin, (int, np.integer)) and 0 <= self.val_margin <= self.val_n):
@@ -676,7 +677,7 @@ def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scen
     """One CMA-ES generation: its λ candidates, each scored by the objective's aggregate
     over the same `people` (λ x n rows of one batched run, one θ row per scenario), told
     to `es`.  Returns the history's fields: the candidates' mean score ("loss"), the best
-    score, the diverged share over every row, pycma's step size, and the rows run."""
+    score, the diverged share over every row and pycma's step size."""
     candidates = es.ask(generation)
     lam, n = len(candidates), int(np.shape(people.adaptive)[0])
     thetas = [es.theta(x) for x in candidates]
@@ -686,7 +687,7 @@ def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scen
     scores = np.array([float(engine.objective.aggregate_loss(jnp.asarray(ls))) for ls in res.losses.reshape(lam, n)])
     es.tell(candidates, scores)
     return {"loss": float(scores.mean()), "es_best": float(scores.min()),
-            "train_diverged_share": float(res.diverged.mean()), "es_step_size": es.step_size, "rows": lam * n}
+            "train_diverged_share": float(res.diverged.mean()), "es_step_size": es.step_size}
 
 
 def initial_gains(init: str, dtype) -> Gn.Gains:
@@ -763,25 +764,25 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                 state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
         if k < config.steps:
             people = MC.sample_scenarios(training_seed(config.seed, k), config.batch, ranges, dtype=dtype)
-        if k < config.steps and config.method == "cmaes":
-            row |= es_generation(engine, state.opt_state, k, people, horizon)
-            state.theta = jax.tree_util.tree_map(jnp.asarray, state.opt_state.theta(state.opt_state.mean()))
-            scenario_s += row.pop("rows") * horizon * dt
-        elif k < config.steps:
-            res = engine.value_and_grad(state.theta, people, horizon, window)
-            if margin_term is not None:
-                value, g = margin_term(state.theta, people)
-                res.loss += float(value)
-                res.grad = jax.tree_util.tree_map(lambda a, b: a + np.asarray(b), res.grad, g)
-            updates, opt_state = optimizer.update(res.grad, state.opt_state, state.theta)
-            theta = optax.apply_updates(state.theta, updates)
-            scenario_s += config.batch * horizon * dt
-            live = res.person_norms[~res.diverged]
-            row |= {"loss": res.loss, "grad_norm": res.grad_norm, "train_diverged_share": float(res.diverged.mean()),
-                    "grad_nonfinite": int(res.nonfinite.sum()),
-                    "person_grad_p50": float(np.median(live)) if live.size else None,
-                    "person_grad_max": float(np.max(live)) if live.size else None}
-            state.theta, state.opt_state = theta, opt_state
+            if config.method == "cmaes":
+                es = state.opt_state
+                row |= es_generation(engine, es, k, people, horizon)
+                state.theta = jax.tree_util.tree_map(jnp.asarray, es.theta(es.mean()))
+                scenario_s += es.popsize * config.batch * horizon * dt
+            else:
+                res = engine.value_and_grad(state.theta, people, horizon, window)
+                if margin_term is not None:
+                    value, g = margin_term(state.theta, people)
+                    res.loss += float(value)
+                    res.grad = jax.tree_util.tree_map(lambda a, b: a + np.asarray(b), res.grad, g)
+                updates, state.opt_state = optimizer.update(res.grad, state.opt_state, state.theta)
+                state.theta = optax.apply_updates(state.theta, updates)
+                scenario_s += config.batch * horizon * dt
+                live = res.person_norms[~res.diverged]
+                row |= {"loss": res.loss, "grad_norm": res.grad_norm,
+                        "train_diverged_share": float(res.diverged.mean()), "grad_nonfinite": int(res.nonfinite.sum()),
+                        "person_grad_p50": float(np.median(live)) if live.size else None,
+                        "person_grad_max": float(np.max(live)) if live.size else None}
         row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0}
         state.history.append(row)
         state.step = k + 1

@@ -53,6 +53,8 @@ def test_entries_of_other_people_and_bad_entries_are_refused(tmp_path):
     (other / "montecarlo.json").write_text(json.dumps(mc | {"seed": 78}))
     with pytest.raises(ValueError, match=r"--entry b holds other people than a: seed is 78 there, 77 in a"):
         C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'}"), C.Entry.parse(f"b={other}")], tmp_path / "o")
+    with pytest.raises(ValueError, match=r"--entry names must differ"):
+        C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'}")] * 2, tmp_path / "o")
     with pytest.raises(ValueError, match=r"--entry must be NAME=MONTECARLO_DIR\[,RUN_DIR\]"):
         C.Entry.parse("just-a-folder")
     with pytest.raises(ValueError, match="no montecarlo.json there"):
