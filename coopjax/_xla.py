@@ -63,3 +63,27 @@ def set_gl_backend() -> str | None:
     if backend in ("egl", "osmesa"):
         os.environ.setdefault("PYOPENGL_PLATFORM", backend)
     return backend
+
+
+# Seconds of lowering to MLIR and of XLA compilation (a persistent-cache read included),
+# summed over the process by a `jax.monitoring` listener.  Tracing is left out: a jit
+# traced inside another reports its time inside the outer one's.
+_COMPILE_EVENTS = frozenset({"/jax/core/compile/jaxpr_to_mlir_module_duration",
+                             "/jax/core/compile/backend_compile_duration"})
+_compile_total = [0.0, False]  # seconds, listener registered
+
+
+def _on_duration(event: str, duration: float, **_kwargs) -> None:
+    if event in _COMPILE_EVENTS:
+        _compile_total[0] += duration
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent lowering and compiling XLA programs since the first
+    call (the first call starts the clock and returns 0)."""
+    if not _compile_total[1]:
+        import jax.monitoring
+
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+        _compile_total[1] = True
+    return _compile_total[0]

@@ -57,6 +57,7 @@ from coopjax import outputs
 from coopjax import plots
 from coopjax import rollout as RO
 from coopjax._pytree import split_floats
+from coopjax._xla import compile_seconds
 from coopjax.objective import TERMS, Objective
 
 #: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND).
@@ -668,7 +669,7 @@ def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: 
 
 
 HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "grad_nonfinite", "person_grad_p50",
-                "person_grad_max", "es_best", "es_step_size", "scenario_seconds", "wall_s", "val_loss",
+                "person_grad_max", "es_best", "es_step_size", "scenario_seconds", "wall_s", "compile_s", "val_loss",
                 "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50", "val_pos_p95",
                 "val_pos_cvar10", "val_margin_p50", "val_margin_max")
 
@@ -709,9 +710,11 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     optimizer: any optax `GradientTransformation` (default `default_optimizer`).
     ranges: the sampler's ranges for training and validation (default `SamplerRanges()`).
     stop_after: stop after this many steps of this call (as a kill would; for tests).
-    time_budget_s: stop, with the outputs written, after the step at which the run's wall
-    time (summed over every resumed call, compiles included: the history's ``wall_s``)
-    reaches this many seconds; a later ``resume`` with a larger budget goes on."""
+    time_budget_s: stop, with the outputs written, after the step at which the run's time
+    after compilation (its wall time less the time spent compiling, summed over every
+    resumed call: the history's ``wall_s - compile_s``) reaches this many seconds, so that
+    tuners whose programs compile for different lengths get the same time to search; a
+    later ``resume`` with a larger budget goes on."""
     from tqdm.auto import tqdm
 
     out = Path(out_dir)
@@ -747,6 +750,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     val_people = MC.sample_scenarios(config.val_seed, config.val_n, ranges, dtype=dtype)
     scenario_s = state.history[-1]["scenario_seconds"] if state.history else 0.0
     wall0 = time.perf_counter() - (state.history[-1]["wall_s"] if state.history else 0.0)
+    compile0 = compile_seconds() - ((state.history[-1].get("compile_s") or 0.0) if state.history else 0.0)
 
     bar = tqdm(total=config.steps, initial=state.step, unit="step", desc="tune", disable=not progress)
     done_here = 0
@@ -783,7 +787,8 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                         "train_diverged_share": float(res.diverged.mean()), "grad_nonfinite": int(res.nonfinite.sum()),
                         "person_grad_p50": float(np.median(live)) if live.size else None,
                         "person_grad_max": float(np.max(live)) if live.size else None}
-        row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0}
+        row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0,
+                "compile_s": compile_seconds() - compile0}
         state.history.append(row)
         state.step = k + 1
         save_checkpoint(out, state, config)
@@ -793,7 +798,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         if stop_after is not None and done_here >= stop_after:
             bar.close()
             return state
-        if time_budget_s is not None and row["wall_s"] >= time_budget_s:
+        if time_budget_s is not None and row["wall_s"] - row["compile_s"] >= time_budget_s:
             break
     bar.close()
     write_outputs(out, state, config, space)
@@ -822,7 +827,7 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
     first, best = vals[0], next(r for r in vals if r["step"] == state.best_step)
     cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
             "val_pos_p95", "val_pos_cvar10") + (("val_margin_p50", "val_margin_max") if config.val_margin else ())
-    done = min(state.step, config.steps)
+    done, last = min(state.step, config.steps), state.history[-1]
     if config.method == "cmaes":
         search = (f"CMA-ES (pycma, λ = {state.opt_state.popsize}, initial step {config.es_sigma:g} in θ), every "
                   f"candidate scored on the step's {config.batch} people over {config.horizon:g} s")
@@ -839,7 +844,7 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
              "| gains | " + " | ".join(cols) + " |", "|" + " --- |" * (len(cols) + 1),
              "| initial (step 0) | " + " | ".join(f"{first[c]:.4g}" for c in cols) + " |",
              f"| best (step {state.best_step}) | " + " | ".join(f"{best[c]:.4g}" for c in cols) + " |", "",
-             f"Simulated scenario-seconds: {state.history[-1]['scenario_seconds']:,.0f}; wall time "
-             f"{state.history[-1]['wall_s']:.0f} s.", "", "Best gains (gains.json):", "", "```",
+             f"Simulated scenario-seconds: {last['scenario_seconds']:,.0f}; wall time {last['wall_s']:.0f} s, "
+             f"of which {last.get('compile_s') or 0.0:.0f} s compiling.", "", "Best gains (gains.json):", "", "```",
              json.dumps(Gn.gains_to_dict(space.gains(state.best_theta))), "```"]
     return "\n".join(lines)

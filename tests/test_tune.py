@@ -354,3 +354,25 @@ def test_the_cmaes_baseline_scores_its_candidates_on_the_step_people_and_resumes
         _config(method="cmaes", margin_weight=1.0)
     with pytest.raises(ValueError, match=r"method \(--method\) must be one of"):
         _config(method="nelder-mead")
+
+
+def test_compile_seconds_counts_a_new_program_and_the_budget_leaves_it_out(tmp_path, monkeypatch):
+    """The compile clock grows when a program compiles and not when it runs again; a
+    budget counts only the time after compilation: with every second booked as compiling,
+    a budget far below one step's time does not stop the run."""
+    from coopjax._xla import compile_seconds
+
+    f = jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.25)
+    before = compile_seconds()
+    f(jnp.ones(7)).block_until_ready()
+    compiled = compile_seconds()
+    assert compiled > before
+    f(jnp.ones(7)).block_until_ready()
+    assert compile_seconds() == compiled
+
+    import time
+    monkeypatch.setattr(T, "compile_seconds", time.perf_counter)
+    state = T.tune(_config(steps=3, val_every=3), tmp_path / "run", progress=False, time_budget_s=1e-3,
+                   stop_after=2)
+    assert state.step == 2
+    assert all(r["wall_s"] - r["compile_s"] < 0.1 for r in state.history)
