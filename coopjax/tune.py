@@ -53,8 +53,7 @@ from coopjax import gains as Gn
 from coopjax import margin as Mg
 from coopjax import metrics as Mt
 from coopjax import montecarlo as MC
-from coopjax import outputs
-from coopjax import plots
+from coopjax import outputs, plots
 from coopjax import rollout as RO
 from coopjax._pytree import split_floats
 from coopjax._xla import compile_seconds
