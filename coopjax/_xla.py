@@ -41,6 +41,34 @@ def set_xla_cpu_flags() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_FUSION_FLAG}".strip()
 
 
+#: LLVM's expensive passes off: on the 2-core CPU the main job's program compiles in 40 s
+#: instead of 59 s and runs 8% slower (measured with jaxlib 0.10.2, 2026-12-15).
+CPU_FAST_COMPILE_FLAG = "--xla_llvm_disable_expensive_passes=true"
+
+
+def set_cpu_flags_for_short_jobs(n_scenarios: int) -> bool:
+    """For a job whose CPU time goes mostly on compiling (``coopjax experiments``: six
+    scenarios of 20 s): one XLA host device per core, at most `n_scenarios` (the batch is
+    split over them, `coopjax.devices`), and `CPU_FAST_COMPILE_FLAG`.  Only before JAX has
+    started its backends (else XLA would not read them) and never over a choice already in
+    ``XLA_FLAGS``; returns whether it set them."""
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        return False
+    flags = os.environ.get("XLA_FLAGS", "")
+    extra = []
+    if "xla_force_host_platform_device_count" not in flags:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        if min(cores, n_scenarios) > 1:
+            extra.append(f"--xla_force_host_platform_device_count={min(cores, n_scenarios)}")
+    if "xla_llvm_disable_expensive_passes" not in flags:
+        extra.append(CPU_FAST_COMPILE_FLAG)
+    if extra:
+        os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
+    return bool(extra)
+
+
 def import_mjx():
     """Import ``mujoco.mjx`` without the optional-backend chatter it prints to stdout."""
     with contextlib.redirect_stdout(io.StringIO()):

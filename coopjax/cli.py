@@ -26,6 +26,7 @@ from pathlib import Path
 import mujoco
 
 from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tune
+from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
 
 
@@ -62,6 +63,7 @@ def cmd_plant(args) -> int:
 
 
 def cmd_experiments(args) -> int:
+    set_cpu_flags_for_short_jobs(len(experiments.BEHAVIOURS) * 2)  # compile-bound on a CPU
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "

@@ -155,3 +155,23 @@ def test_experiments_runs_a_gains_file(tmp_path, capsys):
     results = json.loads((tmp_path / "exp" / "tuned" / "results.json").read_text())
     assert results["sigma"] == 500 and len(results["cases"]) == 6
     assert not (tmp_path / "exp" / "table_i").exists()
+
+
+def test_the_main_job_splits_its_scenarios_over_the_cores_before_jax_starts():
+    """`coopjax experiments` sets one XLA host device per core (at most one per scenario) and
+    the fast-compile flag in a fresh process, keeps a user's own choice, and does nothing
+    once JAX's backends are up (XLA would not read the flags)."""
+    import os
+
+    code = ("import os, jax; from coopjax._xla import set_cpu_flags_for_short_jobs as s; a = s({n}); "
+            "print(a, len(jax.devices()), os.environ['XLA_FLAGS'], s({n}))")
+    env = dict(os.environ, XLA_FLAGS="")
+    cores = len(os.sched_getaffinity(0))
+    out = subprocess.run([sys.executable, "-c", code.format(n=6)], capture_output=True, text=True, env=env,
+                         timeout=300, check=True).stdout.split()
+    assert out[0] == "True" and int(out[1]) == min(cores, 6)
+    assert "--xla_llvm_disable_expensive_passes=true" in out and out[-1] == "False"
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+    out = subprocess.run([sys.executable, "-c", code.format(n=6)], capture_output=True, text=True, env=env,
+                         timeout=300, check=True).stdout.split()
+    assert int(out[1]) == 1
