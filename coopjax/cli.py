@@ -63,7 +63,8 @@ def cmd_plant(args) -> int:
 
 
 def cmd_experiments(args) -> int:
-    set_cpu_flags_for_short_jobs(len(experiments.BEHAVIOURS) * 2)  # compile-bound on a CPU
+    if args.own_process:  # a CPU spends the main job mostly compiling
+        set_cpu_flags_for_short_jobs(len(experiments.BEHAVIOURS) * 2)
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
@@ -317,6 +318,7 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_tune)
 
     args = parser.parse_args(argv)
+    args.own_process = argv is None  # run as a program (not called from Python): it may set process flags
     try:
         return args.func(args)
     except (SceneError, ValueError) as err:

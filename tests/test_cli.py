@@ -158,9 +158,10 @@ def test_experiments_runs_a_gains_file(tmp_path, capsys):
 
 
 def test_the_main_job_splits_its_scenarios_over_the_cores_before_jax_starts():
-    """`coopjax experiments` sets one XLA host device per core (at most one per scenario) and
-    the fast-compile flag in a fresh process, keeps a user's own choice, and does nothing
-    once JAX's backends are up (XLA would not read the flags)."""
+    """`coopjax experiments`, run as a program, sets one XLA host device per core (at most
+    one per scenario) and the fast-compile flag in a fresh process, keeps a user's own
+    choice, and does nothing once JAX's backends are up (XLA would not read the flags).
+    Called from Python (`cli.main([...])`, as these tests do) it leaves the process alone."""
     import os
 
     code = ("import os, jax; from coopjax._xla import set_cpu_flags_for_short_jobs as s; a = s({n}); "

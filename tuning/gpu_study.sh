@@ -33,13 +33,14 @@ case $phase in
       [ -f "$OUT/heldout_$g/montecarlo.json" ] || cx montecarlo --n 4096 --seed 77 --gains $g --f32 --out "$OUT/heldout_$g"
     done
     for run in "$OUT"/gradient_* "$OUT"/cmaes_*; do
-      [ -f "$run/gains.json" ] && [ ! -f "$run/heldout/montecarlo.json" ] && \
+      if [ -f "$run/gains.json" ] && [ ! -f "$run/heldout/montecarlo.json" ]; then
         cx montecarlo --n 4096 --seed 77 --gains "$run/gains.json" --f32 --out "$run/heldout"
+      fi
     done ;;
   table)
     entries=(--entry "Table I=$OUT/heldout_table_i" --entry "σ = 500=$OUT/heldout_sigma_500")
     for run in "$OUT"/gradient_* "$OUT"/cmaes_*; do
-      [ -f "$run/heldout/montecarlo.json" ] && entries+=(--entry "$(basename "$run")=$run/heldout,$run")
+      if [ -f "$run/heldout/montecarlo.json" ]; then entries+=(--entry "$(basename "$run")=$run/heldout,$run"); fi
     done
     cx compare "${entries[@]}" --margin-n 64 --out "$OUT/table" ;;
   *) echo "unknown phase $phase" >&2; exit 2 ;;
