@@ -242,7 +242,7 @@ def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     for k in whole.theta:
         np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
         np.testing.assert_array_equal(resumed.best_theta[k], whole.best_theta[k])
-    drop = lambda h: [{k: v for k, v in r.items() if k != "wall_s"} for r in h]  # noqa: E731
+    drop = lambda h: [{k: v for k, v in r.items() if k not in ("wall_s", "compile_s")} for r in h]  # noqa: E731
     assert drop(resumed.history) == drop(whole.history)
     for name in ("gains.json", "history.csv", "learning_curve.png", "summary.md", "config.json"):
         assert (tmp_path / "whole" / name).stat().st_size > 0, name
@@ -337,7 +337,7 @@ def test_the_cmaes_baseline_scores_its_candidates_on_the_step_people_and_resumes
     resumed = T.tune(config, tmp_path / "split", resume=True, progress=False)
     for k in whole.theta:
         np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
-    drop = lambda h: [{k: v for k, v in r.items() if k != "wall_s"} for r in h]  # noqa: E731
+    drop = lambda h: [{k: v for k, v in r.items() if k not in ("wall_s", "compile_s")} for r in h]  # noqa: E731
     assert drop(resumed.history) == drop(whole.history)
 
     es = T.ES.CMAES(space.initial(), config.es_sigma, config.popsize, config.seed)
