@@ -176,8 +176,20 @@ def gains_table(gain_sets: dict, dt: float = 0.01) -> str:
     return "\n".join(lines)
 
 
+def tradeoff_points(rows: list[dict]) -> list[tuple[str, float, float]]:
+    """(name, diverged share with the adaptive laws (%), median paired attitude change (%))
+    per row of `main_job`'s table; a row with no person bounded in both runs is left out."""
+    points = []
+    for r in rows:
+        y = r.get("paired_attitude_change_median_pct")
+        if y is not None and np.isfinite(y):
+            points.append((r["name"], 100.0 * r["diverged_share"], float(y)))
+    return points
+
+
 def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
-    """Write compare.json, compare.md and (where tuning runs are named) tuners.png into out.
+    """Write compare.json, compare.md, tradeoff.png (`plots.divergence_tradeoff`) and
+    (where tuning runs are named) tuners.png into out.
     Every folder and gains file is read before the margins are computed."""
     if not entries:
         raise ValueError("--entry: name at least one gain set")
@@ -206,6 +218,7 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
             + table_markdown(rows) + "\n\nThe gain sets (spec §9's error poles, σ and the adaptive laws' Euler "
             "factors):\n\n" + gains_table(gain_sets) + "\n")
     files.append(outputs.write_text(out / "compare.md", text))
+    files.append(plots.divergence_tradeoff(tradeoff_points(rows), out / "tradeoff.png"))
     if histories:
         files.append(plots.tuners_against_cost(histories, out / "tuners.png"))
     report["files"] = [str(f) for f in files]

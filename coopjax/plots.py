@@ -168,3 +168,23 @@ def tuners_against_cost(runs: dict[str, list[dict]], path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def divergence_tradeoff(points: list[tuple[str, float, float]], path: Path) -> Path:
+    """The trade-off of a study's gain sets on the same held-out people (`compare.tradeoff_points`):
+    per set (name, the % of people diverging with the adaptive laws, the median paired
+    change (%) of the steady attitude-norm RMSE that the laws give the people who stay
+    bounded; lower is a larger benefit)."""
+    plt = _matplotlib()
+    fig, ax = plt.subplots(figsize=(5.6, 4.0))
+    for name, x, y in points:
+        ax.plot(x, y, "o", ms=7)
+        ax.annotate(name, (x, y), textcoords="offset points", xytext=(6, 4), fontsize=8)
+    ax.set_xlabel("diverged with the adaptive laws (% of people)")
+    ax.set_ylabel("paired attitude change, median (%)")
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlim(-5, 105)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

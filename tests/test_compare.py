@@ -41,6 +41,12 @@ def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):
     md = (tmp_path / "out" / "compare.md").read_text()
     assert "| tuned | 0.0% | 32.1 / 59.0 / 59.1 |" in md and "| σ = 500 | 43.8% |" in md
     assert (tmp_path / "out" / "tuners.png").stat().st_size > 0
+    assert str(tmp_path / "out" / "tradeoff.png") in report["files"]
+    points = {name: (x, y) for name, x, y in C.tradeoff_points(report["rows"])}
+    assert points["tuned"] == (0.0, rows["tuned"]["paired_attitude_change_median_pct"])
+    assert points["σ = 500"][0] == pytest.approx(43.75)  # 7 of 16
+    assert C.tradeoff_points([{"name": "all diverged", "diverged_share": 1.0,
+                               "paired_attitude_change_median_pct": None}]) == []
     # the gains table: σ = 500 keeps Table I's Γ1..Γ3, so spec §9's position poles; its Euler factor 0.15·500·0.01
     assert "| σ = 500 | -29.9, -6.04, -0.534 | -120, -6.01, -1.51 | -160, -0.806, -0.606 |" in md
     assert "| 500 | 0.750 | 0.750 |" in md
