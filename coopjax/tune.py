@@ -222,7 +222,10 @@ def combine_person_gradients(shares: np.ndarray, diverged: np.ndarray, person_cl
     norms = np.linalg.norm(shares, axis=1)
     if person_clip is not None and np.any(norms > 0):
         bound = person_clip * np.median(norms[norms > 0])
-        shares = shares * np.minimum(1.0, bound / np.maximum(norms, np.finfo(norms.dtype).tiny))[:, None]
+        scale = np.ones_like(norms)
+        big = norms > bound  # only these are scaled (a zero share stays zero, with no division by it)
+        scale[big] = bound / norms[big]
+        shares = shares * scale[:, None]
     return shares.sum(0), norms, nonfinite
 
 
