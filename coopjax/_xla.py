@@ -98,20 +98,23 @@ def set_gl_backend() -> str | None:
 # traced inside another reports its time inside the outer one's.
 _COMPILE_EVENTS = frozenset({"/jax/core/compile/jaxpr_to_mlir_module_duration",
                              "/jax/core/compile/backend_compile_duration"})
-_compile_total = [0.0, False]  # seconds, listener registered
+_compile_s = 0.0
+_listening = False
 
 
 def _on_duration(event: str, duration: float, **_kwargs) -> None:
+    global _compile_s
     if event in _COMPILE_EVENTS:
-        _compile_total[0] += duration
+        _compile_s += duration
 
 
 def compile_seconds() -> float:
     """Seconds this process has spent lowering and compiling XLA programs since the first
     call (the first call starts the clock and returns 0)."""
-    if not _compile_total[1]:
+    global _listening
+    if not _listening:
         import jax.monitoring
 
         jax.monitoring.register_event_duration_secs_listener(_on_duration)
-        _compile_total[1] = True
-    return _compile_total[0]
+        _listening = True
+    return _compile_s
