@@ -8,34 +8,51 @@
 # Both tuners simulate the same 1024 x 5 s scenario-seconds a step: the gradient step runs
 # 1024 people, a CMA-ES generation scores 16 candidates x 64 people = 1024 rows, and the
 # 1024 validation people (seed 1000003, 20 s) run the same 1024-row forward program.
-#   s500, table_i   gradient tuning and CMA-ES from that start, BUDGET s after compile each
-#   heldout         Monte Carlo of every gain set on 4096 fresh people (seed 77)
+#   gradient_s500, gradient_table_i, cmaes_s500, cmaes_table_i
+#                   one tuner from that start, BUDGET s after compile (default 420)
+#   s500, table_i   both tuners from that start, one after the other
+#   heldout [RUN..] Monte Carlo on 4096 fresh people (seed 77, 20 s) of Table I, σ = 500 and
+#                   every finished run in OUT (or only the named runs), each once
+#   beyond [RUN..]  the same past the training ranges (1024 people, seed 78, stiffness up to
+#                   100 N m/rad, lag up to 0.3 s, +-25% load mass, one 10 ms tick of delay),
+#                   adaptive laws on, for σ = 500 and the runs
 #   table           the comparison table and the cost figure (`coopjax compare`)
 set -eu
-phase=${1:?phase: s500, table_i, heldout or table}
+phase=${1:?phase: gradient_s500, gradient_table_i, cmaes_s500, cmaes_table_i, s500, table_i, heldout, beyond or table}
 OUT=${2:-tuning/gpu}
 BUDGET=${BUDGET:-420}
 cx() { python3 -c 'import sys; from coopjax.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
 common="--f32 --horizon 5 --val-n 1024 --time-budget $BUDGET --quiet"
-tuner() {  # name, then the tuner's own flags
-  local name=$1; shift
-  if [ -f "$OUT/$name/checkpoint.npz" ]; then cx tune $common "$@" --resume "$OUT/$name"
-  else cx tune $common "$@" --out "$OUT/$name"; fi
+gradient="--batch 1024 --person-clip 10 --steps 40 --warmup 3 --val-every 5"
+cmaes="--method cmaes --popsize 16 --batch 64 --steps 400 --val-every 20"
+tuner() {  # the run's name: METHOD_START
+  local name=$1 method=${1%%_*} start=${1#*_}
+  local init=$([ "$start" = s500 ] && echo sigma_500 || echo table_i)
+  local flags=$([ "$method" = gradient ] && echo "$gradient" || echo "$cmaes")
+  if [ -f "$OUT/$name/checkpoint.npz" ]; then cx tune $common $flags --init $init --resume "$OUT/$name"
+  else cx tune $common $flags --init $init --out "$OUT/$name"; fi
+}
+heldout() {  # gains, folder
+  [ -f "$2/montecarlo.json" ] || cx montecarlo --n 4096 --seed 77 --gains "$1" --f32 --quiet --out "$2"
+}
+beyond() {  # gains, folder
+  [ -f "$2/montecarlo.json" ] || cx montecarlo --n 1024 --seed 78 --ranges beyond --delay-ticks 1 --cases with \
+    --gains "$1" --f32 --quiet --out "$2"
 }
 mkdir -p "$OUT"
 case $phase in
-  s500|table_i)
-    init=$([ "$phase" = s500 ] && echo sigma_500 || echo table_i)
-    tuner "gradient_$phase" --init $init --batch 1024 --person-clip 10 --steps 40 --warmup 3 --val-every 5
-    tuner "cmaes_$phase" --init $init --method cmaes --popsize 16 --batch 64 --steps 400 --val-every 20 ;;
-  heldout)
-    for g in table_i sigma_500; do
-      [ -f "$OUT/heldout_$g/montecarlo.json" ] || cx montecarlo --n 4096 --seed 77 --gains $g --f32 --out "$OUT/heldout_$g"
-    done
-    for run in "$OUT"/gradient_* "$OUT"/cmaes_*; do
-      if [ -f "$run/gains.json" ] && [ ! -f "$run/heldout/montecarlo.json" ]; then
-        cx montecarlo --n 4096 --seed 77 --gains "$run/gains.json" --f32 --out "$run/heldout"
-      fi
+  gradient_s500|gradient_table_i|cmaes_s500|cmaes_table_i) tuner "$phase" ;;
+  s500|table_i) tuner "gradient_$phase"; tuner "cmaes_$phase" ;;
+  heldout|beyond)
+    shift $(( $# < 2 ? $# : 2 ))
+    if [ $# -eq 0 ]; then
+      [ $phase = heldout ] && heldout table_i "$OUT/heldout_table_i"
+      $phase sigma_500 "$OUT/${phase}_sigma_500"
+      set -- $(cd "$OUT" && ls -d gradient_* cmaes_* 2>/dev/null)
+    fi
+    for run in "$@"; do
+      if [ "$run" = sigma_500 ]; then $phase sigma_500 "$OUT/${phase}_sigma_500"
+      elif [ -f "$OUT/$run/gains.json" ]; then $phase "$OUT/$run/gains.json" "$OUT/$run/$phase"; fi
     done ;;
   table)
     entries=(--entry "Table I=$OUT/heldout_table_i" --entry "σ = 500=$OUT/heldout_sigma_500")
