@@ -712,11 +712,12 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     optimizer: any optax `GradientTransformation` (default `default_optimizer`).
     ranges: the sampler's ranges for training and validation (default `SamplerRanges()`).
     stop_after: stop after this many steps of this call (as a kill would; for tests).
-    time_budget_s: stop, with the outputs written, after the step at which the run's time
-    after compilation (its wall time less the time spent compiling, summed over every
-    resumed call: the history's ``wall_s - compile_s``) reaches this many seconds, so that
-    tuners whose programs compile for different lengths get the same time to search; a
-    later ``resume`` with a larger budget goes on."""
+    time_budget_s: stop, with the outputs written, once the run's time after compilation
+    (its wall time less the time spent compiling, summed over every resumed call: the
+    history's ``wall_s - compile_s``) reaches this many seconds, so that tuners whose
+    programs compile for different lengths get the same time to search.  The θ reached
+    is validated before the stop (so that the last steps can give the best gains), every
+    call makes at least one step, and a later ``resume`` with a larger budget goes on."""
     from tqdm.auto import tqdm
 
     out = Path(out_dir)
@@ -756,10 +757,18 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
 
     bar = tqdm(total=config.steps, initial=state.step, unit="step", desc="tune", disable=not progress)
     done_here = 0
+    def out_of_time():  # checked before a step, once this call has made one
+        spent = (time.perf_counter() - wall0) - (compile_seconds() - compile0)
+        return time_budget_s is not None and done_here > 0 and spent >= time_budget_s
+
     while state.step <= config.steps:
         k = state.step
-        row = {key: None for key in HISTORY_KEYS} | {"step": k}
-        if k % config.val_every == 0 or k == config.steps:
+        stopping = out_of_time()
+        if state.history and state.history[-1]["step"] == k:
+            row = state.history.pop()  # θ_k was validated by a run stopped for time: go on from there
+        else:
+            row = {key: None for key in HISTORY_KEYS} | {"step": k}
+        if (k % config.val_every == 0 or k == config.steps or stopping) and row.get("val_loss") is None:
             v = validate(engine, state.theta, val_people, val_horizon)
             if config.val_margin:
                 radius = margins(setup, space.gains(state.theta), B.take(val_people, range(config.val_margin)))
@@ -768,7 +777,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
             row |= v
             if v["val_loss"] < state.best_score:
                 state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
-        if k < config.steps:
+        if k < config.steps and not stopping:
             people = MC.sample_scenarios(training_seed(config.seed, k), config.batch, ranges, dtype=dtype)
             if config.method == "cmaes":
                 es = state.opt_state
@@ -792,6 +801,9 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0,
                 "compile_s": compile_seconds() - compile0}
         state.history.append(row)
+        if stopping:  # the budget is spent: θ_k is validated, its step is left to a resume
+            save_checkpoint(out, state, config)
+            break
         state.step = k + 1
         save_checkpoint(out, state, config)
         bar.update(1 if k < config.steps else 0)
@@ -800,8 +812,6 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         if stop_after is not None and done_here >= stop_after:
             bar.close()
             return state
-        if time_budget_s is not None and row["wall_s"] - row["compile_s"] >= time_budget_s:
-            break
     bar.close()
     write_outputs(out, state, config, space)
     return state

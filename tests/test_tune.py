@@ -255,22 +255,34 @@ def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
         T.tune(config, tmp_path / "whole", progress=False)
 
 
-def test_a_run_out_of_time_budget_writes_its_outputs_and_resumes(tmp_path):
-    """A spent --time-budget stops after the step that spent it, with the best-so-far
-    outputs written; a resume without a budget ends where an uninterrupted run ends.  The
-    validation reports the stability margin of one held-out person (below 1 at σ = 500)."""
-    config = _config(steps=2, val_every=1, val_margin=1)
+def test_a_run_out_of_time_budget_validates_where_it_stops_and_resumes(tmp_path):
+    """A spent --time-budget stops after the call's first step, with the θ it reached
+    validated (it can be the best: a run stopped between validations does not lose its
+    last steps) and the outputs written; a resume without a budget makes the step the stop
+    left and ends as an uninterrupted run ends, history included.  The validation reports
+    the stability margin of one held-out person (below 1 at σ = 500)."""
+    config = _config(steps=3, val_every=3, val_margin=1)
     stopped = T.tune(config, tmp_path / "run", progress=False, time_budget_s=0.0)
     assert stopped.step == 1
+    last = stopped.history[-1]
+    assert [r["step"] for r in stopped.history] == [0, 1]
+    assert last["val_loss"] is not None and last["loss"] is None  # validated, not trained
+    assert stopped.best_score == min(r["val_loss"] for r in stopped.history)
     assert (tmp_path / "run" / "gains.json").exists()
-    assert "# Tuning run (gradient): 1 of 2 steps" in (tmp_path / "run" / "summary.md").read_text()
+    assert "# Tuning run (gradient): 1 of 3 steps" in (tmp_path / "run" / "summary.md").read_text()
     assert 0.9 < stopped.history[0]["val_margin_max"] < 1.0
     assert "val_margin_max" in (tmp_path / "run" / "summary.md").read_text()
     resumed = T.tune(config, tmp_path / "run", resume=True, progress=False)
     whole = T.tune(config, tmp_path / "whole", progress=False)
-    assert resumed.step == whole.step == 3
+    assert resumed.step == whole.step == 4
     for k in whole.theta:
         np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
+    skip = ("wall_s", "compile_s", "scenario_seconds", "val_margin_p50", "val_margin_max")
+    drop = lambda h: [{k: v for k, v in r.items() if k not in skip} for r in h]
+    at_1 = {k: v for k, v in whole.history[1].items() if not k.startswith("val_")}
+    assert drop(resumed.history)[1] == drop([{**stopped.history[1], **at_1}])[0]  # the stop's validation kept
+    assert [r["step"] for r in resumed.history] == [0, 1, 2, 3]
+    assert drop(resumed.history)[2:] == drop(whole.history)[2:]
 
 
 def test_bad_runs_and_checkpoints_are_refused(tmp_path):
