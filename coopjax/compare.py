@@ -187,6 +187,19 @@ def tradeoff_points(rows: list[dict]) -> list[tuple[str, float, float]]:
     return points
 
 
+def report_gains(name: str, report: dict) -> Gn.Gains:
+    """The gain set a Monte Carlo report ran: the values it recorded (``gain_values``: they
+    travel with the folder, e.g. from the GPU machine), else its ``gains`` (a name or file)."""
+    dtype = np.dtype(report["dtype"])
+    if "gain_values" in report:
+        return Gn.gains_from_dict(report["gain_values"], n_arms=2, dtype=dtype)
+    try:
+        return E.named_gains(report["gains"], dtype)
+    except (ValueError, FileNotFoundError) as err:
+        raise ValueError(f"--entry {name}: its montecarlo.json records no gain_values and its gains "
+                         f"{report['gains']!r} cannot be read: {err}") from None
+
+
 def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
     """Write compare.json, compare.md, tradeoff.png (`plots.divergence_tradeoff`) and
     (where tuning runs are named) tuners.png into out.
@@ -202,7 +215,7 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
     reports = {e.name: _read_montecarlo(e.montecarlo) for e in entries}
     check_same_people(reports)
     histories = {e.name: _read_history(e.run) for e in entries if e.run is not None}
-    gain_sets = {name: E.named_gains(rep["gains"], np.dtype(rep["dtype"])) for name, rep in reports.items()}
+    gain_sets = {name: report_gains(name, rep) for name, rep in reports.items()}
     people = next(iter(reports.values()))
     radii = {}
     if margin_n:  # every entry holds the same people (checked above)

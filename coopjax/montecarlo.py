@@ -26,6 +26,7 @@ from coopjax import batch as B
 from coopjax import controller as C
 from coopjax import devices as D
 from coopjax import experiments as E
+from coopjax import gains as Gn
 from coopjax import human as H
 from coopjax import metrics as Mt
 from coopjax import outputs
@@ -426,7 +427,8 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     wall = time.perf_counter() - t0
     summary = summarize(metrics)
     steps = study.size * study.reference.n_ticks * study.config.substeps
-    summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains, "dtype": dtype.name,
+    summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
+                "gain_values": Gn.gains_to_dict(setup.gains), "dtype": dtype.name,
                 "ranges": ranges, "delay_ticks": delay_ticks,
                 "machine": D.machine_description(), "devices": D.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}

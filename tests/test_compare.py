@@ -69,6 +69,28 @@ def test_entries_of_other_people_and_bad_entries_are_refused(tmp_path):
         C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'},{tmp_path}")], tmp_path / "o")
 
 
+def test_a_moved_folder_is_read_with_the_gains_it_recorded(tmp_path):
+    """A folder that came from another machine names a gains file that is not here: its
+    recorded gain_values give the gain set; without them the entry is refused by name."""
+    from coopjax import gains as Gn
+
+    moved = tmp_path / "moved"
+    shutil.copytree(RUN / "heldout_tuned", moved)
+    mc = json.loads((moved / "montecarlo.json").read_text())
+    tuned = Gn.load_gains(mc["gains"], n_arms=2)
+    gone = {"gains": "/elsewhere/gains.json"}
+    (moved / "montecarlo.json").write_text(json.dumps(mc | gone | {"gain_values": Gn.gains_to_dict(tuned)}))
+    here = C.main_job([C.Entry.parse(f"tuned={RUN / 'heldout_tuned'}")], tmp_path / "here")
+    there = C.main_job([C.Entry.parse(f"tuned={moved}")], tmp_path / "there")
+    assert [r | {"gains": None} for r in there["rows"]] == [r | {"gains": None} for r in here["rows"]]
+    poles = [line for line in (tmp_path / "here" / "compare.md").read_text().splitlines() if line.startswith("| tuned | -")]
+    assert poles and poles[0] in (tmp_path / "there" / "compare.md").read_text()
+    (moved / "montecarlo.json").write_text(json.dumps(mc | gone))
+    with pytest.raises(ValueError, match=r"--entry tuned: its montecarlo.json records no gain_values and its gains "
+                                         r"'/elsewhere/gains.json' cannot be read: gains file /elsewhere/gains.json"):
+        C.main_job([C.Entry.parse(f"tuned={moved}")], tmp_path / "o")
+
+
 def test_the_command_prints_the_table(tmp_path, capsys):
     assert main(["compare", "--entry", f"tuned={RUN / 'heldout_tuned'}", "--out", str(tmp_path / "c")]) == 0
     assert "| tuned | 0.0% |" in capsys.readouterr().out
