@@ -101,8 +101,9 @@ def row(name: str, report: dict, history: list[dict] | None = None, radius: np.n
 
 def margin_people(report: dict, n: int) -> tuple[B.Setup, object]:
     """The setup and the first n people of a report's Monte Carlo (its seed, ranges and
-    delay), for their stability margins."""
-    dtype = np.dtype(report["dtype"])
+    delay), for their stability margins, in float64 whatever precision the run had (the
+    margin is a property of the gains and the person, and the command runs in float64)."""
+    dtype = np.dtype(np.float64)
     config = RO.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
     setup = E.paper_setup(E.DURATION, dtype, config=config)
     ranges = MC.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
@@ -188,9 +189,9 @@ def tradeoff_points(rows: list[dict]) -> list[tuple[str, float, float]]:
 
 
 def report_gains(name: str, report: dict) -> Gn.Gains:
-    """The gain set a Monte Carlo report ran: the values it recorded (``gain_values``: they
+    """The gain set a Monte Carlo report ran (float64): the values it recorded (``gain_values``: they
     travel with the folder, e.g. from the GPU machine), else its ``gains`` (a name or file)."""
-    dtype = np.dtype(report["dtype"])
+    dtype = np.dtype(np.float64)  # as `margin_people`
     if "gain_values" in report:
         return Gn.gains_from_dict(report["gain_values"], n_arms=2, dtype=dtype)
     try:
