@@ -170,6 +170,21 @@ def tuners_against_cost(runs: dict[str, list[dict]], path: Path) -> Path:
     return path
 
 
+def coincident_points(points: list[tuple[str, float, float]], tol: float = 0.5) -> list[tuple[str, float, float]]:
+    """Points of `divergence_tradeoff` that lie within `tol` percentage points of an earlier
+    one on both axes join it, their names joined by " ≈ " (one dot and one label, not two
+    labels printed over each other); the first point of a group keeps its place."""
+    groups: list[list] = []
+    for name, x, y in points:
+        for g in groups:
+            if abs(x - g[1]) <= tol and abs(y - g[2]) <= tol:
+                g[0].append(name)
+                break
+        else:
+            groups.append([[name], x, y])
+    return [(" ≈ ".join(names), x, y) for names, x, y in groups]
+
+
 def divergence_tradeoff(points: list[tuple[str, float, float]], path: Path) -> Path:
     """The trade-off of a study's gain sets on the same held-out people (`compare.tradeoff_points`):
     per set (name, the % of people diverging with the adaptive laws, the median paired
@@ -177,9 +192,12 @@ def divergence_tradeoff(points: list[tuple[str, float, float]], path: Path) -> P
     bounded; lower is a larger benefit)."""
     plt = _matplotlib()
     fig, ax = plt.subplots(figsize=(5.6, 4.0))
-    for name, x, y in points:
+    merged = coincident_points(points)
+    for name, x, y in merged:
         ax.plot(x, y, "o", ms=7)
-        ax.annotate(name, (x, y), textcoords="offset points", xytext=(6, 4), fontsize=8)
+        # a point just below another gets its label below it, so that no label sits between the two
+        below = any(abs(x - px) < 8.0 and 0.0 < py - y < 4.0 for _, px, py in merged)
+        ax.annotate(name, (x, y), textcoords="offset points", xytext=(6, -10 if below else 4), fontsize=8)
     ax.set_xlabel("diverged with the adaptive laws (% of people)")
     ax.set_ylabel("paired attitude change, median (%)")
     ax.axhline(0.0, color="0.6", lw=0.8)

@@ -45,6 +45,9 @@ def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):
     points = {name: (x, y) for name, x, y in C.tradeoff_points(report["rows"])}
     assert points["tuned"] == (0.0, rows["tuned"]["paired_attitude_change_median_pct"])
     assert points["σ = 500"][0] == pytest.approx(43.75)  # 7 of 16
+    from coopjax.plots import coincident_points
+    assert coincident_points([("a", 59.4, -60.4), ("b", 0.1, -12.8), ("a again", 59.45, -60.46)]) == [
+        ("a ≈ a again", 59.4, -60.4), ("b", 0.1, -12.8)]
     assert C.tradeoff_points([{"name": "all diverged", "diverged_share": 1.0,
                                "paired_attitude_change_median_pct": None}]) == []
     # the gains table: σ = 500 keeps Table I's Γ1..Γ3, so spec §9's position poles; its Euler factor 0.15·500·0.01
