@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 
 from coopjax import cli, scene
+from coopjax import experiments as E
 from coopjax import gains as Gn
 
 
@@ -82,7 +83,8 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
     assert "3 sampled people x 2 case(s) = 6 scenarios" in printed and "| with adaptive | steady_attitude_rad |" in printed
     summary = json.loads((out_dir / "montecarlo.json").read_text())
     assert set(summary["cases"]) == {"without", "with"} and summary["seed"] == 4
-    assert summary["gain_values"] == Gn.gains_to_dict(Gn.table_i())  # the folder carries its gains
+    assert summary["gains"] == "sigma_500"  # the default
+    assert summary["gain_values"] == Gn.gains_to_dict(E.named_gains("sigma_500", np.float64))  # the folder carries them
     assert summary["scenarios"] == 6 and summary["nonfinite_scenarios"] == 0  # a divergence is flagged, never NaN
     for case in summary["cases"].values():
         s = case["steady_attitude_rad"]
