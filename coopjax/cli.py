@@ -311,7 +311,7 @@ def main(argv=None) -> int:
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings)")
     p.add_argument("--time-budget", type=float, metavar="SECONDS",
                    help="stop (outputs written, resumable) once the run's time after compilation (wall time less "
-                   "compiles), summed over resumes, reaches this")
+                   "compiles), summed over resumes, reaches this; the θ reached is validated first")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
