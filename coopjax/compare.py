@@ -99,11 +99,15 @@ def row(name: str, report: dict, history: list[dict] | None = None, radius: np.n
     return out
 
 
+#: The precision of the margins and the gains table, whatever precision the runs had (the
+#: margin is a property of the gains and the person, and the command runs in float64).
+TABLE_DTYPE = np.dtype(np.float64)
+
+
 def margin_people(report: dict, n: int) -> tuple[B.Setup, object]:
     """The setup and the first n people of a report's Monte Carlo (its seed, ranges and
-    delay), for their stability margins, in float64 whatever precision the run had (the
-    margin is a property of the gains and the person, and the command runs in float64)."""
-    dtype = np.dtype(np.float64)
+    delay), for their stability margins, in `TABLE_DTYPE`."""
+    dtype = TABLE_DTYPE
     config = RO.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
     setup = E.paper_setup(E.DURATION, dtype, config=config)
     ranges = MC.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
@@ -189,14 +193,14 @@ def tradeoff_points(rows: list[dict]) -> list[tuple[str, float, float]]:
 
 
 def report_gains(name: str, report: dict) -> Gn.Gains:
-    """The gain set a Monte Carlo report ran (float64): the values it recorded (``gain_values``: they
-    travel with the folder, e.g. from the GPU machine), else its ``gains`` (a name or file)."""
-    dtype = np.dtype(np.float64)  # as `margin_people`
+    """The gain set a Monte Carlo report ran, in `TABLE_DTYPE`: the values it recorded
+    (``gain_values``: they travel with the folder, e.g. from the GPU machine), else its
+    ``gains`` (a name or file)."""
     if "gain_values" in report:
-        return Gn.gains_from_dict(report["gain_values"], n_arms=2, dtype=dtype)
+        return Gn.gains_from_dict(report["gain_values"], n_arms=2, dtype=TABLE_DTYPE)
     try:
-        return E.named_gains(report["gains"], dtype)
-    except (ValueError, FileNotFoundError) as err:
+        return E.named_gains(report["gains"], TABLE_DTYPE)
+    except ValueError as err:  # `load_gains` names a missing or unreadable file in a ValueError
         raise ValueError(f"--entry {name}: its montecarlo.json records no gain_values and its gains "
                          f"{report['gains']!r} cannot be read: {err}") from None
 

@@ -801,11 +801,11 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0,
                 "compile_s": compile_seconds() - compile0}
         state.history.append(row)
-        if stopping:  # the budget is spent: θ_k is validated, its step is left to a resume
-            save_checkpoint(out, state, config)
-            break
-        state.step = k + 1
+        if not stopping:  # a stop for time validated θ_k and leaves its step to a resume
+            state.step = k + 1
         save_checkpoint(out, state, config)
+        if stopping:
+            break
         bar.update(1 if k < config.steps else 0)
         bar.set_postfix(loss=row["loss"], val_div=row["val_diverged_share"], grad=row["grad_norm"])
         done_here += 1

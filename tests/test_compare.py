@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 
 from coopjax import compare as C
+from coopjax import gains as Gn
 from coopjax.cli import main
+from coopjax.plots import coincident_points
 
 RUN = Path(__file__).resolve().parent.parent / "tuning" / "cpu_first"
 
@@ -45,7 +47,6 @@ def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):
     points = {name: (x, y) for name, x, y in C.tradeoff_points(report["rows"])}
     assert points["tuned"] == (0.0, rows["tuned"]["paired_attitude_change_median_pct"])
     assert points["σ = 500"][0] == pytest.approx(43.75)  # 7 of 16
-    from coopjax.plots import coincident_points
     assert coincident_points([("a", 59.4, -60.4), ("b", 0.1, -12.8), ("a again", 59.45, -60.46)]) == [
         ("a ≈ a again", 59.4, -60.4), ("b", 0.1, -12.8)]
     assert C.tradeoff_points([{"name": "all diverged", "diverged_share": 1.0,
@@ -75,8 +76,6 @@ def test_entries_of_other_people_and_bad_entries_are_refused(tmp_path):
 def test_a_moved_folder_is_read_with_the_gains_it_recorded(tmp_path):
     """A folder that came from another machine names a gains file that is not here: its
     recorded gain_values give the gain set; without them the entry is refused by name."""
-    from coopjax import gains as Gn
-
     moved = tmp_path / "moved"
     shutil.copytree(RUN / "heldout_tuned", moved)
     mc = json.loads((moved / "montecarlo.json").read_text())

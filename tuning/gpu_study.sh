@@ -32,13 +32,12 @@ tuner() {  # the run's name: METHOD_START
   if [ -f "$OUT/$name/checkpoint.npz" ]; then cx tune $common $flags --init $init --resume "$OUT/$name"
   else cx tune $common $flags --init $init --out "$OUT/$name"; fi
 }
-heldout() {  # gains, folder
-  [ -f "$2/montecarlo.json" ] || cx montecarlo --n 4096 --seed 77 --gains "$1" --f32 --quiet --out "$2"
+mc() {  # a Monte Carlo run once per folder: the folder, then its flags
+  local out=$1; shift
+  [ -f "$out/montecarlo.json" ] || cx montecarlo "$@" --f32 --quiet --out "$out"
 }
-beyond() {  # gains, folder
-  [ -f "$2/montecarlo.json" ] || cx montecarlo --n 1024 --seed 78 --ranges beyond --delay-ticks 1 --cases with \
-    --gains "$1" --f32 --quiet --out "$2"
-}
+heldout() { mc "$2" --n 4096 --seed 77 --gains "$1"; }  # gains, folder
+beyond() { mc "$2" --n 1024 --seed 78 --ranges beyond --delay-ticks 1 --cases with --gains "$1"; }
 mkdir -p "$OUT"
 case $phase in
   gradient_s500|gradient_table_i|cmaes_s500|cmaes_table_i) tuner "$phase" ;;
@@ -46,13 +45,13 @@ case $phase in
   heldout|beyond)
     shift $(( $# < 2 ? $# : 2 ))
     if [ $# -eq 0 ]; then
-      [ $phase = heldout ] && heldout table_i "$OUT/heldout_table_i"
-      $phase sigma_500 "$OUT/${phase}_sigma_500"
-      set -- $(cd "$OUT" && ls -d gradient_* cmaes_* 2>/dev/null)
+      set -- $([ $phase = heldout ] && echo table_i) sigma_500 $(cd "$OUT" && ls -d gradient_* cmaes_* 2>/dev/null)
     fi
     for run in "$@"; do
-      if [ "$run" = sigma_500 ]; then $phase sigma_500 "$OUT/${phase}_sigma_500"
-      elif [ -f "$OUT/$run/gains.json" ]; then $phase "$OUT/$run/gains.json" "$OUT/$run/$phase"; fi
+      case $run in
+        table_i|sigma_500) $phase $run "$OUT/${phase}_$run" ;;  # a named gain set
+        *) if [ -f "$OUT/$run/gains.json" ]; then $phase "$OUT/$run/gains.json" "$OUT/$run/$phase"; fi ;;
+      esac
     done ;;
   table)
     entries=(--entry "Table I=$OUT/heldout_table_i" --entry "σ = 500=$OUT/heldout_sigma_500")
