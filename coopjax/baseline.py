@@ -27,7 +27,7 @@ import numpy as np
 from coopjax.controller import ControllerState, Measurements, References, initial_state
 from coopjax.load import G0
 from coopjax.rollout import LoopConfig
-from coopjax.scene import DEFAULT_TIMESTEP, load_scene
+from coopjax.scene import DEFAULT_TIMESTEP, load_scene, scale_effort_limits
 
 
 def _np(tree) -> dict:
@@ -75,15 +75,33 @@ def rate_matrix_dot(theta, theta_dot):
                      [-ct * thd, 0.0, 0.0]])
 
 
-def controller_tick(config, model, gains, state, meas, ref, adaptive=True):
-    """The tick of `coopjax.controller.controller_tick` in NumPy: returns (τ (N,),
-    (e_I, d̂, K̂) of the next tick, dict of e_p, f_hat_h, h, ok).
+def torque_weighted_wrench(jac, grasp, u_load, u_robot, torque_limit):
+    """(6n,) f of least ½ τ^T D^-2 τ, τ = J_R^T f + u_R, D = diag(τ_max), subject to
+    G f = u_L: the KKT system [[A, G^T], [G, 0]] [f; λ] = [-c; u_L] with A = J_R D^-2 J_R^T
+    and c = J_R D^-2 u_R, solved as one linear system (the JAX tick uses the closed form)."""
+    w = 1.0 / np.asarray(torque_limit, float) ** 2
+    a = (jac * w) @ jac.T
+    n_f, n_l = a.shape[0], grasp.shape[0]
+    kkt = np.block([[a, grasp.T], [grasp, np.zeros((n_l, n_l))]])
+    return np.linalg.solve(kkt, np.concatenate([-(jac * w) @ u_robot, u_load]))[:n_f]
 
-    x_dot = W v, Ẇv, y of (9), f̂_H of (5), τ by the closed form (14), h of (10) and the
-    forward-Euler step of e_I, d̂, K̂ (σ-modification, spec §7).  Where T_L or J_R^p is
-    singular the tick returns the static hold J_R^T G^+ b_L + b_R and keeps the state;
-    where J_H is singular f̂_H = h = 0 (as the JAX tick).
+
+def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torque_limit=None):
+    """The tick of `coopjax.controller.controller_tick` in NumPy: returns (τ (N,),
+    (e_I, d̂, K̂) of the next tick, dict of e_p, f_hat_h, h, wrench, ok).
+
+    x_dot = W v, Ẇv, y of (9), f̂_H of (5), τ by the closed form (14) (or, with
+    config.allocation "torque_weighted", f from the KKT system of `torque_weighted_wrench`
+    and τ = J_R^T f + u_R), h of (10) and the forward-Euler step of e_I, d̂, K̂
+    (σ-modification, spec §7; the windup remedies of `coopjax.saturation` are JAX only).
+    Where T_L or J_R^p is singular the tick returns the static hold J_R^T G^+ b_L + b_R and
+    keeps the state; where J_H is singular f̂_H = h = 0 (as the JAX tick).
     """
+    if config.adaptive_law != "sigma":
+        raise ValueError(f"the NumPy baseline implements the adaptive law 'sigma' (10), got {config.adaptive_law!r}")
+    weighted = config.allocation == "torque_weighted"
+    if weighted and torque_limit is None:
+        raise ValueError("the torque-weighted allocation needs torque_limit, the effort limits τ_max (N,)")
     md, g, st, m, r = _np(model), _np(gains), _np(state), _np(meas), _np(ref)
     n = md["grasp_points"].shape[0]
     lin = np.concatenate([6 * i + np.arange(3) for i in range(n)])
@@ -128,8 +146,15 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True):
 
     lifted_t = _block_diag(np.eye(3), t_l)
     jt_gp = m["robot_jacobian"].T @ grasp_pinv
-    lam = np.hstack([jt_gp @ big_m @ lifted_t, m["robot_inertia"] @ np.linalg.pinv(jac_p)])
-    tau = lam @ y + jt_gp @ (b_l - human_grasp @ f_hat_h) + m["robot_bias"]
+    if weighted:
+        u_load = big_m @ lifted_t @ y[:6] + b_l - human_grasp @ f_hat_h
+        u_robot = m["robot_inertia"] @ np.linalg.pinv(jac_p) @ y[6:] + m["robot_bias"]
+        wrench = torque_weighted_wrench(m["robot_jacobian"], grasp, u_load, u_robot, torque_limit)
+        tau = m["robot_jacobian"].T @ wrench + u_robot
+    else:
+        lam = np.hstack([jt_gp @ big_m @ lifted_t, m["robot_inertia"] @ np.linalg.pinv(jac_p)])
+        tau = lam @ y + jt_gp @ (b_l - human_grasp @ f_hat_h) + m["robot_bias"]
+        wrench = grasp_pinv @ (big_m @ lifted_t @ y[:6] + b_l - human_grasp @ f_hat_h)
 
     z1 = -g1 @ st["e_int"] - e_p
     z2 = -g2 @ z1 + st["e_int"] + g1 @ e_p + e_d
@@ -149,7 +174,7 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True):
     new = (e_int, d_hat, k_next)
     if not (np.all(np.isfinite(tau)) and all(np.all(np.isfinite(a)) for a in new)):
         return np.where(np.isfinite(hold), hold, 0.0), keep, {"e_p": e_p, "f_hat_h": f_hat_h, "h": h, "ok": False}
-    return tau, new, {"e_p": e_p, "f_hat_h": f_hat_h, "h": h, "ok": True}
+    return tau, new, {"e_p": e_p, "f_hat_h": f_hat_h, "h": h, "wrench": wrench, "ok": True}
 
 
 def _x(m):
@@ -170,12 +195,13 @@ class CLoop:
     `seed` (the same distribution as the JAX loop, other draws).  No measurement delay.
     """
 
-    def __init__(self, config=None, source=None, timestep: float = DEFAULT_TIMESTEP):
+    def __init__(self, config=None, source=None, timestep: float = DEFAULT_TIMESTEP, effort_scale: float = 1.0):
         self.config = config or LoopConfig()
         if self.config.delay_ticks:
             raise ValueError("CLoop supports LoopConfig.delay_ticks = 0 only")
         model, idx = load_scene(source)
-        self.model = copy.deepcopy(model)
+        model, idx = scale_effort_limits(copy.deepcopy(model), idx, effort_scale)
+        self.model = model
         self.model.opt.timestep = timestep
         self.idx = idx
         cat = lambda per_arm: np.concatenate([np.asarray(q) for q in per_arm])  # noqa: E731
@@ -239,7 +265,7 @@ class CLoop:
         d.ctrl[:] = 0.0
         d.eq_active[self.idx.human_weld] = bool(person["holds"])
         s0 = initial_state(scenario.model)
-        state = ControllerState(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat)))
+        state = ControllerState(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat, s0.eps)))
         follow = d.qpos[self.mu_qpos] + d.qpos[self.delta_qpos]
         rng = np.random.default_rng(seed)
         lead = int(np.round(float(person["assist_lead"]) / ccfg.dt))
@@ -259,8 +285,8 @@ class CLoop:
                 noisy["human_delta"] = meas.human_delta + sd["deflection"] * rng.standard_normal(7)
                 meas = dataclasses.replace(meas, **noisy)
             ref = References(refs["x"][tick], refs["x_dot"][tick], refs["x_ddot"][tick])
-            tau, new, diag = controller_tick(ccfg, scenario.model, gains, state, meas, ref, adaptive)
-            state = ControllerState(*new)
+            tau, new, diag = controller_tick(ccfg, scenario.model, gains, state, meas, ref, adaptive, self.limit)
+            state = ControllerState(*new, eps=state.eps)
 
             t = t_all[tick]
             ahead = hand_ref[min(max(tick + lead, 0), total - 1)]

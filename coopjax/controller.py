@@ -7,10 +7,21 @@ the next controller state and diagnostics.  The stages, in the order of spec §1
 2. `model_terms`                            W, W^+, Ẇv, M, b_L, G, G_H, flags    (§1, §2, §5)
 3. `human_wrench_estimate`                  f̂_H                                   (5)
 4. `virtual_control`                        y                                     (9)
-5. `virtual_input`, `allocate`              u, f = G^+ u_L, τ = J_R^T f + u_R     (9), (12)-(13)
-   (`joint_torque_closed_form` is the same τ as (14))
+5. `virtual_input`, `allocation_maps`,    u, f = Q u_L + R u_R, τ = J_R^T f + u_R  (9), (12)-(13)
+   `allocate`                               (Q = G^+, R = 0: the paper's f = G^+ u_L;
+                                            or the torque-weighted allocation below)
+   (`joint_torque_closed_form` is the same τ as (14), `task_inertia` its Λ)
 6. `backstepping_errors`, `regressor`,      z1, z2, h, then forward Euler of
    `adaptation_rates`                       e_I, d̂, K̂                             (10)
+   (with a windup remedy of `coopjax.saturation` where `adaptive_law` names one)
+
+Two options of `ControllerConfig` handle the actuators' effort limits τ_max, which the
+paper does not model.  ``allocation="torque_weighted"`` chooses, among the robot wrenches
+that produce the same load wrench (G f = u_L), the one whose joint torques are smallest
+relative to their limits: f minimises ½ τ^T D^-2 τ with τ = J_R^T f + u_R, D = diag(τ_max),
+so the internal forces spare the weak joints.  ``adaptive_law`` picks the law (10) or one
+of its windup remedies (`coopjax.saturation`).  Both read τ_max from the plant
+(`controller_tick`'s ``torque_limit``).
 
 Sizes: n arms, N joints in all, S = 6 + 3n entries of x, 6 + N entries of v = [ṡ; ω; γ̇].
 Every vector is in the world frame {I} unless marked ^B.  All functions are pure and work
@@ -27,10 +38,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from coopjax import load as L
+from coopjax import saturation as S
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import N_HUMAN_JOINTS, Gains, compositions
 from coopjax.scene import HUMAN_GRASP_POINT as PAPER_HUMAN_GRASP_POINT
 from coopjax.scene import PAPER_GRASP_POINTS
+
+#: The control allocations of `ControllerConfig.allocation`.
+ALLOCATIONS = ("pinv", "torque_weighted")
 
 #: The paper's load (spec §2).  Its grasp points (spec §1) are the scene's.
 PAPER_LOAD_MASS = 2.117
@@ -46,17 +61,33 @@ class ControllerConfig:
       measured and the reference attitude.  1e-3 is 89.94°.
     min_singular_value: smallest singular value of each arm's J_i^p (m/rad) and of J_H
       below which a Jacobian is called singular.
+
+    allocation: "pinv" (the paper's f = G^+ u_L, (12)) or "torque_weighted" (the wrenches
+      of least torque relative to the effort limits, same load wrench; module docstring).
+    adaptive_law: "sigma" (the paper's (10) with σ-modification), "freeze", "projection" or
+      "augmented" (the windup remedies of `coopjax.saturation`).
     """
 
     dt: float = 0.01
     min_cos_pitch: float = 1e-3
     min_singular_value: float = 1e-4
+    allocation: str = "pinv"
+    adaptive_law: str = "sigma"
 
     def __post_init__(self):
         for name in ("dt", "min_cos_pitch", "min_singular_value"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and np.isfinite(value)):
                 raise ValueError(f"ControllerConfig.{name} must be a positive finite number, got {value!r}")
+        if self.allocation not in ALLOCATIONS:
+            raise ValueError(f"allocation (--allocation) must be one of {list(ALLOCATIONS)}, got {self.allocation!r}")
+        if self.adaptive_law not in S.ADAPTIVE_LAWS:
+            raise ValueError(f"adaptive_law (--law) must be one of {list(S.ADAPTIVE_LAWS)}, got {self.adaptive_law!r}")
+
+    @property
+    def needs_torque_limit(self) -> bool:
+        """Whether the tick reads the effort limits τ_max."""
+        return self.allocation != "pinv" or self.adaptive_law in S.LAWS_NEEDING_LIMITS
 
 
 @pytree_dataclass
@@ -168,11 +199,13 @@ class References:
 
 @pytree_dataclass
 class ControllerState:
-    """e_int: (S,) e_I = ∫ e_P.  d_hat: (7,) d̂.  k_hat: (7, 7) K̂, or (7,) diag(K̂)."""
+    """e_int: (S,) e_I = ∫ e_P.  d_hat: (7,) d̂.  k_hat: (7, 7) K̂, or (7,) diag(K̂).
+    eps: (3, S) [ε_I; ε_P; ε_D], the augmented error of the "augmented" law (0 otherwise)."""
 
     e_int: jax.Array
     d_hat: jax.Array
     k_hat: jax.Array
+    eps: jax.Array
 
 
 @pytree_dataclass
@@ -211,7 +244,10 @@ class Diagnostics:
 
     e_p, e_d, z1, z2, virtual_control: (S,) e_P, e_D, z1, z2, y.
     f_hat_h: (6,) f̂_H (5).  h: (7,) the regressor of (10).
-    wrench: (6n,) f = G^+ u_L, the wrenches asked of the robots (12).
+    wrench: (6n,) f, the wrenches asked of the robots (12) (G f = u_L for either allocation).
+    adaptation_weight: () χ of the "freeze" law (1 for the others).
+    allocation_ok: () bool, False where the torque-weighted allocation fell back to G^+
+      (an arm's J_i without full row rank).
     lyapunov: (3,) [½|e_I|², ½|z1|², ½|z2|²], the error part of V_A (spec §8).
     attitude_ok, arm_ok, human_ok: () bool, see `ModelTerms`; reference pitch counts too.
     finite: () bool, the torque and the new state are finite.
@@ -228,6 +264,8 @@ class Diagnostics:
     f_hat_h: jax.Array
     h: jax.Array
     wrench: jax.Array
+    adaptation_weight: jax.Array
+    allocation_ok: jax.Array
     lyapunov: jax.Array
     attitude_ok: jax.Array
     arm_ok: jax.Array
@@ -380,25 +418,96 @@ def virtual_input(terms: ModelTerms, meas: Measurements, y: jax.Array, f_hat_h: 
     return jnp.concatenate([load, robot])
 
 
-def allocate(terms: ModelTerms, meas: Measurements, u: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Control allocation (12)-(13): f = G^+ u_L (6n,), then τ = J_R^T f + u_R (N,).
+@pytree_dataclass
+class AllocationMaps:
+    """The allocation as a linear map, f = Q u_L + R u_R (12), world frame.
+
+    load: (6n, 6) Q.  robot: (6n, N) R.  ok: () bool, False where the torque-weighted
+    allocation was not defined and G^+ stands in.  The paper's allocation is Q = G^+, R = 0.
+    """
+
+    load: jax.Array
+    robot: jax.Array
+    ok: jax.Array
+
+
+def allocation_maps(config: ControllerConfig, terms: ModelTerms, meas: Measurements,
+                    torque_limit: jax.Array | None = None) -> AllocationMaps:
+    """Q, R of f = Q u_L + R u_R for `config.allocation` (12).
+
+    "pinv": Q = G^+, R = 0.  "torque_weighted": f minimises ½ τ^T D^-2 τ, τ = J_R^T f + u_R,
+    D = diag(τ_max), subject to G f = u_L.  With A = J_R D^-2 J_R^T and c = J_R D^-2 u_R,
+    f = A^-1 G^T (G A^-1 G^T)^-1 (u_L + G A^-1 c) - A^-1 c, i.e.
+    Q = A^-1 G^T (G A^-1 G^T)^-1 and R = (Q G - I) A^-1 J_R D^-2.
+    A is block diagonal (J_R is), one 6×6 block A_i = J_i D_i^-2 J_i^T per arm, positive
+    definite where J_i has full row rank: an arm whose J_i has a singular value below
+    config.min_singular_value falls back to Q = G^+, R = 0 (``ok`` False).
+    torque_limit: (N,) τ_max (N m), needed for "torque_weighted".
+    """
+    n = terms.grasp.shape[1] // 6
+    jac = meas.robot_jacobian
+    n_joints = jac.shape[1]
+    if config.allocation == "pinv":
+        return AllocationMaps(load=terms.grasp_pinv, robot=jnp.zeros((6 * n, n_joints), jac.dtype),
+                              ok=jnp.asarray(True))
+    if torque_limit is None:
+        raise ValueError("the torque-weighted allocation needs torque_limit, the effort limits τ_max (N,)")
+    weight = 1.0 / jnp.asarray(torque_limit, jac.dtype) ** 2               # D^-2
+    rows = jac.reshape(n, 6, n_joints)                                        # J_i, zero off arm i
+    blocks = jnp.einsum("aij,j,akj->aik", rows, weight, rows)                 # A_i
+    # λ_min(A_i) >= σ_min(J_i)² / max τ_max²: a full-rank arm passes this floor.
+    floor = (config.min_singular_value / jnp.max(jnp.asarray(torque_limit, jac.dtype))) ** 2
+    ok = jnp.all(jax.lax.stop_gradient(jnp.linalg.eigvalsh(blocks)[:, 0]) > floor)
+    blocks = jnp.where(ok, blocks, jnp.eye(6, dtype=jac.dtype))
+    a_inv_gt = jnp.linalg.solve(blocks, terms.grasp.T.reshape(n, 6, 6)).reshape(6 * n, 6)
+    a_inv_jw = jnp.linalg.solve(blocks, (rows * weight)).reshape(6 * n, n_joints)
+    schur = terms.grasp @ a_inv_gt                                            # G A^-1 G^T
+    q = a_inv_gt @ jnp.linalg.solve(schur, jnp.eye(6, dtype=jac.dtype))
+    r = (q @ terms.grasp - jnp.eye(6 * n, dtype=jac.dtype)) @ a_inv_jw
+    return AllocationMaps(load=jnp.where(ok, q, terms.grasp_pinv), robot=jnp.where(ok, r, 0.0), ok=ok)
+
+
+def allocate(terms: ModelTerms, meas: Measurements, u: jax.Array,
+             maps: AllocationMaps | None = None) -> tuple[jax.Array, jax.Array]:
+    """Control allocation (12)-(13): f = Q u_L + R u_R (6n,), then τ = J_R^T f + u_R (N,).
 
     f_i is the wrench [force; moment about p_i] robot i is to apply on the load (world frame).
+    maps: `allocation_maps` (default: the paper's Q = G^+, R = 0, f = G^+ u_L).  With maps, f
+    is refined once onto G f = u_L, f += G^+ (u_L - G f): the closed form of Q, R carries
+    the round-off of A^-1 (J_R D^-2 weighs 2.5 N m wrists against 38 N m shoulders), and
+    the load must get its wrench to round-off whatever the internal forces.
     """
-    wrench = terms.grasp_pinv @ u[:6]
-    return wrench, meas.robot_jacobian.T @ wrench + u[6:]
+    u_load, u_robot = u[:6], u[6:]
+    if maps is None:
+        wrench = terms.grasp_pinv @ u_load
+    else:
+        wrench = maps.load @ u_load + maps.robot @ u_robot
+        wrench = wrench + terms.grasp_pinv @ (u_load - terms.grasp @ wrench)
+    return wrench, meas.robot_jacobian.T @ wrench + u_robot
 
 
-def joint_torque_closed_form(terms: ModelTerms, meas: Measurements, y: jax.Array, f_hat_h: jax.Array) -> jax.Array:
-    """(N,) τ = Λ y + J_R^T G^+ (b_L - G_H f̂_H) + b_R  (14),
-    with Λ = [J_R^T G^+ M 𝕋_L, B_R (J_R^p)^+] (N, S) (spec §6).  Equal to `allocate` of
-    `virtual_input`; kept as the paper's one-line form and an independent check."""
+def task_inertia(terms: ModelTerms, meas: Measurements, maps: AllocationMaps | None = None) -> jax.Array:
+    """(N, S) Λ = ∂τ/∂y = [J_R^T Q M 𝕋_L, (J_R^T R + I) B_R (J_R^p)^+] of (14) (spec §6);
+    with the paper's allocation (Q = G^+, R = 0) the Λ of (14)."""
     n_load = 6
-    lifted_rate = jnp.eye(n_load, dtype=y.dtype).at[3:, 3:].set(terms.rate)
-    jt_gp = meas.robot_jacobian.T @ terms.grasp_pinv
-    lam = jnp.concatenate([jt_gp @ terms.load_inertia @ lifted_rate,
-                           meas.robot_inertia @ terms.jacobian_p_pinv], axis=1)
-    return lam @ y + jt_gp @ (terms.load_bias - terms.human_grasp @ f_hat_h) + meas.robot_bias
+    lifted_rate = jnp.eye(n_load, dtype=terms.rate.dtype).at[3:, 3:].set(terms.rate)
+    jac = meas.robot_jacobian
+    q = terms.grasp_pinv if maps is None else maps.load
+    robot = meas.robot_inertia @ terms.jacobian_p_pinv
+    if maps is not None:
+        robot = robot + jac.T @ (maps.robot @ robot)
+    return jnp.concatenate([jac.T @ q @ terms.load_inertia @ lifted_rate, robot], axis=1)
+
+
+def joint_torque_closed_form(terms: ModelTerms, meas: Measurements, y: jax.Array, f_hat_h: jax.Array,
+                             maps: AllocationMaps | None = None) -> jax.Array:
+    """(N,) τ = Λ y + J_R^T Q (b_L - G_H f̂_H) + (J_R^T R + I) b_R  (14),
+    with Λ = `task_inertia` (spec §6); the paper's allocation is Q = G^+, R = 0.  Equal to
+    `allocate` of `virtual_input`; kept as the paper's one-line form and an independent check."""
+    q = terms.grasp_pinv if maps is None else maps.load
+    jt = meas.robot_jacobian.T
+    bias = meas.robot_bias if maps is None else meas.robot_bias + jt @ (maps.robot @ meas.robot_bias)
+    return task_inertia(terms, meas, maps) @ y + jt @ (q @ (terms.load_bias - terms.human_grasp @ f_hat_h)) + bias
 
 
 def static_hold_torque(terms: ModelTerms, meas: Measurements) -> jax.Array:
@@ -455,35 +564,111 @@ def adaptation_rates(gains: Gains, model: ControllerModel, h: jax.Array, delta: 
 
 
 def initial_state(model: ControllerModel) -> ControllerState:
-    """e_I(0) = 0, d̂(0) = d_0, K̂(0) = K_0 (spec §7: 0 unless a prior is given)."""
+    """e_I(0) = 0, d̂(0) = d_0, K̂(0) = K_0 (spec §7: 0 unless a prior is given), ε(0) = 0."""
     s = 6 + 3 * model.n_arms
-    return ControllerState(e_int=jnp.zeros(s, model.mass.dtype), d_hat=model.disturbance_prior,
-                           k_hat=model.stiffness_prior)
+    dtype = model.mass.dtype
+    return ControllerState(e_int=jnp.zeros(s, dtype), d_hat=model.disturbance_prior, k_hat=model.stiffness_prior,
+                           eps=jnp.zeros((3, s), dtype))
+
+
+#: Damping of the least-squares Δy, relative to trace(Λ^T Λ), where no exact factorisation
+#: of Λ is at hand (arms whose J_i is not square): a damped solve keeps Δy and its gradient
+#: finite where Λ is rank-deficient, and biases Δy by about this times cond(Λ on its range)².
+DEFICIT_DAMPING = 1e-10
+
+
+def deficit_acceleration(config: ControllerConfig, terms: ModelTerms, meas: Measurements, maps: AllocationMaps,
+                         deficit: jax.Array) -> jax.Array:
+    """(S,) Δy = Λ^+ Δτ, the task acceleration the torque deficit Δτ = τ - τ_c (N,) took
+    away (Λ of `task_inertia`).  0 where the tick's singularity guard trips (T_L or J_R^p
+    singular).
+
+    The paper's allocation with N = S: Λ is square and invertible, Δy solves Λ Δy = Δτ.
+    The torque-weighted allocation re-chooses the internal forces, so τ depends on y only
+    through the load wrench and Λ has rank 6: with every J_i square (N = 6n),
+    Λ = (J_R^T Q) K with K = [M 𝕋_L, G J_R^-T B_R (J_R^p)^+] (6, S), a rank factorisation,
+    so Λ^+ = K^+ (J_R^T Q)^+, the least-squares Δy of least norm (the part of Δτ that only
+    moves internal forces takes no acceleration away).  Otherwise a damped least-squares
+    solve (`DEFICIT_DAMPING`)."""
+    lam = task_inertia(terms, meas, maps)
+    guard = terms.attitude_ok & terms.arm_ok
+    n_joints, s = lam.shape
+    n_wrench = terms.grasp.shape[1]
+    eye = lambda k: jnp.eye(k, dtype=lam.dtype)  # noqa: E731
+    if config.allocation == "pinv" and n_joints == s:
+        dy = jnp.linalg.solve(jnp.where(guard, lam, eye(s)), deficit)
+    elif config.allocation == "torque_weighted" and n_joints == n_wrench:
+        jac = meas.robot_jacobian
+        left = jac.T @ maps.load                                                    # J_R^T Q (N, 6)
+        lifted_rate = eye(6).at[3:, 3:].set(terms.rate)
+        robot = meas.robot_inertia @ terms.jacobian_p_pinv
+        jac_t = jnp.where(guard, jac.T, eye(n_joints))
+        right = jnp.concatenate([terms.load_inertia @ lifted_rate,
+                                 terms.grasp @ jnp.linalg.solve(jac_t, robot)], axis=1)  # K (6, S)
+        v = jnp.linalg.solve(jnp.where(guard, left.T @ left, eye(6)), left.T @ deficit)
+        dy = right.T @ jnp.linalg.solve(jnp.where(guard, right @ right.T, eye(6)), v)
+    else:
+        normal = lam.T @ lam
+        normal = normal + DEFICIT_DAMPING * jnp.trace(normal) * eye(s)
+        dy = jnp.linalg.solve(jnp.where(guard, normal, eye(s)), lam.T @ deficit)
+    return jnp.where(guard, dy, 0.0)
 
 
 def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gains, state: ControllerState,
-                    meas: Measurements, ref: References, adaptive: jax.Array | bool = True
-                    ) -> tuple[jax.Array, ControllerState, Diagnostics]:
+                    meas: Measurements, ref: References, adaptive: jax.Array | bool = True,
+                    torque_limit: jax.Array | None = None) -> tuple[jax.Array, ControllerState, Diagnostics]:
     """One control tick in the order of spec §10.  Returns (τ (N,), next state, Diagnostics).
 
     `adaptive` False (a bool, or a traced bool for a batch mixing both cases) keeps d̂ and K̂
     at their values: the paper's "without adaptive" case.  e_I, d̂ and K̂ advance by forward
-    Euler over config.dt with the h of this tick.
+    Euler over config.dt with the h of this tick.  torque_limit: (N,) the actuators' effort
+    limits τ_max (N m), read by the torque-weighted allocation and the "freeze" and
+    "augmented" laws (`ControllerConfig.needs_torque_limit`).
+
+    The laws (config.adaptive_law, `coopjax.saturation`), from this tick's commanded τ_c:
+    "sigma" (10); "freeze" scales h and the integrator's e_P by χ(τ_c); "projection" projects
+    the rates of d̂ and vec(K̂) and keeps them on their balls; "augmented" adapts on
+    ẽ = e - ε and advances ε with Δy = Λ^-1 (clip(τ_c) - τ_c).  Each is the "sigma" tick
+    while nothing saturates (and the estimates stay inside their bounds).
     """
+    if config.needs_torque_limit and torque_limit is None:
+        raise ValueError(f"allocation {config.allocation!r} with adaptive_law {config.adaptive_law!r} needs "
+                         "torque_limit, the effort limits τ_max (N,)")
+    law = config.adaptive_law
     terms = model_terms(config, model, meas, reference_rpy=ref.x[3:6])
     e_p, e_d = tracking_errors(ref, terms.x, terms.x_dot)
     f_hat_h = human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat, terms.human_ok)
     y = virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
-    wrench, tau = allocate(terms, meas, virtual_input(terms, meas, y, f_hat_h))
+    maps = allocation_maps(config, terms, meas, torque_limit)
+    wrench, tau = allocate(terms, meas, virtual_input(terms, meas, y, f_hat_h), maps)
 
     z1, z2 = backstepping_errors(gains, state.e_int, e_p, e_d)
-    h = regressor(terms, model, meas.human_jacobian, z2, terms.human_ok)
+    z2_adapt, eps, chi = z2, state.eps, jnp.ones((), tau.dtype)
+    if law == "freeze":
+        chi = S.freeze_factor(S.saturation_ratio(tau, torque_limit), gains.r_on)
+    elif law == "augmented":
+        limit = jnp.asarray(torque_limit, tau.dtype)
+        delta_y = deficit_acceleration(config, terms, meas, maps, jnp.clip(tau, -limit, limit) - tau)
+        _, z2_adapt = backstepping_errors(gains, state.e_int - state.eps[0], e_p - state.eps[1], e_d - state.eps[2])
+        eps = S.augmented_error_step(gains, state.eps, delta_y, config.dt)
+    h = regressor(terms, model, meas.human_jacobian, z2_adapt, terms.human_ok)
+    if law == "freeze":
+        h = chi * h
     d_dot, k_dot = adaptation_rates(gains, model, h, meas.human_delta, state.d_hat, state.k_hat)
+    if law == "projection":
+        d_dot = S.project_rate(state.d_hat, d_dot, gains.gamma_d, gains.d_max, gains.proj_tol)
+        k_rows = jnp.broadcast_to(gains.gamma_k.reshape((-1,) + (1,) * (state.k_hat.ndim - 1)), state.k_hat.shape)
+        k_dot = S.project_rate(state.k_hat.reshape(-1), k_dot.reshape(-1), k_rows.reshape(-1), gains.k_max,
+                               gains.proj_tol).reshape(state.k_hat.shape)
     dt, adapt = config.dt, jnp.asarray(adaptive)
+    d_next, k_next = state.d_hat + dt * d_dot, state.k_hat + dt * k_dot
+    if law == "projection":
+        d_next, k_next = S.onto_ball(d_next, gains.d_max), S.onto_ball(k_next, gains.k_max)
     new = ControllerState(
-        e_int=state.e_int + dt * e_p,
-        d_hat=jnp.where(adapt, state.d_hat + dt * d_dot, state.d_hat),
-        k_hat=jnp.where(adapt, state.k_hat + dt * k_dot, state.k_hat),
+        e_int=state.e_int + dt * (chi * e_p if law == "freeze" else e_p),
+        d_hat=jnp.where(adapt, d_next, state.d_hat),
+        k_hat=jnp.where(adapt, k_next, state.k_hat),
+        eps=eps,
     )
 
     finite = jnp.all(jnp.isfinite(tau)) & jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in
@@ -495,6 +680,7 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, state)
     diag = Diagnostics(
         e_p=e_p, e_d=e_d, z1=z1, z2=z2, virtual_control=y, f_hat_h=f_hat_h, h=h, wrench=wrench,
+        adaptation_weight=chi, allocation_ok=maps.ok,
         lyapunov=0.5 * jnp.stack([state.e_int @ state.e_int, z1 @ z1, z2 @ z2]),
         attitude_ok=terms.attitude_ok, arm_ok=terms.arm_ok, human_ok=terms.human_ok, finite=finite, ok=ok,
     )

@@ -2,8 +2,18 @@
 
 `Gains` holds the diagonals of Γ1, Γ2, Γ3 (one entry per axis of x = [s; Θ; p_1; ...; p_n],
 S = 6 + 3n), of the adaptation gains Γ_d, Γ_K (7 entries, one per human joint) and the
-σ-modification leakage σ.  Gradient-based tuning works on `LogGains` (the logarithms), so
-every gain stays positive under any step.  Pure pytrees; callers jit and vmap.
+σ-modification leakage σ, and the numbers of the windup remedies of the laws
+(`coopjax.saturation`): the freeze onset r_on, the projection bounds d_max, k_max and its
+tolerance ε.  Gradient-based tuning works on `LogGains` (logarithms, and logits for the
+numbers that live in (0, 1)), so every gain stays valid under any step.  Pure pytrees;
+callers jit and vmap.
+
+The projection bounds come from the people the toolkit samples (`coopjax.montecarlo`):
+d̂ estimates d_H, the joint torques the person's muscles command; the largest intended hand
+force is 30 N, the arm reaches 0.66 m from the shoulder, so no joint commands more than
+30 x 0.66 = 19.8 N m and |d_H| <= sqrt(7) x 19.8 = 52 N m: d_max = 50 N m.  K̂ estimates the
+joint stiffness, at most diag(60, 60, 60, 60, 10, 10, 10) N m/rad in the training ranges
+(Frobenius norm 121 N m/rad); with a margin of 2, k_max = 250 N m/rad.
 """
 
 from __future__ import annotations
@@ -27,7 +37,16 @@ TABLE_I_LOAD = {
 TABLE_I_ARM = {"gamma1": (0.4, 0.4, 0.6), "gamma2": (9.0, 9.0, 18.0), "gamma3": (4.0, 4.0, 4.0)}
 TABLE_I_ADAPTIVE = {"gamma_d": 0.15, "gamma_k": 0.15, "sigma": 200.0}
 N_HUMAN_JOINTS = 7
-FIELDS = ("gamma1", "gamma2", "gamma3", "gamma_d", "gamma_k", "sigma")
+#: The numbers of the windup remedies (`coopjax.saturation`) and their defaults: the freeze
+#: onset r_on in [0, 1), the projection bounds d_max (N m) and k_max (N m/rad) and the
+#: projection tolerance ε in (0, 1) (module docstring).
+LAW_DEFAULTS = {"r_on": 0.9, "d_max": 50.0, "k_max": 250.0, "proj_tol": 0.1}
+#: The paper's gains (Table I, σ).
+PAPER_FIELDS = ("gamma1", "gamma2", "gamma3", "gamma_d", "gamma_k", "sigma")
+LAW_FIELDS = tuple(LAW_DEFAULTS)
+FIELDS = PAPER_FIELDS + LAW_FIELDS
+#: Fields that live in an open unit interval (log-odds in `LogGains`); r_on may also be 0.
+UNIT_FIELDS = ("r_on", "proj_tol")
 
 
 @pytree_dataclass
@@ -37,6 +56,9 @@ class Gains:
     gamma1, gamma2, gamma3: (S,) Γ1, Γ2, Γ3 of the backstepping errors (spec §3).
     gamma_d, gamma_k: (7,) adaptation gains Γ_d, Γ_K of d̂ and K̂ (spec §7).
     sigma: () σ-modification leakage (Ioannou form, spec §7 and slip 18).
+    r_on: () the worst joint's |τ_c| / τ_max at which the "freeze" law starts to freeze.
+    d_max: () bound of |d̂| (N m), k_max: () bound of |K̂|_F (N m/rad), proj_tol: () the
+      tolerance ε in (0, 1): the "projection" law.
     """
 
     gamma1: jax.Array
@@ -45,11 +67,16 @@ class Gains:
     gamma_d: jax.Array
     gamma_k: jax.Array
     sigma: jax.Array
+    r_on: jax.Array
+    d_max: jax.Array
+    k_max: jax.Array
+    proj_tol: jax.Array
 
 
 @pytree_dataclass
 class LogGains:
-    """The same fields as `Gains`, as natural logarithms: the unconstrained tuning variable."""
+    """The same fields as `Gains`, unconstrained: natural logarithms, and log-odds for the
+    fields of `UNIT_FIELDS`."""
 
     gamma1: jax.Array
     gamma2: jax.Array
@@ -57,6 +84,10 @@ class LogGains:
     gamma_d: jax.Array
     gamma_k: jax.Array
     sigma: jax.Array
+    r_on: jax.Array
+    d_max: jax.Array
+    k_max: jax.Array
+    proj_tol: jax.Array
 
 
 def table_i(n_arms: int = 2, dtype=None) -> Gains:
@@ -74,22 +105,36 @@ def table_i(n_arms: int = 2, dtype=None) -> Gains:
         gamma1=block("gamma1"), gamma2=block("gamma2"), gamma3=block("gamma3"),
         gamma_d=jnp.full(N_HUMAN_JOINTS, a["gamma_d"], dtype=dtype),
         gamma_k=jnp.full(N_HUMAN_JOINTS, a["gamma_k"], dtype=dtype),
-        sigma=jnp.asarray(a["sigma"], dtype=dtype),
+        sigma=jnp.asarray(a["sigma"], dtype=dtype), **law_defaults(dtype),
     )
 
 
+def law_defaults(dtype=None) -> dict[str, jax.Array]:
+    """The `LAW_DEFAULTS` as arrays of `dtype`."""
+    dtype = jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype
+    return {f: jnp.asarray(v, dtype=dtype) for f, v in LAW_DEFAULTS.items()}
+
+
 def to_log(gains: Gains) -> LogGains:
-    return LogGains(**{f: jnp.log(getattr(gains, f)) for f in FIELDS})
+    def one(f):
+        v = getattr(gains, f)
+        return jnp.log(v) - jnp.log1p(-v) if f in UNIT_FIELDS else jnp.log(v)
+
+    return LogGains(**{f: one(f) for f in FIELDS})
 
 
 def from_log(log_gains: LogGains) -> Gains:
-    return Gains(**{f: jnp.exp(getattr(log_gains, f)) for f in FIELDS})
+    def one(f):
+        v = getattr(log_gains, f)
+        return jax.nn.sigmoid(v) if f in UNIT_FIELDS else jnp.exp(v)
+
+    return Gains(**{f: one(f) for f in FIELDS})
 
 
 def validate(gains: Gains, n_arms: int | None = None) -> Gains:
     """Refuse gains that are not positive definite, have the wrong length, or are not finite,
     naming the field.  Call it where gains enter (not inside jit)."""
-    shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)}
+    shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)} | {f: () for f in LAW_FIELDS}
     if n_arms is not None:
         shapes.update({f"gamma{k}": (6 + 3 * n_arms,) for k in (1, 2, 3)})
     for f in FIELDS:
@@ -102,6 +147,17 @@ def validate(gains: Gains, n_arms: int | None = None) -> Gains:
         if f == "sigma":
             if value < 0:
                 raise ValueError(f"gains.sigma must be >= 0, got {float(value)}")
+        elif f == "r_on":
+            if not 0 <= value < 1:
+                raise ValueError(f"gains.r_on (--r-on) must be in [0, 1) (a share of the effort limit), "
+                                 f"got {float(value)}")
+        elif f == "proj_tol":
+            if not 0 < value < 1:
+                raise ValueError(f"gains.proj_tol (--proj-tol) must be in (0, 1), got {float(value)}")
+        elif f in ("d_max", "k_max"):
+            if not value > 0:
+                raise ValueError(f"gains.{f} (--{f.replace('_', '-')}) must be positive (a bound of the estimate), "
+                                 f"got {float(value)}")
         elif not np.all(value > 0):
             bad = np.flatnonzero(value <= 0).tolist()
             raise ValueError(f"gains.{f} must be positive definite (every diagonal entry > 0); entries {bad} are "
@@ -134,10 +190,12 @@ def gains_to_dict(gains: Gains) -> dict:
 
 
 def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gains:
-    """Gains from a mapping of the six fields; a missing or unknown key is an error naming it."""
-    missing = [f for f in FIELDS if f not in values]
+    """Gains from a mapping of the fields; a missing or unknown key is an error naming it.
+    The numbers of the windup remedies (`LAW_FIELDS`) may be left out: `LAW_DEFAULTS`."""
+    missing = [f for f in PAPER_FIELDS if f not in values]
     if missing:
-        raise ValueError(f"gains are missing key(s) {missing}; required: {list(FIELDS)}")
+        raise ValueError(f"gains are missing key(s) {missing}; required: {list(PAPER_FIELDS)}")
+    values = {**LAW_DEFAULTS, **values}
     unknown = sorted(set(values) - set(FIELDS))
     if unknown:
         raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS)}")

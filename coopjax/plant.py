@@ -25,7 +25,7 @@ import numpy as np
 
 from coopjax._pytree import pytree_dataclass, static_field
 from coopjax._xla import import_mjx
-from coopjax.scene import DEFAULT_TIMESTEP, SceneIndex, load_scene
+from coopjax.scene import DEFAULT_TIMESTEP, SceneIndex, load_scene, scale_effort_limits
 
 mjx = import_mjx()
 
@@ -87,8 +87,11 @@ class Plant:
         return _concat(self.index.velocity_limit)
 
 
-def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP) -> Plant:
+def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, effort_scale: float = 1.0) -> Plant:
     """Load a cooperative scene (see `coopjax.scene.load_scene`) into MJX.
+
+    effort_scale: the robot actuators' effort limits times this (`scene.scale_effort_limits`;
+    10 makes the unsaturated reference of the saturation study).
 
     timestep: physics step in seconds (default 1e-3, i.e. 1 kHz).  It must resolve the
     weld time constant (``solref[0]`` >= 2 timestep), or MuJoCo's welds go unstable.
@@ -97,6 +100,7 @@ def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP) -> Plant:
     """
     model, index = load_scene(source)
     model = copy.deepcopy(model)  # the caller's MjModel keeps its own timestep
+    model, index = scale_effort_limits(model, index, effort_scale)
     if not timestep > 0:
         raise ValueError(f"timestep must be > 0 s, got {timestep}")
     weld_tc = min(float(model.eq_solref[e, 0]) for e in (*index.arm_welds, index.human_weld))

@@ -250,7 +250,7 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         meas, human, x_true = measure(plant, carry.plant, scenario.noise, k_meas, kin)
         ref = jax.tree_util.tree_map(lambda a: a[k], reference.refs)
         tau, ctrl, diag = C.controller_tick(ccfg, scenario.model, gains, carry.controller, meas, ref,
-                                            scenario.adaptive)
+                                            scenario.adaptive, torque_limit=limit)
         if config.delay_ticks:
             applied, queue = carry.queue[0], jnp.concatenate([carry.queue[1:], tau[None]], axis=0)
         else:

@@ -21,6 +21,7 @@ Naming convention of a cooperative scene (what `SceneIndex` resolves):
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import xml.etree.ElementTree as ET
@@ -492,3 +493,26 @@ def load_scene(source: str | Path | mujoco.MjModel | None = None) -> tuple[mujoc
         except ValueError as err:
             raise SceneError(f"scene does not compile: {err}") from err
     return model, index_scene(model)
+
+
+def check_effort_scale(scale) -> float:
+    """Refuse an effort scale that is not a positive finite number (--effort-scale)."""
+    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"effort_scale (--effort-scale) must be a positive finite number, got {scale!r}")
+    return float(scale)
+
+
+def scale_effort_limits(model: mujoco.MjModel, index: SceneIndex, scale: float) -> tuple[mujoco.MjModel, SceneIndex]:
+    """The robot actuators' effort limits (``ctrlrange`` and ``forcerange``) times `scale`,
+    on a copy of the model, with the index's torque limits to match.  scale 1 returns the
+    inputs; scale 10 gives the unsaturated reference (nothing of the HEBI arms saturates)."""
+    scale = check_effort_scale(scale)
+    if scale == 1.0:
+        return model, index
+    model = copy.deepcopy(model)
+    acts = [a for arm in index.arm_actuators for a in arm]
+    model.actuator_ctrlrange[acts] *= scale
+    model.actuator_forcerange[acts] *= scale
+    limits = tuple(tuple(v * scale for v in arm) for arm in index.torque_limit)
+    return model, dataclasses.replace(index, torque_limit=limits)

@@ -55,6 +55,7 @@ from coopjax import metrics as Mt
 from coopjax import montecarlo as MC
 from coopjax import outputs, plots
 from coopjax import rollout as RO
+from coopjax import saturation as Sat
 from coopjax._pytree import split_floats
 from coopjax._xla import compile_seconds
 from coopjax.objective import TERMS, Objective
@@ -80,7 +81,7 @@ def _axis_groups(n_axes: int) -> np.ndarray:
 
 
 def _groups(tie: bool, field: str, size: int) -> np.ndarray:
-    if field == "sigma":
+    if field == "sigma" or field in Gn.LAW_FIELDS:
         return np.zeros((), int)
     if not tie:
         return np.arange(size)
@@ -109,6 +110,14 @@ def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
         rho0 = getattr(base, f) * base.sigma * spec.dt / EULER_BOUND
         u = jnp.log(rho0) - jnp.log1p(-rho0) + expand(f)
         out[f] = EULER_BOUND * jax.nn.sigmoid(u) / (sigma * spec.dt)
+    for f in Gn.LAW_FIELDS:  # the windup remedies' numbers: logistic in (0, 1), else log-scaled
+        v0 = getattr(base, f)
+        if f not in theta:
+            out[f] = v0
+        elif f in Gn.UNIT_FIELDS:
+            out[f] = jax.nn.sigmoid(jnp.log(v0) - jnp.log1p(-v0) + expand(f))
+        else:
+            out[f] = v0 * jnp.exp(expand(f))
     return Gn.Gains(**out, sigma=sigma)
 
 
@@ -117,20 +126,26 @@ class GainSpace:
     """θ -> `Gains` around an initial gain set (module docstring).
 
     base: the initial `Gains` (θ = 0).  dt: the control period (s).  tie: one scalar per
-    block and axis group.  freeze: fields kept at their initial values.
+    block and axis group.  freeze: fields kept at their initial values.  law: the
+    controller's adaptive law; the numbers of the windup remedies are tuned only where the
+    law reads them (`saturation.LAW_GAINS`: r_on for "freeze", d_max, k_max and proj_tol for
+    "projection"), the paper's fields always (unless frozen).
     """
 
     base: Gn.Gains
     dt: float
     tie: bool = False
     freeze: tuple[str, ...] = ()
+    law: str = "sigma"
 
     def __post_init__(self):
         Gn.validate(self.base)
         unknown = [f for f in self.freeze if f not in Gn.FIELDS]
         if unknown:
             raise ValueError(f"freeze (--freeze) names unknown field(s) {unknown}; allowed: {list(Gn.FIELDS)}")
-        if len(self.freeze) == len(Gn.FIELDS):
+        if self.law not in Sat.LAW_GAINS:
+            raise ValueError(f"law (--law) must be one of {list(Sat.LAW_GAINS)}, got {self.law!r}")
+        if not self.fields:
             raise ValueError("freeze (--freeze) leaves nothing to tune")
         sigma = float(self.base.sigma)
         if sigma <= 0:
@@ -147,7 +162,8 @@ class GainSpace:
 
     @property
     def fields(self) -> tuple[str, ...]:
-        return tuple(f for f in Gn.FIELDS if f not in self.freeze)
+        read = Gn.PAPER_FIELDS + Sat.LAW_GAINS[self.law]
+        return tuple(f for f in Gn.FIELDS if f in read and f not in self.freeze)
 
     def initial(self) -> dict[str, jax.Array]:
         """θ = 0: the initial gains."""

@@ -1,0 +1,402 @@
+"""Actuator saturation: the torque-weighted allocation and the windup remedies of the
+adaptive laws (`coopjax.saturation`), at the level of one tick.  Pure JAX, float64; one
+jitted tick per controller configuration."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import _virtual as V
+from coopjax import baseline as NP
+from coopjax import controller as C
+from coopjax import gains as Gn
+from coopjax import saturation as S
+
+ROUND_OFF = 1e-12        # the same float64 expression evaluated two ways, relative to its size
+SAME_TICK = 1e-12        # a remedy that is inactive gives the "sigma" tick (issue's bound)
+FD_EPS, FD_TOL = 1e-6, 1e-6
+# The variants' scores reach 1e4 (|ε|² weighted 1e3): central differences of 1e-6 carry
+# round-off of 1e-16 x 1e4 / 1e-6 = 1e-6 relative, 1e-4 keeps truncation and round-off
+# below 1e-7 (measured: 66.1779293 at 1e-4 against the gradient's 66.1779273).
+FD_EPS_VARIANTS = 1e-4
+# The torque-weighted allocation's two forms (the closed form here, the KKT solve of the
+# NumPy baseline, the closed form (14) with its Λ) differ by round-off amplified by the
+# condition number of A_i = J_i D^-2 J_i^T (3e3 to 8e6 on these random arms: D^-2 weighs
+# 2.5 N m wrists against 38 N m shoulders): a relative 1e-14 per unit of condition number.
+ROUND_OFF_PER_CONDITION = 1e-14
+# ε of the zero-order-hold map against an adaptive RK45 integration (rtol 1e-11, atol 1e-13)
+# of the same piecewise-constant input over 50 ticks.
+EPS_INTEGRATION_TOL = 1e-8
+HEBI_LIMITS = np.array([20.0, 38.0, 20.0, 2.5, 2.5, 2.5] * 2)   # N m, the scene's arms
+UNLIMITED = np.full(12, 1e9)                                      # nothing saturates
+
+LAWS = S.ADAPTIVE_LAWS
+
+
+def _cfg(allocation="pinv", law="sigma"):
+    return C.ControllerConfig(allocation=allocation, adaptive_law=law)
+
+
+@pytest.fixture(scope="module")
+def tick():
+    return jax.jit(C.controller_tick, static_argnums=0)
+
+
+def _case(seed=0, joints_per_arm=(6, 6), diagonal=False, torque_scale=1.0):
+    """A random tick of the virtual two-arm model with estimates inside the projection
+    balls.  torque_scale multiplies the references' accelerations (to saturate)."""
+    rng = np.random.default_rng(seed)
+    n = len(joints_per_arm)
+    s = 6 + 3 * n
+    meas = V.random_measurements(rng, joints_per_arm)
+    model = C.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
+    gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.2, size=a.shape)),
+                                               Gn.to_log(Gn.table_i(n))))
+    state = V.random_state(rng, s, diagonal)
+    ref = V.random_references(rng, s)
+    ref = dataclasses.replace(ref, x_ddot=ref.x_ddot * torque_scale)
+    return meas, model, gains, state, ref
+
+
+def _allocation_round_off(meas, limits=HEBI_LIMITS):
+    """Relative round-off bound of the torque-weighted forms at these arms (see above)."""
+    jac = np.asarray(meas.robot_jacobian)
+    a = (jac / np.asarray(limits) ** 2) @ jac.T
+    cond = max(np.linalg.cond(a[6 * i:6 * i + 6, 6 * i:6 * i + 6]) for i in range(jac.shape[0] // 6))
+    return ROUND_OFF_PER_CONDITION * cond
+
+
+def _maps_and_u(case, allocation, limits):
+    meas, model, gains, state, ref = case
+    cfg = _cfg(allocation)
+    terms = C.model_terms(cfg, model, meas)
+    e_p, e_d = C.tracking_errors(ref, terms.x, terms.x_dot)
+    f_hat = C.human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat)
+    y = C.virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
+    u = C.virtual_input(terms, meas, y, f_hat)
+    return terms, C.allocation_maps(cfg, terms, meas, jnp.asarray(limits)), u, y, f_hat
+
+
+# ------------------------------------------------------------------ the torque-weighted allocation
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_torque_weighted_allocation_keeps_the_load_wrench_and_minimises_the_weighted_torque(seed):
+    """G f = u_L exactly, ½ τ^T D^-2 τ is never above that of the paper's f = G^+ u_L (it is
+    the minimum over all f with G f = u_L: no random null-space move lowers it), and the
+    closed form (14) with its Λ gives the same τ."""
+    case = _case(seed)
+    meas = case[0]
+    terms, maps, u, y, f_hat = _maps_and_u(case, "torque_weighted", HEBI_LIMITS)
+    assert bool(maps.ok)
+    wrench, tau = C.allocate(terms, meas, u, maps)
+    scale = np.abs(np.asarray(u[:6])).max()
+    np.testing.assert_allclose(terms.grasp @ wrench, u[:6], rtol=0, atol=ROUND_OFF * scale * 10)
+    _, tau_pinv = C.allocate(terms, meas, u)
+    cost = lambda t: 0.5 * np.sum((np.asarray(t) / HEBI_LIMITS) ** 2)  # noqa: E731
+    assert cost(tau) <= cost(tau_pinv) * (1 + 1e-12)
+    null = np.eye(12) - np.asarray(terms.grasp_pinv @ terms.grasp)
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        moved = np.asarray(wrench) + null @ rng.normal(scale=1.0, size=12)
+        assert cost(np.asarray(meas.robot_jacobian).T @ moved + np.asarray(u[6:])) >= cost(tau) * (1 - 1e-12)
+    closed = C.joint_torque_closed_form(terms, meas, y, f_hat, maps)
+    np.testing.assert_allclose(closed, tau, rtol=0, atol=_allocation_round_off(meas) * np.abs(np.asarray(tau)).max())
+    np.testing.assert_allclose(C.task_inertia(terms, meas, maps),
+                               jax.jacfwd(lambda yy: C.joint_torque_closed_form(terms, meas, yy, f_hat, maps))(y),
+                               atol=1e-9)
+
+
+def test_torque_weighted_with_unit_limits_and_no_robot_input_is_the_jacobian_weighted_pinv():
+    """D = I, u_R = 0: f = A^-1 G^T (G A^-1 G^T)^-1 u_L with A = J_R J_R^T (spec D's check)."""
+    case = _case(5)
+    meas = case[0]
+    terms, maps, u, _, _ = _maps_and_u(case, "torque_weighted", np.ones(12))
+    u = u.at[6:].set(0.0)
+    wrench, _ = C.allocate(terms, meas, u, maps)
+    jac, g = np.asarray(meas.robot_jacobian), np.asarray(terms.grasp)
+    a_inv = np.linalg.inv(jac @ jac.T)
+    want = a_inv @ g.T @ np.linalg.solve(g @ a_inv @ g.T, np.asarray(u[:6]))
+    np.testing.assert_allclose(wrench, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+
+
+def test_torque_weighted_allocation_falls_back_to_the_pseudo_inverse_for_an_arm_of_few_joints():
+    """An arm of 3 or 4 joints has no full-rank J_i: the allocation is flagged and is G^+."""
+    case = _case(1, joints_per_arm=(3, 6, 4))
+    terms, maps, u, _, _ = _maps_and_u(case, "torque_weighted", np.ones(13))
+    assert not bool(maps.ok)
+    fallback, paper = C.allocate(terms, case[0], u, maps)[0], C.allocate(terms, case[0], u)[0]
+    np.testing.assert_allclose(fallback, paper, rtol=0, atol=ROUND_OFF * np.abs(np.asarray(paper)).max())
+
+
+@pytest.mark.parametrize("adaptive", [True, False])
+def test_numpy_baseline_gives_the_torque_weighted_tick(tick, adaptive):
+    """The NumPy tick solves the KKT system of the same minimisation; the JAX tick uses the
+    closed form: the same τ, state and wrench."""
+    cfg = _cfg("torque_weighted")
+    for seed in range(3):
+        meas, model, gains, state, ref = _case(10 + seed)
+        tau, new, diag = tick(cfg, model, gains, state, meas, ref, adaptive, jnp.asarray(HEBI_LIMITS))
+        tau_np, new_np, diag_np = NP.controller_tick(cfg, model, gains, state, meas, ref, adaptive, HEBI_LIMITS)
+        assert bool(diag.ok) and diag_np["ok"]
+        scale, tol = np.abs(np.asarray(tau)).max(), _allocation_round_off(meas)
+        np.testing.assert_allclose(tau_np, np.asarray(tau), rtol=0, atol=tol * scale)
+        np.testing.assert_allclose(diag_np["wrench"], np.asarray(diag.wrench), rtol=0,
+                                   atol=tol * np.abs(np.asarray(diag.wrench)).max())
+        for a, b in zip(new_np, (new.e_int, new.d_hat, new.k_hat)):
+            np.testing.assert_allclose(a, np.asarray(b), rtol=1e-9, atol=1e-12)
+
+
+# ------------------------------------------------------------------ the laws without saturation
+
+
+@pytest.mark.parametrize("allocation", C.ALLOCATIONS)
+@pytest.mark.parametrize("diagonal", [False, True])
+def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation, diagonal):
+    """Limits far above the torque (r << r_on, Δτ = 0) and estimates inside their balls:
+    "freeze", "projection" and "augmented" give the "sigma" tick to 1e-12."""
+    limits = jnp.asarray(UNLIMITED)
+    for seed in range(3):
+        meas, model, gains, state, ref = _case(20 + seed, diagonal=diagonal)
+        # random errors make h large: bounds that the "sigma" step stays well inside of
+        gains = dataclasses.replace(gains, d_max=jnp.asarray(1e4), k_max=jnp.asarray(1e4))
+        want_tau, want, _ = tick(_cfg(allocation, "sigma"), model, gains, state, meas, ref, True, limits)
+        for law in LAWS[1:]:
+            tau, new, diag = tick(_cfg(allocation, law), model, gains, state, meas, ref, True, limits)
+            assert bool(diag.ok)
+            np.testing.assert_allclose(tau, want_tau, rtol=0, atol=SAME_TICK * np.abs(np.asarray(want_tau)).max())
+            for f in ("e_int", "d_hat", "k_hat"):
+                a, b = np.asarray(getattr(new, f)), np.asarray(getattr(want, f))
+                np.testing.assert_allclose(a, b, rtol=0, atol=SAME_TICK * max(1.0, np.abs(b).max()), err_msg=law)
+            np.testing.assert_array_equal(new.eps, 0.0)
+        for est, bound in ((want.d_hat, gains.d_max), (want.k_hat, gains.k_max)):
+            assert float(jnp.sum(est ** 2)) < float(bound) ** 2 / (1 + float(gains.proj_tol))
+
+
+# ------------------------------------------------------------------ A: the smooth freeze
+
+
+def test_freeze_factor_is_a_smooth_step_from_r_on_to_the_limit():
+    r_on = jnp.asarray(0.8)
+    chi = jax.vmap(lambda r: S.freeze_factor(r, r_on))(jnp.array([0.0, 0.8, 0.9, 1.0, 1.5]))
+    np.testing.assert_allclose(chi, [1.0, 1.0, 0.5, 0.0, 0.0], atol=1e-15)
+    slope = jax.grad(S.freeze_factor)(jnp.asarray(0.9), r_on)
+    np.testing.assert_allclose(slope, -1.5 / 0.2, rtol=1e-12)  # S'(1/2) = 3/2, over 1 - r_on
+
+
+def test_freeze_stops_integration_and_adaptation_once_a_joint_saturates(tick):
+    """With a joint past its limit χ = 0: e_I keeps its value, d̂ and K̂ only leak
+    (d̂̇ = -Γ_d σ (d̂ - d_0)), and the torque is the "sigma" tick's."""
+    meas, model, gains, state, ref = _case(30, torque_scale=50.0)
+    limits = jnp.asarray(HEBI_LIMITS)
+    tau, new, diag = tick(_cfg("pinv", "freeze"), model, gains, state, meas, ref, True, limits)
+    assert float(S.saturation_ratio(tau, limits)) > 1.0
+    assert float(diag.adaptation_weight) == 0.0
+    np.testing.assert_array_equal(new.e_int, state.e_int)
+    np.testing.assert_allclose(new.d_hat, state.d_hat - CFG_DT * gains.gamma_d * gains.sigma * state.d_hat,
+                               rtol=1e-13, atol=1e-15)
+    want_tau, _, _ = tick(_cfg("pinv", "sigma"), model, gains, state, meas, ref, True, limits)
+    np.testing.assert_allclose(tau, want_tau, rtol=1e-14, atol=1e-12)
+
+
+CFG_DT = C.ControllerConfig().dt
+
+
+# ------------------------------------------------------------------ B: projection
+
+
+def test_projection_keeps_both_estimates_in_their_balls_at_every_tick(tick):
+    """300 ticks of large tracking errors (huge h) from estimates on the inner ball: |d̂| <=
+    d_max and |K̂|_F <= k_max after every tick, while the "sigma" law leaves them."""
+    meas, model, gains, state, ref = _case(40, torque_scale=30.0)
+    gains = dataclasses.replace(gains, gamma_d=gains.gamma_d * 50, gamma_k=gains.gamma_k * 50,
+                                d_max=jnp.asarray(2.0), k_max=jnp.asarray(3.0), sigma=jnp.asarray(0.0))
+    state = dataclasses.replace(state, d_hat=state.d_hat / jnp.linalg.norm(state.d_hat) * 1.9,
+                                k_hat=state.k_hat / jnp.linalg.norm(state.k_hat) * 2.9)
+    limits = jnp.asarray(UNLIMITED)
+    proj, free = state, state
+    reached = 0.0
+    for _ in range(300):
+        _, proj, _ = tick(_cfg("pinv", "projection"), model, gains, proj, meas, ref, True, limits)
+        _, free, _ = tick(_cfg("pinv", "sigma"), model, gains, free, meas, ref, True, limits)
+        d, k = float(jnp.linalg.norm(proj.d_hat)), float(jnp.linalg.norm(proj.k_hat))
+        assert d <= float(gains.d_max) * (1 + 1e-12) and k <= float(gains.k_max) * (1 + 1e-12)
+        reached = max(reached, d / float(gains.d_max))
+    assert reached > 0.999  # the bound was met, not avoided
+    assert float(jnp.linalg.norm(free.d_hat)) > 3 * float(gains.d_max)
+
+
+def test_projection_operator_is_the_lavretsky_gibson_formula():
+    """Inside the inner ball it is the identity; on the band with an outward rate it removes
+    f times the Γ-scaled outward part, so ∇f^T θ̇ = (1 - f) ∇f^T Γy; inward rates pass."""
+    rng = np.random.default_rng(0)
+    gamma, tol, tmax = jnp.asarray(rng.uniform(0.5, 2.0, 7)), jnp.asarray(0.2), jnp.asarray(1.0)
+    inner = jnp.asarray(rng.normal(size=7))
+    inner = inner / jnp.linalg.norm(inner) * 0.8 / np.sqrt(1.2)
+    rate = jnp.asarray(rng.normal(size=7))
+    np.testing.assert_array_equal(S.project_rate(inner, rate, gamma, tmax, tol), rate)
+    band = inner / jnp.linalg.norm(inner) * 0.97
+    grad_f = 2 * 1.2 * band / (0.2 * 1.0)
+    f = (1.2 * band @ band - 1.0) / 0.2
+    assert 0 < float(f) < 1
+    outward = rate + grad_f * (2.0 - (grad_f @ rate) / (grad_f @ grad_f))
+    assert float(grad_f @ outward) > 0
+    projected = S.project_rate(band, outward, gamma, tmax, tol)
+    np.testing.assert_allclose(grad_f @ projected, (1 - f) * (grad_f @ outward), rtol=1e-12)
+    inward = -outward
+    np.testing.assert_array_equal(S.project_rate(band, inward, gamma, tmax, tol), inward)
+
+
+# ------------------------------------------------------------------ C: the augmented error
+
+
+def _integrate_eps(gains, dys, dt, sign=-1.0):
+    """ε of ε̇_I = ε_P, ε̇_P = ε_D, ε̇_D = -Γ_I ε_I - Γ_P ε_P - Γ_D ε_D + sign Δy, with Δy held
+    over each tick, integrated by RK45 (scipy): the independent check of the ZOH map."""
+    g_i, g_p, g_d = (np.asarray(a) for a in Gn.compositions(gains))
+    s = g_i.shape[0]
+    eps = np.zeros(3 * s)
+    out = []
+    for dy in dys:
+        def rhs(_, e, dy=dy):
+            ei, ep, ed = e[:s], e[s:2 * s], e[2 * s:]
+            return np.concatenate([ep, ed, -g_i * ei - g_p * ep - g_d * ed + sign * dy])
+        eps = solve_ivp(rhs, (0.0, dt), eps, method="RK45", rtol=1e-11, atol=1e-13).y[:, -1]
+        out.append(eps.reshape(3, s))
+    return np.array(out)
+
+
+def test_augmented_error_follows_an_independent_integration_and_a_wrong_sign_does_not():
+    """The zero-order-hold map of ε over 50 ticks of a recorded Δy sequence against RK45; the
+    mutant with +Δy (the wrong sign of the deficit) misses by orders of magnitude."""
+    rng = np.random.default_rng(1)
+    gains = Gn.table_i(2)
+    dys = rng.normal(scale=2.0, size=(50, 12))
+    eps = jnp.zeros((3, 12))
+    step = jax.jit(S.augmented_error_step, static_argnums=3)
+    ours = []
+    for dy in dys:
+        eps = step(gains, eps, jnp.asarray(dy), CFG_DT)
+        ours.append(np.asarray(eps))
+    ours = np.array(ours)
+    scale = np.abs(ours).max()
+    np.testing.assert_allclose(ours, _integrate_eps(gains, dys, CFG_DT), rtol=0, atol=EPS_INTEGRATION_TOL * scale)
+    mutant = _integrate_eps(gains, dys, CFG_DT, sign=+1.0)
+    assert np.abs(ours - mutant).max() > 1e3 * EPS_INTEGRATION_TOL * scale
+
+
+def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
+    """Under saturation, Λ Δy = Δτ = clip(τ_c) - τ_c (Λ of the allocation in use), ε after the
+    tick is the ZOH step of that Δy, and the laws adapt on ẽ = e - ε."""
+    limits = jnp.asarray(HEBI_LIMITS)
+    for allocation in C.ALLOCATIONS:
+        meas, model, gains, state, ref = _case(50, torque_scale=50.0)
+        cfg = _cfg(allocation, "augmented")
+        eps0 = jnp.asarray(np.random.default_rng(2).normal(scale=1e-3, size=(3, 12)))
+        state = dataclasses.replace(state, eps=eps0)
+        tau, new, diag = tick(cfg, model, gains, state, meas, ref, True, limits)
+        deficit = jnp.clip(tau, -limits, limits) - tau
+        assert float(jnp.abs(deficit).max()) > 1.0
+        terms, maps, _, _, _ = _maps_and_u((meas, model, gains, state, ref), allocation, HEBI_LIMITS)
+        dy = C.deficit_acceleration(cfg, terms, meas, maps, deficit)
+        lam = C.task_inertia(terms, meas, maps)
+        if allocation == "pinv":  # square and invertible: Λ Δy = Δτ
+            np.testing.assert_allclose(lam @ dy, deficit, rtol=0, atol=1e-9 * float(jnp.abs(deficit).max()))
+        else:  # rank 6: Δy is the least-squares solution (normal equations, relative to their size)
+            residual = lam.T @ (lam @ dy - deficit)
+            assert float(jnp.abs(residual).max()) < 1e-6 * float(jnp.abs(lam.T @ deficit).max())
+            assert np.linalg.matrix_rank(np.asarray(lam), tol=1e-9 * float(jnp.abs(lam).max())) == 6
+        want = S.augmented_error_step(gains, eps0, dy, CFG_DT)
+        np.testing.assert_allclose(new.eps, want, rtol=0, atol=1e-12 * float(jnp.abs(want).max()))
+        if allocation == "torque_weighted":  # the least-norm solution: Δy lies in the row space of Λ
+            np.testing.assert_allclose(dy, np.linalg.pinv(np.asarray(lam), rcond=1e-10) @ np.asarray(deficit),
+                                       rtol=0, atol=1e-9 * float(jnp.abs(dy).max()))
+        e_p, e_d = diag.e_p, diag.e_d
+        _, z2t = C.backstepping_errors(gains, state.e_int - eps0[0], e_p - eps0[1], e_d - eps0[2])
+        np.testing.assert_allclose(diag.h, C.regressor(terms, model, meas.human_jacobian, z2t), atol=1e-12)
+
+
+# ------------------------------------------------------------------ gradients
+
+
+@pytest.mark.parametrize("allocation,law", [("torque_weighted", "sigma"), ("pinv", "freeze"),
+                                            ("pinv", "projection"), ("torque_weighted", "augmented")])
+def test_gradients_through_every_variant_match_central_differences(allocation, law):
+    """d (τ_j + |d̂'|² + |K̂'|² + |ε'|²) / d log(gains) for every gain field, in a saturated
+    tick (the freeze factor strictly between 0 and 1; the projection active)."""
+    meas, model, gains, state, ref = _case(60, torque_scale=4.0)
+    cfg = _cfg(allocation, law)
+    limits = jnp.asarray(HEBI_LIMITS)
+    if law == "freeze":
+        tau0, _, _ = C.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
+        limits = limits * float(S.saturation_ratio(tau0, limits)) / 0.95  # r = 0.95: inside the smooth step
+        gains = dataclasses.replace(gains, r_on=jnp.asarray(0.9))
+    if law == "projection":
+        gains = dataclasses.replace(gains, d_max=jnp.linalg.norm(state.d_hat) * 1.01,
+                                    k_max=jnp.linalg.norm(state.k_hat) * 1.01)
+    log_gains = Gn.to_log(gains)
+
+    def score(lg, j):
+        tau, new, diag = C.controller_tick(cfg, model, Gn.from_log(lg), state, meas, ref, True, limits)
+        return tau[j] + new.d_hat @ new.d_hat + jnp.sum(new.k_hat ** 2) + 1e3 * jnp.sum(new.eps ** 2)
+
+    grad = jax.jit(jax.grad(score), static_argnums=1)
+    f = jax.jit(score, static_argnums=1)
+    checked = 0
+    for j in (0, 4):
+        g = grad(log_gains, j)
+        for field in Gn.FIELDS:
+            value = getattr(log_gains, field)
+            for k in ([()] if value.ndim == 0 else (0, value.shape[0] - 1)):
+                bump = lambda e: dataclasses.replace(log_gains, **{field: value.at[k].add(e)})  # noqa: E731
+                fd = (f(bump(FD_EPS_VARIANTS), j) - f(bump(-FD_EPS_VARIANTS), j)) / (2 * FD_EPS_VARIANTS)
+                got = getattr(g, field)[k]
+                assert np.isfinite(got)
+                np.testing.assert_allclose(got, fd, rtol=FD_TOL, atol=FD_TOL * max(1.0, abs(float(fd))),
+                                           err_msg=f"{allocation}/{law}: d score[{j}] / d {field}[{k}]")
+                checked += abs(float(fd)) > 1e-8
+    assert checked > 10
+    if law in ("freeze", "projection"):
+        law_fields = S.LAW_GAINS[law]
+        assert any(abs(float(np.asarray(getattr(grad(log_gains, 0), f)))) > 1e-9 for f in law_fields)
+
+
+# ------------------------------------------------------------------ settings
+
+
+def test_unknown_variants_and_missing_limits_are_refused():
+    with pytest.raises(ValueError, match=r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'\]"):
+        C.ControllerConfig(allocation="weighted")
+    with pytest.raises(ValueError, match=r"adaptive_law \(--law\) must be one of"):
+        C.ControllerConfig(adaptive_law="clamp")
+    meas, model, gains, state, ref = _case(0)
+    for cfg in (_cfg("torque_weighted"), _cfg("pinv", "freeze"), _cfg("pinv", "augmented")):
+        with pytest.raises(ValueError, match="needs torque_limit"):
+            C.controller_tick(cfg, model, gains, state, meas, ref)
+    C.controller_tick(_cfg("pinv", "projection"), model, gains, state, meas, ref)  # reads no limit
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("r_on", 1.0, r"r_on \(--r-on\) must be in \[0, 1\)"), ("r_on", -0.1, r"r_on \(--r-on\) must be in \[0, 1\)"),
+    ("proj_tol", 0.0, r"proj_tol \(--proj-tol\) must be in \(0, 1\)"),
+    ("proj_tol", 1.0, r"proj_tol \(--proj-tol\) must be in \(0, 1\)"),
+    ("d_max", 0.0, r"d_max \(--d-max\) must be positive"), ("k_max", -1.0, r"k_max \(--k-max\) must be positive")])
+def test_bad_remedy_numbers_are_refused_naming_the_field(field, value, message):
+    values = Gn.gains_to_dict(Gn.table_i(2)) | {field: value}
+    with pytest.raises(ValueError, match=message):
+        Gn.gains_from_dict(values)
+
+
+def test_a_gains_file_of_the_paper_fields_alone_gets_the_remedies_defaults():
+    values = {f: v for f, v in Gn.gains_to_dict(Gn.table_i(2)).items() if f in Gn.PAPER_FIELDS}
+    g = Gn.gains_from_dict(values)
+    assert {f: float(getattr(g, f)) for f in Gn.LAW_FIELDS} == Gn.LAW_DEFAULTS
+    back = Gn.from_log(Gn.to_log(g))
+    for f in Gn.FIELDS:
+        np.testing.assert_allclose(getattr(back, f), getattr(g, f), rtol=1e-14)
