@@ -100,27 +100,28 @@ def _compile_all(lowered: dict, parallel: int) -> dict:
         return dict(pool.map(one, lowered.items()))
 
 
-def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0):
-    """The forward chunk program of n sampled people (adaptive laws on, σ = 500), its
-    placed arguments (gains, scenarios, reference, loop states) and the first chunk's
-    ticks, and the mesh."""
+def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: E.Variant | None = None):
+    """The forward chunk program of n sampled people (adaptive laws on, σ = 500, the
+    remedies' numbers of `variant`), its placed arguments (gains, scenarios, reference,
+    loop states) and the first chunk's ticks, and the mesh."""
     study = B.Study.of(setup, MC.sample_scenarios(seed, n, dtype=setup.dtype), (("sampled", True),) * n)
     mesh = D.batch_mesh()
     scenarios, loops = B.placed_batch(study, mesh)
-    args = (D.replicate(E.gain_sets(setup.dtype)["sigma_500"], mesh), scenarios, D.replicate(study.reference, mesh),
-            loops)
+    gains = (variant or E.Variant()).apply(E.gain_sets(setup.dtype)["sigma_500"])
+    args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
     return B.chunk_program(study, mesh), args, D.replicate(np.arange(0, ticks, dtype=np.int32), mesh), mesh
 
 
-def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None) -> list[dict]:
+def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None,
+                   variant: E.Variant | None = None) -> list[dict]:
     """Throughput rows of one precision (run inside a process of that precision)."""
-    setup = E.paper_setup(E.DURATION, dtype)
+    setup = E.paper_setup(E.DURATION, dtype, variant=variant)
     n_ticks = setup.reference.n_ticks
     if (TIMED_CHUNKS + 1) * ticks > n_ticks:
         raise ValueError(f"ticks must be <= {n_ticks // (TIMED_CHUNKS + 1)} for a {E.DURATION:g} s reference")
     inputs, lowered = {}, {}
     for n in sizes:
-        program, args, ticks0, mesh = _chunk_inputs(setup, n, ticks)
+        program, args, ticks0, mesh = _chunk_inputs(setup, n, ticks, variant=variant)
         inputs[n] = (mesh, args)
         lowered[n] = program.step.lower(*args, ticks0)
     compiled = _compile_all(lowered, parallel)
@@ -152,7 +153,8 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
     return rows
 
 
-def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = None) -> dict:
+def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = None,
+                    variant: E.Variant | None = None) -> dict:
     """The tuner's gradient (`coopjax.tune.Engine`: the objective over `batch` sampled
     people and `grad_ticks` ticks w.r.t. the 12 tied gain coordinates at σ = 500, in
     `mode`) against the forward value of the same rollout (float32 process).
@@ -161,9 +163,10 @@ def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = N
     ``compile_s`` = that call minus a chunk's share of the timed call), then timed once
     over the whole horizon.  The process's allocator peak after each timed call is that
     mode's device memory (each mode runs in its own process)."""
-    setup = E.paper_setup(E.DURATION, "float32")
+    variant = variant or E.Variant()
+    setup = E.paper_setup(E.DURATION, "float32", variant=variant)
     dt = setup.config.controller.dt
-    space = T.GainSpace(E.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
+    space = T.GainSpace(variant.apply(E.gain_sets(setup.dtype)["sigma_500"]), dt, tie=True, law=variant.law)
     engine = T.Engine(setup, space, Objective(), mode=mode)
     ticks = min(grad_ticks, setup.reference.n_ticks)
     chunk = min(engine.chunk_ticks, ticks)
@@ -189,13 +192,13 @@ def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = N
     return out
 
 
-def compile_profile(batch: int, ticks: int, dtype: str) -> dict:
+def compile_profile(batch: int, ticks: int, dtype: str, variant: E.Variant | None = None) -> dict:
     """The forward chunk program (`batch.chunk_program`) of `batch` people and `ticks`
     ticks: its StableHLO size, its lowering and compile times (run with the persistent
     cache off, so the compile is cold) and one timed chunk, under this process's
     ``XLA_FLAGS``."""
-    setup = E.paper_setup(E.DURATION, dtype)
-    program, args, span, _ = _chunk_inputs(setup, batch, ticks)
+    setup = E.paper_setup(E.DURATION, dtype, variant=variant)
+    program, args, span, _ = _chunk_inputs(setup, batch, ticks, variant=variant)
     t0 = time.perf_counter()
     lowered = program.step.lower(*args, span)
     t_lower = time.perf_counter() - t0
@@ -213,16 +216,21 @@ def compile_profile(batch: int, ticks: int, dtype: str) -> dict:
             "physics_steps_per_s": batch * ticks * setup.config.substeps / seconds}
 
 
-def baseline_rate(scenarios: int, ticks: int, seed: int = 0) -> dict:
+def baseline_rate(scenarios: int, ticks: int, seed: int = 0, variant: E.Variant | None = None) -> dict:
     """Physics steps per second of the MuJoCo C + NumPy loop (`coopjax.baseline`) on one
     CPU core, over `scenarios` sampled people (the bench's first ones) for `ticks` ticks
-    each."""
+    each.  The NumPy controller has the paper's law (10) only: a `variant` with another law
+    is refused (pass baseline scenarios 0)."""
     if scenarios < 1 or ticks < 1:
         raise ValueError(f"baseline scenarios and ticks must be >= 1, got {scenarios} and {ticks}")
-    setup = E.paper_setup(E.DURATION)  # the process's precision; NumPy computes in float64
-    gains = E.gain_sets(setup.dtype)["sigma_500"]
+    variant = variant or E.Variant()
+    if variant.law != "sigma":
+        raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {variant.law!r}: "
+                         "pass --baseline-scenarios 0 with --law")
+    setup = E.paper_setup(E.DURATION, variant=variant)  # the process's precision; NumPy computes in float64
+    gains = variant.apply(E.gain_sets(setup.dtype)["sigma_500"])
     people = MC.sample_scenarios(seed, scenarios, dtype=setup.dtype)
-    loop = BL.CLoop(setup.config)
+    loop = BL.CLoop(setup.config, effort_scale=variant.effort_scale)
     pinned = hasattr(os, "sched_setaffinity")
     if pinned:
         cores = os.sched_getaffinity(0)
@@ -304,7 +312,7 @@ def _worker_process(task: dict, env: dict) -> dict:
 def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: int = 100, grad_batch: int = 4096,
         grad_ticks: int = E.DURATION_TICKS, grad_modes=("reverse", "forward"), forward_mode_ticks: int | None = None,
         baseline_scenarios: int = 4, baseline_ticks: int = 500, parallel_compiles: int = 4,
-        compile_flags=(), compile_batch: int = 4096, out: Path | None = None) -> dict:
+        compile_flags=(), compile_batch: int = 4096, out: Path | None = None, variant: E.Variant | None = None) -> dict:
     """The whole benchmark (see the module docstring); returns the report.  The report
     is saved to `out` as each worker finishes; a failed worker is named after the others
     have finished and been saved.
@@ -315,6 +323,10 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     entry (an ``XLA_FLAGS`` string, "" for the defaults) one cold-compile profile
     (`compile_profile`) of the float32 chunk program at `compile_batch`, run after the
     rest, two at a time."""
+    variant = variant or E.Variant()
+    if baseline_scenarios and variant.law != "sigma":
+        raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {variant.law!r}: "
+                         "pass --baseline-scenarios 0 with --law")
     for d in dtypes:
         if d not in ("float32", "float64"):
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
@@ -328,10 +340,11 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
                          f"{forward_mode_ticks}")
     if out is not None:
         outputs.output_file(out)  # refused now, not after the run
-    report = {"device": _device_info(), "throughput": [], "sizes": list(sizes), "date": time.strftime("%Y-%m-%d")}
+    report = {"device": _device_info(), "throughput": [], "sizes": list(sizes), "date": time.strftime("%Y-%m-%d"),
+              **variant.to_json()}
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
-                  "lock": str(Path(tmp) / "timing.lock")}
+                  "lock": str(Path(tmp) / "timing.lock"), "variant": variant.to_json() | variant.overrides}
         tasks = {d: {"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks, **common}
                  for d in (dtypes if sizes else ())}
         for m in (grad_modes if grad_batch else ()):
@@ -355,13 +368,14 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
         failures = _run_tasks(tasks, env, file)
         if compile_flags:
             profiles = {f"compile_{i}": {"task": "compile", "dtype": "float32", "batch": compile_batch,
-                                         "ticks": ticks, "xla_flags": flags} for i, flags in enumerate(compile_flags)}
+                                         "ticks": ticks, "xla_flags": flags, "variant": common["variant"]}
+                        for i, flags in enumerate(compile_flags)}
             failures += _run_tasks(profiles, env, file, parallel=2)
     if failures:
         saved = out is not None and Path(out).exists()
         raise RuntimeError("; ".join(failures) + (f" (the other results are in {out})" if saved else ""))
     if baseline_scenarios:
-        base = baseline_rate(baseline_scenarios, baseline_ticks)
+        base = baseline_rate(baseline_scenarios, baseline_ticks, variant=variant)
         report["baseline"] = base
         for row in report["throughput"]:
             row["ratio_to_baseline"] = row["physics_steps_per_s"] / base["physics_steps_per_s"]
@@ -401,7 +415,9 @@ def format_report(report: dict) -> str:
     """The report as text: the device, the throughput table, the gradient line, the
     baseline."""
     dev = report["device"]
-    lines = [f"device: {dev['machine']} ({dev['device_count']} device(s) in the batch mesh)", "",
+    controller = (f"controller: allocation {report['allocation']}, law {report['law']}, effort limits "
+                  f"x{report['effort_scale']:g}" if "allocation" in report else "controller: the paper's")
+    lines = [f"device: {dev['machine']} ({dev['device_count']} device(s) in the batch mesh)", controller, "",
              f"| dtype | batch | physics steps/s | {E.DURATION:g} s scenarios/s | x MuJoCo C + NumPy | compile (s) | "
              "program memory (MiB) | peak device memory (MiB) |",
              "|" + " --- |" * 8]
@@ -442,12 +458,14 @@ def _main(spec_path: str, result_path: str) -> None:
     if task.get("cache"):
         jax.config.update("jax_compilation_cache_dir", task["cache"])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    variant = E.Variant(**task.get("variant", {}))
     if task["task"] == "forward":
-        result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"))
+        result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"),
+                                variant=variant)
     elif task["task"] == "gradient":
-        result = gradient_worker(task["batch"], task["ticks"], task["mode"], lock=task.get("lock"))
+        result = gradient_worker(task["batch"], task["ticks"], task["mode"], lock=task.get("lock"), variant=variant)
     elif task["task"] == "compile":
-        result = compile_profile(task["batch"], task["ticks"], task["dtype"])
+        result = compile_profile(task["batch"], task["ticks"], task["dtype"], variant=variant)
     else:
         raise ValueError(f"unknown bench task {task['task']!r}")
     Path(result_path).write_text(json.dumps(result))

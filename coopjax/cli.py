@@ -26,12 +26,39 @@ from pathlib import Path
 import mujoco
 
 from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tune
+from coopjax import gains as Gn
 from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
 
 
 def _precision(args) -> str:
     return "float32" if args.f32 else "float64"
+
+
+def _add_variant_flags(p) -> None:
+    """The controller's answer to the effort limits: allocation, adaptive law, effort scale and
+    the windup remedies' numbers (`experiments.Variant`)."""
+    g = p.add_argument_group("actuator saturation")
+    g.add_argument("--allocation", help="pinv (default: the paper's f = G^+ u_L) or torque_weighted (the robot "
+                   "wrenches of least torque relative to the effort limits, same load wrench)")
+    g.add_argument("--law", help="adaptive law: sigma (default: the paper's (10)), freeze (conditional adaptation "
+                   "and integration), projection (bounded estimates) or augmented (the augmented error)")
+    g.add_argument("--effort-scale", type=float, help="the arms' effort limits times this (default 1; 10: the "
+                   "unsaturated reference)")
+    g.add_argument("--r-on", type=float, help=f"freeze: |τ|/limit where freezing starts, in [0, 1) "
+                   f"(default {Gn.LAW_DEFAULTS['r_on']:g})")
+    g.add_argument("--d-max", type=float, help=f"projection: bound of |d̂| in N m (default {Gn.LAW_DEFAULTS['d_max']:g})")
+    g.add_argument("--k-max", type=float, help=f"projection: bound of |K̂|_F in N m/rad "
+                   f"(default {Gn.LAW_DEFAULTS['k_max']:g})")
+    g.add_argument("--proj-tol", type=float, help=f"projection: tolerance ε in (0, 1) "
+                   f"(default {Gn.LAW_DEFAULTS['proj_tol']:g})")
+
+
+def _variant(args) -> experiments.Variant | None:
+    """The `Variant` the flags name, or None where no flag was given."""
+    names = ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS)
+    given = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    return experiments.Variant(**given) if given else None
 
 
 def cmd_scene(args) -> int:
@@ -63,6 +90,7 @@ def cmd_plant(args) -> int:
 
 
 def cmd_experiments(args) -> int:
+    variant = _variant(args)
     if args.own_process:  # a CPU spends the main job mostly compiling
         set_cpu_flags_for_short_jobs(len(experiments.BEHAVIOURS) * 2)
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
@@ -72,7 +100,7 @@ def cmd_experiments(args) -> int:
     gains = {Path(g).stem if g.endswith(".json") else g: experiments.named_gains(g, dtype)
              for g in (args.gains or experiments.gain_sets(dtype))}
     job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype, progress=not args.quiet,
-                               gains=gains, resume=bool(args.resume))
+                               gains=gains, resume=bool(args.resume), variant=variant)
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -81,15 +109,16 @@ def cmd_experiments(args) -> int:
 
 
 def cmd_montecarlo(args) -> int:
+    variant = _variant(args) or experiments.Variant()
     dtype = devices.configure(_precision(args), cache=not args.no_cache, distributed=args.distributed)
     cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
     print(f"machine: {devices.machine_description()}")
     print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
-          f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, on "
-          f"{devices.describe(devices.batch_mesh())}")
+          f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, allocation {variant.allocation}, "
+          f"law {variant.law}, effort limits x{variant.effort_scale:g}, on {devices.describe(devices.batch_mesh())}")
     summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
                                   args.resume or args.out, progress=not args.quiet, resume=bool(args.resume),
-                                  ranges=args.ranges, delay_ticks=args.delay_ticks)
+                                  ranges=args.ranges, delay_ticks=args.delay_ticks, variant=variant)
     if "files" not in summary:  # not the writing host
         return 0
     print(montecarlo.format_summary(summary))
@@ -108,7 +137,8 @@ def cmd_tune(args) -> int:
         val_every=args.val_every, val_n=args.val_n, val_horizon=args.val_horizon, val_seed=args.val_seed,
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
         val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
-        es_sigma=args.es_sigma)
+        es_sigma=args.es_sigma, **{k: v for k, v in vars(args).items()
+                                   if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
     state = tune.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
@@ -119,8 +149,10 @@ def cmd_tune(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    variant = _variant(args)
     devices.configure("float64", cache=not args.no_cache)
-    report = compare.main_job([compare.Entry.parse(e) for e in args.entry], Path(args.out), args.margin_n)
+    report = compare.main_job([compare.Entry.parse(e) for e in args.entry], Path(args.out), args.margin_n,
+                              variant=variant)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {', '.join(report['files'])}")
     return 0
@@ -129,10 +161,12 @@ def cmd_compare(args) -> int:
 def cmd_render(args) -> int:
     from coopjax import render
 
+    variant = _variant(args)
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     width, height = _size(args.size)
     adaptive = {"both": (False, True), "with": (True,), "without": (False,)}[args.adaptive]
-    study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype)
+    study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
+                              variant=variant)
     path = render.render(study, args.out, args.fps, width, height)
     print(f"wrote {path}: {', '.join(str(label) for label in study.labels)} side by side, {args.duration:g} s "
           f"at {args.fps:g} frames/s")
@@ -155,6 +189,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def cmd_bench(args) -> int:
+    variant = _variant(args)
     # float64 here for the NumPy/C baseline; each precision's worker process sets its own.
     devices.configure("float64", cache=not args.no_cache)
     if args.no_cache:
@@ -168,7 +203,7 @@ def cmd_bench(args) -> int:
                        forward_mode_ticks=args.forward_mode_ticks, compile_flags=tuple(args.compile_flags or ()),
                        compile_batch=args.compile_batch, baseline_scenarios=args.baseline_scenarios,
                        baseline_ticks=args.baseline_ticks, parallel_compiles=args.parallel_compiles,
-                       out=Path(args.out) if args.out else None)
+                       out=Path(args.out) if args.out else None, variant=variant)
     print(bench.format_report(report))
     return 0
 
@@ -202,6 +237,7 @@ def main(argv=None) -> int:
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    _add_variant_flags(p)
     p.set_defaults(func=cmd_experiments)
 
     p = sub.add_parser("montecarlo", help="sampled human behaviours, with and without the adaptive laws")
@@ -223,6 +259,7 @@ def main(argv=None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first (several hosts)")
+    _add_variant_flags(p)
     p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("bench", help="closed-loop throughput and gradient cost vs MuJoCo C + NumPy")
@@ -245,6 +282,7 @@ def main(argv=None) -> int:
     p.add_argument("--parallel-compiles", type=int, default=4, help="programs compiled at once (threads)")
     p.add_argument("--out", help="also write the report as JSON here")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compiles)")
+    _add_variant_flags(p)
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("render", help="render a case offscreen into a GIF or MP4 (with and without the adaptive laws)")
@@ -260,6 +298,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="render.gif", help="a .gif or .mp4 file (default render.gif)")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    _add_variant_flags(p)
     p.set_defaults(func=cmd_render)
 
     d = tune.TuneConfig()
@@ -270,6 +309,7 @@ def main(argv=None) -> int:
                    help="held-out people (the first ones) whose stability margin is computed per entry (0: none)")
     p.add_argument("--out", default="compare_out", help="output folder (default: compare_out)")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    _add_variant_flags(p)
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("tune", help="tune the gains by gradients (or CMA-ES) through the closed loop")
@@ -315,6 +355,7 @@ def main(argv=None) -> int:
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    _add_variant_flags(p)
     p.set_defaults(func=cmd_tune)
 
     args = parser.parse_args(argv)

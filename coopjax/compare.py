@@ -77,12 +77,24 @@ def _read_history(run: Path) -> list[dict]:
         return [{k: (float(v) if v not in ("", None) else None) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def row(name: str, report: dict, history: list[dict] | None = None, radius: np.ndarray | None = None) -> dict:
+def entry_variant(report: dict, default: E.Variant | None = None) -> E.Variant:
+    """The controller an entry's Monte Carlo ran: the one its montecarlo.json records, else
+    `default` (the --allocation/--law/--effort-scale flags of `coopjax compare`, for
+    folders written before the record existed), else the paper's."""
+    if "allocation" in report:
+        return E.Variant.from_json(report)
+    return default or E.Variant()
+
+
+def row(name: str, report: dict, history: list[dict] | None = None, radius: np.ndarray | None = None,
+        variant: E.Variant | None = None) -> dict:
     """The table's numbers for one entry (see the module docstring): its Monte Carlo
-    report, the history of the run that made it (if tuned) and its people's stability
-    margins (if computed)."""
+    report, the history of the run that made it (if tuned), its people's stability
+    margins (if computed) and its controller (`entry_variant`)."""
     w, wo = report["cases"]["with"], report["cases"]["without"]
-    out = {"name": name, "gains": report["gains"], "people": report["n_people"],
+    variant = variant or entry_variant(report)
+    out = {"name": name, "gains": report["gains"], "people": report["n_people"], **variant.to_json(),
+           "controller": variant.label,
            "diverged_share": w["steady_attitude_rad"]["diverged_share"],
            "diverged_share_without": wo["steady_attitude_rad"]["diverged_share"]}
     for key, metric in (("att", "steady_attitude_rad"), ("pos", "steady_position_m")):
@@ -90,6 +102,9 @@ def row(name: str, report: dict, history: list[dict] | None = None, radius: np.n
             out[f"{key}_{stat}"] = w[metric][stat]
             out[f"{key}_{stat}_without"] = wo[metric][stat]
     out["saturated_p50"] = w["saturated_share"]["p50"]
+    out["saturated_p50_without"] = wo["saturated_share"]["p50"]
+    if "diverged_by_saturation_quarter" in report:
+        out["diverged_by_saturation_quarter"] = report["diverged_by_saturation_quarter"]["diverged_share"]
     out |= {f"paired_{k}": v for k, v in report["paired"].items()}
     if radius is not None:
         out |= {"margin_p50": float(np.median(radius)), "margin_max": float(np.max(radius)),
@@ -104,12 +119,12 @@ def row(name: str, report: dict, history: list[dict] | None = None, radius: np.n
 TABLE_DTYPE = np.dtype(np.float64)
 
 
-def margin_people(report: dict, n: int) -> tuple[B.Setup, object]:
+def margin_people(report: dict, n: int, variant: E.Variant | None = None) -> tuple[B.Setup, object]:
     """The setup and the first n people of a report's Monte Carlo (its seed, ranges and
-    delay), for their stability margins, in `TABLE_DTYPE`."""
+    delay) with the controller `variant`, for their stability margins, in `TABLE_DTYPE`."""
     dtype = TABLE_DTYPE
     config = RO.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
-    setup = E.paper_setup(E.DURATION, dtype, config=config)
+    setup = E.paper_setup(E.DURATION, dtype, config=config, variant=variant)
     ranges = MC.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
     people = MC.sample_scenarios(report["seed"], report["n_people"], ranges, dtype=dtype)
     return setup, B.take(people, range(min(n, report["n_people"])))
@@ -137,7 +152,7 @@ def _milli(x) -> str:  # rad -> mrad, m -> mm
 def table_markdown(rows: list[dict]) -> str:
     """The study's table (units in the header)."""
     margin = any("margin_p50" in r for r in rows)
-    head = ["gains", "diverged (adaptive on)", "steady attitude RMSE median / p95 / CVaR10 (mrad)",
+    head = ["gains", "controller", "diverged (adaptive on)", "steady attitude RMSE median / p95 / CVaR10 (mrad)",
             "without the adaptive laws (mrad)", "steady position RMSE median / p95 / CVaR10 (mm)",
             "saturated ticks (median)", "paired attitude change (median; improved)"]
     head += ["stability margin median / max (unstable)"] if margin else []
@@ -145,7 +160,7 @@ def table_markdown(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in rows:
         change = r.get("paired_attitude_change_median_pct")
-        cells = [r["name"], _pct(r["diverged_share"]),
+        cells = [r["name"], r.get("controller", "paper"), _pct(r["diverged_share"]),
                  f"{_milli(r['att_p50'])} / {_milli(r['att_p95'])} / {_milli(r['att_cvar'])}",
                  f"{_milli(r['att_p50_without'])} / {_milli(r['att_p95_without'])} / {_milli(r['att_cvar_without'])}",
                  f"{_milli(r['pos_p50'])} / {_milli(r['pos_p95'])} / {_milli(r['pos_cvar'])}",
@@ -158,6 +173,13 @@ def table_markdown(rows: list[dict]) -> str:
         cells += [f"{r['scenario_seconds']:,.0f}" if "scenario_seconds" in r else "-",
                   f"{r['wall_s']:,.0f}" if "wall_s" in r else "-"]
         lines.append("| " + " | ".join(cells) + " |")
+    quarters = [r for r in rows if r.get("diverged_by_saturation_quarter")]
+    if quarters:
+        lines += ["", "Diverged with the adaptive laws by quarter of the people's saturated share without them "
+                      "(lowest quarter first):", "",
+                  "| gains | controller | Q1 | Q2 | Q3 | Q4 |", "|" + " --- |" * 6]
+        lines += [f"| {r['name']} | {r.get('controller', 'paper')} | "
+                  + " | ".join(_pct(v) for v in r["diverged_by_saturation_quarter"]) + " |" for r in quarters]
     return "\n".join(lines)
 
 
@@ -205,9 +227,10 @@ def report_gains(name: str, report: dict) -> Gn.Gains:
                          f"{report['gains']!r} cannot be read: {err}") from None
 
 
-def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
+def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: E.Variant | None = None) -> dict:
     """Write compare.json, compare.md, tradeoff.png (`plots.divergence_tradeoff`) and
-    (where tuning runs are named) tuners.png into out.
+    (where tuning runs are named) tuners.png into out.  Each entry's controller is the one
+    its Monte Carlo recorded (`entry_variant`; `variant` for folders without the record).
     Every folder and gains file is read before the margins are computed."""
     if not entries:
         raise ValueError("--entry: name at least one gain set")
@@ -221,12 +244,14 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0) -> dict:
     check_same_people(reports)
     histories = {e.name: _read_history(e.run) for e in entries if e.run is not None}
     gain_sets = {name: report_gains(name, rep) for name, rep in reports.items()}
+    variants = {name: entry_variant(rep, variant) for name, rep in reports.items()}
     people = next(iter(reports.values()))
     radii = {}
     if margin_n:  # every entry holds the same people (checked above)
-        setup, first = margin_people(people, margin_n)
-        radii = {name: T.margins(setup, gains, first) for name, gains in gain_sets.items()}
-    rows = [row(name, rep, histories.get(name), radii.get(name)) for name, rep in reports.items()]
+        setups = {v: margin_people(people, margin_n, v) for v in dict.fromkeys(variants.values())}
+        radii = {name: T.margins(setups[variants[name]][0], gains, setups[variants[name]][1])
+                 for name, gains in gain_sets.items()}
+    rows = [row(name, rep, histories.get(name), radii.get(name), variants[name]) for name, rep in reports.items()]
     report = {"entries": [{"name": e.name, "montecarlo": str(e.montecarlo), "run": str(e.run) if e.run else None}
                           for e in entries], "rows": rows}
     files = [outputs.write_json(out / "compare.json", report)]

@@ -35,7 +35,7 @@ from coopjax import plots
 from coopjax import references as R
 from coopjax import rollout as RO
 from coopjax.gains import Gains, load_gains, table_i
-from coopjax.scene import DEFAULT_LOAD_POS, load_scene
+from coopjax.scene import DEFAULT_LOAD_POS, check_effort_scale, load_scene
 
 #: Length of the paper's runs (s): the reference ends holding still from 16 s to 20 s.
 DURATION = 20.0
@@ -83,20 +83,89 @@ def named_gains(value: str, dtype=None) -> Gains:
     raise ValueError(f"--gains must be one of {sorted(sets)} or a gains .json file, got {value!r}")
 
 
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """How the controller meets the actuators' effort limits (the ``--allocation``, ``--law``,
+    ``--effort-scale``, ``--r-on``, ``--d-max``, ``--k-max`` and ``--proj-tol`` flags of every
+    command that runs the closed loop).
+
+    allocation: `controller.ALLOCATIONS` ("pinv": the paper's f = G^+ u_L).  law:
+    `saturation.ADAPTIVE_LAWS` ("sigma": the paper's (10)).  effort_scale: the robot
+    actuators' effort limits times this (10: the unsaturated reference).  r_on, d_max,
+    k_max, proj_tol: the windup remedies' numbers; None keeps the gains' (`Gains`).
+    The paper's controller on the HEBI arms is `Variant()`.  Checked when built, naming
+    the flag.
+    """
+
+    allocation: str = "pinv"
+    law: str = "sigma"
+    effort_scale: float = 1.0
+    r_on: float | None = None
+    d_max: float | None = None
+    k_max: float | None = None
+    proj_tol: float | None = None
+
+    def __post_init__(self):
+        C.ControllerConfig(allocation=self.allocation, adaptive_law=self.law)  # refuses unknown names
+        object.__setattr__(self, "effort_scale", check_effort_scale(self.effort_scale))
+        probe = Gn.table_i(2)
+        for f in Gn.LAW_FIELDS:
+            v = getattr(self, f)
+            if v is not None:
+                if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                    raise ValueError(f"{f} (--{f.replace('_', '-')}) must be a number, got {v!r}")
+                Gn.validate(dataclasses.replace(probe, **{f: jnp.asarray(float(v))}))
+
+    @property
+    def overrides(self) -> dict[str, float]:
+        return {f: float(getattr(self, f)) for f in Gn.LAW_FIELDS if getattr(self, f) is not None}
+
+    def loop_config(self, config: RO.LoopConfig | None = None) -> RO.LoopConfig:
+        """`config` (default `LoopConfig()`) with this allocation and law."""
+        config = config or RO.LoopConfig()
+        return dataclasses.replace(config, controller=dataclasses.replace(
+            config.controller, allocation=self.allocation, adaptive_law=self.law))
+
+    def apply(self, gains: Gains) -> Gains:
+        """`gains` with the remedies' numbers this variant sets."""
+        dtype = gains.sigma.dtype
+        return dataclasses.replace(gains, **{f: jnp.asarray(v, dtype) for f, v in self.overrides.items()})
+
+    def to_json(self) -> dict:
+        """What every output records: allocation, law, effort_scale (the numbers are in the
+        gains each output records)."""
+        return {"allocation": self.allocation, "law": self.law, "effort_scale": self.effort_scale}
+
+    @property
+    def label(self) -> str:
+        parts = [p for p in (self.allocation if self.allocation != "pinv" else "",
+                             self.law if self.law != "sigma" else "",
+                             f"effort_x{self.effort_scale:g}" if self.effort_scale != 1.0 else "") if p]
+        return "_".join(parts) or "paper"
+
+    @classmethod
+    def from_json(cls, record: dict) -> "Variant":
+        """The variant an output recorded (an output without the record ran `Variant()`)."""
+        return cls(**{k: record[k] for k in ("allocation", "law", "effort_scale") if k in record})
+
+
 def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = None,
-                config: RO.LoopConfig | None = None) -> B.Setup:
+                config: RO.LoopConfig | None = None, variant: Variant | None = None) -> B.Setup:
     """The paper's setup (Section IV): the two-arm scene as the MJX plant, the loop
     settings (default `LoopConfig()`), the reference of `PAPER_WAYPOINTS` over `duration`
     seconds (checked against the scene's workspace) and the gains (default Table I), in
-    precision `dtype` (`batch.float_dtype`).  The paper's study, the Monte Carlo, the bench
+    precision `dtype` (`batch.float_dtype`), for the controller `variant` (default: the
+    paper's, `Variant()`; it sets the loop's allocation and law, the plant's effort limits
+    and the remedies' numbers of the gains).  The paper's study, the Monte Carlo, the bench
     and the tuner run their scenarios on it."""
     dtype = B.float_dtype(dtype)
-    config = config or RO.LoopConfig()
-    plant = P.make_plant()
+    variant = variant or Variant()
+    config = variant.loop_config(config)
+    plant = P.make_plant(effort_scale=variant.effort_scale)
     mj_model, index = load_scene()
     reference = R.sample(PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, duration,
                          config.controller.dt, workspace=R.workspace_of_scene(mj_model, index), dtype=dtype)
-    gains = table_i(2, dtype=dtype) if gains is None else gains
+    gains = variant.apply(table_i(2, dtype=dtype) if gains is None else gains)
     return B.Setup(plant=plant, config=config, reference=reference, gains=gains, dtype=dtype)
 
 
@@ -169,8 +238,11 @@ def write_outputs(study: B.Study, traj: RO.Trajectory, summary: dict, out_dir: P
 def format_summary(name: str, summary: dict) -> str:
     """One gain set's results as the CLI prints them: the Table II analogue, a line per
     case (diverged, saturation, welds, forces) and the steady attitude change per behaviour."""
-    lines = [(f"gains {name} (σ = {summary['sigma']:g}); Table II analogue, RMSE [m, rad], pooled over the "
-              "non-diverged cases of the three behaviours:"), Mt.format_table_ii(summary["table_ii"])]
+    variant = Variant.from_json(summary)
+    controller = "" if variant == Variant() else (f", allocation {variant.allocation}, law {variant.law}, "
+                                                  f"effort limits x{variant.effort_scale:g}")
+    lines = [(f"gains {name} (σ = {summary['sigma']:g}{controller}); Table II analogue, RMSE [m, rad], pooled over "
+              "the non-diverged cases of the three behaviours:"), Mt.format_table_ii(summary["table_ii"])]
     for case in summary["cases"]:
         flag = "DIVERGED" if case["diverged"] else "ok"
         lines.append(f"  {case['behaviour']:15s} {'with' if case['adaptive'] else 'without':7s} adaptive: {flag:8s} "
@@ -192,26 +264,39 @@ class MainJob(NamedTuple):
     wall_time_s: float
 
 
+#: The run the main job adds beside the paper's: σ = 500 with the torque-weighted allocation.
+TORQUE_AWARE_RUN = "sigma_500_torque_weighted"
+
+
 def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, progress: bool = True,
-             gains: dict[str, Gains] | None = None, resume: bool = False) -> MainJob:
+             gains: dict[str, Gains] | None = None, resume: bool = False, variant: Variant | None = None) -> MainJob:
     """`coopjax experiments`: for each gain set of `gains` ({name: Gains}, default
     `gain_sets`), run the six cases, summarise and write the outputs to out_dir/<name>/.
-    One compiled program serves every gain set.
+
+    With `variant` None the gain sets run the paper's controller (`Variant()`, Table II) and,
+    with the default gain sets, `TORQUE_AWARE_RUN` runs beside them: σ = 500 with the
+    torque-weighted allocation.  With a `variant` every gain set runs that controller.  One
+    compiled program serves every run of one controller.
 
     The run folder is claimed before the first compile (`outputs.claim_run_folder`:
     another run's files are refused); the manifest lists the gain sets done so far, so
     ``resume`` continues a killed job from the first gain set not written, and says
     complete once all are."""
     t0 = time.perf_counter()
-    study = paper_study(duration, dtype=dtype)
-    gains = gains or gain_sets(study.dtype)
-    settings = {"duration": duration, "dtype": study.dtype.name,
-                "gains": {name: Gn.gains_to_dict(g) for name, g in gains.items()}}
+    dtype = B.float_dtype(dtype)
+    runs = {name: (g, variant or Variant()) for name, g in (gains or gain_sets(dtype)).items()}
+    if gains is None and variant is None:
+        runs[TORQUE_AWARE_RUN] = (gain_sets(dtype)["sigma_500"], Variant(allocation="torque_weighted"))
+    studies = {v: paper_study(duration, setup=paper_setup(duration, dtype, variant=v))
+               for v in dict.fromkeys(v for _, v in runs.values())}
+    settings = {"duration": duration, "dtype": dtype.name,
+                "gains": {name: Gn.gains_to_dict(v.apply(g)) for name, (g, v) in runs.items()},
+                "variants": {name: v.to_json() for name, (_, v) in runs.items()}}
     done = _done_gain_sets(Path(out_dir)) if resume else []  # before the claim rewrites the manifest
     out_dir = outputs.claim_run_folder(out_dir, "coopjax experiments", settings, resume)
-    program = B.chunk_program(study)
+    programs = {}
     summaries, files = {}, []
-    for name, g in gains.items():
+    for name, (g, v) in runs.items():
         folder = out_dir / name
         if name in done:
             summaries[name] = json.loads((folder / "results.json").read_text())
@@ -219,17 +304,18 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
             files += [folder / f for f in OUTPUT_FILES]
             continue
         t1 = time.perf_counter()
-        s = dataclasses.replace(study, gains=g)
+        s = dataclasses.replace(studies[v], gains=v.apply(g))
+        program = programs.setdefault(v, B.chunk_program(studies[v]))
         traj = B.run_study(s, progress=progress, program=program)
         summary = summarize(s, traj)
         summary |= {"gains": name, "sigma": float(g.sigma), "wall_time_s": time.perf_counter() - t1,
-                    "duration_s": duration, "dtype": study.dtype.name}
+                    "duration_s": duration, "dtype": dtype.name, **v.to_json()}
         written = write_outputs(s, traj, summary, folder)
         summary["files"] = [str(p) for p in written]
         summaries[name] = summary
         files += written
         done.append(name)
-        outputs.write_manifest(out_dir, "coopjax experiments", settings, complete=len(done) == len(gains),
+        outputs.write_manifest(out_dir, "coopjax experiments", settings, complete=len(done) == len(runs),
                                files=files, extra={"done": done})
     return MainJob(summaries, time.perf_counter() - t0)
 

@@ -348,7 +348,22 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
                          "attitude_improved_share": float(np.mean(b < a)) if both.any() else float("nan"),
                          "attitude_change_median_pct": pct(50), "attitude_change_p5_pct": pct(5),
                          "attitude_change_p95_pct": pct(95)}
+        out["diverged_by_saturation_quarter"] = saturation_quarters(metrics["saturated_share"][off], diverged[on])
     return outputs.strict_json(out)
+
+
+def saturation_quarters(saturated_without: np.ndarray, diverged_with: np.ndarray) -> dict:
+    """The diverged share with the adaptive laws per quarter of the people ranked by their
+    saturated share of ticks without them (ties split by rank): the windup signature.
+    Returns {"edges": the saturated shares at the quarters' bounds (5,), "diverged_share":
+    (4,), "people": (4,)}; empty lists for fewer than 4 people."""
+    s, d = np.asarray(saturated_without, float), np.asarray(diverged_with, bool)
+    if len(s) < 4:
+        return {"edges": [], "diverged_share": [], "people": []}
+    quarter = (4 * np.argsort(np.argsort(s, kind="stable"), kind="stable")) // len(s)
+    return {"edges": [float(v) for v in np.quantile(s, [0.0, 0.25, 0.5, 0.75, 1.0])],
+            "diverged_share": [float(d[quarter == q].mean()) for q in range(4)],
+            "people": [int(np.sum(quarter == q)) for q in range(4)]}
 
 
 def format_summary(summary: dict) -> str:
@@ -374,6 +389,14 @@ def format_summary(summary: dict) -> str:
                      f"attitude-norm RMSE for {100 * p['attitude_improved_share']:.1f}% of them; median change "
                      f"{p['attitude_change_median_pct']:+.1f}% (p5 {p['attitude_change_p5_pct']:+.1f}%, "
                      f"p95 {p['attitude_change_p95_pct']:+.1f}%).")
+    q = summary.get("diverged_by_saturation_quarter")
+    if q and q["people"]:
+        lines.append("Diverged with the adaptive laws per quarter of saturated share without them: " + ", ".join(
+            f"{100 * lo:.1f}-{100 * hi:.1f}%: {100 * d:.1f}%"
+            for lo, hi, d in zip(q["edges"][:-1], q["edges"][1:], q["diverged_share"])) + ".")
+    if "allocation" in summary:
+        lines.append(f"Controller: allocation {summary['allocation']}, adaptive law {summary['law']}, "
+                     f"effort limits x{summary['effort_scale']:g}.")
     return "\n".join(lines)
 
 
@@ -394,11 +417,12 @@ def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list
 
 def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: str = "sigma_500", cases=CASES,
              dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False,
-             ranges: str = "training", delay_ticks: int = 0) -> dict:
+             ranges: str = "training", delay_ticks: int = 0, variant: E.Variant | None = None) -> dict:
     """`coopjax montecarlo`: n sampled people (seed, from the `RANGE_PRESETS` entry
     `ranges`) x `cases` on the paper's setup with the gain set or gains file `gains`
     (`experiments.named_gains`) and `delay_ticks` control ticks of measurement-to-torque
-    delay (`LoopConfig.delay_ticks`), over every device; writes
+    delay (`LoopConfig.delay_ticks`), for the controller `variant` (`experiments.Variant`:
+    allocation, adaptive law, effort scale), over every device; writes
     `write_outputs` to out_dir (on the first host) and returns the summary with the run's
     settings, machine, wall time and files.
 
@@ -412,12 +436,14 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
         raise ValueError(f"--delay-ticks must be an integer >= 0, got {delay_ticks!r}")
     t0 = time.perf_counter()
     dtype = B.float_dtype(dtype)
+    variant = variant or E.Variant()
     settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name,
-                "ranges": ranges, "delay_ticks": delay_ticks}
+                "ranges": ranges, "delay_ticks": delay_ticks} | variant.to_json() | variant.overrides
     first_host = jax.process_index() == 0
     out_dir = Path(out_dir)
     # Every input is checked in building the study (no compile yet), then the folder is claimed.
-    setup = E.paper_setup(duration, dtype, E.named_gains(gains, dtype), config=RO.LoopConfig(delay_ticks=delay_ticks))
+    setup = E.paper_setup(duration, dtype, E.named_gains(gains, dtype), config=RO.LoopConfig(delay_ticks=delay_ticks),
+                          variant=variant)
     study = montecarlo_study(n, seed, named_ranges(ranges), cases=cases, setup=setup)
     if first_host:  # refused now, not after the run
         outputs.claim_run_folder(out_dir, "coopjax montecarlo", settings, resume)
@@ -429,7 +455,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
                 "gain_values": Gn.gains_to_dict(setup.gains), "dtype": dtype.name,
-                "ranges": ranges, "delay_ticks": delay_ticks,
+                "ranges": ranges, "delay_ticks": delay_ticks, **variant.to_json(),
                 "machine": D.machine_description(), "devices": D.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}
     if first_host:  # several hosts: each holds every row after the gather; one writes

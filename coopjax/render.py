@@ -179,15 +179,16 @@ def _has(module: str) -> bool:
 
 
 def case_study(case: str | None = None, person: int | None = None, seed: int = 0, gains: str = "sigma_500",
-               adaptive=(False, True), duration: float = 10.0, dtype=None) -> B.Study:
+               adaptive=(False, True), duration: float = 10.0, dtype=None, variant=None) -> B.Study:
     """The scenarios to render: one of the paper's behaviours (`case`), or person `person`
     of the Monte Carlo's sample with `seed`, once per entry of `adaptive` (without / with
-    the adaptive laws), on the paper's setup over `duration` seconds."""
+    the adaptive laws), on the paper's setup over `duration` seconds, with the controller
+    `variant` (`experiments.Variant`; default the paper's)."""
     if (case is None) == (person is None):
         raise ValueError("give either --case (one of the paper's behaviours) or --person (a Monte Carlo index)")
     if not adaptive:
         raise ValueError("adaptive must name at least one case (with and/or without the adaptive laws)")
-    setup = E.paper_setup(duration, dtype, E.named_gains(gains, dtype))
+    setup = E.paper_setup(duration, dtype, E.named_gains(gains, dtype), variant=variant)
     if case is not None:
         if case not in E.BEHAVIOURS:
             raise ValueError(f"--case must be one of {list(E.BEHAVIOURS)}, got {case!r}")

@@ -490,6 +490,9 @@ class TuneConfig:
     (`combine_person_gradients`; None: off).  method: "gradient" (Adam on the gradient) or
     "cmaes" (`coopjax.es`: every generation scores `popsize` candidates, None: pycma's
     default, on the step's `batch` people; es_sigma: its initial step size in θ).
+    allocation, law, effort_scale, r_on, d_max, k_max, proj_tol: the controller variant
+    (`experiments.Variant`); the law's numbers are tuned with the paper's gains
+    (`GainSpace`).
     """
 
     init: str = "sigma_500"
@@ -520,8 +523,21 @@ class TuneConfig:
     method: str = "gradient"
     popsize: int | None = None
     es_sigma: float = ES.SIGMA0
+    allocation: str = "pinv"
+    law: str = "sigma"
+    effort_scale: float = 1.0
+    r_on: float | None = None
+    d_max: float | None = None
+    k_max: float | None = None
+    proj_tol: float | None = None
+
+    @property
+    def variant(self) -> E.Variant:
+        return E.Variant(allocation=self.allocation, law=self.law, effort_scale=self.effort_scale, r_on=self.r_on,
+                         d_max=self.d_max, k_max=self.k_max, proj_tol=self.proj_tol)
 
     def __post_init__(self):
+        self.variant  # noqa: B018 (refuses unknown names and bad numbers, naming the flag)
         checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
                   ("val_every (--val-every)", self.val_every, 1), ("val_n (--val-n)", self.val_n, 1)]
         for name, value, low in checks:
@@ -739,9 +755,11 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     out = Path(out_dir)
     ranges = MC.SamplerRanges() if ranges is None else ranges
     dtype = B.float_dtype(config.dtype)
-    setup = setup or E.paper_setup(E.DURATION, dtype)
+    variant = config.variant
+    setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant)
     dt = setup.config.controller.dt
-    space = GainSpace(initial_gains(config.init, dtype), dt, tie=config.tie, freeze=config.freeze)
+    space = GainSpace(variant.apply(initial_gains(config.init, dtype)), dt, tie=config.tie, freeze=config.freeze,
+                      law=variant.law)
     objective = config.make_objective()
     engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.mode, config.group,
                     person_clip=config.person_clip)

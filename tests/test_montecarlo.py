@@ -93,6 +93,25 @@ def test_summary_table_and_plot_of_a_batch_with_diverged_and_zero_errors(tmp_pat
     assert plots.montecarlo_distribution(metrics, tmp_path / "d.png").stat().st_size > 0
 
 
+def test_diverged_share_by_quarter_of_saturated_share():
+    """8 people ranked by their saturated share without the laws (ties split by rank): the
+    diverged share with the laws per quarter, as the saturation study tabulates it."""
+    saturated = np.array([0.5, 0.0, 0.1, 0.0, 0.3, 0.2, 0.7, 0.6])
+    diverged = np.array([True, False, False, False, True, False, True, False])
+    q = MC.saturation_quarters(saturated, diverged)
+    # ranks: 0.0, 0.0 | 0.1, 0.2 | 0.3, 0.5 | 0.6, 0.7 -> diverged 0, 0 | 0, 0 | 1, 1 | 0, 1
+    assert q["people"] == [2, 2, 2, 2] and q["diverged_share"] == [0.0, 0.0, 1.0, 0.5]
+    assert q["edges"][0] == 0.0 and q["edges"][-1] == 0.7
+    assert MC.saturation_quarters(saturated[:3], diverged[:3])["people"] == []
+    metrics = {"steady_norm_rmse": np.full((16, 2), 0.1), "transient_norm_rmse": np.full((16, 2), 0.1),
+               "saturated_share": np.concatenate([saturated, np.zeros(8)]), "max_arm_weld": np.zeros(16),
+               "diverged": np.concatenate([np.zeros(8, bool), diverged]),
+               "adaptive": np.array([False] * 8 + [True] * 8), "transient_end": np.asarray(5.0)}
+    summary = MC.summarize(metrics)
+    assert summary["diverged_by_saturation_quarter"]["diverged_share"] == [0.0, 0.0, 1.0, 0.5]
+    assert "per quarter of saturated share without them" in MC.format_summary(summary)
+
+
 def test_the_beyond_ranges_and_the_delay_reach_the_study(tmp_path, monkeypatch):
     """`--ranges beyond --delay-ticks 1`: the study's people come from the wider ranges and
     its loop carries the delay (the run itself is stopped before any compile)."""
