@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -165,12 +166,25 @@ def cmd_render(args) -> int:
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     width, height = _size(args.size)
     adaptive = {"both": (False, True), "with": (True,), "without": (False,)}[args.adaptive]
+    versus = _versus(args.versus, variant) if args.versus else None
     study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
                               variant=variant)
-    path = render.render(study, args.out, args.fps, width, height)
-    print(f"wrote {path}: {', '.join(str(label) for label in study.labels)} side by side, {args.duration:g} s "
-          f"at {args.fps:g} frames/s")
+    others = (render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
+                                variant=versus),) if versus else ()
+    path = render.render(study, args.out, args.fps, width, height, others=others)
+    panels = [f"{label} [{(variant or experiments.Variant()).label}]" for label in study.labels]
+    panels += [f"{label} [{versus.label}]" for label in study.labels] if versus else []
+    print(f"wrote {path}: {', '.join(panels)} side by side, {args.duration:g} s at {args.fps:g} frames/s")
     return 0
+
+
+def _versus(text: str, variant: experiments.Variant | None) -> experiments.Variant:
+    """--versus ALLOCATION,LAW: the second controller of `coopjax render`, on the same plant."""
+    allocation, sep, law = text.partition(",")
+    if not sep:
+        raise ValueError(f"--versus must be ALLOCATION,LAW (e.g. torque_weighted,freeze), got {text!r}")
+    base = variant or experiments.Variant()
+    return dataclasses.replace(base, allocation=allocation.strip(), law=law.strip())
 
 
 def _integers(text: str, flag: str) -> tuple[int, ...]:
@@ -296,6 +310,8 @@ def main(argv=None) -> int:
     p.add_argument("--fps", type=float, default=20.0, help="frames per simulated second (default 20)")
     p.add_argument("--size", default="320x240", help="panel size WIDTHxHEIGHT (default 320x240)")
     p.add_argument("--out", default="render.gif", help="a .gif or .mp4 file (default render.gif)")
+    p.add_argument("--versus", metavar="ALLOCATION,LAW", help="also the same case under this controller, side by side "
+                   "(e.g. torque_weighted,freeze; the other flags name the first)")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     _add_variant_flags(p)

@@ -149,10 +149,16 @@ def _milli(x) -> str:  # rad -> mrad, m -> mm
     return "n/a" if x is None else f"{1e3 * x:.1f}"
 
 
+def _label(r: dict) -> str:
+    """An entry's name, with its controller where it is not the paper's (`Variant.label`)."""
+    controller = r.get("controller", "paper")
+    return r["name"] if controller == "paper" else f"{r['name']} [{controller}]"
+
+
 def table_markdown(rows: list[dict]) -> str:
     """The study's table (units in the header)."""
     margin = any("margin_p50" in r for r in rows)
-    head = ["gains", "controller", "diverged (adaptive on)", "steady attitude RMSE median / p95 / CVaR10 (mrad)",
+    head = ["gains", "diverged (adaptive on)", "steady attitude RMSE median / p95 / CVaR10 (mrad)",
             "without the adaptive laws (mrad)", "steady position RMSE median / p95 / CVaR10 (mm)",
             "saturated ticks (median)", "paired attitude change (median; improved)"]
     head += ["stability margin median / max (unstable)"] if margin else []
@@ -160,7 +166,7 @@ def table_markdown(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in rows:
         change = r.get("paired_attitude_change_median_pct")
-        cells = [r["name"], r.get("controller", "paper"), _pct(r["diverged_share"]),
+        cells = [_label(r), _pct(r["diverged_share"]),
                  f"{_milli(r['att_p50'])} / {_milli(r['att_p95'])} / {_milli(r['att_cvar'])}",
                  f"{_milli(r['att_p50_without'])} / {_milli(r['att_p95_without'])} / {_milli(r['att_cvar_without'])}",
                  f"{_milli(r['pos_p50'])} / {_milli(r['pos_p95'])} / {_milli(r['pos_cvar'])}",
@@ -177,8 +183,8 @@ def table_markdown(rows: list[dict]) -> str:
     if quarters:
         lines += ["", "Diverged with the adaptive laws by quarter of the people's saturated share without them "
                       "(lowest quarter first):", "",
-                  "| gains | controller | Q1 | Q2 | Q3 | Q4 |", "|" + " --- |" * 6]
-        lines += [f"| {r['name']} | {r.get('controller', 'paper')} | "
+                  "| gains | Q1 | Q2 | Q3 | Q4 |", "|" + " --- |" * 5]
+        lines += [f"| {_label(r)} | "
                   + " | ".join(_pct(v) for v in r["diverged_by_saturation_quarter"]) + " |" for r in quarters]
     return "\n".join(lines)
 

@@ -202,13 +202,24 @@ def case_study(case: str | None = None, person: int | None = None, seed: int = 0
     return B.Study.of(setup, one, [(person, a) for a in adaptive])
 
 
-def render(study: B.Study, out, fps: float = 20.0, width: int = 320, height: int = 240) -> Path:
-    """Run `study`, draw its scenarios side by side at `fps` frames per second of
-    simulated time (over the reference's whole duration) and write them to `out`."""
+def join_frames(parts: list[Frames]) -> Frames:
+    """The scenarios of several `Frames` of the same frame times as one (panels in order)."""
+    for p in parts[1:]:
+        if p.t.shape != parts[0].t.shape or not np.array_equal(p.t, parts[0].t):
+            raise ValueError("frames to join must share their frame times")
+    return Frames(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("qpos", "x_ref", "f_h", "diverged")),
+                  t=parts[0].t)
+
+
+def render(study: B.Study, out, fps: float = 20.0, width: int = 320, height: int = 240,
+           others: tuple[B.Study, ...] = ()) -> Path:
+    """Run `study` (and the studies `others`, e.g. the same case under another controller),
+    draw their scenarios side by side at `fps` frames per second of simulated time (over
+    the reference's whole duration) and write them to `out`."""
     outputs.output_file(out, suffixes=(".gif", ".mp4"))  # refused now, not after the run
     dt = study.config.controller.dt
     if not 0 < fps <= 1 / dt:
         raise ValueError(f"--fps must be in (0, {1 / dt:g}] (the control rate), got {fps}")
     per = max(1, round(1 / (fps * dt)))
-    frames = frame_states(study, study.reference.n_ticks // per, per)
+    frames = join_frames([frame_states(s, study.reference.n_ticks // per, per) for s in (study, *others)])
     return write_animation(draw(frames, width, height), out, 1 / (per * dt))

@@ -7,6 +7,7 @@ import sys
 
 import mujoco
 import numpy as np
+import pytest
 
 from coopjax import cli, scene
 from coopjax import experiments as E
@@ -65,6 +66,16 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
         csv = (folder / "table_ii.csv").read_text().splitlines()
         assert csv[0].startswith("regime,case,s_x,s_y,s_z,roll,pitch,yaw,p1_x") and len(csv) == 7
         assert imread(folder / "fig4.png").shape[1] > 1000  # six columns
+        assert (results["allocation"], results["law"], results["effort_scale"]) == ("pinv", "sigma", 1.0)
+    # beside Table II: σ = 500 with the torque-weighted allocation, which saturates less
+    aware = json.loads((out_dir / "sigma_500_torque_weighted" / "results.json").read_text())
+    paper = json.loads((out_dir / "sigma_500" / "results.json").read_text())
+    assert (aware["allocation"], aware["law"]) == ("torque_weighted", "sigma") and len(aware["cases"]) == 6
+    assert "allocation torque_weighted, law sigma" in printed
+    share = lambda r: sum(c["saturated_share"] for c in r["cases"])  # noqa: E731
+    assert share(aware) < share(paper)
+    manifest = json.loads((out_dir / "manifest.json").read_text())
+    assert manifest["settings"]["variants"]["sigma_500_torque_weighted"]["allocation"] == "torque_weighted"
 
 
 def test_experiments_refuses_a_bad_duration(capsys):
@@ -98,6 +109,42 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
     from matplotlib.image import imread
 
     assert imread(out_dir / "distribution.png").shape[1] > 1000
+
+
+def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
+    """`--allocation torque_weighted`: 3 people x 2 cases of 20 s, the batch of the main job's
+    torque-aware run (its compiled program); montecarlo.json records the controller."""
+    import json
+
+    out_dir = tmp_path / "mc"
+    assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--allocation", "torque_weighted", "--out", str(out_dir),
+                     "--quiet"]) == 0
+    assert "allocation torque_weighted, law sigma, effort limits x1" in capsys.readouterr().out
+    summary = json.loads((out_dir / "montecarlo.json").read_text())
+    assert (summary["allocation"], summary["law"], summary["effort_scale"]) == ("torque_weighted", "sigma", 1.0)
+    assert summary["nonfinite_scenarios"] == 0
+    manifest = json.loads((out_dir / "manifest.json").read_text())
+    assert manifest["settings"]["allocation"] == "torque_weighted"
+
+
+@pytest.mark.parametrize("command", ["experiments", "montecarlo", "tune", "render", "bench", "compare"])
+@pytest.mark.parametrize("flags,message", [
+    (["--allocation", "weighted"], r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'\]"),
+    (["--law", "clamp"], r"adaptive_law \(--law\) must be one of \['sigma', 'freeze', 'projection', 'augmented'\]"),
+    (["--effort-scale", "0"], r"effort_scale \(--effort-scale\) must be a positive finite number"),
+    (["--effort-scale", "-2"], r"effort_scale \(--effort-scale\) must be a positive finite number"),
+    (["--r-on", "1"], r"r_on \(--r-on\) must be in \[0, 1\)"),
+    (["--d-max", "0"], r"d_max \(--d-max\) must be positive"),
+    (["--k-max", "-5"], r"k_max \(--k-max\) must be positive"),
+    (["--proj-tol", "1.5"], r"proj_tol \(--proj-tol\) must be in \(0, 1\)")])
+def test_every_command_refuses_a_bad_controller_variant_before_any_work(tmp_path, capsys, command, flags, message):
+    import re
+
+    extra = {"render": ["--case", "disturb"], "compare": ["--entry", f"a={tmp_path}"]}.get(command, [])
+    out = tmp_path / "out"
+    assert cli.main([command, *extra, *flags, "--out", str(out / ("a.gif" if command == "render" else "x"))]) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not out.exists()
 
 
 def test_montecarlo_refuses_bad_arguments(tmp_path, capsys):

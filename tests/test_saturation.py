@@ -400,3 +400,58 @@ def test_a_gains_file_of_the_paper_fields_alone_gets_the_remedies_defaults():
     back = Gn.from_log(Gn.to_log(g))
     for f in Gn.FIELDS:
         np.testing.assert_allclose(getattr(back, f), getattr(g, f), rtol=1e-14)
+
+
+# ------------------------------------------------------------------ the unsaturated reference, the tuner's space
+
+
+def test_effort_scale_raises_the_limits_the_plant_clips_to():
+    """`scene.scale_effort_limits`: MuJoCo clips a 5 N m wrist command to 2.5 N m on the HEBI
+    arm and passes it with the limits x10; the index's limits (what the controller reads)
+    follow, and the caller's model is left alone."""
+    import mujoco
+
+    from coopjax import scene
+
+    model, index = scene.load_scene()
+    wrist = index.arm_actuators[0][3]
+
+    def applied(m):
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, index.grasp_key)
+        d.ctrl[wrist] = 5.0
+        mujoco.mj_forward(m, d)
+        return float(d.actuator_force[wrist])
+
+    scaled, scaled_index = scene.scale_effort_limits(model, index, 10.0)
+    assert applied(model) == pytest.approx(2.5) and applied(scaled) == pytest.approx(5.0)
+    np.testing.assert_allclose(np.concatenate(scaled_index.torque_limit), 10 * np.concatenate(index.torque_limit))
+    assert float(model.actuator_ctrlrange[wrist, 1]) == 2.5
+    assert scene.scale_effort_limits(model, index, 1.0) == (model, index)
+    for bad in (0.0, -1.0, float("inf"), float("nan"), True):
+        with pytest.raises(ValueError, match=r"effort_scale \(--effort-scale\) must be a positive finite number"):
+            scene.check_effort_scale(bad)
+
+
+def test_the_tuner_tunes_the_numbers_of_the_law_in_use():
+    """`GainSpace(law=...)`: the remedies' numbers are coordinates only where the law reads
+    them; r_on and ε stay in (0, 1) and the bounds positive under any step."""
+    from coopjax import tune as T
+
+    base = Gn.table_i(2)
+    base = dataclasses.replace(base, sigma=jnp.asarray(500.0))
+    assert not set(Gn.LAW_FIELDS) & set(T.GainSpace(base, CFG_DT, tie=True).fields)
+    assert T.GainSpace(base, CFG_DT, tie=True, law="freeze").size == T.GainSpace(base, CFG_DT, tie=True).size + 1
+    space = T.GainSpace(base, CFG_DT, tie=True, law="projection")
+    assert set(S.LAW_GAINS["projection"]) <= set(space.fields)
+    for step in (-20.0, 20.0):  # e^20: far past any optimizer step; the logistic keeps float64's margin
+        theta = {f: jnp.full_like(v, step) for f, v in space.initial().items()}
+        g = space.gains(theta)
+        assert 0 < float(g.proj_tol) < 1 and float(g.d_max) > 0 and float(g.k_max) > 0
+    g0 = space.gains(space.initial())
+    for f in Gn.FIELDS:
+        np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)
+    freeze = T.GainSpace(base, CFG_DT, tie=True, law="freeze", freeze=Gn.PAPER_FIELDS)
+    assert freeze.fields == ("r_on",)
+    with pytest.raises(ValueError, match=r"law \(--law\) must be one of"):
+        T.GainSpace(base, CFG_DT, law="clamp")
