@@ -5,7 +5,7 @@ The stages, one module each, in the order data flows through them:
 
 * the world: :mod:`coopjax.scene` (MJCF scenes and their index), :mod:`coopjax.plant` (the
   MJX world step and the quantities the controller measures);
-* the controller (``../shared/spec/controller.md``): :mod:`coopjax.load` (the load's
+* the controller (``docs/controller.md``, cited as "spec §N"): :mod:`coopjax.load` (the load's
   kinematics and dynamics in RPY, spec §1-2), :mod:`coopjax.gains` (the gain pytree,
   Table I, files), :mod:`coopjax.controller` (one control tick, eqs. (1)-(14));
 * the task: :mod:`coopjax.references` (the load reference and the workspace check),

@@ -364,7 +364,8 @@ def main(argv=None) -> int:
     p.add_argument("--group", type=int, help="scenarios per compiled program (default: whole batch on a GPU, "
                    f"{tune.CPU_GRAD_GROUP} per CPU device)")
     p.add_argument("--out", default="tune_out", help="run folder (default: tune_out)")
-    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings; a larger --steps or "
+                   "--time-budget extends it)")
     p.add_argument("--time-budget", type=float, metavar="SECONDS",
                    help="stop (outputs written, resumable) once the run's time after compilation (wall time less "
                    "compiles), summed over resumes, reaches this; the θ reached is validated first")

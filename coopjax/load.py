@@ -1,6 +1,6 @@
 """The load model inside the controller: attitude, rates, Newton-Euler terms and grasp maps.
 
-Spec sections 1-2 (``shared/spec/controller.md``).  Every vector is in the world frame {I}
+Spec sections 1-2 (``docs/controller.md``).  Every vector is in the world frame {I}
 unless marked ^B; Θ = [φ, θ, ψ] is roll-pitch-yaw with R(Θ) = Rz(ψ) Ry(θ) Rx(φ), body to
 world; ω is the world-frame angular velocity; hat(a) b = a × b.  Pure functions of arrays.
 """

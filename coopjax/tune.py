@@ -635,7 +635,12 @@ def save_checkpoint(folder: Path, state: RunState, config: TuneConfig) -> None:
 
 
 def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) -> RunState:
-    """The run state saved in folder; refuses a corrupt file or one of another run."""
+    """The run state saved in folder; refuses a corrupt file or one of another run.
+
+    A larger ``steps`` than the checkpoint's extends the run (the usual way to go on with a
+    finished run: the step its end only validated is then made; Adam's cosine schedule
+    stretches over the new length from the step reached); every other changed setting, and
+    fewer steps, are refused naming the setting."""
     path = folder / CHECKPOINT
     if not path.is_file():
         raise ValueError(f"--resume {folder}: no {CHECKPOINT} there")
@@ -647,7 +652,11 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
     saved = meta.get("config", {})
     now = config.to_json()
     defaults = TuneConfig().to_json()  # a setting added since the checkpoint was written ran at its default
-    diff = [k for k in now if saved.get(k, defaults[k]) != now[k]]
+    saved_steps = int(saved.get("steps", defaults["steps"]))
+    if now["steps"] < saved_steps:
+        raise ValueError(f"--resume {folder}: the run has steps {saved_steps}; a resume may keep or extend it "
+                         f"(--steps >= {saved_steps}), got {now['steps']}")
+    diff = [k for k in now if k != "steps" and saved.get(k, defaults[k]) != now[k]]
     if diff:
         k = diff[0]
         raise ValueError(f"--resume {folder}: the checkpoint is of another run: {k} is {saved.get(k)!r} there, "
@@ -669,8 +678,12 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
             raise ValueError(f"--resume {folder}: θ[{k}] in {CHECKPOINT} does not have the shape {np.shape(v)}")
         theta[k] = jnp.asarray(data[f"theta.{k}"], v.dtype)
         best[k] = jnp.asarray(data[f"best.{k}"], v.dtype)
-    return RunState(theta=theta, opt_state=opt_state, step=int(meta["step"]), best_theta=best,
-                    best_score=float("inf") if meta["best_score"] is None else float(meta["best_score"]), best_step=int(meta["best_step"]), history=meta["history"])
+    step = int(meta["step"])
+    if now["steps"] > saved_steps and step == saved_steps + 1:  # finished: its last step was only validated
+        step = saved_steps
+    return RunState(theta=theta, opt_state=opt_state, step=step, best_theta=best,
+                    best_score=float("inf") if meta["best_score"] is None else float(meta["best_score"]),
+                    best_step=int(meta["best_step"]), history=meta["history"])
 
 
 # --- validation

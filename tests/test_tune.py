@@ -316,6 +316,24 @@ def test_bad_runs_and_checkpoints_are_refused(tmp_path):
         T.tune(_config(init=str(fast)), tmp_path / "fast", progress=False)
 
 
+def test_a_finished_run_is_extended_by_a_resume_with_more_steps(tmp_path):
+    """`--resume DIR --steps N` with a larger N goes on from a finished run: the step its end
+    only validated is made, the run ends validated at the new last step and its outputs are
+    rewritten; fewer steps are refused naming the setting."""
+    config = _config(steps=2, val_every=2, lr=0.05)
+    first = T.tune(config, tmp_path / "run", progress=False)
+    assert first.step == 3 and first.history[-1]["loss"] is None  # step 2 validated, not trained
+    longer = dataclasses.replace(config, steps=4)
+    extended = T.tune(longer, tmp_path / "run", resume=True, progress=False)
+    assert [r["step"] for r in extended.history] == [0, 1, 2, 3, 4]
+    assert all(r["loss"] is not None for r in extended.history[:4]) and extended.history[4]["loss"] is None
+    assert extended.history[2]["val_loss"] == first.history[2]["val_loss"]  # the end's validation is kept
+    assert extended.history[4]["val_loss"] is not None and extended.step == 5
+    assert "# Tuning run (gradient): 4 steps" in (tmp_path / "run" / "summary.md").read_text()
+    with pytest.raises(ValueError, match=r"the run has steps 4; a resume may keep or extend it \(--steps >= 4\), got 3"):
+        T.tune(dataclasses.replace(config, steps=3), tmp_path / "run", resume=True, progress=False)
+
+
 def test_a_checkpoint_of_another_run_is_refused(tmp_path):
     config = _config(steps=1, val_every=1)
     T.tune(config, tmp_path / "a", progress=False, stop_after=1)

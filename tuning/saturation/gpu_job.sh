@@ -15,8 +15,9 @@ python3 -c 'import jax; print(jax.__version__, jax.devices())' | tee -a $T
 ( while sleep 20; do echo "$(date -u +%T) $(nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv,noheader)" >> $JOB_OUT/smi.txt; snap; done ) & loop=$!
 mark "grid sigma_500 start"
 GAINS=sigma_500 PAR=${PAR:-5} bash tuning/saturation/study.sh grid $S; mark "grid sigma_500 done"
-GAINS=table_i PAR=${PAR:-5} bash tuning/saturation/study.sh grid $S; mark "grid table_i done"
+bash tuning/saturation/study.sh table $S; mark "table 1 done"
 bash tuning/saturation/study.sh beyond $S sigma_500__torque_weighted__sigma sigma_500__torque_weighted__freeze \
-  sigma_500__torque_weighted__augmented sigma_500__pinv__freeze table_i__torque_weighted__sigma; mark "beyond done"
+  sigma_500__pinv__freeze; mark "beyond done"
+GAINS=table_i PAR=${PAR:-5} bash tuning/saturation/study.sh grid $S; mark "grid table_i done"
 bash tuning/saturation/study.sh table $S; mark "table done"
 kill $loop; snap

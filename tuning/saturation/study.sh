@@ -28,14 +28,13 @@ mc() {  # a Monte Carlo run once per folder: the folder, then its flags
   [ -f "$out/montecarlo.json" ] || cx montecarlo "$@" $PREC --quiet --out "$out" > "$out.log" 2>&1 \
     || { echo "failed: $out (see $out.log)" >&2; return 1; }
 }
-grid_runs() {  # one line per run: folder and flags
+grid_runs() {  # one line per run: folder and flags, the paper's controller and the torque-weighted first
   for g in $GAINS; do
-    for a in pinv torque_weighted; do
-      for l in sigma freeze projection augmented; do
-        echo "$OUT/${g}__${a}__${l} --gains $g --allocation $a --law $l"
-      done
+    for al in pinv__sigma torque_weighted__sigma x10 torque_weighted__freeze torque_weighted__augmented \
+              torque_weighted__projection pinv__freeze pinv__augmented pinv__projection; do
+      if [ $al = x10 ]; then echo "$OUT/${g}__x10 --gains $g --effort-scale 10"
+      else echo "$OUT/${g}__${al} --gains $g --allocation ${al%%__*} --law ${al#*__}"; fi
     done
-    echo "$OUT/${g}__x10 --gains $g --effort-scale 10"
   done
 }
 mkdir -p "$OUT"
