@@ -243,7 +243,8 @@ class Diagnostics:
     """What a tick reports besides τ.
 
     e_p, e_d, z1, z2, virtual_control: (S,) e_P, e_D, z1, z2, y.
-    f_hat_h: (6,) f̂_H (5).  h: (7,) the regressor of (10).
+    f_hat_h: (6,) f̂_H (5).  h: (7,) the regressor that drove the laws (10): h, or χ h ("freeze"),
+      or h̃ of the augmented error ("augmented").
     wrench: (6n,) f, the wrenches asked of the robots (12) (G f = u_L for either allocation).
     adaptation_weight: () χ of the "freeze" law (1 for the others).
     allocation_ok: () bool, False where the torque-weighted allocation fell back to G^+
