@@ -48,7 +48,8 @@ def _add_variant_flags(p) -> None:
                    "unsaturated reference)")
     g.add_argument("--r-on", type=float, help=f"freeze: |τ|/limit where freezing starts, in [0, 1) "
                    f"(default {Gn.LAW_DEFAULTS['r_on']:g})")
-    g.add_argument("--d-max", type=float, help=f"projection: bound of |d̂| in N m (default {Gn.LAW_DEFAULTS['d_max']:g})")
+    g.add_argument("--d-max", type=float,
+                   help=f"projection: bound of |d̂| in N m (default {Gn.LAW_DEFAULTS['d_max']:g})")
     g.add_argument("--k-max", type=float, help=f"projection: bound of |K̂|_F in N m/rad "
                    f"(default {Gn.LAW_DEFAULTS['k_max']:g})")
     g.add_argument("--proj-tol", type=float, help=f"projection: tolerance ε in (0, 1) "

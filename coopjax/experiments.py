@@ -144,7 +144,7 @@ class Variant:
         return "_".join(parts) or "paper"
 
     @classmethod
-    def from_json(cls, record: dict) -> "Variant":
+    def from_json(cls, record: dict) -> Variant:
         """The variant an output recorded (an output without the record ran `Variant()`)."""
         return cls(**{k: record[k] for k in ("allocation", "law", "effort_scale") if k in record})
 

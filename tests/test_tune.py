@@ -330,7 +330,8 @@ def test_a_finished_run_is_extended_by_a_resume_with_more_steps(tmp_path):
     assert extended.history[2]["val_loss"] == first.history[2]["val_loss"]  # the end's validation is kept
     assert extended.history[4]["val_loss"] is not None and extended.step == 5
     assert "# Tuning run (gradient): 4 steps" in (tmp_path / "run" / "summary.md").read_text()
-    with pytest.raises(ValueError, match=r"the run has steps 4; a resume may keep or extend it \(--steps >= 4\), got 3"):
+    with pytest.raises(ValueError, match=r"the run has steps 4; a resume may keep or extend it "
+                                         r"\(--steps >= 4\), got 3"):
         T.tune(dataclasses.replace(config, steps=3), tmp_path / "run", resume=True, progress=False)
 
 
