@@ -533,8 +533,9 @@ class TuneConfig:
 
     @property
     def variant(self) -> E.Variant:
-        return E.Variant(allocation=self.allocation, law=self.law, effort_scale=self.effort_scale, r_on=self.r_on,
-                         d_max=self.d_max, k_max=self.k_max, proj_tol=self.proj_tol)
+        """The controller variant of the run (its fields are flat here, so that config.json and a
+        refused resume name each one)."""
+        return E.Variant(**{f.name: getattr(self, f.name) for f in dataclasses.fields(E.Variant)})
 
     def __post_init__(self):
         self.variant  # noqa: B018 (refuses unknown names and bad numbers, naming the flag)
