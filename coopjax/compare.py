@@ -160,7 +160,7 @@ def table_markdown(rows: list[dict]) -> str:
     margin = any("margin_p50" in r for r in rows)
     head = ["gains", "diverged (adaptive on)", "steady attitude RMSE median / p95 / CVaR10 (mrad)",
             "without the adaptive laws (mrad)", "steady position RMSE median / p95 / CVaR10 (mm)",
-            "saturated ticks (median)", "paired attitude change (median; improved)"]
+            "saturated ticks, median with (without) the laws", "paired attitude change (median; improved)"]
     head += ["stability margin median / max (unstable)"] if margin else []
     head += ["tuner's scenario-seconds", "tuner's wall time (s)"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
@@ -170,7 +170,8 @@ def table_markdown(rows: list[dict]) -> str:
                  f"{_milli(r['att_p50'])} / {_milli(r['att_p95'])} / {_milli(r['att_cvar'])}",
                  f"{_milli(r['att_p50_without'])} / {_milli(r['att_p95_without'])} / {_milli(r['att_cvar_without'])}",
                  f"{_milli(r['pos_p50'])} / {_milli(r['pos_p95'])} / {_milli(r['pos_cvar'])}",
-                 _pct(r["saturated_p50"]),
+                 _pct(r["saturated_p50"]) + (f" ({_pct(r['saturated_p50_without'])})" if "saturated_p50_without" in r
+                                             else ""),
                  ("n/a" if change is None else f"{change:+.1f}% ({r['paired_people']} people; "
                   f"{_pct(r.get('paired_attitude_improved_share'))} improved)")]
         if margin:
