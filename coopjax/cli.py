@@ -100,7 +100,7 @@ def cmd_experiments(args) -> int:
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
           f"{args.duration:g} s each, {dtype.name}")
     gains = {Path(g).stem if g.endswith(".json") else g: experiments.named_gains(g, dtype)
-             for g in (args.gains or experiments.gain_sets(dtype))}
+             for g in args.gains} if args.gains else None  # None: the default sets and the torque-aware run
     job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype, progress=not args.quiet,
                                gains=gains, resume=bool(args.resume), variant=variant)
     for name, summary in job.summaries.items():
