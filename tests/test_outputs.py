@@ -157,8 +157,9 @@ def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path)
     first = (tmp_path / "exp" / "table_i" / "table_ii.md").read_text()
     with unittest.mock.patch.object(experiments.B, "run_study", wraps=experiments.B.run_study) as runs:
         job = experiments.main_job(tmp_path / "exp", progress=False, resume=True)
-    assert runs.call_count == 1  # only sigma_500 ran again
+    assert runs.call_count == 2  # sigma_500 and the torque-aware run, not table_i again
     manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
-    assert manifest["complete"] and manifest["done"] == ["table_i", "sigma_500"]
+    runs_all = ["table_i", "sigma_500", experiments.TORQUE_AWARE_RUN]
+    assert manifest["complete"] and manifest["done"] == runs_all
     assert (tmp_path / "exp" / "table_i" / "table_ii.md").read_text() == first
-    assert set(job.summaries) == {"table_i", "sigma_500"} and "table_i/table_ii.md" in manifest["files"]
+    assert set(job.summaries) == set(runs_all) and "table_i/table_ii.md" in manifest["files"]
