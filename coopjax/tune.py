@@ -704,13 +704,23 @@ def validate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: in
     return out
 
 
+@functools.partial(jax.jit, static_argnames=("config", "settle_ticks"))
+def margin_program(config, settle_ticks, plant, gains, scenario, held):
+    """jit: one person's stability margin (`coopjax.margin.stability_margin`) on the held
+    reference `held` (one tick).  The plant, gains and reference are arguments, so every
+    setup of the same loop settings and settle ticks shares one compiled program."""
+    return Mg.stability_margin(plant, config, gains, scenario, held, settle_ticks)
+
+
 def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: int = Mg.SETTLE_TICKS) -> np.ndarray:
     """(B,) stability margins (`coopjax.margin`) of the people at these gains, one person
-    per call of one compiled program (a vmapped batch of Jacobians hangs jaxlib 0.10.2's
-    CPU runtime at 32 people)."""
-    f = jax.jit(lambda g, sc: Mg.stability_margin(setup.plant, setup.config, g, sc, setup.reference, settle_ticks))
+    per call of one compiled program (`margin_program`; a vmapped batch of Jacobians hangs
+    jaxlib 0.10.2's CPU runtime at 32 people)."""
+    held = Mg.held_reference(setup.reference)
     n = int(np.shape(people.adaptive)[0])
-    return np.array([float(f(gains, jax.tree_util.tree_map(lambda a, i=i: a[i], people))) for i in range(n)])
+    return np.array([float(margin_program(setup.config, settle_ticks, setup.plant, gains,
+                                          jax.tree_util.tree_map(lambda a, i=i: a[i], people), held))
+                     for i in range(n)])
 
 
 # --- the loop

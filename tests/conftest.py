@@ -9,9 +9,19 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import coopjax  # noqa: F401  (sets XLA_FLAGS before JAX initialises)
-import jax
-import pytest
+# The suite's time goes on compiling small programs, not on running them: XLA's backend
+# optimisations off (the paper study's chunk program compiles 2.1x faster and runs 1.5x
+# slower; measured side by side in docs/speed.md).  Set before JAX starts its backends,
+# inherited by the CLI subprocesses and the notebook kernels; COOPJAX_TEST_XLA_DEFAULTS=1
+# keeps XLA's defaults.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0",)
+if os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") != "1":
+    _flags = os.environ.get("XLA_FLAGS", "")
+    os.environ["XLA_FLAGS"] = " ".join([_flags, *(f for f in TEST_XLA_FLAGS if f.split("=")[0] not in _flags)]).strip()
+
+import coopjax  # noqa: E402, F401  (sets XLA_FLAGS before JAX initialises)
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 CACHE_DIR = Path(os.environ.get("COOPJAX_JAX_CACHE", Path(__file__).resolve().parent.parent / ".jax_cache"))
 
@@ -36,3 +46,44 @@ def mj_scene():
     from coopjax import scene
 
     return scene.load_scene()
+
+
+# ---------------------------------------------------------------- parallel workers (xdist)
+# `python -m pytest` runs on one xdist worker per core (`-n auto --dist loadgroup`, pyproject).
+# Tests that share compiled programs go to one worker as one group, one after the other, so
+# each program compiles once and the later tests read it from the in-memory or persistent
+# cache; every other test runs with the rest of its module (its module fixtures built once).
+# The groups and modules start in the order of `SCHEDULE` (the largest first, so that the
+# two largest start at once on two cores), then the rest in file order.
+PROGRAM_FAMILIES = {
+    # the paper study's 6-scenario, 20 s chunk programs (the paper's and the torque-weighted
+    # allocation) and what runs them: the main job, the Monte Carlo, the notebooks' studies
+    "paper_study": ("test_experiments.py", "test_montecarlo.py",
+                    "test_cli.py::test_experiments_", "test_cli.py::test_montecarlo_", "test_cli.py::test_every_",
+                    "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[01",
+                    "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[02"),
+    # the tuner's 2-person, 10-tick forward, VJP and JVP chunk programs and the margin program
+    "tuner": ("test_tune.py", "test_cli.py::test_tune_", "test_compare.py",
+              "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[03"),
+}
+
+
+#: Measured on the 2-core CPU from a cold cache: the tuner's group about 45 minutes of one
+#: core, the paper study's 40, test_outputs 15, test_render 6, test_plant 5.
+SCHEDULE = ("tuner", "paper_study", "test_outputs.py", "test_render.py", "test_plant.py", "test_controller.py",
+            "test_saturation.py")
+
+
+def _family(nodeid: str) -> str:
+    name = nodeid.split("/")[-1]
+    for family, prefixes in PROGRAM_FAMILIES.items():
+        if any(name.startswith(p) for p in prefixes):
+            return family
+    return name.split("::")[0]  # its module
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_family(item.nodeid)))
+    items.sort(key=lambda item: SCHEDULE.index(f) if (f := _family(item.nodeid)) in SCHEDULE else len(SCHEDULE))
+

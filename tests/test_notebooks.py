@@ -1,7 +1,7 @@
 """The notebooks run top to bottom on the CPU (nbclient); any cell error fails the test.
 
 They reuse the programs the other tests compile (the paper study's 6-scenario chunk, the
-tuner's 2-person 10-tick chunks, the 50-tick margin program) through the persistent
+tuner's 2-person 10-tick chunks, the margin program) through the persistent
 compile cache, which the kernels inherit (COOPJAX_JAX_CACHE)."""
 
 from __future__ import annotations

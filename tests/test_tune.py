@@ -216,7 +216,7 @@ def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
     person = MC.sample_scenarios(5, 1)
     stable = E.gain_sets()["sigma_500"]
     unstable = dataclasses.replace(stable, gamma_d=jnp.full(7, 0.6))
-    (rho_stable,), (rho_unstable,) = (T.margins(setup, g, person, settle_ticks=50) for g in (stable, unstable))
+    (rho_stable,), (rho_unstable,) = (T.margins(setup, g, person) for g in (stable, unstable))
     print(f"\nstability margin: sigma_500 {rho_stable:.5f}, Γ_d σ dt = 3: {rho_unstable:.5f}")
     assert rho_stable < 1.0 < rho_unstable
     assert Objective(margin=1.0).margin_penalty(jnp.asarray(rho_stable)) == 0.0
