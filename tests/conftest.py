@@ -19,9 +19,10 @@ if os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") != "1":
     _flags = os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = " ".join([_flags, *(f for f in TEST_XLA_FLAGS if f.split("=")[0] not in _flags)]).strip()
 
-import coopjax  # noqa: E402, F401  (sets XLA_FLAGS before JAX initialises)
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
+
+import coopjax  # noqa: F401  (sets XLA_FLAGS before JAX initialises)
 
 CACHE_DIR = Path(os.environ.get("COOPJAX_JAX_CACHE", Path(__file__).resolve().parent.parent / ".jax_cache"))
 
