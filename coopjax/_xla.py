@@ -31,14 +31,24 @@ def _jaxlib_version() -> tuple[int, ...]:
         return (0, 0)
 
 
+def add_xla_flags(*flags: str) -> bool:
+    """Append each ``--name=value`` of `flags` to ``XLA_FLAGS`` unless ``XLA_FLAGS`` already
+    names it (a user's own choice is kept); returns whether any was added.  XLA reads the
+    variable once, when JAX starts its backends."""
+    current = os.environ.get("XLA_FLAGS", "")
+    extra = [f for f in flags if f.split("=")[0].lstrip("-") not in current]
+    if extra:
+        os.environ["XLA_FLAGS"] = " ".join([current, *extra]).strip()
+    return bool(extra)
+
+
 def set_xla_cpu_flags() -> None:
     """Append ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` (idempotent).
 
     Only for jaxlib < 0.11: jaxlib 0.11.2 (seen on the GPU machine) no longer knows the
     flag and aborts on it."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if _jaxlib_version() < (0, 11) and "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {CPU_FUSION_FLAG}".strip()
+    if _jaxlib_version() < (0, 11):
+        add_xla_flags(CPU_FUSION_FLAG)
 
 
 #: LLVM's expensive passes off: on the 2-core CPU the main job's program compiles in 40 s
@@ -56,17 +66,10 @@ def set_cpu_flags_for_short_jobs(n_scenarios: int) -> bool:
 
     if xla_bridge.backends_are_initialized():
         return False
-    flags = os.environ.get("XLA_FLAGS", "")
-    extra = []
-    if "xla_force_host_platform_device_count" not in flags:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        if min(cores, n_scenarios) > 1:
-            extra.append(f"--xla_force_host_platform_device_count={min(cores, n_scenarios)}")
-    if "xla_llvm_disable_expensive_passes" not in flags:
-        extra.append(CPU_FAST_COMPILE_FLAG)
-    if extra:
-        os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
-    return bool(extra)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    devices = min(cores, n_scenarios)
+    split = (f"--xla_force_host_platform_device_count={devices}",) if devices > 1 else ()
+    return add_xla_flags(*split, CPU_FAST_COMPILE_FLAG)
 
 
 def import_mjx():

@@ -1,7 +1,9 @@
-"""Test configuration: float64, the XLA CPU flag, a persistent compile cache, shared plants.
+"""Test configuration: float64, the XLA CPU flags, a persistent compile cache, shared plants,
+and the xdist groups of tests that share compiled programs.
 
-Each distinct MJX program takes 15-40 s to compile on a 2-core CPU, so the expensive
-objects (the plant, jitted rollouts) are session-scoped fixtures shared by the tests.
+A closed-loop MJX program takes about a minute to compile on a 2-core CPU and a gradient
+program several minutes, so the expensive objects (the plant, jitted rollouts) are session-
+or module-scoped fixtures shared by the tests (docs/testing.md).
 """
 
 from __future__ import annotations
@@ -9,20 +11,19 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import jax
+import pytest
+
+from coopjax._xla import add_xla_flags  # importing coopjax sets the CPU fusion flag
+
 # The suite's time goes on compiling small programs, not on running them: XLA's backend
 # optimisations off (the paper study's chunk program compiles 2.1x faster and runs 1.5x
-# slower; measured side by side in docs/speed.md).  Set before JAX starts its backends,
+# slower; measured side by side in docs/testing.md).  Set before JAX starts its backends,
 # inherited by the CLI subprocesses and the notebook kernels; COOPJAX_TEST_XLA_DEFAULTS=1
 # keeps XLA's defaults.
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0",)
 if os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") != "1":
-    _flags = os.environ.get("XLA_FLAGS", "")
-    os.environ["XLA_FLAGS"] = " ".join([_flags, *(f for f in TEST_XLA_FLAGS if f.split("=")[0] not in _flags)]).strip()
-
-import jax
-import pytest
-
-import coopjax  # noqa: F401  (sets XLA_FLAGS before JAX initialises)
+    add_xla_flags(*TEST_XLA_FLAGS)
 
 CACHE_DIR = Path(os.environ.get("COOPJAX_JAX_CACHE", Path(__file__).resolve().parent.parent / ".jax_cache"))
 
@@ -87,4 +88,3 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_family(item.nodeid)))
     items.sort(key=lambda item: SCHEDULE.index(f) if (f := _family(item.nodeid)) in SCHEDULE else len(SCHEDULE))
-
