@@ -228,8 +228,8 @@ def write_outputs(study: B.Study, traj: RO.Trajectory, summary: dict, out_dir: P
             vals = t2[f"{regime}_{case}"] + t2[f"{regime}_norm_{case}"]
             rows.append(f"{regime},{case}," + ",".join(f"{v:.6g}" for v in vals))
     outputs.write_text(out_dir / "table_ii.csv", "\n".join(rows) + "\n")
-    np.savez_compressed(out_dir / "trajectories.npz", labels=np.array([f"{b}|{a}" for b, a in study.labels]),
-                        **{k: np.asarray(getattr(traj, k)) for k in traj.__dataclass_fields__})
+    outputs.write_npz(out_dir / "trajectories.npz", compressed=True, labels=np.array([f"{b}|{a}" for b, a in study.labels]),
+                      **{k: np.asarray(getattr(traj, k)) for k in traj.__dataclass_fields__})
     paths += [out_dir / n for n in OUTPUT_FILES[:-1]]
     paths.append(plots.figure_4(study.labels, traj, out_dir / OUTPUT_FILES[-1]))
     return paths

@@ -285,7 +285,7 @@ def save_progress(path: Path, progress: B.Progress) -> None:
     if progress.acc is not None:
         put("acc", progress.acc)
         arrays.update({f"loops/{i}": leaf for i, leaf in enumerate(jax.tree_util.tree_leaves(progress.loops))})
-    outputs.atomic_write(path, lambda f: np.savez(f, **arrays))
+    outputs.write_npz(path, **arrays)
 
 
 def load_progress(path: Path, loops_template: RO.LoopState) -> B.Progress:
@@ -410,7 +410,7 @@ def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list
     people |= {"model_mass": np.asarray(study.scenarios.model.mass),
                "model_inertia": np.asarray(study.scenarios.model.inertia),
                "noise_load_pos": np.asarray(study.scenarios.noise.load_pos)}
-    np.savez_compressed(out_dir / "per_scenario.npz", **metrics, **people)
+    outputs.write_npz(out_dir / "per_scenario.npz", compressed=True, **metrics, **people)
     fig = plots.montecarlo_distribution(metrics, out_dir / "distribution.png")
     return [out_dir / n for n in ("montecarlo.json", "montecarlo.md", "per_scenario.npz")] + [fig]
 

@@ -10,12 +10,13 @@ floats (a statistic over no bounded scenario) into ``null``: the files stay JSON
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -48,15 +49,17 @@ def output_file(path, flag: str = "--out", suffixes: tuple[str, ...] = ()) -> Pa
     return path
 
 
-def atomic_write(path, write: Callable[[io.IOBase], None], binary: bool = True) -> Path:
-    """Write `path` by ``write(f)`` into a temporary file of the same folder, then rename
-    it into place (a kill leaves the old file or the new one).  The file gets the usual
-    permissions (0666 less the umask), not mkstemp's private 0600."""
+@contextlib.contextmanager
+def atomic_path(path) -> Iterator[Path]:
+    """A temporary file of `path`'s folder, with its suffix (writers that pick the format by
+    the name keep working), for the block to write; renamed onto `path` when the block ends,
+    removed if it raises (a kill leaves the old file or the new one, never half of one).
+    The file gets the usual permissions (0666 less the umask), not mkstemp's private 0600."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
+        yield Path(tmp)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
@@ -64,7 +67,26 @@ def atomic_write(path, write: Callable[[io.IOBase], None], binary: bool = True) 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+
+
+def atomic_write(path, write: Callable[[io.IOBase], None], binary: bool = True) -> Path:
+    """Write `path` by ``write(f)`` on an open temporary file, renamed into place
+    (`atomic_path`)."""
+    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w") as f:
+        write(f)
+    return Path(path)
+
+
+def save_figure(fig, path, **kwargs) -> Path:
+    """``fig.savefig(path, **kwargs)`` atomically (the format from the suffix)."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, **kwargs)
+    return Path(path)
+
+
+def write_npz(path, compressed: bool = False, **arrays) -> Path:
+    """``np.savez[_compressed](path, **arrays)`` atomically."""
+    return atomic_write(path, lambda f: (np.savez_compressed if compressed else np.savez)(f, **arrays))
 
 
 def write_text(path, text: str) -> Path:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from coopjax import outputs
+
 COLOURS = ("tab:red", "tab:green", "tab:blue")  # x / y / z and roll / pitch / yaw
 
 
@@ -58,7 +60,7 @@ def figure_4(labels, traj, path: Path) -> Path:
     handles.append(plt.Line2D([], [], color="gray", ls=":", label="reference"))
     fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=110)
+    outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -105,7 +107,7 @@ def montecarlo_distribution(metrics: dict, path: Path) -> Path:
         ax.set_ylabel("with adaptive (rad)")
         ax.set_title(f"per person: lower with adaptive for {100 * np.mean(b < a):.0f}%", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    outputs.save_figure(fig, path, dpi=120)
     plt.close(fig)
     return Path(path)
 
@@ -141,7 +143,7 @@ def learning_curve(history: list[dict], path: Path) -> Path:
     ax2.set_ylabel("steady attitude-norm RMSE (rad)", color="tab:blue")
     ax2.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -165,7 +167,7 @@ def tuners_against_cost(runs: dict[str, list[dict]], path: Path) -> Path:
         ax.set_yscale("log")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -203,6 +205,6 @@ def divergence_tradeoff(points: list[tuple[str, float, float]], path: Path) -> P
     ax.axhline(0.0, color="0.6", lw=0.8)
     ax.set_xlim(-5, 105)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

@@ -162,13 +162,14 @@ def write_animation(images: np.ndarray, path, fps: float) -> Path:
 
     path = outputs.output_file(path, suffixes=(".gif", ".mp4"))
     suffix = path.suffix.lower()
-    if suffix == ".gif":
-        iio.imwrite(path, images, duration=1000.0 / fps, loop=0)
-    else:
-        try:
-            iio.imwrite(path, images, fps=fps, codec="libx264", plugin="pyav" if _has("av") else "FFMPEG")
-        except Exception as err:  # noqa: BLE001 (the plugin's own errors vary)
-            raise ValueError(f"writing {path.name} needs an MP4 writer (pip install imageio-ffmpeg): {err}") from None
+    with outputs.atomic_path(path) as tmp:  # a kill leaves the old file or the new one
+        if suffix == ".gif":
+            iio.imwrite(tmp, images, duration=1000.0 / fps, loop=0)
+        else:
+            try:
+                iio.imwrite(tmp, images, fps=fps, codec="libx264", plugin="pyav" if _has("av") else "FFMPEG")
+            except Exception as err:  # noqa: BLE001 (the plugin's own errors vary)
+                raise ValueError(f"writing {path.name} needs an MP4 writer (pip install imageio-ffmpeg): {err}") from None
     return path
 
 

@@ -31,6 +31,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
+from coopjax import outputs
 from coopjax._xla import import_mjx
 
 #: Folder of the MJCF part files and the committed two-arm scene.
@@ -313,7 +314,7 @@ def write_scene_xml(path: Path | None = None, placements: Sequence[ArmPlacement]
             inertial.set("mass", full(b.mass))
             inertial.set("diaginertia", full(b.inertia))
     ET.indent(root)
-    path.write_text(ET.tostring(root, encoding="unicode") + "\n")
+    outputs.write_text(path, ET.tostring(root, encoding="unicode") + "\n")
     return path
 
 

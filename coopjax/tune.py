@@ -632,7 +632,7 @@ def save_checkpoint(folder: Path, state: RunState, config: TuneConfig) -> None:
     meta = {"step": state.step, "best_score": state.best_score if math.isfinite(state.best_score) else None, "best_step": state.best_step,
             "config": config.to_json(), "history": state.history}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    outputs.atomic_write(folder / CHECKPOINT, lambda f: np.savez(f, **arrays))
+    outputs.write_npz(folder / CHECKPOINT, **arrays)
 
 
 def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) -> RunState:

@@ -1,9 +1,12 @@
-"""Output paths refused before any work, atomic writes, strict JSON (issue #17)."""
+"""Output paths refused before any work, atomic writes, strict JSON, run folders."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import unittest.mock
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +26,57 @@ def test_unwritable_or_wrong_kind_outputs_are_refused_naming_the_flag(tmp_path):
     with pytest.raises(ValueError, match=r"--out must end in .gif or .mp4"):
         outputs.output_file(tmp_path / "movie.avi", suffixes=(".gif", ".mp4"))
     assert outputs.output_dir(tmp_path / "new" / "folder").is_dir()
+
+
+def _writers(tmp_path):
+    """Each kind of file the commands write, by the function that writes it: (path, write)."""
+    from coopjax import plots, render, scene
+
+    rng = np.random.default_rng(0)
+    metrics = {"adaptive": np.array([False, True, False, True]), "diverged": np.zeros(4, bool),
+               "steady_norm_rmse": rng.uniform(0.01, 0.1, (4, 2))}
+    frames = lambda v: np.full((2, 8, 8, 3), v, np.uint8)  # noqa: E731
+    return {
+        "npz": (tmp_path / "per_scenario.npz", lambda p, v: outputs.write_npz(p, compressed=True, a=np.full(3, v))),
+        "png": (tmp_path / "distribution.png",
+                lambda p, v: plots.montecarlo_distribution({**metrics, "steady_norm_rmse": metrics["steady_norm_rmse"] * v},
+                                                           p)),
+        "xml": (tmp_path / "scene.xml", lambda p, v: scene.write_scene_xml(
+            p, scene.PAPER_PLACEMENTS if v == 1 else scene.placements_on_circle(3))),
+        "gif": (tmp_path / "movie.gif", lambda p, v: render.write_animation(frames(40 * v), p, fps=10)),
+        "json": (tmp_path / "a.json", lambda p, v: outputs.write_json(p, {"v": v})),
+        "md": (tmp_path / "a.md", lambda p, v: outputs.write_text(p, f"v {v}\n")),
+    }
+
+
+@pytest.mark.parametrize("kind", ["npz", "png", "xml", "gif", "json", "md"])
+def test_a_kill_during_a_write_leaves_the_old_file(tmp_path, kind):
+    """A kill (here KeyboardInterrupt) while the new file is being written, before it is
+    renamed into place: the old file stays, byte for byte, and no temporary file remains."""
+    path, write = _writers(tmp_path)[kind]
+    write(path, 1)
+    old = path.read_bytes()
+
+    def killed(*_args):
+        raise KeyboardInterrupt
+
+    with unittest.mock.patch.object(outputs.os, "replace", killed), pytest.raises(KeyboardInterrupt):
+        write(path, 2)
+    assert path.read_bytes() == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+    write(path, 2)  # and without the kill the new file replaces it
+    assert path.read_bytes() != old
+
+
+def test_no_command_writes_a_result_file_in_place():
+    """Every file a command leaves is written through `outputs` (atomic): no direct savefig,
+    np.savez, imwrite or write_text elsewhere in the package."""
+    direct = re.compile(r"savefig\((?!tmp)|np\.savez|imwrite\((?!tmp)|(?<!outputs)\.write_(text|bytes)\(|open\([^)]*[\"']w")
+    package = Path(outputs.__file__).parent
+    found = [f"{f.name}:{i}" for f in sorted(package.glob("*.py")) if f.name != "outputs.py"
+             for i, line in enumerate(f.read_text().splitlines(), 1) if direct.search(line)]
+    # bench's worker hands its task and result through files of its own temporary folder
+    assert [x for x in found if not x.startswith("bench.py:")] == []
 
 
 @pytest.mark.parametrize("argv", [
