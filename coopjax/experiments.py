@@ -243,15 +243,21 @@ def format_summary(name: str, summary: dict) -> str:
                                                   f"effort limits x{variant.effort_scale:g}")
     lines = [(f"gains {name} (σ = {summary['sigma']:g}{controller}); Table II analogue, RMSE [m, rad], pooled over "
               "the non-diverged cases of the three behaviours:"), Mt.format_table_ii(summary["table_ii"])]
+    num = Mt.format_number  # "n/a" where a statistic has no value (NaN, or null read back from results.json)
+
+    def scaled(v, k):
+        return None if v is None else k * v
     for case in summary["cases"]:
         flag = "DIVERGED" if case["diverged"] else "ok"
         lines.append(f"  {case['behaviour']:15s} {'with' if case['adaptive'] else 'without':7s} adaptive: {flag:8s} "
-                     f"saturated {100 * case['saturated_share']:5.1f}% of ticks, max |τ|/limit "
-                     f"{case['max_torque_over_limit']:.2f}, arm welds <= {1e3 * case['max_arm_weld_m']:.2f} mm, "
-                     f"max |f_H| {case['max_f_h_N']:.1f} N, max |f̂_H| {case['max_f_hat_h_N']:.1f} N")
+                     f"saturated {num(scaled(case['saturated_share'], 100), '5.1f')}% of ticks, max |τ|/limit "
+                     f"{num(case['max_torque_over_limit'], '.2f')}, "
+                     f"arm welds <= {num(scaled(case['max_arm_weld_m'], 1e3), '.2f')} mm, "
+                     f"max |f_H| {num(case['max_f_h_N'], '.1f')} N, max |f̂_H| {num(case['max_f_hat_h_N'], '.1f')} N")
     for b, tab in summary["per_behaviour"].items():
-        lines.append(f"  {b:15s} steady-state attitude-norm RMSE {tab['steady_norm_without'][1]:.4f} -> "
-                     f"{tab['steady_norm_with'][1]:.4f} rad with adaptive ({tab['steady_norm_variation_pct'][1]:+.1f}%)"
+        lines.append(f"  {b:15s} steady-state attitude-norm RMSE {num(tab['steady_norm_without'][1])} -> "
+                     f"{num(tab['steady_norm_with'][1])} rad with adaptive "
+                     f"({num(tab['steady_norm_variation_pct'][1], '+.1f')}%)"
                      + ("" if tab["diverged_with"] == 0 else " [the adaptive run diverged; excluded]"))
     lines.append(f"  wrote {', '.join(summary['files'])}")
     return "\n".join(lines)
@@ -315,8 +321,9 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
         summaries[name] = summary
         files += written
         done.append(name)
-        outputs.write_manifest(out_dir, "coopjax experiments", settings, complete=len(done) == len(runs),
-                               files=files, extra={"done": done})
+        outputs.write_manifest(out_dir, "coopjax experiments", settings, complete=False, files=files,
+                               extra={"done": done})
+    outputs.write_manifest(out_dir, "coopjax experiments", settings, complete=True, files=files, extra={"done": done})
     return MainJob(summaries, time.perf_counter() - t0)
 
 

@@ -95,13 +95,21 @@ def table_ii(batch_without, batch_with) -> dict:
     return out
 
 
+def format_number(value, spec: str = ".4f") -> str:
+    """`value` formatted by `spec`, or "n/a" for a statistic that has none: NaN, or null in
+    a results file read back (a steady state over no tick, e.g. in a run of 5 s or less)."""
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return format(value, spec)
+
+
 def format_table_ii(table: dict) -> str:
     """Table II as Markdown: RMSE [m, rad], rows transient/steady x without/with/variation."""
     comps = table["components"] + ["|e_s|", "|e_Θ|"]
     lines = ["| regime | case | " + " | ".join(comps) + " |", "|" + " --- |" * (len(comps) + 2)]
     for regime, label in (("transient", "transient (t < 5 s)"), ("steady", "steady state (t >= 5 s)")):
-        for case, fmt in (("without", "{:.4f}"), ("with", "{:.4f}"), ("variation_pct", "{:+.1f}")):
+        for case, fmt in (("without", ".4f"), ("with", ".4f"), ("variation_pct", "+.1f")):
             vals = table[f"{regime}_{case}"] + table[f"{regime}_norm_{case}"]
             name = {"without": "without adaptive", "with": "with adaptive", "variation_pct": "variation (%)"}[case]
-            lines.append(f"| {label} | {name} | " + " | ".join(fmt.format(v) for v in vals) + " |")
+            lines.append(f"| {label} | {name} | " + " | ".join(format_number(v, fmt) for v in vals) + " |")
     return "\n".join(lines)

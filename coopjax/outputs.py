@@ -145,11 +145,16 @@ def versions() -> dict:
 def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: str = "--out") -> Path:
     """Make `folder` this run's: refuse a folder that holds another run's files (naming
     them and what to do) and an incomplete run of the same settings unless ``resume``; a
-    complete run of the same settings is written over (the same files).  Writes the
-    manifest marked incomplete.  `settings` (JSON-able) identify the run."""
+    complete run of the same settings is written over (the same files).  ``resume`` needs
+    the run there (nothing is created otherwise) and keeps the manifest's record of the
+    parts done, so a kill right after the resume loses none of them.  Writes the manifest
+    marked incomplete.  `settings` (JSON-able) identify the run."""
+    if resume and not (Path(folder) / MANIFEST).is_file():
+        raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
     folder = output_dir(folder, "--resume" if resume else flag)
     manifest = folder / MANIFEST
     others = sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
+    old = {}
     if manifest.exists():
         try:
             old = json.loads(manifest.read_text())
@@ -165,9 +170,10 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
     elif others:
         raise ValueError(f"{flag} {folder} holds files of something else ({', '.join(others[:6])}"
                          f"{', ...' if len(others) > 6 else ''}): name an empty or new folder")
-    elif resume:
-        raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
-    write_manifest(folder, command, settings, complete=False)
+    kept = {k: v for k, v in old.items() if k not in ("command", "settings", "complete", "files", "versions")}
+    files = [folder / f for f in old.get("files", [])]
+    write_manifest(folder, command, settings, complete=False, files=files if resume else (),
+                   extra=kept if resume else None)
     return folder
 
 

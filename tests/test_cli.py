@@ -78,6 +78,33 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     assert manifest["settings"]["variants"]["sigma_500_torque_weighted"]["allocation"] == "torque_weighted"
 
 
+def test_a_short_experiments_run_resumes_and_prints_its_missing_statistics(tmp_path, capsys):
+    """A 1 s run has no steady state (it starts at 5 s): its statistics are null in
+    results.json, and `--resume` of the finished run reads them back and prints them as n/a
+    (exit 0).  A kill right after a resume starts keeps the record of the gain sets done."""
+    import json
+
+    out_dir = tmp_path / "short"
+    argv = ["experiments", "--duration", "1", "--gains", "sigma_500", "--quiet"]
+    assert cli.main([*argv, "--out", str(out_dir)]) == 0
+    first = capsys.readouterr().out
+    results = json.loads((out_dir / "sigma_500" / "results.json").read_text())
+    assert results["per_behaviour"]["assist"]["steady_norm_with"][1] is None
+    assert cli.main([*argv, "--resume", str(out_dir)]) == 0
+    resumed = capsys.readouterr().out
+    assert "steady-state attitude-norm RMSE n/a -> n/a rad" in resumed
+    table = lambda text: text[text.index("Table II analogue"):text.index("\n  assist")]  # noqa: E731
+    assert table(resumed) == table(first)
+    manifest = json.loads((out_dir / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["done"] == ["sigma_500"]
+    # the claim of a resume (the first thing a resume writes) keeps what was done
+    from coopjax import outputs
+
+    outputs.claim_run_folder(out_dir, manifest["command"], manifest["settings"], resume=True)
+    claimed = json.loads((out_dir / "manifest.json").read_text())
+    assert claimed["done"] == ["sigma_500"] and not claimed["complete"] and claimed["files"] == manifest["files"]
+
+
 def test_experiments_refuses_a_bad_duration(capsys):
     assert cli.main(["experiments", "--duration", "-1", "--quiet"]) == 2
     assert "duration (--duration) must be a finite number of seconds" in capsys.readouterr().err

@@ -188,6 +188,7 @@ def test_run_folders_refuse_other_runs_and_resume_their_own(tmp_path):
         outputs.claim_run_folder(other, "coopjax experiments", settings, resume=False)
     with pytest.raises(ValueError, match="--resume .*empty: no run there"):
         outputs.claim_run_folder(tmp_path / "empty", "coopjax experiments", settings, resume=True)
+    assert not (tmp_path / "empty").exists()  # a refused resume creates nothing
 
 
 def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path):
