@@ -21,7 +21,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import mujoco
@@ -378,11 +380,45 @@ def main(argv=None) -> int:
 
     args = parser.parse_args(argv)
     args.own_process = argv is None  # run as a program (not called from Python): it may set process flags
+    if args.own_process:
+        signal.signal(signal.SIGINT, _on_interrupt)
     try:
         return args.func(args)
     except (SceneError, ValueError) as err:
         print(f"coopjax: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        if not args.own_process:
+            raise
+        _exit_interrupted()
+
+
+#: Exit status of a run stopped by Ctrl-C (128 + SIGINT, as a shell reports it).
+INTERRUPTED = 128 + signal.SIGINT
+#: Seconds a Ctrl-C may take to reach `main` before the process ends without it.
+INTERRUPT_GRACE_S = 3.0
+
+
+def _exit_interrupted():
+    """End the process at once with `INTERRUPTED`.  No interpreter shutdown: a compile
+    abandoned by the interrupt goes on in XLA's thread, and waiting for it (then crashing on
+    it) is what a normal exit did.  Nothing is lost: every file is written atomically and the
+    run's manifest says incomplete until its last file is written (`--resume` continues)."""
+    print("coopjax: interrupted; what was saved is kept (a run folder continues with --resume)", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(INTERRUPTED)
+
+
+def _on_interrupt(signum, frame):
+    """Ctrl-C in a command run as a program: raise KeyboardInterrupt in the main thread (it
+    stops a compile too), and end the process `INTERRUPT_GRACE_S` later if the exception
+    never reaches `main`: Python only prints an exception raised inside a garbage-collection
+    callback (JAX registers one), so a Ctrl-C that lands there would otherwise be lost."""
+    watchdog = threading.Timer(INTERRUPT_GRACE_S, _exit_interrupted)
+    watchdog.daemon = True
+    watchdog.start()
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

@@ -218,3 +218,57 @@ def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path)
     assert manifest["complete"] and manifest["done"] == runs_all
     assert (tmp_path / "exp" / "table_i" / "table_ii.md").read_text() == first
     assert set(job.summaries) == set(runs_all) and "table_i/table_ii.md" in manifest["files"]
+
+
+# ------------------------------------------------------------------ Ctrl-C
+
+
+def test_ctrl_c_during_the_first_compile_stops_the_run_at_once(tmp_path):
+    """SIGINT to `coopjax montecarlo` while its program compiles (no compile cache, so the
+    compile is under way): exit status 130 within seconds, the folder's manifest says
+    incomplete, and the message says how to continue."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out_dir = tmp_path / "mc"
+    run = subprocess.Popen([sys.executable, "-m", "coopjax.cli", "montecarlo", "--n", "2", "--duration", "1",
+                            "--out", str(out_dir), "--quiet", "--no-cache"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    while not (out_dir / "manifest.json").exists() and run.poll() is None:
+        time.sleep(0.1)
+    time.sleep(5.0)  # tracing and compiling the chunk program, a minute of work on this CPU
+    assert run.poll() is None
+    sent = time.perf_counter()
+    run.send_signal(signal.SIGINT)
+    _, err = run.communicate(timeout=60)
+    assert run.returncode == 130, err[-2000:]
+    assert time.perf_counter() - sent < 5.0
+    assert "interrupted" in err and "--resume" in err
+    assert json.loads((out_dir / "manifest.json").read_text())["complete"] is False
+
+
+def test_a_ctrl_c_lost_in_a_garbage_collection_callback_still_ends_the_run():
+    """Python only prints an exception raised inside a gc callback: a Ctrl-C landing there
+    is lost to the program.  The command's handler ends the process anyway, with 130."""
+    import subprocess
+    import sys
+    import time
+
+    code = ("import gc, os, signal, time\n"
+            "from coopjax import cli\n"
+            "signal.signal(signal.SIGINT, cli._on_interrupt)\n"
+            "def kill_once(phase, info, done=[]):\n"
+            "    if not done:\n"
+            "        done.append(1)\n"
+            "        os.kill(os.getpid(), signal.SIGINT)  # the handler runs here, inside the callback\n"
+            "gc.callbacks.append(kill_once)\n"
+            "gc.collect()\n"
+            "print('still running', flush=True)\n"
+            "time.sleep(30)\n")
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert "still running" in out.stdout  # the interrupt was swallowed, as without the handler
+    assert out.returncode == 130 and "interrupted" in out.stderr
+    assert time.perf_counter() - t0 < 20
