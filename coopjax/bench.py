@@ -256,6 +256,8 @@ def plant_speed(steps: int = 1000, repeat: int = 3, timestep: float = scene.DEFA
     MuJoCo C `mj_step` on one core, on the same scene and timestep."""
     if steps < 1 or repeat < 1:
         raise ValueError(f"--steps and --repeat must be >= 1, got {steps} and {repeat}")
+    if not (np.isfinite(timestep) and timestep > 0):
+        raise ValueError(f"timestep (--timestep) must be a positive number of seconds, got {timestep}")
     dtype = B.float_dtype(dtype)
     pl = P.make_plant(timestep=timestep)
     s0 = P.initial_state(pl)
@@ -338,6 +340,13 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     if grad_batch < 0 or grad_ticks < 1 or (forward_mode_ticks is not None and forward_mode_ticks < 1):
         raise ValueError(f"grad_batch must be >= 0 and the gradient ticks >= 1, got {grad_batch}, {grad_ticks}, "
                          f"{forward_mode_ticks}")
+    counts = {"ticks (--ticks)": (ticks, 1), "parallel_compiles (--parallel-compiles)": (parallel_compiles, 1),
+              "compile_batch (--compile-batch)": (compile_batch, 1),
+              "baseline_scenarios (--baseline-scenarios)": (baseline_scenarios, 0),
+              "baseline_ticks (--baseline-ticks)": (baseline_ticks, 1)}
+    for name, (value, low) in counts.items():
+        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= low):
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     if out is not None:
         outputs.output_file(out)  # refused now, not after the run
     report = {"device": _device_info(), "throughput": [], "sizes": list(sizes), "date": time.strftime("%Y-%m-%d"),

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 import signal
 import sys
 import threading
@@ -32,6 +33,14 @@ from coopjax import bench, compare, devices, experiments, montecarlo, outputs, s
 from coopjax import gains as Gn
 from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
+
+
+def _numbers_may_be_negative(parser: argparse.ArgumentParser) -> None:
+    """Read ``--timestep -1e-3`` as a value (then refused by the command's own check, naming
+    the flag), not as an unknown option: Python < 3.13's argparse takes only plain decimals
+    like -1 or -0.5 for negative numbers.  This is the rule Python 3.13 adopted."""
+    if hasattr(parser, "_negative_number_matcher"):
+        parser._negative_number_matcher = re.compile(r"^-\.?\d")
 
 
 def _precision(args) -> str:
@@ -66,6 +75,8 @@ def _variant(args) -> experiments.Variant | None:
 
 
 def cmd_scene(args) -> int:
+    if args.arms < 2:
+        raise ValueError(f"--arms must be an integer >= 2, got {args.arms}")
     if args.write or args.out:
         placements = scene.PAPER_PLACEMENTS if args.arms == 2 else scene.placements_on_circle(args.arms)
         if args.out:
@@ -75,11 +86,15 @@ def cmd_scene(args) -> int:
         path = scene.write_scene_xml(Path(args.out) if args.out else None, placements)
         print(f"wrote {path}")
         return 0
-    model, idx = scene.load_scene(args.file)
+    if args.arms != 2 and args.file:
+        raise ValueError(f"--arms {args.arms} builds a scene and --file reads one: give one of them")
+    built = args.arms != 2
+    model, idx = scene.load_scene(scene.build_scene(scene.placements_on_circle(args.arms)) if built else args.file)
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, idx.grasp_key)
     mujoco.mj_forward(model, data)
-    print(f"scene {args.file or scene.SCENES_DIR / scene.COOPERATIVE_FILE}")
+    print(f"scene of {args.arms} arms, built in memory (--out FILE writes it)" if built
+          else f"scene {args.file or scene.SCENES_DIR / scene.COOPERATIVE_FILE}")
     print(f"  arms: {idx.n_arms} with joints {idx.arm_joint_counts}; nq {model.nq}, nv {model.nv}, nu {model.nu}")
     print(f"  load mass {model.body_mass[idx.load_body]:.3f} kg, inertia {model.body_inertia[idx.load_body]}")
     print(f"  welds: {idx.n_arms} robot + 1 human; residual at keyframe {abs(data.efc_pos).max():.1e}")
@@ -168,6 +183,8 @@ def cmd_render(args) -> int:
     variant = _variant(args)
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     width, height = _size(args.size)
+    render.check_size(width, height)
+    outputs.output_file(args.out, suffixes=(".gif", ".mp4"))
     adaptive = {"both": (False, True), "with": (True,), "without": (False,)}[args.adaptive]
     versus = _versus(args.versus, variant) if args.versus else None
     study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
@@ -378,6 +395,8 @@ def main(argv=None) -> int:
     _add_variant_flags(p)
     p.set_defaults(func=cmd_tune)
 
+    for each in (parser, *sub.choices.values()):
+        _numbers_may_be_negative(each)
     args = parser.parse_args(argv)
     args.own_process = argv is None  # run as a program (not called from Python): it may set process flags
     if args.own_process:

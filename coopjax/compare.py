@@ -246,12 +246,17 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: E.Vari
     names = [e.name for e in entries]
     if len(set(names)) < len(names):
         raise ValueError(f"--entry names must differ, got {names}")
-    out = outputs.output_dir(out, "--out")
     reports = {e.name: _read_montecarlo(e.montecarlo) for e in entries}
     check_same_people(reports)
     histories = {e.name: _read_history(e.run) for e in entries if e.run is not None}
     gain_sets = {name: report_gains(name, rep) for name, rep in reports.items()}
     variants = {name: entry_variant(rep, variant) for name, rep in reports.items()}
+    # every entry read: only now is the folder claimed (another run's folder is refused, and
+    # a bad entry leaves nothing behind)
+    settings = {"entries": [[e.name, str(e.montecarlo), str(e.run) if e.run else None] for e in entries],
+                "margin_n": margin_n, "variant": variant.to_json() if variant else None}
+    out = outputs.claim_folder(out, "coopjax compare")
+    outputs.write_manifest(out, "coopjax compare", settings, complete=False)
     people = next(iter(reports.values()))
     radii = {}
     if margin_n:  # every entry holds the same people (checked above)
@@ -272,4 +277,5 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: E.Vari
     if histories:
         files.append(plots.tuners_against_cost(histories, out / "tuners.png"))
     report["files"] = [str(f) for f in files]
+    outputs.write_manifest(out, "coopjax compare", settings, complete=True, files=files)
     return report

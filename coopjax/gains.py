@@ -41,6 +41,12 @@ N_HUMAN_JOINTS = 7
 #: onset r_on in [0, 1), the projection bounds d_max (N m) and k_max (N m/rad) and the
 #: projection tolerance ε in (0, 1) (module docstring).
 LAW_DEFAULTS = {"r_on": 0.9, "d_max": 50.0, "k_max": 250.0, "proj_tol": 0.1}
+#: Every adaptation Euler factor ρ_j = Γ_j σ dt (Γ_d and Γ_K, each joint) must stay below
+#: this: the laws (10) advance by forward Euler over dt, and their σ-leakage step
+#: d̂ ← d̂ - dt Γ_d σ (d̂ - d̂_0) overshoots beyond ρ = 1 and is unstable beyond 2.
+EULER_BOUND = 1.0
+#: The control period (s) the Euler factors are checked at: the controller's default.
+CONTROL_DT = 0.01
 #: The paper's gains (Table I, σ).
 PAPER_FIELDS = ("gamma1", "gamma2", "gamma3", "gamma_d", "gamma_k", "sigma")
 LAW_FIELDS = tuple(LAW_DEFAULTS)
@@ -131,9 +137,27 @@ def from_log(log_gains: LogGains) -> Gains:
     return Gains(**{f: one(f) for f in FIELDS})
 
 
-def validate(gains: Gains, n_arms: int | None = None) -> Gains:
-    """Refuse gains that are not positive definite, have the wrong length, or are not finite,
-    naming the field.  Call it where gains enter (not inside jit)."""
+def check_euler_factors(gains: Gains, dt: float = CONTROL_DT) -> None:
+    """Refuse adaptation gains whose Euler factor Γ_j σ dt reaches `EULER_BOUND`, naming the
+    field (the one check every command and the tuner's gain space share)."""
+    sigma = float(np.asarray(gains.sigma))
+    for f in ("gamma_d", "gamma_k"):
+        rho = np.asarray(getattr(gains, f), float) * sigma * dt
+        if not np.all(rho < EULER_BOUND):
+            raise ValueError(f"gains.{f} x sigma x dt = {rho.max():.3g} must be < {EULER_BOUND:g} (forward Euler "
+                             f"of the adaptive law (10) stays stable and does not overshoot); lower {f} or sigma")
+
+
+def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL_DT) -> Gains:
+    """Refuse gains that are not positive definite, have the wrong length, are not finite,
+    or (with `dt`, the control period: None skips it) whose adaptation Euler factors reach
+    `EULER_BOUND` (`check_euler_factors`), naming the field.  Call it where gains enter
+    (not inside jit)."""
+    if not isinstance(n_arms, (int, np.integer)) or isinstance(n_arms, bool):
+        if n_arms is not None:
+            raise TypeError(f"n_arms must be an integer >= 2 or None, got {n_arms!r}")
+    elif n_arms < 2:
+        raise ValueError(f"n_arms must be >= 2 (the controller shares the load between at least 2 arms), got {n_arms}")
     shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)} | {f: () for f in LAW_FIELDS}
     if n_arms is not None:
         shapes.update({f"gamma{k}": (6 + 3 * n_arms,) for k in (1, 2, 3)})
@@ -168,6 +192,8 @@ def validate(gains: Gains, n_arms: int | None = None) -> Gains:
     (s,) = sizes.pop()
     if (s - 6) % 3 or s < 12:
         raise ValueError(f"gains.gamma1 has {s} entries; allowed: S = 6 + 3n with n >= 2 arms")
+    if dt is not None:
+        check_euler_factors(gains, dt)
     return gains
 
 
@@ -201,11 +227,19 @@ def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gain
         raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS)}")
     arrays = {}
     for f in FIELDS:
-        try:
-            arrays[f] = np.asarray(values[f], dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"gains.{f} must be a number or a list of numbers, got {values[f]!r}") from None
+        if not _numbers(values[f]):
+            raise ValueError(f"gains.{f} must be a number or a list of numbers, got {values[f]!r}")
+        arrays[f] = np.asarray(values[f], dtype=float)
     return validate(Gains(**{f: jnp.asarray(a, dtype=dtype) for f, a in arrays.items()}), n_arms)
+
+
+def _numbers(value) -> bool:
+    """A real number (not a bool) or a flat list of them."""
+    def number(v):
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return all(number(v) for v in np.asarray(value, dtype=object).reshape(-1)) and np.ndim(value) <= 1
+    return number(value)
 
 
 def save_gains(gains: Gains, path: str | Path) -> None:
@@ -224,4 +258,7 @@ def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains
         raise ValueError(f"gains file {path} is not valid JSON: {err}") from err
     if not isinstance(values, dict):
         raise ValueError(f"gains file {path} must hold a JSON object with keys {list(FIELDS)}")
-    return gains_from_dict(values, n_arms, dtype)
+    try:
+        return gains_from_dict(values, n_arms, dtype)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"gains file {path}: {err}") from None

@@ -125,6 +125,9 @@ def validate(params: HumanParams) -> HumanParams:
         if name != "holds":
             need(name, np.isfinite(value), "finite")
     hi = STIFFNESS_RANGE["shoulder_elbow"][1] * 2
+    if f["holds"].dtype != bool:
+        raise ValueError(f"human.holds must be booleans (True: the person holds the load), got dtype "
+                         f"{f['holds'].dtype} {np.asarray(f['holds']).reshape(-1)[:8].tolist()}")
     need("stiffness", (f["stiffness"] > 0) & (f["stiffness"] <= hi),
          f"in (0, {hi}] N m/rad (documented ranges: shoulder/elbow {STIFFNESS_RANGE['shoulder_elbow']}, "
          f"wrist {STIFFNESS_RANGE['wrist']})")

@@ -142,6 +142,41 @@ def versions() -> dict:
     return out
 
 
+def _read_manifest(folder: Path) -> dict | None:
+    """The manifest of `folder` (an unreadable one as {}), or None where there is none."""
+    manifest = folder / MANIFEST
+    if not manifest.exists():
+        return None
+    try:
+        return json.loads(manifest.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _refuse_foreign(folder: Path, old: dict | None, command: str, flag: str) -> None:
+    """Refuse a folder that holds another command's run, or files of no run, naming them."""
+    if old is not None:
+        if old.get("command") != command:
+            raise ValueError(f"{flag} {folder} holds the files of another run ({old.get('command')!r} with "
+                             f"{old.get('settings')}): name another folder, or clear it first")
+        return
+    others = sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) if folder.is_dir() else []
+    if others:
+        raise ValueError(f"{flag} {folder} holds files of something else ({', '.join(others[:6])}"
+                         f"{', ...' if len(others) > 6 else ''}): name an empty or new folder")
+
+
+def claim_folder(folder, command: str, flag: str = "--out") -> Path:
+    """Make `folder` the output of `command`, a command whose runs are not resumed through
+    the manifest (`coopjax compare`; `coopjax tune`, which keeps its own checkpoint): a new or
+    empty folder, or one holding this command's earlier output (written over).  Another
+    run's folder and files of something else are refused, naming them, and nothing is
+    created then.  The caller writes the manifest (`write_manifest`)."""
+    path = Path(folder)
+    _refuse_foreign(path, _read_manifest(path) if path.is_dir() else None, command, flag)
+    return output_dir(path, flag)
+
+
 def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: str = "--out") -> Path:
     """Make `folder` this run's: refuse a folder that holds another run's files (naming
     them and what to do) and an incomplete run of the same settings unless ``resume``; a
@@ -151,25 +186,17 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
     marked incomplete.  `settings` (JSON-able) identify the run."""
     if resume and not (Path(folder) / MANIFEST).is_file():
         raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
-    folder = output_dir(folder, "--resume" if resume else flag)
-    manifest = folder / MANIFEST
-    others = sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
-    old = {}
-    if manifest.exists():
-        try:
-            old = json.loads(manifest.read_text())
-        except (OSError, ValueError):
-            old = {}
-        same = old.get("command") == command and old.get("settings") == strict_json(settings)
-        if not same:
-            raise ValueError(f"{flag} {folder} holds the files of another run ({old.get('command')!r} with "
-                             f"{old.get('settings')}): name another folder, or clear it first")
-        if not resume and not old.get("complete"):
-            raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "
-                             "to continue it, or clear it")
-    elif others:
-        raise ValueError(f"{flag} {folder} holds files of something else ({', '.join(others[:6])}"
-                         f"{', ...' if len(others) > 6 else ''}): name an empty or new folder")
+    path = Path(folder)
+    old = _read_manifest(path) if path.is_dir() else None
+    _refuse_foreign(path, old, command, flag)
+    folder = output_dir(path, "--resume" if resume else flag)
+    old = old or {}
+    if old and old.get("settings") != strict_json(settings):
+        raise ValueError(f"{flag} {folder} holds the files of another run ({old.get('command')!r} with "
+                         f"{old.get('settings')}): name another folder, or clear it first")
+    if old and not resume and not old.get("complete"):
+        raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "
+                         "to continue it, or clear it")
     kept = {k: v for k, v in old.items() if k not in ("command", "settings", "complete", "files", "versions")}
     files = [folder / f for f in old.get("files", [])]
     write_manifest(folder, command, settings, complete=False, files=files if resume else (),

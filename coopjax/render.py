@@ -107,6 +107,16 @@ def _camera(model) -> mujoco.MjvCamera:
     return cam
 
 
+#: The smallest panel drawn (pixels a side).
+MIN_SIZE = 16
+
+
+def check_size(width: int, height: int) -> None:
+    """Refuse a panel smaller than `MIN_SIZE` pixels a side (``--size``)."""
+    if width < MIN_SIZE or height < MIN_SIZE:
+        raise ValueError(f"--size: width and height must be >= {MIN_SIZE} pixels, got {width}x{height}")
+
+
 def draw(frames: Frames, width: int = 320, height: int = 240, model=None,
          index: scene.SceneIndex | None = None) -> np.ndarray:
     """(F, height, width * B, 3) uint8 images: the B scenarios of `frames` side by side,
@@ -116,8 +126,7 @@ def draw(frames: Frames, width: int = 320, height: int = 240, model=None,
         model, index = scene.load_scene()
     else:
         model = copy.copy(model)  # the headlight is set below
-    if width < 16 or height < 16:
-        raise ValueError(f"width and height must be >= 16 pixels, got {width} x {height}")
+    check_size(width, height)
     data = mujoco.MjData(model)
     box = model.geom_size[np.flatnonzero(model.geom_bodyid == index.load_body)[0]]
     n_b, n_f = frames.qpos.shape[:2]
@@ -218,6 +227,7 @@ def render(study: B.Study, out, fps: float = 20.0, width: int = 320, height: int
     draw their scenarios side by side at `fps` frames per second of simulated time (over
     the reference's whole duration) and write them to `out`."""
     outputs.output_file(out, suffixes=(".gif", ".mp4"))  # refused now, not after the run
+    check_size(width, height)
     dt = study.config.controller.dt
     if not 0 < fps <= 1 / dt:
         raise ValueError(f"--fps must be in (0, {1 / dt:g}] (the control rate), got {fps}")

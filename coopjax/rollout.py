@@ -20,6 +20,7 @@ puts a NaN into a batch.  Pure functions; callers jit and vmap (over `Scenario`)
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -59,8 +60,10 @@ class LoopConfig:
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
                 raise ValueError(f"LoopConfig.{name} must be an integer >= {low}, got {v!r}")
             object.__setattr__(self, name, int(v))  # NumPy integers too; the field is static
-        if not self.max_error > 0:
-            raise ValueError(f"LoopConfig.max_error must be > 0, got {self.max_error!r}")
+        m = self.max_error
+        if not (isinstance(m, (int, float, np.integer, np.floating)) and not isinstance(m, bool)
+                and math.isfinite(m) and m > 0):
+            raise ValueError(f"LoopConfig.max_error must be a finite number > 0 (m or rad), got {m!r}")
 
 
 @pytree_dataclass

@@ -60,8 +60,8 @@ from coopjax._pytree import split_floats
 from coopjax._xla import compile_seconds
 from coopjax.objective import TERMS, Objective
 
-#: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND).
-EULER_BOUND = 1.0
+#: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND) (`gains.EULER_BOUND`).
+EULER_BOUND = Gn.EULER_BOUND
 #: Gradient rows per CPU program: jaxlib 0.10.2's CPU runtime hangs (every thread idle, the
 #: result never ready) on the chunk VJP at 8 scenarios and runs it at 2 (the tests); like
 #: `batch.CPU_GROUP` for the forward, larger CPU batches go through it in groups.
@@ -150,11 +150,7 @@ class GainSpace:
         sigma = float(self.base.sigma)
         if sigma <= 0:
             raise ValueError("gains.sigma must be > 0 to tune (the Euler factors Γ σ dt are the tuned coordinates)")
-        for f in ADAPTIVE_FIELDS:
-            rho = np.asarray(getattr(self.base, f), float) * sigma * self.dt
-            if not np.all(rho < EULER_BOUND):
-                raise ValueError(f"gains.{f} x sigma x dt = {rho.max():.3g} must be < {EULER_BOUND:g} (forward Euler "
-                                 f"of the adaptive law (10) stays stable and does not overshoot); lower {f} or sigma")
+        Gn.check_euler_factors(self.base, self.dt)
 
     def groups(self, field: str) -> np.ndarray:
         """Index of the θ entry that each entry of `field` uses."""
@@ -541,8 +537,10 @@ class TuneConfig:
         self.variant  # noqa: B018 (refuses unknown names and bad numbers, naming the flag)
         checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
                   ("val_every (--val-every)", self.val_every, 1), ("val_n (--val-n)", self.val_n, 1)]
+        if self.group is not None:
+            checks.append(("group (--group)", self.group, 1))
         for name, value, low in checks:
-            if not (isinstance(value, (int, np.integer)) and value >= low):
+            if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         for name in ("horizon", "chunk", "val_horizon"):
             v = getattr(self, name)
@@ -776,6 +774,9 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     call makes at least one step, and a later ``resume`` with a larger budget goes on."""
     from tqdm.auto import tqdm
 
+    if time_budget_s is not None and not (isinstance(time_budget_s, (int, float)) and math.isfinite(time_budget_s)
+                                          and time_budget_s > 0):
+        raise ValueError(f"time budget (--time-budget) must be a positive number of seconds, got {time_budget_s!r}")
     out = Path(out_dir)
     ranges = MC.SamplerRanges() if ranges is None else ranges
     dtype = B.float_dtype(config.dtype)
@@ -798,15 +799,17 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     else:
         optimizer = optimizer or default_optimizer(config)
         opt0 = optimizer.init(theta0)
-    if not resume or out.is_dir():  # a missing --resume folder is refused by load_checkpoint
-        outputs.output_dir(out, "--resume" if resume else "--out")
     if resume:
+        if out.is_dir():  # a missing --resume folder is refused by load_checkpoint, and not created
+            outputs.output_dir(out, "--resume")
         state = load_checkpoint(out, config, theta0, opt0)
     else:
         if (out / CHECKPOINT).exists():
             raise ValueError(f"--out {out} holds a tuning run already: pass --resume {out} to continue it, "
                              "or name another folder")
+        outputs.claim_folder(out, "coopjax tune")  # another command's run, or other files, are refused
         state = RunState(theta0, opt0, 0, theta0, float("inf"), -1, [])
+    outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=False)
     outputs.write_json(out / "config.json", config.to_json())
     val_people = MC.sample_scenarios(config.val_seed, config.val_n, ranges, dtype=dtype)
     scenario_s = state.history[-1]["scenario_seconds"] if state.history else 0.0
@@ -871,7 +874,9 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
             bar.close()
             return state
     bar.close()
-    write_outputs(out, state, config, space)
+    files = write_outputs(out, state, config, space)
+    outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=True,
+                           files=[out / CHECKPOINT, out / "config.json", *files])
     return state
 
 

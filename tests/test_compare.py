@@ -96,3 +96,14 @@ def test_a_moved_folder_is_read_with_the_gains_it_recorded(tmp_path):
 def test_the_command_prints_the_table(tmp_path, capsys):
     assert main(["compare", "--entry", f"tuned={RUN / 'heldout_tuned'}", "--out", str(tmp_path / "c")]) == 0
     assert "| tuned | 0.0% |" in capsys.readouterr().out
+
+
+def test_the_command_refuses_a_monte_carlo_folder_as_its_output(tmp_path, capsys):
+    """`--out` naming a Monte Carlo run (here the entry's own folder, copied) is another
+    run's folder: refused after the entries are read and before anything is written."""
+    mc = tmp_path / "mc"
+    shutil.copytree(RUN / "heldout_sigma_500", mc)
+    before = {p.name: p.read_bytes() for p in mc.iterdir()}
+    assert main(["compare", "--entry", f"a={mc}", "--out", str(mc)]) == 2
+    assert f"--out {mc} holds the files of another run ('coopjax montecarlo'" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in mc.iterdir()} == before

@@ -1,9 +1,11 @@
-"""Bad input is refused with a message naming the field and what is allowed (issue #17)."""
+"""Bad input is refused with a message naming the field and what is allowed, before any work."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -42,7 +44,77 @@ def test_durations_below_one_tick_or_infinite_are_refused(duration):
     (["montecarlo", "--n", "2", "--seed", "-1", "--quiet"], r"seed (--seed) must be an integer in [0, 2^32)"),
     (["montecarlo", "--n", "2", "--duration", "inf", "--quiet"], "duration (--duration) must be a finite"),
     (["experiments", "--gains", "missing.json", "--quiet"], "gains file missing.json does not exist"),
+    (["scene", "--arms", "1"], "--arms must be an integer >= 2, got 1"),
+    (["scene", "--arms", "3", "scenes/cooperative.xml"], "--arms 3 builds a scene and --file reads one"),
+    (["plant", "--timestep", "-1e-3"], "timestep (--timestep) must be a positive number of seconds, got -0.001"),
+    (["bench", "--batch", "1", "--ticks", "-5"], "ticks (--ticks) must be an integer >= 1, got -5"),
+    (["bench", "--batch", "1", "--ticks", "0"], "ticks (--ticks) must be an integer >= 1, got 0"),
+    (["bench", "--parallel-compiles", "0"], "parallel_compiles (--parallel-compiles) must be an integer >= 1"),
+    (["bench", "--baseline-ticks", "0"], "baseline_ticks (--baseline-ticks) must be an integer >= 1"),
+    (["tune", "--group", "0"], "group (--group) must be an integer >= 1, got 0"),
+    (["tune", "--time-budget", "-5"], "time budget (--time-budget) must be a positive number of seconds, got -5.0"),
+    (["render", "--case", "disturb", "--size", "0x0"], "--size: width and height must be >= 16 pixels, got 0x0"),
 ])
 def test_bad_command_lines_are_refused_before_any_work(argv, message, tmp_path, capsys):
-    assert cli.main(argv + (["--out", str(tmp_path / "out")] if argv[0] in ("montecarlo", "experiments") else [])) == 2
+    out = {"montecarlo": "out", "experiments": "out", "tune": "out", "render": "out/a.gif"}.get(argv[0])
+    assert cli.main(argv + (["--out", str(tmp_path / out)] if out else [])) == 2
     assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # nothing written, no folder made
+
+
+def test_scene_summarises_the_n_arm_scene_it_is_asked_for(capsys):
+    assert cli.main(["scene", "--arms", "3"]) == 0
+    printed = capsys.readouterr().out
+    assert "scene of 3 arms, built in memory" in printed and "welds: 3 robot + 1 human" in printed
+
+
+def test_one_gains_check_serves_every_command(tmp_path, capsys):
+    """A gains file whose adaptation Euler factor Γ_d σ dt is 7.5 (every scenario would
+    diverge) is refused by every command that reads gains, naming the file and the field."""
+    path = tmp_path / "hot.json"
+    gains.save_gains(dataclasses.replace(gains.table_i(2), gamma_d=jnp.full(7, 1.5)), path)  # 1.5 x 500 x 0.01
+    values = json.loads(path.read_text()) | {"sigma": 500.0}
+    path.write_text(json.dumps(values))
+    want = f"gains file {path}: gains.gamma_d x sigma x dt = 7.5 must be < 1"
+    for argv in (["montecarlo", "--n", "2", "--gains", str(path), "--out", str(tmp_path / "mc"), "--quiet"],
+                 ["experiments", "--gains", str(path), "--out", str(tmp_path / "exp"), "--quiet"],
+                 ["render", "--case", "disturb", "--gains", str(path), "--out", str(tmp_path / "r.gif")],
+                 ["tune", "--init", str(path), "--out", str(tmp_path / "tune")]):
+        assert cli.main(argv) == 2, argv
+        assert want in capsys.readouterr().err, argv
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hot.json"]
+
+
+@pytest.mark.parametrize("values, error, message", [
+    ({"sigma": True}, ValueError, r"gains.sigma must be a number or a list of numbers, got True"),
+    ({"gamma_d": "0.1"}, ValueError, r"gains.gamma_d must be a number or a list of numbers, got '0.1'"),
+    ({"gamma1": [[0.5] * 12]}, ValueError, r"gains.gamma1 must be a number or a list of numbers"),
+])
+def test_gains_fields_must_be_numbers(values, error, message):
+    with pytest.raises(error, match=message):
+        gains.gains_from_dict(gains.gains_to_dict(gains.table_i(2)) | values)
+
+
+def test_gains_need_at_least_two_arms():
+    values = gains.gains_to_dict(gains.table_i(2))
+    with pytest.raises(ValueError, match=r"n_arms must be >= 2 \(the controller shares the load"):
+        gains.gains_from_dict(values, n_arms=1)
+    with pytest.raises(TypeError, match="n_arms must be an integer >= 2 or None, got '2'"):
+        gains.gains_from_dict(values, n_arms="2")
+
+
+def test_api_settings_of_the_wrong_kind_are_refused_naming_the_field():
+    from coopjax import human, montecarlo
+
+    with pytest.raises(ValueError, match=r"human.holds must be booleans"):
+        human.validate(dataclasses.replace(human.assist(), holds=jnp.asarray(0.3)))
+    for bad in (float("inf"), float("nan"), "1", None, True, 0.0):
+        with pytest.raises(ValueError, match=r"LoopConfig.max_error must be a finite number > 0"):
+            RO.LoopConfig(max_error=bad)
+    assert RO.LoopConfig(max_error=2).max_error == 2
+    with pytest.raises(ValueError, match=r"SamplerRanges.damping_ratio must be a pair of numbers \(low, high\), got 0.1"):
+        montecarlo.SamplerRanges(damping_ratio=0.1)
+    with pytest.raises(ValueError, match=r"SamplerRanges.follow_time must be a pair of numbers \(low, high\), got 'ab'"):
+        montecarlo.SamplerRanges(follow_time="ab")
+    with pytest.raises(ValueError, match=r"SamplerRanges.assist_share must be a number in \[0, 1\], got '0.5'"):
+        montecarlo.SamplerRanges(assist_share="0.5")

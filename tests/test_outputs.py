@@ -272,3 +272,38 @@ def test_a_ctrl_c_lost_in_a_garbage_collection_callback_still_ends_the_run():
     assert "still running" in out.stdout  # the interrupt was swallowed, as without the handler
     assert out.returncode == 130 and "interrupted" in out.stderr
     assert time.perf_counter() - t0 < 20
+
+
+# ------------------------------------------------------------------ folders of other runs
+
+
+def test_tune_and_compare_refuse_another_runs_folder_and_leave_nothing_when_refused(tmp_path, capsys):
+    mc = tmp_path / "mc"
+    outputs.claim_run_folder(mc, "coopjax montecarlo", {"n": 2}, resume=False)
+    (mc / "montecarlo.json").write_text("{}")
+    before = sorted(p.name for p in mc.iterdir())
+    assert cli.main(["tune", "--steps", "1", "--out", str(mc)]) == 2
+    assert f"--out {mc} holds the files of another run ('coopjax montecarlo'" in capsys.readouterr().err
+    assert sorted(p.name for p in mc.iterdir()) == before
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "todo.txt").write_text("mine")
+    assert cli.main(["tune", "--steps", "1", "--out", str(notes)]) == 2
+    assert f"--out {notes} holds files of something else (todo.txt)" in capsys.readouterr().err
+    # a resume of a folder that is not there, and a compare with a missing entry, create nothing
+    assert cli.main(["tune", "--resume", str(tmp_path / "gone")]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert cli.main(["compare", "--entry", f"a={tmp_path / 'nowhere'}", "--out", str(tmp_path / "cmp")]) == 2
+    assert "no montecarlo.json there" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mc", "notes"]
+
+
+def test_compare_refuses_a_monte_carlo_folder_as_its_output(tmp_path):
+    """The claim itself (the entries read first): a Monte Carlo folder is another run's."""
+    mc = tmp_path / "mc"
+    outputs.claim_run_folder(mc, "coopjax montecarlo", {"n": 2}, resume=False)
+    with pytest.raises(ValueError, match=r"holds the files of another run \('coopjax montecarlo'"):
+        outputs.claim_folder(mc, "coopjax compare")
+    own = outputs.claim_folder(tmp_path / "cmp", "coopjax compare")
+    outputs.write_manifest(own, "coopjax compare", {}, complete=True)
+    assert outputs.claim_folder(own, "coopjax compare") == own  # its own earlier output is written over
