@@ -775,8 +775,9 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     from tqdm.auto import tqdm
 
     if time_budget_s is not None and not (isinstance(time_budget_s, (int, float)) and math.isfinite(time_budget_s)
-                                          and time_budget_s > 0):
-        raise ValueError(f"time budget (--time-budget) must be a positive number of seconds, got {time_budget_s!r}")
+                                          and time_budget_s >= 0):  # 0: stop after this call's first step
+        raise ValueError(f"time budget (--time-budget) must be a finite number of seconds >= 0, "
+                         f"got {time_budget_s!r}")
     out = Path(out_dir)
     ranges = MC.SamplerRanges() if ranges is None else ranges
     dtype = B.float_dtype(config.dtype)

@@ -52,7 +52,7 @@ def test_durations_below_one_tick_or_infinite_are_refused(duration):
     (["bench", "--parallel-compiles", "0"], "parallel_compiles (--parallel-compiles) must be an integer >= 1"),
     (["bench", "--baseline-ticks", "0"], "baseline_ticks (--baseline-ticks) must be an integer >= 1"),
     (["tune", "--group", "0"], "group (--group) must be an integer >= 1, got 0"),
-    (["tune", "--time-budget", "-5"], "time budget (--time-budget) must be a positive number of seconds, got -5.0"),
+    (["tune", "--time-budget", "-5"], "time budget (--time-budget) must be a finite number of seconds >= 0, got -5.0"),
     (["render", "--case", "disturb", "--size", "0x0"], "--size: width and height must be >= 16 pixels, got 0x0"),
 ])
 def test_bad_command_lines_are_refused_before_any_work(argv, message, tmp_path, capsys):

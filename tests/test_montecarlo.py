@@ -37,7 +37,7 @@ def test_samples_stay_in_their_documented_ranges():
 
 
 def test_bad_ranges_are_refused():
-    with pytest.raises(ValueError, match=r"SamplerRanges.no_interaction_share must be in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"SamplerRanges.no_interaction_share must be a number in \[0, 1\], got 1.5"):
         MC.SamplerRanges(no_interaction_share=1.5)
     with pytest.raises(ValueError, match="SamplerRanges.follow_time must be a finite"):
         MC.SamplerRanges(follow_time=(0.1, 0.0))
