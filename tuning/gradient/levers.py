@@ -1,0 +1,158 @@
+"""The reverse-mode gradient's levers, measured side by side in one run.
+
+Each configuration runs in its own process.  On a GPU host the processes compile at the
+same time (a compile is one CPU thread) and then time their programs one at a time under a
+shared lock, so the numbers of one run compare; on a CPU of few cores (``--serial``) they
+run one after another, so that no compile shares the cores with a timing.  Per configuration: the tuner's forward value and its
+reverse-mode gradient (`coopjax.tune.Engine`, the 12 tied gain coordinates at σ = 500) over
+`--batch` sampled people and `--ticks` control ticks, each timed after a first call that
+compiles it; the ratio gradient / forward; the compile seconds; the device's peak memory;
+and, for a change of the physics, the RMS difference of the load pose x from the base
+configuration's forward run.
+
+    python tuning/gradient/levers.py --batch 1024 --ticks 100 --f32 --out DIR        # a GPU
+    python tuning/gradient/levers.py --batch 8 --ticks 20 --serial --out DIR         # the CPU
+
+The levers: the per-tick `jax.checkpoint` (on or off), the chunk length of the engine
+(ticks per compiled program) and the constraint solver's line-search iterations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+#: name: (per-tick checkpoint, chunk ticks, solver line-search iterations)
+CONFIGS = {
+    "base": (True, 100, 8),
+    "no_remat": (False, 100, 8),
+    "chunk_25": (True, 25, 8),
+    "no_remat_chunk_25": (False, 25, 8),
+    "ls_2": (True, 100, 2),
+    "ls_1": (True, 100, 1),
+}
+
+
+def worker(name: str, batch: int, ticks: int, f32: bool, lock: str) -> dict:
+    import jax
+    import numpy as np
+
+    from coopjax import bench, devices, scene
+    from coopjax import experiments as E
+    from coopjax import montecarlo as MC
+    from coopjax import plant as P
+    from coopjax import rollout as RO
+    from coopjax import tune as T
+    from coopjax.objective import Objective
+
+    dtype = devices.configure("float32" if f32 else "float64")
+    checkpoint, chunk, ls = CONFIGS[name]
+    setup = E.paper_setup(E.DURATION, dtype)
+    model, _ = scene.load_scene()
+    model.opt.ls_iterations = ls
+    setup = dataclasses.replace(setup, plant=P.make_plant(model),
+                                config=dataclasses.replace(setup.config, checkpoint=checkpoint))
+    dt = setup.config.controller.dt
+    space = T.GainSpace(E.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
+    chunk = min(chunk, ticks)
+    engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
+    people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
+    theta = space.initial()
+    out = {"config": name, "checkpoint": checkpoint, "chunk_ticks": chunk, "ls_iterations": ls, "batch": batch,
+           "ticks": ticks, "dtype": np.dtype(setup.dtype).name, "device": bench._device_info()}
+    for key, grad in (("forward", False), ("reverse", True)):
+        t0 = time.perf_counter()
+        engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles, and one chunk of work
+        first = time.perf_counter() - t0
+        with bench._timing_lock(lock):
+            t0 = time.perf_counter()
+            res = engine.value_and_grad(theta, people, ticks, grad=grad)
+            seconds = time.perf_counter() - t0
+        out[key] = {"seconds": seconds, "compile_s": max(first - seconds * chunk / ticks, 0.0),
+                    "peak_bytes": bench._peak_bytes()}
+        print(f"{name} {key}: {seconds:.3f} s, compile about {out[key]['compile_s']:.0f} s", file=sys.stderr,
+              flush=True)
+    out |= {"ratio": out["reverse"]["seconds"] / out["forward"]["seconds"], "loss": res.loss,
+            "grad": {k: np.asarray(v).tolist() for k, v in res.grad.items()},
+            "gradient_finite": bool(all(np.all(np.isfinite(np.asarray(v))) for v in res.grad.values())),
+            "diverged_share": float(res.diverged.mean())}
+    # the load pose over the horizon, for the trajectory difference of a physics lever
+    study = E.paper_study(E.DURATION, setup=setup)
+    few = jax.tree_util.tree_map(lambda a: a[:ticks], study.reference)
+    traj = jax.jit(jax.vmap(lambda sc: RO.rollout(setup.plant, setup.config, study.gains, sc, few)))(study.scenarios)
+    out["x"] = np.asarray(traj.x).tolist()
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--batch", type=int, default=1024)
+    p.add_argument("--ticks", type=int, default=100)
+    p.add_argument("--f32", action="store_true")
+    p.add_argument("--configs", default=",".join(CONFIGS))
+    p.add_argument("--serial", action="store_true", help="one configuration at a time (a CPU)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--worker")
+    p.add_argument("--lock")
+    args = p.parse_args()
+    if args.worker:
+        print(json.dumps(worker(args.worker, args.batch, args.ticks, args.f32, args.lock)))
+        return 0
+    names = [c for c in args.configs.split(",") if c]
+    unknown = [c for c in names if c not in CONFIGS]
+    if unknown:
+        raise SystemExit(f"--configs: unknown {unknown}; allowed: {list(CONFIGS)}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    lock = tempfile.mkstemp()[1]
+    runs = {}
+    for name in names:
+        cmd = [sys.executable, __file__, "--worker", name, "--batch", str(args.batch), "--ticks", str(args.ticks),
+               "--lock", lock, "--out", str(out)] + (["--f32"] if args.f32 else [])
+        runs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=os.environ)
+        if args.serial:
+            runs[name] = (runs[name], runs[name].communicate()[0])
+    rows = {}
+    for name, proc in runs.items():
+        proc, text = proc if args.serial else (proc, proc.communicate()[0])
+        if proc.returncode:
+            rows[name] = {"config": name, "error": f"exit {proc.returncode}"}
+        else:
+            rows[name] = json.loads(text.strip().splitlines()[-1])
+        (out / f"{name}.json").write_text(json.dumps(rows[name]))
+    print(table(rows))
+    return 0
+
+
+def table(rows: dict) -> str:
+    import numpy as np
+
+    base = rows.get("base", {}).get("x")
+    header = ("| configuration | checkpoint | chunk | ls iter | forward (s) | reverse (s) | ratio "
+              "| compile fwd / rev (s) | peak memory (GB) | RMS dx vs base (m, rad) |")
+    lines = [header, "|" + " --- |" * 10]
+    for name, r in rows.items():
+        if "error" in r:
+            lines.append(f"| {name} | | | | | | | | | {r['error']} |")
+            continue
+        dx = ""
+        if base is not None:
+            d = np.asarray(r["x"]) - np.asarray(base)
+            dx = f"{np.sqrt(np.mean(d[..., :3] ** 2)):.1e}, {np.sqrt(np.mean(d[..., 3:] ** 2)):.1e}"
+        peak = r["reverse"]["peak_bytes"]
+        lines.append(f"| {name} | {r['checkpoint']} | {r['chunk_ticks']} | {r['ls_iterations']} | "
+                     f"{r['forward']['seconds']:.3f} | {r['reverse']['seconds']:.3f} | {r['ratio']:.2f} | "
+                     f"{r['forward']['compile_s']:.0f} / {r['reverse']['compile_s']:.0f} | "
+                     f"{'' if peak is None else f'{peak / 1e9:.1f}'} | {dx} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
