@@ -50,6 +50,7 @@ from coopjax import outputs
 from coopjax import plant as P
 from coopjax import scene
 from coopjax import tune as T
+from coopjax._checks import is_integer
 from coopjax.objective import Objective
 
 TIMED_CHUNKS = 3
@@ -345,7 +346,7 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
               "baseline_scenarios (--baseline-scenarios)": (baseline_scenarios, 0),
               "baseline_ticks (--baseline-ticks)": (baseline_ticks, 1)}
     for name, (value, low) in counts.items():
-        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= low):
+        if not (is_integer(value) and value >= low):
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     if out is not None:
         outputs.output_file(out)  # refused now, not after the run

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from coopjax import outputs
+from coopjax._checks import is_integer, is_real
 from coopjax._pytree import pytree_dataclass
 
 #: Table I as read in spec section 9, axis order [s_x s_y s_z | φ θ ψ | p_i x y z].
@@ -153,10 +154,9 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
     or (with `dt`, the control period: None skips it) whose adaptation Euler factors reach
     `EULER_BOUND` (`check_euler_factors`), naming the field.  Call it where gains enter
     (not inside jit)."""
-    if not isinstance(n_arms, (int, np.integer)) or isinstance(n_arms, bool):
-        if n_arms is not None:
-            raise TypeError(f"n_arms must be an integer >= 2 or None, got {n_arms!r}")
-    elif n_arms < 2:
+    if n_arms is not None and not is_integer(n_arms):
+        raise TypeError(f"n_arms must be an integer >= 2 or None, got {n_arms!r}")
+    if n_arms is not None and n_arms < 2:
         raise ValueError(f"n_arms must be >= 2 (the controller shares the load between at least 2 arms), got {n_arms}")
     shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)} | {f: () for f in LAW_FIELDS}
     if n_arms is not None:
@@ -235,11 +235,9 @@ def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gain
 
 def _numbers(value) -> bool:
     """A real number (not a bool) or a flat list of them."""
-    def number(v):
-        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
     if isinstance(value, (list, tuple, np.ndarray)):
-        return all(number(v) for v in np.asarray(value, dtype=object).reshape(-1)) and np.ndim(value) <= 1
-    return number(value)
+        return all(is_real(v) for v in np.asarray(value, dtype=object).reshape(-1)) and np.ndim(value) <= 1
+    return is_real(value)
 
 
 def save_gains(gains: Gains, path: str | Path) -> None:

@@ -32,6 +32,7 @@ from coopjax import metrics as Mt
 from coopjax import outputs
 from coopjax import plots
 from coopjax import rollout as RO
+from coopjax._checks import is_real
 from coopjax.rollout import Scenario, SensorNoise
 
 
@@ -71,14 +72,12 @@ class SamplerRanges:
     noise_scale: tuple = (0.0, 1.0)
 
     def __post_init__(self):
-        def real(x):
-            return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name.endswith("_share"):
-                if not (real(v) and 0.0 <= v <= 1.0):
+                if not (is_real(v) and 0.0 <= v <= 1.0):
                     raise ValueError(f"SamplerRanges.{f.name} must be a number in [0, 1], got {v!r}")
-            elif not (isinstance(v, (tuple, list)) and len(v) == 2 and all(real(x) for x in v)):
+            elif not (isinstance(v, (tuple, list)) and len(v) == 2 and all(is_real(x) for x in v)):
                 raise ValueError(f"SamplerRanges.{f.name} must be a pair of numbers (low, high), got {v!r}")
             elif not (np.isfinite(v).all() and v[0] <= v[1]):
                 raise ValueError(f"SamplerRanges.{f.name} must be a finite (low, high) with low <= high, got {v}")

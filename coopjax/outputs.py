@@ -153,10 +153,11 @@ def _read_manifest(folder: Path) -> dict | None:
         return {}
 
 
-def _refuse_foreign(folder: Path, old: dict | None, command: str, flag: str) -> None:
-    """Refuse a folder that holds another command's run, or files of no run, naming them."""
+def _refuse_foreign(folder: Path, old: dict | None, command: str, flag: str, settings: dict | None = None) -> None:
+    """Refuse a folder whose manifest `old` is another command's run (or, given `settings`,
+    a run of other settings), or that holds files of no run, naming them."""
     if old is not None:
-        if old.get("command") != command:
+        if old.get("command") != command or (settings is not None and old.get("settings") != strict_json(settings)):
             raise ValueError(f"{flag} {folder} holds the files of another run ({old.get('command')!r} with "
                              f"{old.get('settings')}): name another folder, or clear it first")
         return
@@ -173,7 +174,7 @@ def claim_folder(folder, command: str, flag: str = "--out") -> Path:
     run's folder and files of something else are refused, naming them, and nothing is
     created then.  The caller writes the manifest (`write_manifest`)."""
     path = Path(folder)
-    _refuse_foreign(path, _read_manifest(path) if path.is_dir() else None, command, flag)
+    _refuse_foreign(path, _read_manifest(path), command, flag)
     return output_dir(path, flag)
 
 
@@ -184,23 +185,21 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
     the run there (nothing is created otherwise) and keeps the manifest's record of the
     parts done, so a kill right after the resume loses none of them.  Writes the manifest
     marked incomplete.  `settings` (JSON-able) identify the run."""
-    if resume and not (Path(folder) / MANIFEST).is_file():
-        raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
     path = Path(folder)
-    old = _read_manifest(path) if path.is_dir() else None
-    _refuse_foreign(path, old, command, flag)
+    old = _read_manifest(path)
+    if resume and old is None:
+        raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
+    _refuse_foreign(path, old, command, flag, settings)
     folder = output_dir(path, "--resume" if resume else flag)
-    old = old or {}
-    if old and old.get("settings") != strict_json(settings):
-        raise ValueError(f"{flag} {folder} holds the files of another run ({old.get('command')!r} with "
-                         f"{old.get('settings')}): name another folder, or clear it first")
-    if old and not resume and not old.get("complete"):
+    if old is not None and not resume and not old.get("complete"):
         raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "
                          "to continue it, or clear it")
-    kept = {k: v for k, v in old.items() if k not in ("command", "settings", "complete", "files", "versions")}
-    files = [folder / f for f in old.get("files", [])]
-    write_manifest(folder, command, settings, complete=False, files=files if resume else (),
-                   extra=kept if resume else None)
+    if resume:  # the record of the parts done, and the files written so far
+        kept = {k: v for k, v in old.items() if k not in ("command", "settings", "complete", "files", "versions")}
+        write_manifest(folder, command, settings, complete=False, files=[folder / f for f in old.get("files", [])],
+                       extra=kept)
+    else:
+        write_manifest(folder, command, settings, complete=False)
     return folder
 
 

@@ -226,8 +226,8 @@ def render(study: B.Study, out, fps: float = 20.0, width: int = 320, height: int
     """Run `study` (and the studies `others`, e.g. the same case under another controller),
     draw their scenarios side by side at `fps` frames per second of simulated time (over
     the reference's whole duration) and write them to `out`."""
-    outputs.output_file(out, suffixes=(".gif", ".mp4"))  # refused now, not after the run
     check_size(width, height)
+    outputs.output_file(out, suffixes=(".gif", ".mp4"))  # refused now, not after the run
     dt = study.config.controller.dt
     if not 0 < fps <= 1 / dt:
         raise ValueError(f"--fps must be in (0, {1 / dt:g}] (the control rate), got {fps}")

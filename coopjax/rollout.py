@@ -30,6 +30,7 @@ from coopjax import controller as C
 from coopjax import human as H
 from coopjax import load as L
 from coopjax import plant as P
+from coopjax._checks import is_integer, is_real
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import Gains
 from coopjax.references import ReferenceTrajectory
@@ -57,12 +58,11 @@ class LoopConfig:
     def __post_init__(self):
         for name, low in (("substeps", 1), ("delay_ticks", 0)):
             v = getattr(self, name)
-            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
+            if not (is_integer(v) and v >= low):
                 raise ValueError(f"LoopConfig.{name} must be an integer >= {low}, got {v!r}")
             object.__setattr__(self, name, int(v))  # NumPy integers too; the field is static
         m = self.max_error
-        if not (isinstance(m, (int, float, np.integer, np.floating)) and not isinstance(m, bool)
-                and math.isfinite(m) and m > 0):
+        if not (is_real(m) and math.isfinite(m) and m > 0):
             raise ValueError(f"LoopConfig.max_error must be a finite number > 0 (m or rad), got {m!r}")
 
 

@@ -56,6 +56,7 @@ from coopjax import montecarlo as MC
 from coopjax import outputs, plots
 from coopjax import rollout as RO
 from coopjax import saturation as Sat
+from coopjax._checks import is_integer, is_real
 from coopjax._pytree import split_floats
 from coopjax._xla import compile_seconds
 from coopjax.objective import TERMS, Objective
@@ -540,7 +541,7 @@ class TuneConfig:
         if self.group is not None:
             checks.append(("group (--group)", self.group, 1))
         for name, value, low in checks:
-            if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= low):
+            if not (is_integer(value) and value >= low):
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         for name in ("horizon", "chunk", "val_horizon"):
             v = getattr(self, name)
@@ -774,7 +775,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     call makes at least one step, and a later ``resume`` with a larger budget goes on."""
     from tqdm.auto import tqdm
 
-    if time_budget_s is not None and not (isinstance(time_budget_s, (int, float)) and math.isfinite(time_budget_s)
+    if time_budget_s is not None and not (is_real(time_budget_s) and math.isfinite(time_budget_s)
                                           and time_budget_s >= 0):  # 0: stop after this call's first step
         raise ValueError(f"time budget (--time-budget) must be a finite number of seconds >= 0, "
                          f"got {time_budget_s!r}")
