@@ -63,13 +63,13 @@ def test_bench_prints_and_writes_every_number(tmp_path, capsys):
     for row in report["throughput"]:
         assert row["physics_steps_per_s"] > 0 and row["compile_s"] > 0 and row["ratio_to_baseline"] > 0
         assert row["scenarios_per_s"] == pytest.approx(row["physics_steps_per_s"] / 20000)
-    for mode in ("reverse", "forward"):
-        g = report["gradient"][mode]
+    rows = {g["config"]: g for g in report["gradients"]}
+    assert list(rows) == ["reverse", "forward"]
+    for g in rows.values():
         assert g["gradient_finite"] and np.isfinite(g["loss"]) and g["grad_norm"] > 0 and g["ratio"] > 1.0
-        assert g["forward"]["seconds"] > 0 and g[f"{mode}_gradient"]["compile_s"] >= 0
-    assert report["gradient"]["reverse"]["loss"] == pytest.approx(report["gradient"]["forward"]["loss"], rel=1e-5)
-    assert report["gradient"]["reverse"]["grad_norm"] == pytest.approx(report["gradient"]["forward"]["grad_norm"],
-                                                                      rel=1e-3)
+        assert g["forward"]["seconds"] > 0 and g["gradient"]["compile_s"] >= 0 and g["ls_iterations"] == 8
+    assert rows["reverse"]["loss"] == pytest.approx(rows["forward"]["loss"], rel=1e-5)
+    assert rows["reverse"]["grad_norm"] == pytest.approx(rows["forward"]["grad_norm"], rel=1e-3)
     (c,) = report["compile"]
     assert c["hlo_lines"] > 1000 and c["compile_s"] > 0 and c["physics_steps_per_s"] > 0
-    assert "forward-mode gradient" in printed and "cold compile" in printed
+    assert "| reverse | reverse | 8 | 3 x 20 |" in printed and "cold compile" in printed

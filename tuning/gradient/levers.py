@@ -37,10 +37,11 @@ CONFIGS = {
     "no_remat_chunk_25": (False, 25, 8),
     "ls_2": (True, 100, 2),
     "ls_1": (True, 100, 1),
+    "ls_0": (True, 100, 0),
 }
 
 
-def worker(name: str, batch: int, ticks: int, f32: bool, lock: str) -> dict:
+def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int = 1) -> dict:
     import jax
     import numpy as np
 
@@ -71,10 +72,12 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str) -> dict:
         t0 = time.perf_counter()
         engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles, and one chunk of work
         first = time.perf_counter() - t0
+        seconds = float("inf")
         with bench._timing_lock(lock):
-            t0 = time.perf_counter()
-            res = engine.value_and_grad(theta, people, ticks, grad=grad)
-            seconds = time.perf_counter() - t0
+            for _ in range(repeat):  # the fastest of `repeat` calls: a shared CPU's noise only adds
+                t0 = time.perf_counter()
+                res = engine.value_and_grad(theta, people, ticks, grad=grad)
+                seconds = min(seconds, time.perf_counter() - t0)
         out[key] = {"seconds": seconds, "compile_s": max(first - seconds * chunk / ticks, 0.0),
                     "peak_bytes": bench._peak_bytes()}
         print(f"{name} {key}: {seconds:.3f} s, compile about {out[key]['compile_s']:.0f} s", file=sys.stderr,
@@ -98,12 +101,13 @@ def main() -> int:
     p.add_argument("--f32", action="store_true")
     p.add_argument("--configs", default=",".join(CONFIGS))
     p.add_argument("--serial", action="store_true", help="one configuration at a time (a CPU)")
+    p.add_argument("--repeat", type=int, default=1, help="timed calls per program, the fastest kept")
     p.add_argument("--out", required=True)
     p.add_argument("--worker")
     p.add_argument("--lock")
     args = p.parse_args()
     if args.worker:
-        print(json.dumps(worker(args.worker, args.batch, args.ticks, args.f32, args.lock)))
+        print(json.dumps(worker(args.worker, args.batch, args.ticks, args.f32, args.lock, args.repeat)))
         return 0
     names = [c for c in args.configs.split(",") if c]
     unknown = [c for c in names if c not in CONFIGS]
@@ -115,7 +119,7 @@ def main() -> int:
     runs = {}
     for name in names:
         cmd = [sys.executable, __file__, "--worker", name, "--batch", str(args.batch), "--ticks", str(args.ticks),
-               "--lock", lock, "--out", str(out)] + (["--f32"] if args.f32 else [])
+               "--lock", lock, "--out", str(out), "--repeat", str(args.repeat)] + (["--f32"] if args.f32 else [])
         runs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=os.environ)
         if args.serial:
             runs[name] = (runs[name], runs[name].communicate()[0])
@@ -135,14 +139,18 @@ def table(rows: dict) -> str:
     import numpy as np
 
     base = rows.get("base", {}).get("x")
+    base_grad = rows.get("base", {}).get("grad")
     header = ("| configuration | checkpoint | chunk | ls iter | forward (s) | reverse (s) | ratio "
-              "| compile fwd / rev (s) | peak memory (GB) | RMS dx vs base (m, rad) |")
-    lines = [header, "|" + " --- |" * 10]
+              "| compile fwd / rev (s) | peak memory (GB) | RMS dx vs base (m, rad) | max rel. ∇ diff vs base |")
+    lines = [header, "|" + " --- |" * 11]
     for name, r in rows.items():
         if "error" in r:
-            lines.append(f"| {name} | | | | | | | | | {r['error']} |")
+            lines.append(f"| {name} | | | | | | | | | | {r['error']} |")
             continue
-        dx = ""
+        dx = dg = ""
+        if base_grad is not None:
+            g, g0 = (np.concatenate([np.ravel(v[k]) for k in sorted(v)]) for v in (r["grad"], base_grad))
+            dg = f"{np.max(np.abs(g - g0)) / np.max(np.abs(g0)):.1e}"
         if base is not None:
             d = np.asarray(r["x"]) - np.asarray(base)
             dx = f"{np.sqrt(np.mean(d[..., :3] ** 2)):.1e}, {np.sqrt(np.mean(d[..., 3:] ** 2)):.1e}"
@@ -150,7 +158,7 @@ def table(rows: dict) -> str:
         lines.append(f"| {name} | {r['checkpoint']} | {r['chunk_ticks']} | {r['ls_iterations']} | "
                      f"{r['forward']['seconds']:.3f} | {r['reverse']['seconds']:.3f} | {r['ratio']:.2f} | "
                      f"{r['forward']['compile_s']:.0f} / {r['reverse']['compile_s']:.0f} | "
-                     f"{'' if peak is None else f'{peak / 1e9:.1f}'} | {dx} |")
+                     f"{'' if peak is None else f'{peak / 1e9:.1f}'} | {dx} | {dg} |")
     return "\n".join(lines)
 
 

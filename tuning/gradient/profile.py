@@ -1,0 +1,245 @@
+"""Where the tuner's reverse-mode gradient spends its time, stage by stage.
+
+Every part of one control tick runs as its own program over `--batch` people at a state of
+the closed loop `--warm` ticks into the paper's task, each vmapped over the people and timed
+after a first call that compiles it: its forward, and its vector-Jacobian product (the
+forward it differentiates and the backward pass, w.r.t. every floating input), with the
+bytes XLA's cost analysis says each program reads and writes (it counts a loop's body once,
+so the loop's row reads as one step's).  The parts, in the order a tick
+runs them:
+
+* the seven stages of one MJX physics step, in `mjx.step`'s order: kinematics (and the
+  centres of mass), the mass matrix (composite rigid bodies), its factorisation, the
+  constraint rows (the welds' Jacobians and the transmission), the smooth forces (velocity,
+  actuation, the unconstrained acceleration), the constraint solve (one Newton iteration and
+  its line search) and the integration (semi-implicit Euler with its own factorisation);
+  their chain reproduces `mjx.step` (checked);
+* the whole physics step (`mjx.step`, one program) and the tick's loop of `substeps` steps,
+  as the plant runs it and with each step under `jax.checkpoint` (its VJP then keeps the
+  step's inputs only and recomputes the step);
+* the measurement (`rollout.measure`: kinematics, Jacobians, the load's and the person's
+  terms) and the controller tick (`controller.controller_tick`).
+
+Then the tuner's own chunk programs (`tune.Engine`, the 12 tied gain coordinates at
+σ = 500, chunks of `--chunk` ticks): the forward value and the reverse-mode gradient over
+`--ticks` ticks, so that the per-tick sum of the parts can be set against the programs the
+tuner runs.
+
+    python tuning/gradient/profile.py --batch 8 --out DIR             # the CPU, float64
+    python tuning/gradient/profile.py --batch 1024 --f32 --out DIR    # a GPU
+
+Writes DIR/profile.json and prints the table (markdown).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _stages():
+    from mujoco.mjx._src import collision_driver, constraint, sensor, smooth, solver
+    from mujoco.mjx._src import forward as F
+
+    def chain(*fns):
+        def run(m, d):
+            for fn in fns:
+                d = fn(m, d)
+            return d
+        return run
+
+    return {  # mjx.forward's fwd_position split in four, then the rest of mjx.step
+        "kinematics": chain(smooth.kinematics, smooth.com_pos, smooth.camlight, smooth.tendon),
+        "mass matrix": chain(smooth.crb, smooth.tendon_armature),
+        "factorisation": smooth.factor_m,
+        "constraint rows": chain(collision_driver.collision, constraint.make_constraint, smooth.transmission,
+                                 sensor.sensor_pos),
+        "smooth forces": chain(F.fwd_velocity, sensor.sensor_vel, F.fwd_actuation, F.fwd_acceleration),
+        "constraint solve": chain(solver.solve, sensor.sensor_acc),
+        "integration": F.euler,
+    }
+
+
+def _time(fn, *args, repeat: int):
+    """(seconds of one call after the first, seconds of the first call, bytes accessed)."""
+    import jax
+
+    compiled = jax.jit(fn).lower(*args).compile()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best, first, float((cost or {}).get("bytes accessed", float("nan")))
+
+
+def _forward_and_vjp(f, x, repeat: int) -> dict:
+    """Time f(x) and its VJP (w.r.t. x's floating leaves, cotangent ones) on a batch x."""
+    import jax
+    import jax.numpy as jnp
+
+    from coopjax._pytree import split_floats
+
+    floats, others, rebuild = split_floats(x)
+
+    def in_floats(fl, ot):
+        return split_floats(f(rebuild(fl, ot)))[0]
+
+    def vjp(fl, ot):
+        out, pull = jax.vjp(lambda a: in_floats(a, ot), fl)
+        return pull(jax.tree_util.tree_map(jnp.ones_like, out))
+
+    fwd = _time(jax.vmap(in_floats), floats, others, repeat=repeat)
+    rev = _time(jax.vmap(vjp), floats, others, repeat=repeat)
+    return {"forward_s": fwd[0], "vjp_s": rev[0], "forward_bytes": fwd[2], "vjp_bytes": rev[2]}
+
+
+def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mujoco import mjx
+
+    from coopjax import bench, devices
+    from coopjax import controller as C
+    from coopjax import experiments as E
+    from coopjax import montecarlo as MC
+    from coopjax import plant as P
+    from coopjax import rollout as RO
+    from coopjax import tune as T
+    from coopjax.objective import Objective
+
+    dtype = devices.configure("float32" if f32 else "float64")
+    setup = E.paper_setup(E.DURATION, dtype)
+    plant, config, ref = setup.plant, setup.config, setup.reference
+    people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
+    gains = E.gain_sets(setup.dtype)["sigma_500"]
+
+    # the closed loop `warm` ticks in: the states every part starts from
+    def warm_up(sc):
+        loop = RO.initial_loop_state(plant, config, sc, ref.n_ticks)
+        return RO.advance(plant, config, gains, sc, ref, loop, jnp.arange(warm, dtype=jnp.int32))
+    loops, records = jax.jit(jax.vmap(warm_up))(people)
+    tau = records.tau[:, -1]
+    command = jax.vmap(lambda s: P.initial_human_command(plant))(people.adaptive)
+
+    def step_data(state, tau, command):
+        return P._data(plant, state).replace(ctrl=plant.data.ctrl.at[plant.robot_actuators].set(tau)
+                                             .at[np.asarray(plant.index.human_actuators)].set(command))
+    d0 = jax.jit(jax.vmap(step_data))(loops.plant, tau, command)
+    model = plant.model
+
+    rows = {}
+    d = d0
+    for name, stage in _stages().items():
+        rows[name] = _forward_and_vjp(lambda x, stage=stage: stage(model, x), d, repeat)
+        d = jax.jit(jax.vmap(lambda x, stage=stage: stage(model, x)))(d)
+        print(f"{name}: {rows[name]}", file=sys.stderr, flush=True)
+    whole = jax.jit(jax.vmap(lambda x: mjx.step(model, x)))(d0)
+    chain_error = max(float(jnp.max(jnp.abs(getattr(d, f) - getattr(whole, f)))) for f in ("qpos", "qvel"))
+    if not chain_error < (1e-9 if np.dtype(dtype) == np.float64 else 1e-4):  # else the times mean nothing
+        raise RuntimeError(f"the stages' chain differs from mjx.step by {chain_error:.3g} (an MJX change?)")
+    rows["physics step (mjx.step)"] = _forward_and_vjp(lambda x: mjx.step(model, x), d0, repeat)
+
+    holds = people.human.holds
+    substeps = config.substeps
+    loop_in = (loops.plant, tau, command, holds)
+    rows[f"{substeps} physics steps (one tick)"] = _forward_and_vjp(
+        lambda a: P.simulate_with_human_wrench(plant, a[0], a[1], a[2], a[3], substeps), loop_in, repeat)
+
+    def checkpointed_steps(a):  # the same loop with each step under jax.checkpoint
+        body = jax.checkpoint(lambda _, c: P.step_with_human_wrench(plant, c[0], a[1], a[2], a[3]))
+        return jax.lax.fori_loop(0, substeps, body, (a[0], jnp.zeros(6, dtype=a[0].qpos.dtype)))
+    rows[f"{substeps} physics steps, each checkpointed"] = _forward_and_vjp(checkpointed_steps, loop_in, repeat)
+
+    noise = RO.no_noise(dtype)
+    key = jax.random.PRNGKey(0)
+    rows["measurement"] = _forward_and_vjp(lambda s: RO.measure(plant, s, noise, key)[0], loops.plant, repeat)
+    meas = jax.jit(jax.vmap(lambda s: RO.measure(plant, s, noise, key)[0]))(loops.plant)
+    refs = jax.tree_util.tree_map(lambda a: a[warm], ref.refs)
+    limit = jnp.asarray(plant.torque_limit, dtype)
+    ccfg = config.controller
+
+    def tick(a):
+        state, m, model_c, adaptive = a
+        return C.controller_tick(ccfg, model_c, gains, state, m, refs, adaptive, torque_limit=limit)[:2]
+    rows["controller tick"] = _forward_and_vjp(tick, (loops.controller, meas, people.model, people.adaptive), repeat)
+    for name, r in rows.items():
+        if name not in _stages():
+            print(f"{name}: {r}", file=sys.stderr, flush=True)
+
+    # the tuner's chunk programs
+    space = T.GainSpace(gains, ccfg.dt, tie=True)
+    engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
+    theta = space.initial()
+    tuner = {}
+    for key_, grad in (("forward", False), ("reverse", True)):
+        engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles
+        t0 = time.perf_counter()
+        engine.value_and_grad(theta, people, ticks, grad=grad)
+        tuner[key_] = time.perf_counter() - t0
+        print(f"tuner {key_}: {tuner[key_]:.3f} s over {ticks} ticks", file=sys.stderr, flush=True)
+    return {"device": bench._device_info(), "batch": batch, "dtype": np.dtype(dtype).name, "warm_ticks": warm,
+            "substeps": substeps, "chain_error": chain_error, "parts": rows,
+            "tuner": {"ticks": ticks, "chunk_ticks": chunk, "forward_s": tuner["forward"],
+                      "reverse_s": tuner["reverse"]},
+            "date": time.strftime("%Y-%m-%d")}
+
+
+def table(report: dict) -> str:
+    parts, sub = report["parts"], report["substeps"]
+    stage_names = list(_stages())
+    step_vjp = sum(parts[n]["vjp_s"] for n in stage_names)
+    lines = [f"device: {report['device']['machine']}; {report['batch']} people, {report['dtype']}; "
+             f"the stages' chain reproduces mjx.step to {report['chain_error']:.1e}", "",
+             "| part | forward (ms) | VJP (ms) | VJP / forward | share of the stages' VJP | forward MB | VJP MB |",
+             "|" + " --- |" * 7]
+    for name, r in parts.items():
+        share = f"{r['vjp_s'] / step_vjp:.0%}" if name in stage_names else ""
+        lines.append(f"| {name} | {1e3 * r['forward_s']:.3f} | {1e3 * r['vjp_s']:.3f} | "
+                     f"{r['vjp_s'] / r['forward_s']:.1f} | {share} | {r['forward_bytes'] / 1e6:,.1f} | "
+                     f"{r['vjp_bytes'] / 1e6:,.1f} |")
+    loop = parts[f"{sub} physics steps (one tick)"]
+    tick_f = loop["forward_s"] + parts["measurement"]["forward_s"] + parts["controller tick"]["forward_s"]
+    tick_v = loop["vjp_s"] + parts["measurement"]["vjp_s"] + parts["controller tick"]["vjp_s"]
+    tu = report["tuner"]
+    n = tu["ticks"]
+    lines += ["", f"one tick from its parts (the {sub}-step loop + measurement + controller): forward "
+                  f"{1e3 * tick_f:.3f} ms, VJP {1e3 * tick_v:.3f} ms ({tick_v / tick_f:.1f}x)",
+              f"the tuner over {n} ticks (chunks of {tu['chunk_ticks']}): forward {1e3 * tu['forward_s'] / n:.3f} "
+              f"ms a tick, reverse-mode gradient {1e3 * tu['reverse_s'] / n:.3f} ms a tick "
+              f"({tu['reverse_s'] / tu['forward_s']:.1f}x)"]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--f32", action="store_true", help="float32 (a GPU); default float64")
+    p.add_argument("--warm", type=int, default=50, help="ticks of the closed loop before the profiled state")
+    p.add_argument("--ticks", type=int, default=20, help="the tuner's horizon (ticks)")
+    p.add_argument("--chunk", type=int, default=10, help="the tuner's chunk (ticks)")
+    p.add_argument("--repeat", type=int, default=5, help="timed calls per program (the fastest is kept)")
+    p.add_argument("--out", required=True)
+    args = p.parse_args()
+    for name in ("batch", "warm", "ticks", "chunk", "repeat"):
+        if getattr(args, name) < 1:
+            raise SystemExit(f"--{name} must be a positive integer, got {getattr(args, name)}")
+    report = profile(args.batch, args.f32, args.warm, args.ticks, args.chunk, args.repeat)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "profile.json").write_text(json.dumps(report, indent=1))
+    print(table(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
