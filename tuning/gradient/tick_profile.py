@@ -22,11 +22,11 @@ runs them:
 
 Then the tuner's own chunk programs (`tune.Engine`, the 12 tied gain coordinates at
 σ = 500, chunks of `--chunk` ticks): the forward value and the reverse-mode gradient over
-`--ticks` ticks, so that the per-tick sum of the parts can be set against the programs the
+`--ticks` ticks (each the fastest of `--repeat` calls, as every part above), so that the per-tick sum of the parts can be set against the programs the
 tuner runs.
 
-    python tuning/gradient/profile.py --batch 8 --out DIR             # the CPU, float64
-    python tuning/gradient/profile.py --batch 1024 --f32 --out DIR    # a GPU
+    python tuning/gradient/tick_profile.py --batch 2 --out DIR             # the CPU (its gradient group), float64
+    python tuning/gradient/tick_profile.py --batch 1024 --f32 --out DIR    # a GPU
 
 Writes DIR/profile.json and prints the table (markdown).
 """
@@ -64,7 +64,7 @@ def _stages():
 
 
 def _time(fn, *args, repeat: int):
-    """(seconds of one call after the first, seconds of the first call, bytes accessed)."""
+    """(the fastest of `repeat` calls after the first, the first call's seconds, bytes accessed)."""
     import jax
 
     compiled = jax.jit(fn).lower(*args).compile()
@@ -183,9 +183,11 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     tuner = {}
     for key_, grad in (("forward", False), ("reverse", True)):
         engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles
-        t0 = time.perf_counter()
-        engine.value_and_grad(theta, people, ticks, grad=grad)
-        tuner[key_] = time.perf_counter() - t0
+        tuner[key_] = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            engine.value_and_grad(theta, people, ticks, grad=grad)
+            tuner[key_] = min(tuner[key_], time.perf_counter() - t0)
         print(f"tuner {key_}: {tuner[key_]:.3f} s over {ticks} ticks", file=sys.stderr, flush=True)
     return {"device": bench._device_info(), "batch": batch, "dtype": np.dtype(dtype).name, "warm_ticks": warm,
             "substeps": substeps, "chain_error": chain_error, "parts": rows,
@@ -198,15 +200,17 @@ def table(report: dict) -> str:
     parts, sub = report["parts"], report["substeps"]
     stage_names = list(_stages())
     step_vjp = sum(parts[n]["vjp_s"] for n in stage_names)
+    step_bytes = sum(parts[n]["vjp_bytes"] for n in stage_names)
     lines = [f"device: {report['device']['machine']}; {report['batch']} people, {report['dtype']}; "
              f"the stages' chain reproduces mjx.step to {report['chain_error']:.1e}", "",
-             "| part | forward (ms) | VJP (ms) | VJP / forward | share of the stages' VJP | forward MB | VJP MB |",
-             "|" + " --- |" * 7]
+             "| part | forward (ms) | VJP (ms) | VJP / forward | forward MB | VJP MB | VJP / forward bytes "
+             "| share of the stages' VJP: time, bytes |",
+             "|" + " --- |" * 8]
     for name, r in parts.items():
-        share = f"{r['vjp_s'] / step_vjp:.0%}" if name in stage_names else ""
+        share = f"{r['vjp_s'] / step_vjp:.0%}, {r['vjp_bytes'] / step_bytes:.0%}" if name in stage_names else ""
         lines.append(f"| {name} | {1e3 * r['forward_s']:.3f} | {1e3 * r['vjp_s']:.3f} | "
-                     f"{r['vjp_s'] / r['forward_s']:.1f} | {share} | {r['forward_bytes'] / 1e6:,.1f} | "
-                     f"{r['vjp_bytes'] / 1e6:,.1f} |")
+                     f"{r['vjp_s'] / r['forward_s']:.1f} | {r['forward_bytes'] / 1e6:,.1f} | "
+                     f"{r['vjp_bytes'] / 1e6:,.1f} | {r['vjp_bytes'] / r['forward_bytes']:.1f} | {share} |")
     loop = parts[f"{sub} physics steps (one tick)"]
     tick_f = loop["forward_s"] + parts["measurement"]["forward_s"] + parts["controller tick"]["forward_s"]
     tick_v = loop["vjp_s"] + parts["measurement"]["vjp_s"] + parts["controller tick"]["vjp_s"]
