@@ -134,13 +134,18 @@ def _data(plant: Plant, state: PlantState) -> mjx.Data:
     return plant.data.replace(qpos=state.qpos, qvel=state.qvel, qacc_warmstart=state.qacc_warmstart)
 
 
-def _step_data(plant: Plant, state: PlantState, tau, human_command, human_holds) -> mjx.Data:
+def step_input(plant: Plant, state: PlantState, tau, human_command, human_holds) -> mjx.Data:
+    """The mjx.Data one physics step starts from: `state` with the robot torques, the
+    person's motor command and the hand weld on or off (arguments as in `step`)."""
     idx = plant.index
     ctrl = plant.data.ctrl
     ctrl = ctrl.at[plant.robot_actuators].set(tau).at[np.asarray(idx.human_actuators)].set(human_command)
     eq_active = plant.data.eq_active.at[idx.human_weld].set(jnp.asarray(human_holds, dtype=bool))
-    d = _data(plant, state).replace(ctrl=ctrl, eq_active=eq_active)
-    return mjx.step(plant.model, d)
+    return _data(plant, state).replace(ctrl=ctrl, eq_active=eq_active)
+
+
+def _step_data(plant: Plant, state: PlantState, tau, human_command, human_holds) -> mjx.Data:
+    return mjx.step(plant.model, step_input(plant, state, tau, human_command, human_holds))
 
 
 def _state(d: mjx.Data) -> PlantState:

@@ -3,12 +3,14 @@
 Each configuration runs in its own process.  On a GPU host the processes compile at the
 same time (a compile is one CPU thread) and then time their programs one at a time under a
 shared lock, so the numbers of one run compare; on a CPU of few cores (``--serial``) they
-run one after another, so that no compile shares the cores with a timing.  Per configuration: the tuner's forward value and its
-reverse-mode gradient (`coopjax.tune.Engine`, the 12 tied gain coordinates at σ = 500) over
-`--batch` sampled people and `--ticks` control ticks, each timed after a first call that
-compiles it; the ratio gradient / forward; the compile seconds; the device's peak memory;
+run one after another, so that no compile shares the cores with a timing.  Per
+configuration: the tuner's forward value and its reverse-mode gradient
+(`coopjax.tune.Engine`, the 12 tied gain coordinates at σ = 500) over `--batch` sampled
+people and `--ticks` control ticks, each timed (the fastest of `--repeat` calls) after a
+first call that compiles it; the ratio gradient / forward; the compile seconds; the device's peak memory;
 and, for a change of the physics, the RMS difference of the load pose x from the base
-configuration's forward run.
+configuration's forward run.  Each configuration's DIR/NAME.json is written (atomically) as
+it finishes; ``--resume`` keeps those of the same settings and runs the rest.
 
     python tuning/gradient/levers.py --batch 1024 --ticks 100 --f32 --out DIR        # a GPU
     python tuning/gradient/levers.py --batch 8 --ticks 20 --serial --out DIR         # the CPU
@@ -27,7 +29,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 #: name: (per-tick checkpoint, chunk ticks, solver line-search iterations)
 CONFIGS = {
@@ -103,6 +104,7 @@ def main() -> int:
     p.add_argument("--serial", action="store_true", help="one configuration at a time (a CPU)")
     p.add_argument("--repeat", type=int, default=1, help="timed calls per program, the fastest kept")
     p.add_argument("--out", required=True)
+    p.add_argument("--resume", action="store_true", help="keep the configurations DIR already has")
     p.add_argument("--worker")
     p.add_argument("--lock")
     args = p.parse_args()
@@ -113,25 +115,35 @@ def main() -> int:
     unknown = [c for c in names if c not in CONFIGS]
     if unknown:
         raise SystemExit(f"--configs: unknown {unknown}; allowed: {list(CONFIGS)}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from coopjax import outputs
+
+    try:
+        out = outputs.output_dir(args.out)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
+    settings = {"batch": args.batch, "ticks": args.ticks, "dtype": "float32" if args.f32 else "float64"}
+    rows = {}
+    for name in names if args.resume else ():
+        path = out / f"{name}.json"
+        old = json.loads(path.read_text()) if path.exists() else {}
+        if "error" not in old and all(old.get(k) == v for k, v in settings.items()):
+            rows[name] = old
     lock = tempfile.mkstemp()[1]
     runs = {}
-    for name in names:
+    for name in (n for n in names if n not in rows):
         cmd = [sys.executable, __file__, "--worker", name, "--batch", str(args.batch), "--ticks", str(args.ticks),
                "--lock", lock, "--out", str(out), "--repeat", str(args.repeat)] + (["--f32"] if args.f32 else [])
         runs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=os.environ)
         if args.serial:
             runs[name] = (runs[name], runs[name].communicate()[0])
-    rows = {}
     for name, proc in runs.items():
         proc, text = proc if args.serial else (proc, proc.communicate()[0])
         if proc.returncode:
             rows[name] = {"config": name, "error": f"exit {proc.returncode}"}
         else:
             rows[name] = json.loads(text.strip().splitlines()[-1])
-        (out / f"{name}.json").write_text(json.dumps(rows[name]))
-    print(table(rows))
+        outputs.write_json(out / f"{name}.json", rows[name])
+    print(table({n: rows[n] for n in names}))
     return 0
 
 

@@ -22,13 +22,14 @@ runs them:
 
 Then the tuner's own chunk programs (`tune.Engine`, the 12 tied gain coordinates at
 σ = 500, chunks of `--chunk` ticks): the forward value and the reverse-mode gradient over
-`--ticks` ticks (each the fastest of `--repeat` calls, as every part above), so that the per-tick sum of the parts can be set against the programs the
-tuner runs.
+`--ticks` ticks (each the fastest of `--repeat` calls, as every part above), so that the
+per-tick sum of the parts can be set against the programs the tuner runs.
 
     python tuning/gradient/tick_profile.py --batch 2 --out DIR             # the CPU (its gradient group), float64
     python tuning/gradient/tick_profile.py --batch 1024 --f32 --out DIR    # a GPU
 
-Writes DIR/profile.json and prints the table (markdown).
+Writes DIR/profile.json (atomically, after every part; ``--resume`` keeps the parts it has)
+and prints the table (markdown).
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
 
 def _stages():
@@ -102,7 +102,31 @@ def _forward_and_vjp(f, x, repeat: int) -> dict:
     return {"forward_s": fwd[0], "vjp_s": rev[0], "forward_bytes": fwd[2], "vjp_bytes": rev[2]}
 
 
-def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: int) -> dict:
+def _tuner(setup, gains, people, ticks: int, chunk: int, repeat: int) -> dict:
+    """The tuner's forward value and reverse-mode gradient over `ticks` (`tune.Engine`,
+    chunks of `chunk`), each the fastest of `repeat` calls after one that compiles it."""
+    from coopjax import tune as T
+    from coopjax.objective import Objective
+
+    space = T.GainSpace(gains, setup.config.controller.dt, tie=True)
+    engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
+    theta = space.initial()
+    seconds = {}
+    for key, grad in (("forward", False), ("reverse", True)):
+        engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles
+        seconds[key] = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            engine.value_and_grad(theta, people, ticks, grad=grad)
+            seconds[key] = min(seconds[key], time.perf_counter() - t0)
+        print(f"tuner {key}: {seconds[key]:.3f} s over {ticks} ticks", file=sys.stderr, flush=True)
+    return {"ticks": ticks, "chunk_ticks": chunk, "forward_s": seconds["forward"], "reverse_s": seconds["reverse"]}
+
+
+def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: int, save,
+            done: dict | None = None) -> dict:
+    """The report (`main` writes it).  save(report) is called after every part; `done`: an
+    earlier report of the same settings, whose parts are kept rather than measured again."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -114,8 +138,6 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     from coopjax import montecarlo as MC
     from coopjax import plant as P
     from coopjax import rollout as RO
-    from coopjax import tune as T
-    from coopjax.objective import Objective
 
     dtype = devices.configure("float32" if f32 else "float64")
     setup = E.paper_setup(E.DURATION, dtype)
@@ -130,39 +152,44 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     loops, records = jax.jit(jax.vmap(warm_up))(people)
     tau = records.tau[:, -1]
     command = jax.vmap(lambda s: P.initial_human_command(plant))(people.adaptive)
-
-    def step_data(state, tau, command):
-        return P._data(plant, state).replace(ctrl=plant.data.ctrl.at[plant.robot_actuators].set(tau)
-                                             .at[np.asarray(plant.index.human_actuators)].set(command))
-    d0 = jax.jit(jax.vmap(step_data))(loops.plant, tau, command)
+    holds = people.human.holds
+    d0 = jax.jit(jax.vmap(lambda *a: P.step_input(plant, *a)))(loops.plant, tau, command, holds)
     model = plant.model
+    substeps = config.substeps
+    report = {"device": bench._device_info(), "batch": batch, "dtype": np.dtype(dtype).name, "warm_ticks": warm,
+              "substeps": substeps, "parts": {}, "date": time.strftime("%Y-%m-%d")}
+    rows = report["parts"]
+    previous = done or {}
+    done = previous.get("parts", {})
 
-    rows = {}
+    def part(name, f, x):  # one part's row, from a resumed report if it has it; saved at once
+        rows[name] = done[name] if name in done else _forward_and_vjp(f, x, repeat)
+        print(f"{name}: {rows[name]}", file=sys.stderr, flush=True)
+        save(report)
+
     d = d0
     for name, stage in _stages().items():
-        rows[name] = _forward_and_vjp(lambda x, stage=stage: stage(model, x), d, repeat)
+        part(name, lambda x, stage=stage: stage(model, x), d)
         d = jax.jit(jax.vmap(lambda x, stage=stage: stage(model, x)))(d)
-        print(f"{name}: {rows[name]}", file=sys.stderr, flush=True)
     whole = jax.jit(jax.vmap(lambda x: mjx.step(model, x)))(d0)
     chain_error = max(float(jnp.max(jnp.abs(getattr(d, f) - getattr(whole, f)))) for f in ("qpos", "qvel"))
     if not chain_error < (1e-9 if np.dtype(dtype) == np.float64 else 1e-4):  # else the times mean nothing
         raise RuntimeError(f"the stages' chain differs from mjx.step by {chain_error:.3g} (an MJX change?)")
-    rows["physics step (mjx.step)"] = _forward_and_vjp(lambda x: mjx.step(model, x), d0, repeat)
+    report["chain_error"] = chain_error
+    part("physics step (mjx.step)", lambda x: mjx.step(model, x), d0)
 
-    holds = people.human.holds
-    substeps = config.substeps
     loop_in = (loops.plant, tau, command, holds)
-    rows[f"{substeps} physics steps (one tick)"] = _forward_and_vjp(
-        lambda a: P.simulate_with_human_wrench(plant, a[0], a[1], a[2], a[3], substeps), loop_in, repeat)
+    part(f"{substeps} physics steps (one tick)",
+         lambda a: P.simulate_with_human_wrench(plant, a[0], a[1], a[2], a[3], substeps), loop_in)
 
     def checkpointed_steps(a):  # the same loop with each step under jax.checkpoint
         body = jax.checkpoint(lambda _, c: P.step_with_human_wrench(plant, c[0], a[1], a[2], a[3]))
         return jax.lax.fori_loop(0, substeps, body, (a[0], jnp.zeros(6, dtype=a[0].qpos.dtype)))
-    rows[f"{substeps} physics steps, each checkpointed"] = _forward_and_vjp(checkpointed_steps, loop_in, repeat)
+    part(f"{substeps} physics steps, each checkpointed", checkpointed_steps, loop_in)
 
     noise = RO.no_noise(dtype)
     key = jax.random.PRNGKey(0)
-    rows["measurement"] = _forward_and_vjp(lambda s: RO.measure(plant, s, noise, key)[0], loops.plant, repeat)
+    part("measurement", lambda s: RO.measure(plant, s, noise, key)[0], loops.plant)
     meas = jax.jit(jax.vmap(lambda s: RO.measure(plant, s, noise, key)[0]))(loops.plant)
     refs = jax.tree_util.tree_map(lambda a: a[warm], ref.refs)
     limit = jnp.asarray(plant.torque_limit, dtype)
@@ -171,29 +198,14 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     def tick(a):
         state, m, model_c, adaptive = a
         return C.controller_tick(ccfg, model_c, gains, state, m, refs, adaptive, torque_limit=limit)[:2]
-    rows["controller tick"] = _forward_and_vjp(tick, (loops.controller, meas, people.model, people.adaptive), repeat)
-    for name, r in rows.items():
-        if name not in _stages():
-            print(f"{name}: {r}", file=sys.stderr, flush=True)
+    part("controller tick", tick, (loops.controller, meas, people.model, people.adaptive))
 
     # the tuner's chunk programs
-    space = T.GainSpace(gains, ccfg.dt, tie=True)
-    engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
-    theta = space.initial()
-    tuner = {}
-    for key_, grad in (("forward", False), ("reverse", True)):
-        engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles
-        tuner[key_] = float("inf")
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            engine.value_and_grad(theta, people, ticks, grad=grad)
-            tuner[key_] = min(tuner[key_], time.perf_counter() - t0)
-        print(f"tuner {key_}: {tuner[key_]:.3f} s over {ticks} ticks", file=sys.stderr, flush=True)
-    return {"device": bench._device_info(), "batch": batch, "dtype": np.dtype(dtype).name, "warm_ticks": warm,
-            "substeps": substeps, "chain_error": chain_error, "parts": rows,
-            "tuner": {"ticks": ticks, "chunk_ticks": chunk, "forward_s": tuner["forward"],
-                      "reverse_s": tuner["reverse"]},
-            "date": time.strftime("%Y-%m-%d")}
+    kept = previous.get("tuner", {})
+    report["tuner"] = kept if (kept.get("ticks"), kept.get("chunk_ticks")) == (ticks, chunk) else \
+        _tuner(setup, gains, people, ticks, chunk, repeat)
+    save(report)
+    return report
 
 
 def table(report: dict) -> str:
@@ -226,21 +238,33 @@ def table(report: dict) -> str:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--batch", type=int, default=2, help="people (default 2, the CPU's gradient group)")
     p.add_argument("--f32", action="store_true", help="float32 (a GPU); default float64")
     p.add_argument("--warm", type=int, default=50, help="ticks of the closed loop before the profiled state")
     p.add_argument("--ticks", type=int, default=20, help="the tuner's horizon (ticks)")
     p.add_argument("--chunk", type=int, default=10, help="the tuner's chunk (ticks)")
     p.add_argument("--repeat", type=int, default=5, help="timed calls per program (the fastest is kept)")
     p.add_argument("--out", required=True)
+    p.add_argument("--resume", action="store_true", help="keep the parts DIR/profile.json already has")
     args = p.parse_args()
     for name in ("batch", "warm", "ticks", "chunk", "repeat"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} must be a positive integer, got {getattr(args, name)}")
-    report = profile(args.batch, args.f32, args.warm, args.ticks, args.chunk, args.repeat)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "profile.json").write_text(json.dumps(report, indent=1))
+    from coopjax import outputs
+
+    try:
+        path = outputs.output_dir(args.out) / "profile.json"
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
+    done = None
+    if args.resume and path.exists():
+        done = json.loads(path.read_text())
+        settings = {"batch": args.batch, "dtype": "float32" if args.f32 else "float64", "warm_ticks": args.warm}
+        other = {k: (done.get(k), v) for k, v in settings.items() if done.get(k) != v}
+        if other:
+            raise SystemExit(f"--resume {path}: another profile's settings (there, here): {other}")
+    report = profile(args.batch, args.f32, args.warm, args.ticks, args.chunk, args.repeat,
+                     save=lambda r: outputs.write_json(path, r), done=done)
     print(table(report))
     return 0
 
