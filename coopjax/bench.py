@@ -55,10 +55,6 @@ from coopjax.objective import Objective
 
 TIMED_CHUNKS = 3
 
-#: The tuner's gradient configurations the bench can time (``--grad-modes``), each in its own
-#: process beside the forward value of the same rollout: name -> the `tune.Engine` mode.
-GRADIENT_CONFIGS = {"reverse": "reverse", "forward": "forward"}
-
 
 def _device_info() -> dict:
     dev = jax.devices()[0]
@@ -158,19 +154,17 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
     return rows
 
 
-def gradient_worker(batch: int, grad_ticks: int, config: str, lock: str | None = None,
+def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = None,
                     variant: E.Variant | None = None) -> dict:
     """The tuner's gradient (`coopjax.tune.Engine`: the objective over `batch` sampled
-    people and `grad_ticks` ticks w.r.t. the 12 tied gain coordinates at σ = 500, in the
-    configuration `config` of `GRADIENT_CONFIGS`) against the forward value of the same
-    rollout (float32 process).
+    people and `grad_ticks` ticks w.r.t. the 12 tied gain coordinates at σ = 500, in
+    `mode`) against the forward value of the same rollout (float32 process).
 
     Each program is first called over one chunk (its compile, plus one chunk of work:
     ``compile_s`` = that call minus a chunk's share of the timed call), then timed once
     over the whole horizon.  The process's allocator peak after each timed call is that
     mode's device memory (each mode runs in its own process)."""
     variant = variant or E.Variant()
-    mode = GRADIENT_CONFIGS[config]
     setup = E.paper_setup(E.DURATION, "float32", variant=variant)
     dt = setup.config.controller.dt
     space = T.GainSpace(variant.apply(E.gain_sets(setup.dtype)["sigma_500"]), dt, tie=True, law=variant.law)
@@ -179,7 +173,7 @@ def gradient_worker(batch: int, grad_ticks: int, config: str, lock: str | None =
     chunk = min(engine.chunk_ticks, ticks)
     people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
     theta = space.initial()
-    out = {"config": config, "mode": mode, "batch": batch, "ticks": ticks, "simulated_s": ticks * dt,
+    out = {"mode": mode, "batch": batch, "ticks": ticks, "simulated_s": ticks * dt,
            "dtype": setup.dtype.name, "chunk_ticks": chunk, "tuned_numbers": space.size,
            "ls_iterations": int(setup.plant.model.opt.ls_iterations)}
     for key, grad in (("forward", False), ("gradient", True)):
@@ -192,7 +186,7 @@ def gradient_worker(batch: int, grad_ticks: int, config: str, lock: str | None =
             seconds = time.perf_counter() - t0
         out[key] = {"seconds": seconds, "compile_s": max(first - seconds * chunk / ticks, 0.0),
                     "peak_bytes": _peak_bytes()}
-        print(f"  {config} {key}: {seconds:.2f} s (compile about {out[key]['compile_s']:.0f} s)", file=sys.stderr,
+        print(f"  {mode} {key}: {seconds:.2f} s (compile about {out[key]['compile_s']:.0f} s)", file=sys.stderr,
               flush=True)
     out |= {"loss": res.loss, "grad_norm": res.grad_norm, "diverged_share": float(res.diverged.mean()),
             "gradient_finite": bool(all(np.all(np.isfinite(g)) for g in jax.tree_util.tree_leaves(res.grad))),
@@ -327,8 +321,8 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     is saved to `out` as each worker finishes; a failed worker is named after the others
     have finished and been saved.
 
-    grad_modes: the tuner's gradient configurations to time (`GRADIENT_CONFIGS`), each in
-    its own process; the report's "gradients" lists one row each.  forward_mode_ticks: the
+    grad_modes: the tuner's gradient modes to time (`tune.MODES`), each in its own
+    process; the report's "gradients" lists one row each.  forward_mode_ticks: the
     horizon of the forward-mode rows (default
     `grad_ticks`; its cost grows with the 12 tangents it carries).  compile_flags: for each
     entry (an ``XLA_FLAGS`` string, "" for the defaults) one cold-compile profile
@@ -343,9 +337,9 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
     if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
-    unknown = [m for m in grad_modes if m not in GRADIENT_CONFIGS]
+    unknown = [m for m in grad_modes if m not in T.MODES]
     if unknown:
-        raise ValueError(f"grad_modes (--grad-modes) must be among {tuple(GRADIENT_CONFIGS)}, got {unknown}")
+        raise ValueError(f"grad_modes (--grad-modes) must be among {T.MODES}, got {unknown}")
     if grad_batch < 0 or grad_ticks < 1 or (forward_mode_ticks is not None and forward_mode_ticks < 1):
         raise ValueError(f"grad_batch must be >= 0 and the gradient ticks >= 1, got {grad_batch}, {grad_ticks}, "
                          f"{forward_mode_ticks}")
@@ -366,10 +360,9 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
         tasks = {d: {"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks, **common}
                  for d in (dtypes if sizes else ())}
         for m in (grad_modes if grad_batch else ()):
-            forward = GRADIENT_CONFIGS[m] == "forward"
-            horizon = forward_mode_ticks if (forward and forward_mode_ticks) else grad_ticks
+            horizon = forward_mode_ticks if (m == "forward" and forward_mode_ticks) else grad_ticks
             tasks[f"gradient_{m}"] = {"task": "gradient", "dtype": "float32", "batch": grad_batch, "ticks": horizon,
-                                      "config": m, **common}
+                                      "mode": m, **common}
         env = os.environ.copy()
         if len(tasks) > 1:  # several processes share one accelerator: allocate on demand
             env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
@@ -379,7 +372,7 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
             if task["task"] == "gradient":  # in the order asked for, whichever finishes first
                 rows_g = report.setdefault("gradients", [])
                 rows_g.append(result)
-                rows_g.sort(key=lambda r: grad_modes.index(r["config"]))
+                rows_g.sort(key=lambda r: grad_modes.index(r["mode"]))
             elif task["task"] == "compile":
                 report.setdefault("compile", []).append(result)
             else:
@@ -451,12 +444,12 @@ def format_report(report: dict) -> str:
         g0 = report["gradients"][0]
         lines += ["", f"the tuner's gradient w.r.t. the {g0['tuned_numbers']} tied gain coordinates against the "
                       f"forward value of the same rollout, {g0['dtype']}:", "",
-                  "| configuration | mode | line-search iterations | batch x ticks | gradient (s) | forward (s) | "
+                  "| mode | line-search iterations | batch x ticks | gradient (s) | forward (s) | "
                   "ratio | compile gradient / forward (s) | peak device memory (MiB) | gradient finite |",
-                  "|" + " --- |" * 10]
+                  "|" + " --- |" * 9]
         for g in report["gradients"]:
             grad = g["gradient"]
-            lines.append(f"| {g['config']} | {g['mode']} | {g['ls_iterations']} | "
+            lines.append(f"| {g['mode']} | {g['ls_iterations']} | "
                          f"{g['batch']} x {g['ticks']} | {grad['seconds']:.2f} | {g['forward']['seconds']:.2f} | "
                          f"{g['ratio']:.2f} | {grad['compile_s']:.0f} / {g['forward']['compile_s']:.0f} | "
                          f"{_mb(grad['peak_bytes'])} | {g['gradient_finite']} |")
@@ -490,7 +483,7 @@ def _main(spec_path: str, result_path: str) -> None:
         result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"),
                                 variant=variant)
     elif task["task"] == "gradient":
-        result = gradient_worker(task["batch"], task["ticks"], task["config"], lock=task.get("lock"), variant=variant)
+        result = gradient_worker(task["batch"], task["ticks"], task["mode"], lock=task.get("lock"), variant=variant)
     elif task["task"] == "compile":
         result = compile_profile(task["batch"], task["ticks"], task["dtype"], variant=variant)
     else:

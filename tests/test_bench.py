@@ -63,7 +63,7 @@ def test_bench_prints_and_writes_every_number(tmp_path, capsys):
     for row in report["throughput"]:
         assert row["physics_steps_per_s"] > 0 and row["compile_s"] > 0 and row["ratio_to_baseline"] > 0
         assert row["scenarios_per_s"] == pytest.approx(row["physics_steps_per_s"] / 20000)
-    rows = {g["config"]: g for g in report["gradients"]}
+    rows = {g["mode"]: g for g in report["gradients"]}
     assert list(rows) == ["reverse", "forward"]
     for g in rows.values():
         assert g["gradient_finite"] and np.isfinite(g["loss"]) and g["grad_norm"] > 0 and g["ratio"] > 1.0
@@ -72,4 +72,4 @@ def test_bench_prints_and_writes_every_number(tmp_path, capsys):
     assert rows["reverse"]["grad_norm"] == pytest.approx(rows["forward"]["grad_norm"], rel=1e-3)
     (c,) = report["compile"]
     assert c["hlo_lines"] > 1000 and c["compile_s"] > 0 and c["physics_steps_per_s"] > 0
-    assert "| reverse | reverse | 8 | 3 x 20 |" in printed and "cold compile" in printed
+    assert "| reverse | 8 | 3 x 20 |" in printed and "cold compile" in printed
