@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
+from jax.sharding import NamedSharding, PartitionSpec
 
 from coopjax import batch as B
 from coopjax import devices as D
@@ -392,14 +393,16 @@ class Engine:
         flat, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: a[0], thetas))
         if forward_mode:
             basis = whole(jax.vmap(unravel)(jnp.eye(flat.size, dtype=flat.dtype)))
+            tangents = NamedSharding(self.mesh, PartitionSpec(None, D.BATCH_AXIS))  # (P, batch, ...)
         runs = []  # per group: (rows, θ rows, scenarios, chunk-start states, terms, tangents of the terms, final)
         for rows in groups:
             sc, lp = B.placed_batch(study, self.mesh, rows, per, loops_all)
             th = D.shard_batch(D.pad(B.take(thetas, rows), per), self.mesh)
             starts, terms, d_terms = [], None, None
-            if forward_mode:
-                d_floats = jax.tree_util.tree_map(lambda a: jnp.zeros((flat.size,) + a.shape, a.dtype),
-                                                  split_floats(lp)[0])
+            if forward_mode:  # (P, per, ...) placed as chunk_jvp returns them, so one program serves every chunk
+                d_floats = jax.tree_util.tree_map(
+                    lambda a: jax.device_put(jnp.zeros((flat.size,) + a.shape, a.dtype), tangents),
+                    split_floats(lp)[0])
             for a, _b, ticks, t in spans_d:
                 starts.append(lp)
                 if forward_mode:
@@ -717,6 +720,8 @@ def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: 
     jaxlib 0.10.2's CPU runtime at 32 people)."""
     held = Mg.held_reference(setup.reference)
     n = int(np.shape(people.adaptive)[0])
+    # Host arrays in: a weakly typed leaf (a gain of jnp.full(7, 0.6)) would compile the program again.
+    gains, people = (jax.tree_util.tree_map(np.asarray, tree) for tree in (gains, people))
     return np.array([float(margin_program(setup.config, settle_ticks, setup.plant, gains,
                                           jax.tree_util.tree_map(lambda a, i=i: a[i], people), held))
                      for i in range(n)])
