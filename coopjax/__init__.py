@@ -18,9 +18,9 @@ The stages, one module each, in the order data flows through them:
   (sampled people), :mod:`coopjax.metrics` (Table II, RMSEs), :mod:`coopjax.plots`,
   :mod:`coopjax.render` (offscreen frames);
 * tuning: :mod:`coopjax.objective` (the per-person loss), :mod:`coopjax.margin` (the tick
-  map's spectral radius), :mod:`coopjax.tune` (the tuned variable, the gradient engine, the
-  run), :mod:`coopjax.es` (the CMA-ES baseline), :mod:`coopjax.compare` (gain sets on the
-  same held-out people);
+  map's spectral radius), :mod:`coopjax.tuning` (the tuned variable, the programs, the
+  gradient engine and its estimators, the run and its checkpoint, the CMA-ES baseline),
+  :mod:`coopjax.compare` (gain sets on the same held-out people);
 * speed and checks: :mod:`coopjax.bench` (throughput, gradient cost, the plant against
   MuJoCo C), :mod:`coopjax.baseline` (the controller in NumPy on MuJoCo C);
 * :mod:`coopjax.cli`: the ``coopjax`` command.

@@ -49,7 +49,7 @@ from coopjax import montecarlo as MC
 from coopjax import outputs
 from coopjax import plant as P
 from coopjax import scene
-from coopjax import tune as T
+from coopjax import tuning as T
 from coopjax._checks import is_integer
 from coopjax.objective import Objective
 
@@ -156,7 +156,7 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
 
 def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = None,
                     variant: E.Variant | None = None) -> dict:
-    """The tuner's gradient (`coopjax.tune.Engine`: the objective over `batch` sampled
+    """The tuner's gradient (`coopjax.tuning.Engine`: the objective over `batch` sampled
     people and `grad_ticks` ticks w.r.t. the 12 tied gain coordinates at σ = 500, in
     `mode`) against the forward value of the same rollout (float32 process).
 
@@ -321,7 +321,7 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     is saved to `out` as each worker finishes; a failed worker is named after the others
     have finished and been saved.
 
-    grad_modes: the tuner's gradient modes to time (`tune.MODES`), each in its own
+    grad_modes: the tuner's gradient modes to time (`tuning.MODES`), each in its own
     process; the report's "gradients" lists one row each.  forward_mode_ticks: the
     horizon of the forward-mode rows (default
     `grad_ticks`; its cost grows with the 12 tangents it carries).  compile_flags: for each

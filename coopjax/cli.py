@@ -29,7 +29,7 @@ from pathlib import Path
 
 import mujoco
 
-from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tune
+from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tuning
 from coopjax import gains as Gn
 from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
@@ -149,18 +149,19 @@ def cmd_montecarlo(args) -> int:
 
 def cmd_tune(args) -> int:
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
-    config = tune.TuneConfig(
+    config = tuning.TuneConfig(
         init=args.init, tie=args.tie, freeze=tuple(f for f in args.freeze.split(",") if f), batch=args.batch,
         steps=args.steps, horizon=args.horizon, window=args.window, chunk=args.chunk, mode=args.mode,
         objective=args.objective, alpha=args.alpha, lr=args.lr, warmup=args.warmup, clip=args.clip,
         val_every=args.val_every, val_n=args.val_n, val_horizon=args.val_horizon, val_seed=args.val_seed,
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
         val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
+        estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale,
         es_sigma=args.es_sigma, **{k: v for k, v in vars(args).items()
                                    if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
-    state = tune.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
+    state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
     print((out / "summary.md").read_text())
     print(f"best gains on validation: step {state.best_step}; wrote {out}/gains.json, history.csv, "
           "learning_curve.png, summary.md")
@@ -337,7 +338,7 @@ def main(argv=None) -> int:
     _add_variant_flags(p)
     p.set_defaults(func=cmd_render)
 
-    d = tune.TuneConfig()
+    d = tuning.TuneConfig()
     p = sub.add_parser("compare", help="gain sets side by side on the same held-out people")
     p.add_argument("--entry", action="append", default=[], metavar="NAME=MONTECARLO_DIR[,RUN_DIR]",
                    help="a gain set: its `coopjax montecarlo` folder and, if tuned, its `coopjax tune` run (repeat)")
@@ -358,14 +359,21 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=float, default=d.horizon, help=f"seconds of closed loop per step ({d.horizon:g})")
     p.add_argument("--window", type=float, help="truncate the gradient to windows of this many seconds")
     p.add_argument("--chunk", type=float, default=d.chunk, help=f"seconds per compiled chunk ({d.chunk:g})")
-    p.add_argument("--mode", choices=tune.MODES, default=d.mode, help="reverse (default) or forward mode")
+    p.add_argument("--mode", choices=tuning.MODES, default=d.mode, help="reverse (default) or forward mode")
     p.add_argument("--objective", default=d.objective, help="mean (default) or cvar of the per-person loss")
     p.add_argument("--alpha", type=float, default=d.alpha, help=f"CVaR share in (0, 1] (default {d.alpha:g})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"peak Adam learning rate (default {d.lr:g})")
     p.add_argument("--warmup", type=int, default=d.warmup, help=f"warmup steps (default {d.warmup})")
     p.add_argument("--clip", type=float, default=d.clip, help=f"gradient global-norm clip (default {d.clip:g})")
-    p.add_argument("--method", choices=tune.METHODS, default=d.method,
+    p.add_argument("--method", choices=tuning.METHODS, default=d.method,
                    help="gradient (default: Adam on the gradient) or cmaes (CMA-ES on the values, the baseline)")
+    p.add_argument("--estimator", choices=tuning.ESTIMATORS, default=d.estimator,
+                   help="the gradient method's estimate: first (through the rollouts, default), zeroth (antithetic "
+                        "θ perturbations through the forward program; sees divergence) or blend (both, weighted per "
+                        "step by their variances)")
+    p.add_argument("--zo-pairs", type=int, default=d.zo_pairs, help="antithetic pairs of the zeroth-order estimate")
+    p.add_argument("--zo-scale", type=float, default=d.zo_scale,
+                   help="the zeroth-order perturbations' scale in θ (log-gain units)")
     p.add_argument("--popsize", type=int, help="CMA-ES candidates per generation (default: pycma's 4 + 3 ln P)")
     p.add_argument("--es-sigma", type=float, default=d.es_sigma,
                    help=f"CMA-ES initial step size in θ (default {d.es_sigma:g}, about ±35%% on a gain)")
@@ -382,7 +390,7 @@ def main(argv=None) -> int:
                    help="validation people whose stability margin is computed at each validation (0: none)")
     p.add_argument("--seed", type=int, default=d.seed, help="training people's seed stream (default 0)")
     p.add_argument("--group", type=int, help="scenarios per compiled program (default: whole batch on a GPU, "
-                   f"{tune.CPU_GRAD_GROUP} per CPU device)")
+                   f"{tuning.CPU_GRAD_GROUP} per CPU device)")
     p.add_argument("--out", default="tune_out", help="run folder (default: tune_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings; a larger --steps or "
                    "--time-budget extends it)")

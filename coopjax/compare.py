@@ -31,7 +31,7 @@ from coopjax import montecarlo as MC
 from coopjax import outputs
 from coopjax import plots
 from coopjax import rollout as RO
-from coopjax import tune as T
+from coopjax import tuning as T
 
 #: Fields of montecarlo.json that say which people a folder holds, with the values of
 #: folders written before a field existed.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -48,7 +49,6 @@ def test_plant_timing_command_runs_as_console_script():
 def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     """`coopjax experiments`, the README's main command (20 s, the default duration, so that
     the compiled program is the one test_experiments uses)."""
-    import json
 
     out_dir = tmp_path / "exp"
     assert cli.main(["experiments", "--out", str(out_dir), "--quiet"]) == 0
@@ -82,7 +82,6 @@ def test_a_short_experiments_run_resumes_and_prints_its_missing_statistics(tmp_p
     """A 1 s run has no steady state (it starts at 5 s): its statistics are null in
     results.json, and `--resume` of the finished run reads them back and prints them as n/a
     (exit 0).  A kill right after a resume starts keeps the record of the gain sets done."""
-    import json
 
     out_dir = tmp_path / "short"
     argv = ["experiments", "--duration", "1", "--gains", "sigma_500", "--quiet"]
@@ -113,7 +112,6 @@ def test_experiments_refuses_a_bad_duration(capsys):
 def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
     """`coopjax montecarlo` on 3 sampled people x (without, with) adaptive = 6 scenarios of
     20 s: the batch shape of test_experiments, so the compiled program is shared."""
-    import json
 
     out_dir = tmp_path / "mc"
     assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--out", str(out_dir), "--quiet"]) == 0
@@ -141,7 +139,6 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
 def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
     """`--allocation torque_weighted`: 3 people x 2 cases of 20 s, the batch of the main job's
     torque-aware run (its compiled program); montecarlo.json records the controller."""
-    import json
 
     out_dir = tmp_path / "mc"
     assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--allocation", "torque_weighted", "--out", str(out_dir),
@@ -217,12 +214,22 @@ def test_tune_cmaes_runs_the_baseline(tmp_path, capsys):
     assert len(rows) == 1 + 3 and "es_step_size" in rows[0]
     assert cli.main(["tune", *TUNE_SMALL, "--method", "cmaes", "--popsize", "1", "--out", str(tmp_path / "y")]) == 2
     assert "popsize (--popsize) must be an integer >= 2" in capsys.readouterr().err
+    assert cli.main(["tune", *TUNE_SMALL, "--method", "cmaes", "--estimator", "blend", "--out", str(tmp_path / "z")]) == 2
+    assert "estimator (--estimator) 'blend' is a setting of the gradient method" in capsys.readouterr().err
+
+
+def test_tune_runs_the_zeroth_order_estimator(tmp_path, capsys):
+    out = tmp_path / "zo"
+    assert cli.main(["tune", *TUNE_SMALL, "--estimator", "zeroth", "--zo-pairs", "2", "--out", str(out)]) == 0
+    assert "zeroth-order, 2 antithetic pairs of scale 0.05" in capsys.readouterr().out
+    assert json.loads((out / "config.json").read_text())["estimator"] == "zeroth"
+    assert cli.main(["tune", *TUNE_SMALL, "--zo-pairs", "1", "--out", str(tmp_path / "y")]) == 2
+    assert "zo_pairs (--zo-pairs) must be an integer >= 2" in capsys.readouterr().err
 
 
 def test_experiments_runs_a_gains_file(tmp_path, capsys):
     """`coopjax experiments --gains FILE` (the tuner's gains.json): the six cases with those
     gains, in a folder named after the file (20 s: test_experiments' compiled program)."""
-    import json
 
     from coopjax import experiments, gains
 

@@ -436,7 +436,7 @@ def test_effort_scale_raises_the_limits_the_plant_clips_to():
 def test_the_tuner_tunes_the_numbers_of_the_law_in_use():
     """`GainSpace(law=...)`: the remedies' numbers are coordinates only where the law reads
     them; r_on and ε stay in (0, 1) and the bounds positive under any step."""
-    from coopjax import tune as T
+    from coopjax import tuning as T
 
     base = Gn.table_i(2)
     base = dataclasses.replace(base, sigma=jnp.asarray(500.0))

@@ -15,7 +15,7 @@ import pytest
 from coopjax import experiments as E
 from coopjax import gains as Gn
 from coopjax import montecarlo as MC
-from coopjax import tune as T
+from coopjax import tuning as T
 from coopjax.objective import Objective
 
 GROUP = 2         # people per compiled program
@@ -207,6 +207,65 @@ def test_per_person_theta_rows_score_each_row_with_its_own_gains(engines, space,
         engine.value_and_grad(rows, p0, HORIZON, per_person=True)
 
 
+# ------------------------------------------------------------------ the estimators
+
+
+def test_the_zeroth_order_estimate_of_a_smooth_function_matches_its_gradient_within_its_standard_error():
+    """f(x) = Σ a_j log cosh(x_j) + x'Ax/2 at a point: the antithetic estimate with a small
+    scale is within 4 standard errors of ∇f in every coordinate, and V0 is the sum of the
+    coordinates' squared standard errors."""
+    rng = np.random.default_rng(3)
+    a, m = rng.uniform(0.5, 2.0, 5), rng.normal(size=(5, 5))
+    quad = m @ m.T
+    f = lambda x: np.sum(a * np.log(np.cosh(x)), -1) + 0.5 * np.einsum("...i,ij,...j->...", x, quad, x)  # noqa: E731
+    x0 = rng.normal(size=5)
+    true = a * np.tanh(x0) + quad @ x0
+    scale, pairs = 1e-3, 4000
+    u = T.Est.directions(11, pairs, 5)
+    g0, v0 = T.Est.zeroth_order(f(x0 + scale * u), f(x0 - scale * u), u, scale)
+    samples = ((f(x0 + scale * u) - f(x0 - scale * u)) / (2 * scale))[:, None] * u
+    se = samples.std(0, ddof=1) / np.sqrt(pairs)
+    print(f"\nzeroth-order {np.round(g0, 3)}, true {np.round(true, 3)}, standard error {np.round(se, 3)}")
+    assert np.all(np.abs(g0 - true) <= 4 * se)
+    assert v0 == pytest.approx(np.sum(se ** 2), rel=1e-12)
+
+
+def test_the_blend_weight_trusts_agreeing_estimates_by_their_variances_and_cuts_a_disagreeing_one():
+    g0 = np.array([1.0, 0.0])
+    near = np.array([1.1, 0.0])  # |ĝ1 - ĝ0| = 0.1 < 3 σ0
+    assert T.Est.blend_weight(near, 0.04, g0, 0.01) == pytest.approx(0.01 / 0.05)
+    far = np.array([21.0, 0.0])  # 20 apart: α = 3 · 0.1 / 20
+    assert T.Est.blend_weight(far, 0.04, g0, 0.01) == pytest.approx(3 * 0.1 / 20)
+    np.testing.assert_allclose(T.Est.blend(far, g0, 0.25), 0.25 * far + 0.75 * g0)
+    with pytest.raises(ValueError, match=r"estimator \(--estimator\) must be one of"):
+        T.Est.check_settings("second", 8, 0.05)
+    with pytest.raises(ValueError, match=r"zo_pairs \(--zo-pairs\) must be an integer >= 2"):
+        T.Est.check_settings("zeroth", 1, 0.05)
+    with pytest.raises(ValueError, match=r"zo_scale \(--zo-scale\) must be a positive number"):
+        T.Est.check_settings("blend", 8, 0.0)
+
+
+def test_the_blend_is_the_first_order_gradient_at_alpha_1_and_the_zeroth_order_one_at_alpha_0(engines, space,
+                                                                                              people, reverse):
+    theta = space.initial()
+    engine = engines["reverse"]
+    one = T.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4, alpha=1.0)
+    zero = T.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4, alpha=0.0)
+    zeroth = T.estimate(engine, theta, people, HORIZON, "zeroth", pairs=2, scale=0.05, seed=4)
+    first = T.estimate(engine, theta, people, HORIZON, "first")
+    free = T.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4)
+    print(f"\nblend α {free.alpha:.3f} (V1 {free.first_var:.3g}, V0 {free.zeroth_var:.3g}, gap {free.gap:.3g})")
+    for k in theta:
+        np.testing.assert_allclose(one.grad[k], reverse.grad[k], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(first.grad[k], reverse.grad[k], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(zero.grad[k], zeroth.grad[k], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(free.grad[k], free.alpha * reverse.grad[k] + (1 - free.alpha) * zeroth.grad[k],
+                                   rtol=1e-9, atol=1e-12)
+    assert zeroth.loss == pytest.approx(reverse.loss, rel=1e-12) and zeroth.alpha == 0.0 and first.alpha == 1.0
+    assert 0.0 <= free.alpha <= 1.0 and zeroth.rows == (2 * 2 + 1) * GROUP and free.rows == (2 * 2 + 1) * GROUP
+    assert any(np.any(zeroth.grad[k] != 0) for k in theta)
+
+
 # ------------------------------------------------------------------ the stability margin
 
 
@@ -335,6 +394,23 @@ def test_a_finished_run_is_extended_by_a_resume_with_more_steps(tmp_path):
         T.tune(dataclasses.replace(config, steps=3), tmp_path / "run", resume=True, progress=False)
 
 
+def test_a_blended_run_records_its_estimates_its_cost_and_its_size(tmp_path):
+    """`estimator="blend"`: every step records the weight α in [0, 1] and both variances,
+    counts the zeroth-order candidates' scenario-seconds, and config.json names the number
+    of tuned numbers and the method; the baseline refuses the setting."""
+    config = _config(steps=2, val_every=2, estimator="blend", zo_pairs=2)
+    state = T.tune(config, tmp_path / "run", progress=False)
+    steps = [r for r in state.history if r["loss"] is not None]
+    assert len(steps) == 2 and all(0.0 <= r["alpha"] <= 1.0 and r["zeroth_var"] >= 0 for r in steps)
+    per_step = (1 + 2 * 2) * GROUP * HORIZON * 0.01
+    assert steps[1]["scenario_seconds"] - steps[0]["scenario_seconds"] == pytest.approx(per_step)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["n_params"] == 12 and saved["method"] == "gradient" and saved["estimator"] == "blend"
+    assert "blended with zeroth-order, 2 pairs" in (tmp_path / "run" / "summary.md").read_text()
+    with pytest.raises(ValueError, match=r"estimator \(--estimator\) 'zeroth' is a setting of the gradient method"):
+        _config(method="cmaes", estimator="zeroth")
+
+
 def test_a_checkpoint_of_another_run_is_refused(tmp_path):
     config = _config(steps=1, val_every=1)
     T.tune(config, tmp_path / "a", progress=False, stop_after=1)
@@ -402,7 +478,8 @@ def test_compile_seconds_counts_a_new_program_and_the_budget_leaves_it_out(tmp_p
     assert compile_seconds() == compiled
 
     import time
-    monkeypatch.setattr(T, "compile_seconds", time.perf_counter)
+    from coopjax.tuning import run as tuning_run
+    monkeypatch.setattr(tuning_run, "compile_seconds", time.perf_counter)
     state = T.tune(_config(steps=3, val_every=3), tmp_path / "run", progress=False, time_budget_s=1e-3,
                    stop_after=2)
     assert state.step == 2

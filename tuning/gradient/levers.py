@@ -5,7 +5,7 @@ same time (a compile is one CPU thread) and then time their programs one at a ti
 shared lock, so the numbers of one run compare; on a CPU of few cores (``--serial``) they
 run one after another, so that no compile shares the cores with a timing.  Per
 configuration: the tuner's forward value and its reverse-mode gradient
-(`coopjax.tune.Engine`, the 12 tied gain coordinates at σ = 500) over `--batch` sampled
+(`coopjax.tuning.Engine`, the 12 tied gain coordinates at σ = 500) over `--batch` sampled
 people and `--ticks` control ticks, each timed (the fastest of `--repeat` calls) after a
 first call that compiles it; the ratio gradient / forward; the compile seconds; the device's peak memory;
 and, for a change of the physics, the RMS difference of the load pose x from the base
@@ -51,7 +51,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     from coopjax import montecarlo as MC
     from coopjax import plant as P
     from coopjax import rollout as RO
-    from coopjax import tune as T
+    from coopjax import tuning as T
     from coopjax.objective import Objective
 
     dtype = devices.configure("float32" if f32 else "float64")

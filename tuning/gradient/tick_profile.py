@@ -20,7 +20,7 @@ runs them:
 * the measurement (`rollout.measure`: kinematics, Jacobians, the load's and the person's
   terms) and the controller tick (`controller.controller_tick`).
 
-Then the tuner's own chunk programs (`tune.Engine`, the 12 tied gain coordinates at
+Then the tuner's own chunk programs (`tuning.Engine`, the 12 tied gain coordinates at
 σ = 500, chunks of `--chunk` ticks): the forward value and the reverse-mode gradient over
 `--ticks` ticks (each the fastest of `--repeat` calls, as every part above), so that the
 per-tick sum of the parts can be set against the programs the tuner runs.
@@ -103,9 +103,9 @@ def _forward_and_vjp(f, x, repeat: int) -> dict:
 
 
 def _tuner(setup, gains, people, ticks: int, chunk: int, repeat: int) -> dict:
-    """The tuner's forward value and reverse-mode gradient over `ticks` (`tune.Engine`,
+    """The tuner's forward value and reverse-mode gradient over `ticks` (`tuning.Engine`,
     chunks of `chunk`), each the fastest of `repeat` calls after one that compiles it."""
-    from coopjax import tune as T
+    from coopjax import tuning as T
     from coopjax.objective import Objective
 
     space = T.GainSpace(gains, setup.config.controller.dt, tie=True)

@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     from coopjax import devices as D
     from coopjax import experiments as E
     from coopjax import montecarlo as MC
-    from coopjax import tune as T
+    from coopjax import tuning as T
     from coopjax.objective import Objective
 
     setup = E.paper_setup()

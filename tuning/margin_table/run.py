@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     from coopjax import devices as D
     from coopjax import experiments as E
     from coopjax import montecarlo as MC
-    from coopjax import tune as T
+    from coopjax import tuning as T
 
     t0 = time.perf_counter()
     study = MC.montecarlo_study(args.n, args.seed, gains=E.named_gains(args.gains), cases=("with",))

@@ -1,17 +1,17 @@
 """The evolution-strategy baseline of the tuner: CMA-ES (pycma) on the tuner's θ.
 
 CMA-ES (Hansen's covariance-matrix adaptation; the `cma` package) searches the same
-variable as the gradient tuner (`coopjax.tune.GainSpace`: θ = 0 is the initial gain set,
+variable as the gradient tuner (`coopjax.tuning.GainSpace`: θ = 0 is the initial gain set,
 the Euler factors bounded by construction) and scores a candidate by the same objective
 (`coopjax.objective`) over the same training people.  A generation asks λ candidates and
 scores every one of them on the step's people (common random numbers: the ranking
-compares gain sets, not people), all λ x n rows in one batched program (`tune.Engine` with
+compares gain sets, not people), all λ x n rows in one batched program (`tuning.Engine` with
 one θ row per scenario), then tells pycma the scores.  Its mean is the run's current θ
 (validated like the gradient tuner's).
 
 This module is the thin adapter: a picklable normal sampler reseeded per generation, so a
 run killed and resumed draws the same candidates, and the flat-vector <-> θ map.  The loop
-is `coopjax.tune.tune` (``TuneConfig.method = "cmaes"``).
+is `coopjax.tuning.tune` (``TuneConfig.method = "cmaes"``).
 """
 
 from __future__ import annotations

@@ -1,0 +1,124 @@
+"""The tuner's compiled programs: one chunk of the closed loop over a batch of people,
+forward, with its vector-Jacobian product (reverse mode) and with the tangents of every θ
+direction (forward mode); the batch's initial loop states; one person's stability margin
+and the optional margin penalty.
+
+Each is a module-level jit keyed by its static settings (the loop config, the objective,
+the space's `SpaceSpec`): the plant, the base gains, θ, the people and the reference are
+arguments, so every engine of the same settings and shapes shares one compiled program.
+θ comes in one row per scenario (leaves (B, ...)), so that the people of a batch never share
+a derivative: the θ cotangent comes out per person, and a population of gain sets (one
+candidate per group of rows) runs in the same program.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coopjax import batch as B
+from coopjax import gains as Gn
+from coopjax import margin as Mg
+from coopjax import rollout as RO
+from coopjax._pytree import split_floats
+from coopjax.objective import Objective
+from coopjax.tuning.space import GainSpace, gains_of
+
+def _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
+    """One chunk of the batch: (the next `LoopState`s, the objective's per-scenario terms).
+    theta: one row per scenario (leaves (B, ...)), so that the people of a batch never share
+    a derivative: the θ cotangent comes out per person, and a population of gain sets (one
+    candidate per group of rows) runs in the same program."""
+    def one(th, sc, lp):
+        return RO.advance(plant, config, gains_of(spec, base, th), sc, reference, lp, ticks)
+    new, rec = jax.vmap(one)(theta, scenarios, loops)
+    return new, objective.chunk_terms(rec, t, transient_end, config.max_error)
+
+
+def _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild):
+    """The chunk as a function of (θ, the loop states' floating leaves)."""
+    def f(theta, floats):
+        new, terms = _chunk(config, objective, spec, plant, base, theta, rebuild(floats, others), scenarios, reference,
+                            ticks, t, transient_end)
+        new_floats, new_others, _ = split_floats(new)
+        return (new_floats, terms), new_others
+    return f
+
+
+_STATIC = ("config", "objective", "spec")
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def chunk_forward(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
+    """jit: (next loops, terms) of one chunk."""
+    return _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
+              g_floats, g_terms):
+    """jit: the chunk's vector-Jacobian product, (cotangents of the next floats and of the
+    terms) -> (cotangent of the θ rows (per person), cotangent of this chunk's floats)."""
+    floats, others, rebuild = split_floats(loops)
+    f = _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild)
+    _, pull, _ = jax.vjp(f, theta, floats, has_aux=True)
+    return pull((g_floats, g_terms))
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def chunk_jvp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
+              d_theta, d_floats):
+    """jit: the chunk with the tangents of every θ direction (leading axis P of d_theta, the
+    same direction for every row, and of d_floats): (next loops, terms, next tangents of the
+    floats, tangents of the terms, (P, B) per person)."""
+    floats, others, rebuild = split_floats(loops)
+    f = _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks, t, transient_end, others, rebuild)
+    rows = jax.tree_util.tree_leaves(theta)[0].shape[0]
+
+    def one(dth, dfl):
+        dth = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (rows,) + a.shape), dth)
+        return jax.jvp(f, (theta, floats), (dth, dfl), has_aux=True)
+    (new_floats, terms), (d_new, d_terms), new_others = jax.vmap(one, out_axes=(None, 0, None))(d_theta, d_floats)
+    return rebuild(new_floats, new_others), terms, d_new, d_terms
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_ticks"))
+def initial_loops(config, n_ticks, plant, scenarios):
+    """jit: the batch's initial `LoopState`s."""
+    return jax.vmap(lambda sc: RO.initial_loop_state(plant, config, sc, n_ticks))(scenarios)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "settle_ticks"))
+def margin_program(config, settle_ticks, plant, gains, scenario, held):
+    """jit: one person's stability margin (`coopjax.margin.stability_margin`) on the held
+    reference `held` (one tick).  The plant, gains and reference are arguments, so every
+    setup of the same loop settings and settle ticks shares one compiled program."""
+    return Mg.stability_margin(plant, config, gains, scenario, held, settle_ticks)
+
+
+def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: int = Mg.SETTLE_TICKS) -> np.ndarray:
+    """(B,) stability margins (`coopjax.margin`) of the people at these gains, one person
+    per call of one compiled program (`margin_program`; a vmapped batch of Jacobians hangs
+    jaxlib 0.10.2's CPU runtime at 32 people)."""
+    held = Mg.held_reference(setup.reference)
+    n = int(np.shape(people.adaptive)[0])
+    # Host arrays in: a weakly typed leaf (a gain of jnp.full(7, 0.6)) would compile the program again.
+    gains, people = (jax.tree_util.tree_map(np.asarray, tree) for tree in (gains, people))
+    return np.array([float(margin_program(setup.config, settle_ticks, setup.plant, gains,
+                                          jax.tree_util.tree_map(lambda a, i=i: a[i], people), held))
+                     for i in range(n)])
+
+
+def margin_penalty_program(setup: B.Setup, space: GainSpace, objective: Objective, settle_ticks: int = Mg.SETTLE_TICKS):
+    """jit(θ, people) -> (w_margin · mean_i penalty(ρ_i), its gradient w.r.t. θ): the
+    optional stability-margin term of the tuning loss (`Objective.margin`), per person at
+    the grasp equilibrium (`coopjax.margin`)."""
+    def penalty(theta, people):
+        gains = space.gains(theta)
+        radius = jax.vmap(lambda sc: Mg.stability_margin(setup.plant, setup.config, gains, sc, setup.reference,
+                                                          settle_ticks))(people)
+        return objective.margin * jnp.mean(objective.margin_penalty(jnp.where(jnp.isfinite(radius), radius, 2.0)))
+    return jax.jit(jax.value_and_grad(penalty))

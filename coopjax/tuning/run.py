@@ -1,0 +1,249 @@
+"""The tuning run (`tune`): optax steps (or CMA-ES generations) on fresh people from a
+training seed stream, validation on a fixed held-out population every k steps, the best
+gains on validation kept, the checkpoint saved after every step, and the run's outputs."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from coopjax import batch as B
+from coopjax import experiments as E
+from coopjax import gains as Gn
+from coopjax import montecarlo as MC
+from coopjax import outputs, plots
+from coopjax import rollout as RO
+from coopjax._checks import is_real
+from coopjax._xla import compile_seconds
+from coopjax.tuning import es as ES
+from coopjax.tuning import estimators as Est
+from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
+from coopjax.tuning.config import (TuneConfig, _ticks, default_optimizer, directions_seed, initial_gains,
+                                   training_seed)
+from coopjax.tuning.engine import Engine
+from coopjax.tuning.programs import margin_penalty_program, margins
+from coopjax.tuning.space import GainSpace
+
+
+
+def validate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: int) -> dict:
+    """The held-out people's objective and Monte Carlo statistics at θ (forward only)."""
+    res = engine.value_and_grad(theta, people, horizon_ticks, grad=False)
+    _, n_steady = engine.steady_window(horizon_ticks)
+    pos = np.sqrt(res.terms["pos_sq"] / n_steady)
+    att = np.sqrt(res.terms["att_sq"] / n_steady)
+    out = {"val_loss": res.loss, "val_diverged_share": float(res.diverged.mean())}
+    for name, v in (("att", att), ("pos", pos)):
+        st = MC.batch_statistics(v, res.diverged)
+        out |= {f"val_{name}_p50": float(st["p50"]), f"val_{name}_p95": float(st["p95"]),
+                f"val_{name}_cvar10": float(st["cvar"])}
+    return out
+
+
+HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "grad_nonfinite", "person_grad_p50",
+                "person_grad_max", "es_best", "es_step_size", "scenario_seconds", "wall_s", "compile_s", "val_loss",
+                "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50", "val_pos_p95",
+                "val_pos_cvar10", "val_margin_p50", "val_margin_max", "alpha", "first_var", "zeroth_var",
+                "estimator_gap")
+
+
+def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scenario, horizon_ticks: int) -> dict:
+    """One CMA-ES generation: its λ candidates, each scored by the objective's aggregate
+    over the same `people` (λ x n rows of one batched run, one θ row per scenario), told
+    to `es`.  Returns the history's fields: the candidates' mean score ("loss"), the best
+    score, the diverged share over every row and pycma's step size."""
+    candidates = es.ask(generation)
+    lam, n = len(candidates), int(np.shape(people.adaptive)[0])
+    thetas = [es.theta(x) for x in candidates]
+    rows = {f: np.repeat(np.stack([th[f] for th in thetas]), n, axis=0) for f in thetas[0]}
+    tiled = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * lam), people)
+    res = engine.value_and_grad(rows, tiled, horizon_ticks, grad=False, per_person=True)
+    scores = np.array([float(engine.objective.aggregate_loss(jnp.asarray(ls))) for ls in res.losses.reshape(lam, n)])
+    es.tell(candidates, scores)
+    return {"loss": float(scores.mean()), "es_best": float(scores.min()),
+            "train_diverged_share": float(res.diverged.mean()), "es_step_size": es.step_size}
+
+
+def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.GradientTransformation | None = None,
+         progress: bool = True, setup: B.Setup | None = None, ranges: MC.SamplerRanges | None = None,
+         stop_after: int | None = None, time_budget_s: float | None = None) -> RunState:
+    """Run (or, with `resume`, continue) a tuning run into `out_dir` (see the module
+    docstring): after every step the checkpoint is saved; at the end `write_outputs`.
+    optimizer: any optax `GradientTransformation` (default `default_optimizer`).
+    ranges: the sampler's ranges for training and validation (default `SamplerRanges()`).
+    stop_after: stop after this many steps of this call (as a kill would; for tests).
+    time_budget_s: stop, with the outputs written, once the run's time after compilation
+    (its wall time less the time spent compiling, summed over every resumed call: the
+    history's ``wall_s - compile_s``) reaches this many seconds, so that tuners whose
+    programs compile for different lengths get the same time to search.  The θ reached
+    is validated before the stop (so that the last steps can give the best gains), every
+    call makes at least one step, and a later ``resume`` with a larger budget goes on."""
+    from tqdm.auto import tqdm
+
+    if time_budget_s is not None and not (is_real(time_budget_s) and math.isfinite(time_budget_s)
+                                          and time_budget_s >= 0):  # 0: stop after this call's first step
+        raise ValueError(f"time budget (--time-budget) must be a finite number of seconds >= 0, "
+                         f"got {time_budget_s!r}")
+    out = Path(out_dir)
+    ranges = MC.SamplerRanges() if ranges is None else ranges
+    dtype = B.float_dtype(config.dtype)
+    variant = config.variant
+    setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant)
+    dt = setup.config.controller.dt
+    space = GainSpace(variant.apply(initial_gains(config.init, dtype)), dt, tie=config.tie, freeze=config.freeze,
+                      law=variant.law)
+    objective = config.make_objective()
+    engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.mode, config.group,
+                    person_clip=config.person_clip)
+    margin_term = margin_penalty_program(setup, space, objective) if objective.margin > 0 else None
+    horizon, val_horizon = _ticks(config.horizon, dt), _ticks(config.val_horizon, dt)
+    window = _ticks(config.window, dt) if config.window else None
+    engine.check(horizon, window)  # bad settings are refused before any work
+    engine.check(val_horizon)
+    theta0 = space.initial()
+    if config.method == "cmaes":
+        opt0 = ES.CMAES(theta0, config.es_sigma, config.popsize, config.seed)
+    else:
+        optimizer = optimizer or default_optimizer(config)
+        opt0 = optimizer.init(theta0)
+    if resume:
+        if out.is_dir():  # a missing --resume folder is refused by load_checkpoint, and not created
+            outputs.output_dir(out, "--resume")
+        state = load_checkpoint(out, config, theta0, opt0)
+    else:
+        if (out / CHECKPOINT).exists():
+            raise ValueError(f"--out {out} holds a tuning run already: pass --resume {out} to continue it, "
+                             "or name another folder")
+        outputs.claim_folder(out, "coopjax tune")  # another command's run, or other files, are refused
+        state = RunState(theta0, opt0, 0, theta0, float("inf"), -1, [])
+    outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=False)
+    outputs.write_json(out / "config.json", config.to_json() | {"n_params": space.size})
+    val_people = MC.sample_scenarios(config.val_seed, config.val_n, ranges, dtype=dtype)
+    scenario_s = state.history[-1]["scenario_seconds"] if state.history else 0.0
+    wall0 = time.perf_counter() - (state.history[-1]["wall_s"] if state.history else 0.0)
+    compile0 = compile_seconds() - ((state.history[-1].get("compile_s") or 0.0) if state.history else 0.0)
+
+    bar = tqdm(total=config.steps, initial=state.step, unit="step", desc="tune", disable=not progress)
+    done_here = 0
+    def out_of_time():  # checked before a step, once this call has made one
+        spent = (time.perf_counter() - wall0) - (compile_seconds() - compile0)
+        return time_budget_s is not None and done_here > 0 and spent >= time_budget_s
+
+    while state.step <= config.steps:
+        k = state.step
+        stopping = out_of_time()
+        if state.history and state.history[-1]["step"] == k:
+            row = state.history.pop()  # θ_k was validated by a run stopped for time: go on from there
+        else:
+            row = {key: None for key in HISTORY_KEYS} | {"step": k}
+        if (k % config.val_every == 0 or k == config.steps or stopping) and row.get("val_loss") is None:
+            v = validate(engine, state.theta, val_people, val_horizon)
+            if config.val_margin:
+                radius = margins(setup, space.gains(state.theta), B.take(val_people, range(config.val_margin)))
+                v |= {"val_margin_p50": float(np.median(radius)), "val_margin_max": float(np.max(radius))}
+            scenario_s += config.val_n * val_horizon * dt
+            row |= v
+            if v["val_loss"] < state.best_score:
+                state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
+        if k < config.steps and not stopping:
+            people = MC.sample_scenarios(training_seed(config.seed, k), config.batch, ranges, dtype=dtype)
+            if config.method == "cmaes":
+                es = state.opt_state
+                row |= es_generation(engine, es, k, people, horizon)
+                state.theta = jax.tree_util.tree_map(jnp.asarray, es.theta(es.mean()))
+                scenario_s += es.popsize * config.batch * horizon * dt
+            else:
+                est = Est.estimate(engine, state.theta, people, horizon, config.estimator, config.zo_pairs,
+                                   config.zo_scale, seed=directions_seed(config.seed, k), window_ticks=window)
+                res = dataclasses.replace(est.first, grad=est.grad, loss=est.loss)
+                if margin_term is not None:
+                    value, g = margin_term(state.theta, people)
+                    res.loss += float(value)
+                    res.grad = jax.tree_util.tree_map(lambda a, b: a + np.asarray(b), res.grad, g)
+                updates, state.opt_state = optimizer.update(res.grad, state.opt_state, state.theta)
+                state.theta = optax.apply_updates(state.theta, updates)
+                scenario_s += est.rows * horizon * dt
+                live = res.person_norms[~res.diverged] if res.person_norms is not None else np.zeros(0)
+                row |= {"loss": res.loss, "grad_norm": res.grad_norm,
+                        "train_diverged_share": float(res.diverged.mean()),
+                        "grad_nonfinite": int(res.nonfinite.sum()) if res.nonfinite is not None else None,
+                        "person_grad_p50": float(np.median(live)) if live.size else None,
+                        "person_grad_max": float(np.max(live)) if live.size else None,
+                        "alpha": est.alpha, "first_var": est.first_var, "zeroth_var": est.zeroth_var,
+                        "estimator_gap": est.gap}
+        row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0,
+                "compile_s": compile_seconds() - compile0}
+        state.history.append(row)
+        if not stopping:  # a stop for time validated θ_k and leaves its step to a resume
+            state.step = k + 1
+        save_checkpoint(out, state, config)
+        if stopping:
+            break
+        bar.update(1 if k < config.steps else 0)
+        bar.set_postfix(loss=row["loss"], val_div=row["val_diverged_share"], grad=row["grad_norm"])
+        done_here += 1
+        if stop_after is not None and done_here >= stop_after:
+            bar.close()
+            return state
+    bar.close()
+    files = write_outputs(out, state, config, space)
+    outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=True,
+                           files=[out / CHECKPOINT, out / "config.json", *files])
+    return state
+
+
+def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace) -> list[Path]:
+    """gains.json (best on validation), history.csv, learning_curve.png, summary.md."""
+    best = space.gains(state.best_theta)
+    Gn.save_gains(best, out / "gains.json")
+
+    def write_csv(f):
+        w = csv.DictWriter(f, fieldnames=HISTORY_KEYS)
+        w.writeheader()
+        for row in state.history:
+            w.writerow({k: ("" if row.get(k) is None else row[k]) for k in HISTORY_KEYS})
+    outputs.atomic_write(out / "history.csv", write_csv, binary=False)
+    fig = plots.learning_curve(state.history, out / "learning_curve.png")
+    outputs.write_text(out / "summary.md", summary_text(state, config, space) + "\n")
+    return [out / "gains.json", out / "history.csv", fig, out / "summary.md"]
+
+
+def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
+    """What the run did and what its best gains give on the held-out people."""
+    vals = [r for r in state.history if r.get("val_loss") is not None]
+    first, best = vals[0], next(r for r in vals if r["step"] == state.best_step)
+    cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
+            "val_pos_p95", "val_pos_cvar10") + (("val_margin_p50", "val_margin_max") if config.val_margin else ())
+    done, last = min(state.step, config.steps), state.history[-1]
+    if config.method == "cmaes":
+        search = (f"CMA-ES (pycma, λ = {state.opt_state.popsize}, initial step {config.es_sigma:g} in θ), every "
+                  f"candidate scored on the step's {config.batch} people over {config.horizon:g} s")
+    else:
+        estimate = {"first": f"{config.mode} mode", "zeroth": f"zeroth-order, {config.zo_pairs} antithetic pairs of "
+                    f"scale {config.zo_scale:g}", "blend": f"{config.mode} mode blended with zeroth-order, "
+                    f"{config.zo_pairs} pairs of scale {config.zo_scale:g}"}[config.estimator]
+        search = (f"{config.batch} people per step over {config.horizon:g} s ({estimate}"
+                  f"{f', windows of {config.window:g} s' if config.window else ''}"
+                  f"{f', person clip {config.person_clip:g}' if config.person_clip else ''}), lr {config.lr:g}")
+    lines = [f"# Tuning run ({config.method}): {done} {'' if done == config.steps else f'of {config.steps} '}steps "
+             f"from {config.init}", "",
+             f"{space.describe()}; {search}, objective "
+             f"{config.objective}{f' (alpha {config.alpha:g})' if config.objective == 'cvar' else ''}, "
+             f"{config.dtype}; validation: {config.val_n} held-out people (seed {config.val_seed}) over "
+             f"{config.val_horizon:g} s every {config.val_every} steps.", "",
+             "| gains | " + " | ".join(cols) + " |", "|" + " --- |" * (len(cols) + 1),
+             "| initial (step 0) | " + " | ".join(f"{first[c]:.4g}" for c in cols) + " |",
+             f"| best (step {state.best_step}) | " + " | ".join(f"{best[c]:.4g}" for c in cols) + " |", "",
+             f"Simulated scenario-seconds: {last['scenario_seconds']:,.0f}; wall time {last['wall_s']:.0f} s, "
+             f"of which {last.get('compile_s') or 0.0:.0f} s compiling.", "", "Best gains (gains.json):", "", "```",
+             json.dumps(Gn.gains_to_dict(space.gains(state.best_theta))), "```"]
+    return "\n".join(lines)

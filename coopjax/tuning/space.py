@@ -1,0 +1,142 @@
+"""The tuned variable θ and its smooth map to `Gains` (`GainSpace`).
+
+θ is a dict of arrays, one per tuned gain field; θ = 0 is the initial gain set.  Γ1, Γ2, Γ3
+and σ are log-scaled (positive under any step); the adaptation gains are parametrised
+through their Euler factors ρ = Γ σ dt, bounded by a logistic map.  With ``tie`` one scalar
+scales each block and axis group (position, attitude, the arms' points; Γ_d; Γ_K; σ: 12
+numbers for two arms), otherwise every entry has its own (51 for two arms); frozen fields
+keep their initial values.
+
+The Euler bound.  The adaptive laws (10) advance by forward Euler over dt; their leakage
+part d̂ ← d̂ - dt Γ_d σ (d̂ - d̂_0) is stable for 0 < Γ_d σ dt < 2 and does not overshoot for
+< 1 (Γσ dt >= 3 was seen to diverge).  The space keeps every factor ρ_j = Γ_j σ dt (Γ_d and
+Γ_K, each joint) inside (0, `EULER_BOUND` = 1) by construction: ρ = EULER_BOUND · sigmoid(u)
+and Γ = ρ / (σ dt), with u the tuned coordinate.  A frozen Γ_d or Γ_K therefore keeps its ρ
+(Γ σ fixed) when σ is tuned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coopjax import gains as Gn
+from coopjax import saturation as Sat
+
+#: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND) (`gains.EULER_BOUND`).
+EULER_BOUND = Gn.EULER_BOUND
+ADAPTIVE_FIELDS = ("gamma_d", "gamma_k")
+
+
+
+def _axis_groups(n_axes: int) -> np.ndarray:
+    """The tie groups of an x-axis block: 0 position (s), 1 attitude (Θ), 2 the arms' p_i."""
+    return np.concatenate([np.zeros(3, int), np.ones(3, int), np.full(n_axes - 6, 2)])
+
+
+def _groups(tie: bool, field: str, size: int) -> np.ndarray:
+    if field == "sigma" or field in Gn.LAW_FIELDS:
+        return np.zeros((), int)
+    if not tie:
+        return np.arange(size)
+    return _axis_groups(size) if field in ("gamma1", "gamma2", "gamma3") else np.zeros(size, int)
+
+
+@dataclasses.dataclass(frozen=True)
+class SpaceSpec:
+    """The static settings of a `GainSpace`: dt (s), tie, freeze."""
+
+    dt: float
+    tie: bool
+    freeze: tuple[str, ...]
+
+
+def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
+    """θ -> Gains around `base` (`GainSpace`); pure, traceable in θ and base."""
+    def expand(field):
+        if field not in theta:
+            return jnp.zeros(jnp.shape(getattr(base, field)), base.sigma.dtype)
+        return theta[field][_groups(spec.tie, field, int(np.size(getattr(base, field))))]
+
+    sigma = base.sigma * jnp.exp(expand("sigma"))
+    out = {f: getattr(base, f) * jnp.exp(expand(f)) for f in ("gamma1", "gamma2", "gamma3")}
+    for f in ADAPTIVE_FIELDS:
+        rho0 = getattr(base, f) * base.sigma * spec.dt / EULER_BOUND
+        u = jnp.log(rho0) - jnp.log1p(-rho0) + expand(f)
+        out[f] = EULER_BOUND * jax.nn.sigmoid(u) / (sigma * spec.dt)
+    for f in Gn.LAW_FIELDS:  # the windup remedies' numbers: logistic in (0, 1), else log-scaled
+        v0 = getattr(base, f)
+        if f not in theta:
+            out[f] = v0
+        elif f in Gn.UNIT_FIELDS:
+            out[f] = jax.nn.sigmoid(jnp.log(v0) - jnp.log1p(-v0) + expand(f))
+        else:
+            out[f] = v0 * jnp.exp(expand(f))
+    return Gn.Gains(**out, sigma=sigma)
+
+
+@dataclasses.dataclass(frozen=True)
+class GainSpace:
+    """θ -> `Gains` around an initial gain set (module docstring).
+
+    base: the initial `Gains` (θ = 0).  dt: the control period (s).  tie: one scalar per
+    block and axis group.  freeze: fields kept at their initial values.  law: the
+    controller's adaptive law; the numbers of the windup remedies are tuned only where the
+    law reads them (`saturation.LAW_GAINS`: r_on for "freeze", d_max, k_max and proj_tol for
+    "projection"), the paper's fields always (unless frozen).
+    """
+
+    base: Gn.Gains
+    dt: float
+    tie: bool = False
+    freeze: tuple[str, ...] = ()
+    law: str = "sigma"
+
+    def __post_init__(self):
+        Gn.validate(self.base)
+        unknown = [f for f in self.freeze if f not in Gn.FIELDS]
+        if unknown:
+            raise ValueError(f"freeze (--freeze) names unknown field(s) {unknown}; allowed: {list(Gn.FIELDS)}")
+        if self.law not in Sat.LAW_GAINS:
+            raise ValueError(f"law (--law) must be one of {list(Sat.LAW_GAINS)}, got {self.law!r}")
+        if not self.fields:
+            raise ValueError("freeze (--freeze) leaves nothing to tune")
+        sigma = float(self.base.sigma)
+        if sigma <= 0:
+            raise ValueError("gains.sigma must be > 0 to tune (the Euler factors Γ σ dt are the tuned coordinates)")
+        Gn.check_euler_factors(self.base, self.dt)
+
+    def groups(self, field: str) -> np.ndarray:
+        """Index of the θ entry that each entry of `field` uses."""
+        return _groups(self.tie, field, int(np.size(getattr(self.base, field))))
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        read = Gn.PAPER_FIELDS + Sat.LAW_GAINS[self.law]
+        return tuple(f for f in Gn.FIELDS if f in read and f not in self.freeze)
+
+    def initial(self) -> dict[str, jax.Array]:
+        """θ = 0: the initial gains."""
+        dtype = self.base.sigma.dtype
+        return {f: jnp.zeros(int(self.groups(f).max()) + 1, dtype) for f in self.fields}
+
+    @property
+    def size(self) -> int:
+        return sum(int(self.groups(f).max()) + 1 for f in self.fields)
+
+    @property
+    def spec(self) -> SpaceSpec:
+        """The static part of the map (hashable): what a compiled program fixes."""
+        return SpaceSpec(dt=self.dt, tie=self.tie, freeze=self.freeze)
+
+    def gains(self, theta: dict) -> Gn.Gains:
+        """The gains of θ (smooth in θ; every Euler factor inside the bound)."""
+        return gains_of(self.spec, self.base, theta)
+
+    def describe(self) -> str:
+        mode = "tied (one scalar per block and axis group)" if self.tie else "every entry"
+        frozen = f", frozen: {', '.join(self.freeze)}" if self.freeze else ""
+        return f"{self.size} tuned numbers, {mode}{frozen}"
