@@ -1,5 +1,5 @@
 """The training diverged share and the loss against the step for the three estimators
-(tuning/cpu_estimators/run.sh): the first-order run is tuning/cpu_gradient/ (same people)."""
+(tuning/cpu_estimators/run.sh), and their table."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-RUNS = {"first-order (cpu_gradient)": HERE.parent / "cpu_gradient", "zeroth-order": HERE / "zeroth",
-        "blend": HERE / "blend"}
+#: The first-order run: first/ once `run.sh first` has made it, else cpu_gradient/ (the same
+#: settings and people, but a 100-step schedule: its learning rate decays more slowly).
+FIRST = HERE / "first" if (HERE / "first" / "history.csv").exists() else HERE.parent / "cpu_gradient"
+RUNS = {f"first-order ({FIRST.name})": FIRST, "zeroth-order": HERE / "zeroth", "blend": HERE / "blend"}
 
 
 def history(folder: Path) -> list[dict]:

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The three gradient estimators from σ = 500 with the paper's allocation on this CPU: the
-# same training people (seed 0, 8 per step over 5 s) and held-out people as cpu_gradient/
-# (the first-order run of the same settings), 10 steps each; then the figure.
-#   bash tuning/cpu_estimators/run.sh [zeroth|blend|figure]   (each phase resumes)
+# The three gradient estimators from σ = 500 with the paper's allocation on this CPU, 10
+# steps each on the same training people (seed 0, 8 per step over 5 s) and the same 16
+# held-out people; then the figure and the table.
+#   bash tuning/cpu_estimators/run.sh [first|zeroth|blend|figure]   (each phase resumes)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 common=(--init sigma_500 --batch 8 --horizon 5 --steps 10 --val-n 16 --val-every 10 --zo-pairs 4 --quiet)
@@ -12,7 +12,7 @@ run() {
   else coopjax tune "${common[@]}" --estimator "$1" --out "$out"; fi
 }
 case "${1:-all}" in
-  zeroth|blend) run "$1" ;;
+  first|zeroth|blend) run "$1" ;;
   figure) python tuning/cpu_estimators/figure.py ;;
-  all) run zeroth; run blend; python tuning/cpu_estimators/figure.py ;;
+  all) run first; run zeroth; run blend; python tuning/cpu_estimators/figure.py ;;
 esac
