@@ -117,9 +117,10 @@ class Estimate:
     rows: int
 
 
-def _values(engine: Engine, thetas: list[dict], people: RO.Scenario, horizon_ticks: int) -> tuple[np.ndarray, Result]:
+def candidate_scores(engine: Engine, thetas: list[dict], people: RO.Scenario, horizon_ticks: int) -> tuple[np.ndarray, Result]:
     """The batch loss (the objective's aggregate) of each θ of `thetas`, every one scored on
-    the same `people`, all in one batched forward run; with the run's `Result`."""
+    the same `people` (common random numbers), all in one batched forward run (one θ row per
+    scenario); with the run's `Result`.  CMA-ES scores its generations with it too."""
     n, c = int(np.shape(people.adaptive)[0]), len(thetas)
     rows = {f: np.repeat(np.stack([np.asarray(th[f]) for th in thetas]), n, axis=0) for f in thetas[0]}
     tiled = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * c), people)
@@ -154,7 +155,7 @@ def estimate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: in
     candidates = [to_theta(x0 + scale * d) for d in u] + [to_theta(x0 - scale * d) for d in u]
     if first is None:  # the loss at θ itself, for the history: one more candidate
         candidates.append(to_theta(x0))
-    scores, res = _values(engine, candidates, people, horizon_ticks)
+    scores, res = candidate_scores(engine, candidates, people, horizon_ticks)
     rows += len(candidates) * n
     g0, v0 = zeroth_order(scores[:pairs], scores[pairs:2 * pairs], u, scale)
     if first is None:

@@ -62,12 +62,7 @@ def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scen
     to `es`.  Returns the history's fields: the candidates' mean score ("loss"), the best
     score, the diverged share over every row and pycma's step size."""
     candidates = es.ask(generation)
-    lam, n = len(candidates), int(np.shape(people.adaptive)[0])
-    thetas = [es.theta(x) for x in candidates]
-    rows = {f: np.repeat(np.stack([th[f] for th in thetas]), n, axis=0) for f in thetas[0]}
-    tiled = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * lam), people)
-    res = engine.value_and_grad(rows, tiled, horizon_ticks, grad=False, per_person=True)
-    scores = np.array([float(engine.objective.aggregate_loss(jnp.asarray(ls))) for ls in res.losses.reshape(lam, n)])
+    scores, res = Est.candidate_scores(engine, [es.theta(x) for x in candidates], people, horizon_ticks)
     es.tell(candidates, scores)
     return {"loss": float(scores.mean()), "es_best": float(scores.min()),
             "train_diverged_share": float(res.diverged.mean()), "es_step_size": es.step_size}
