@@ -23,6 +23,9 @@ The stages, one module each, in the order data flows through them:
   :mod:`coopjax.compare` (gain sets on the same held-out people);
 * speed and checks: :mod:`coopjax.bench` (throughput, gradient cost, the plant against
   MuJoCo C), :mod:`coopjax.baseline` (the controller in NumPy on MuJoCo C);
+* the controller outside the simulator: :mod:`coopjax.export` (one tick as a ``jax.export``
+  program), :mod:`coopjax.deploy` (loads it with jax and numpy only), :mod:`coopjax.sil`
+  (software in the loop on MuJoCo C, with the tick's latency);
 * :mod:`coopjax.cli`: the ``coopjax`` command.
 
 Importing the package sets an XLA CPU flag that MJX needs (:mod:`coopjax._xla`), so import

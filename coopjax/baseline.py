@@ -244,10 +244,16 @@ class CLoop:
                      human_jacobian=np.vstack([jacp, jacr])[:, self.delta_dofs])
         return meas, mu + delta, d.site_xpos[self.idx.hand_site].copy()
 
-    def rollout(self, gains, scenario, reference, n_ticks: int | None = None, seed: int = 0) -> dict:
+    def rollout(self, gains, scenario, reference, n_ticks: int | None = None, seed: int = 0,
+                controller=None) -> dict:
         """Run one scenario (an unbatched `Scenario`) for `n_ticks` (default: all of the
         reference).  Returns NumPy records: x (T, S) true state, x_ref (T, S), tau (T, N)
-        commanded torques, ok (T,), and diverged, diverged_tick, physics_steps."""
+        commanded torques, ok (T,), and diverged, diverged_tick, physics_steps.
+
+        controller: None runs the NumPy tick with `gains` and the scenario's model; or a
+        tick of another make (the exported one of `coopjax.sil`): an object with
+        ``initial_state()`` and ``__call__(meas, ref, state) -> (τ (N,), next state,
+        diagnostics with "ok" and "e_p")``, `Measurements` and `References` of NumPy arrays."""
 
         cfg, ccfg = self.config, self.config.controller
         person, noise = _np(scenario.human), _np(scenario.noise)
@@ -264,8 +270,11 @@ class CLoop:
         d.qvel[:] = 0.0
         d.ctrl[:] = 0.0
         d.eq_active[self.idx.human_weld] = bool(person["holds"])
-        s0 = initial_state(scenario.model)
-        state = ControllerState(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat, s0.eps)))
+        if controller is None:
+            s0 = initial_state(scenario.model)
+            state = ControllerState(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat, s0.eps)))
+        else:
+            state = controller.initial_state()
         follow = d.qpos[self.mu_qpos] + d.qpos[self.delta_qpos]
         rng = np.random.default_rng(seed)
         lead = int(np.round(float(person["assist_lead"]) / ccfg.dt))
@@ -285,8 +294,11 @@ class CLoop:
                 noisy["human_delta"] = meas.human_delta + sd["deflection"] * rng.standard_normal(7)
                 meas = dataclasses.replace(meas, **noisy)
             ref = References(refs["x"][tick], refs["x_dot"][tick], refs["x_ddot"][tick])
-            tau, new, diag = controller_tick(ccfg, scenario.model, gains, state, meas, ref, adaptive, self.limit)
-            state = ControllerState(*new, eps=state.eps)
+            if controller is None:
+                tau, new, diag = controller_tick(ccfg, scenario.model, gains, state, meas, ref, adaptive, self.limit)
+                state = ControllerState(*new, eps=state.eps)
+            else:
+                tau, state, diag = controller(meas, ref, state)
 
             t = t_all[tick]
             ahead = hand_ref[min(max(tick + lead, 0), total - 1)]

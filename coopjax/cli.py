@@ -14,20 +14,27 @@
                    (``--resume DIR``).
 ``coopjax compare``  gain sets side by side on the same held-out people (their Monte Carlo
                    folders and tuning runs): the tuning study's table and cost figure.
+``coopjax export``  the controller tick with its gains as a `jax.export` program for a real-time
+                   loop (``coopjax.deploy.load`` reads it with jax and numpy only).
+``coopjax sil``    software in the loop: an exported tick driving a paper case on MuJoCo C at
+                   100 Hz of simulated time, with the tick's latency distribution.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import re
 import signal
 import sys
 import threading
 from pathlib import Path
+from types import SimpleNamespace
 
 import mujoco
+import numpy as np
 
 from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tuning
 from coopjax import gains as Gn
@@ -109,9 +116,9 @@ def cmd_plant(args) -> int:
 
 
 def cmd_experiments(args) -> int:
-    variant = _variant(args)
-    if args.own_process:  # a CPU spends the main job mostly compiling
+    if args.own_process:  # a CPU spends the main job mostly compiling; before anything starts JAX
         set_cpu_flags_for_short_jobs(len(experiments.BEHAVIOURS) * 2)
+    variant = _variant(args)
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
@@ -175,6 +182,42 @@ def cmd_compare(args) -> int:
                               variant=variant)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {', '.join(report['files'])}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from coopjax import export
+
+    variant = _variant(args) or experiments.Variant()
+    devices.configure("float64", cache=not args.no_cache)
+    gains = variant.apply(experiments.named_gains(args.gains, np.float64))
+    _, index = scene.load_scene()
+    limit = np.concatenate([np.asarray(a) for a in index.torque_limit]) * variant.effort_scale
+    config = variant.loop_config().controller
+    folder = export.export_tick(args.out, gains, config, torque_limit=limit, adaptive=args.adaptive == "with",
+                                settings={"effort_scale": variant.effort_scale, "gains_source": args.gains})
+    manifest = json.loads((folder / "manifest.json").read_text())
+    sizes = manifest["sizes"]
+    print(f"wrote {folder}: the tick of {sizes['n_arms']} arms ({sizes['joints']} joints) at "
+          f"{1 / manifest['period_s']:g} Hz, float64, batch 1, for the CPU")
+    print(f"  settings: {manifest['settings']}")
+    print(f"  program: {sizes['parameters']} parameters, {sizes['inputs']} inputs, {sizes['outputs']} outputs "
+          f"(the layout is in manifest.json); gains sha256 {manifest['gains_sha256'][:16]}...")
+    return 0
+
+
+def cmd_sil(args) -> int:
+    from coopjax import deploy, sil
+
+    if args.cpu is not None:
+        deploy.pin_to_core(args.cpu)
+    devices.configure("float64", cache=not args.no_cache)
+    if args.out:
+        outputs.output_file(args.out, suffixes=(".json",))
+    report, _ = sil.run(args.export, args.case, args.duration)
+    print(sil.format_report(report))
+    if args.out:
+        print(f"wrote {sil.write_report(report, args.out)}")
     return 0
 
 
@@ -243,7 +286,10 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``coopjax`` command's parser.  Building it starts nothing in JAX (its defaults are
+    read from the dataclasses' fields), so a command run as a program can still set XLA's
+    flags and the process's cores before JAX starts."""
     parser = argparse.ArgumentParser(prog="coopjax", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -338,7 +384,28 @@ def main(argv=None) -> int:
     _add_variant_flags(p)
     p.set_defaults(func=cmd_render)
 
-    d = tuning.TuneConfig()
+    p = sub.add_parser("export", help="the controller tick with its gains as a jax.export program for a real-time loop")
+    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
+    p.add_argument("--adaptive", choices=("with", "without"), default="with",
+                   help="with (default) or without the adaptive laws (d̂ and K̂ kept at their priors)")
+    p.add_argument("--out", default="export_out", help="output folder (default: export_out)")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    _add_variant_flags(p)
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("sil", help="software in the loop: an exported tick on MuJoCo C, with its latency")
+    p.add_argument("--export", required=True, metavar="DIR", help="a folder written by `coopjax export`")
+    p.add_argument("--case", default="disturb", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}"
+                   " (default disturb)")
+    p.add_argument("--duration", type=float, default=experiments.DURATION,
+                   help=f"simulated seconds (default {experiments.DURATION:g})")
+    p.add_argument("--cpu", type=int, metavar="CORE", help="run on this CPU core only, as a real-time loop pinned to "
+                   "a core would (default: every core)")
+    p.add_argument("--out", help="also write the report as JSON here")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.set_defaults(func=cmd_sil)
+
+    d = SimpleNamespace(**{f.name: f.default for f in dataclasses.fields(tuning.TuneConfig)})  # no JAX yet
     p = sub.add_parser("compare", help="gain sets side by side on the same held-out people")
     p.add_argument("--entry", action="append", default=[], metavar="NAME=MONTECARLO_DIR[,RUN_DIR]",
                    help="a gain set: its `coopjax montecarlo` folder and, if tuned, its `coopjax tune` run (repeat)")
@@ -405,7 +472,11 @@ def main(argv=None) -> int:
 
     for each in (parser, *sub.choices.values()):
         _numbers_may_be_negative(each)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     args.own_process = argv is None  # run as a program (not called from Python): it may set process flags
     if args.own_process:
         signal.signal(signal.SIGINT, _on_interrupt)

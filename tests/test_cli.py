@@ -151,7 +151,7 @@ def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
     assert manifest["settings"]["allocation"] == "torque_weighted"
 
 
-@pytest.mark.parametrize("command", ["experiments", "montecarlo", "tune", "render", "bench", "compare"])
+@pytest.mark.parametrize("command", ["experiments", "montecarlo", "tune", "render", "bench", "compare", "export"])
 @pytest.mark.parametrize("flags,message", [
     (["--allocation", "weighted"], r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'\]"),
     (["--law", "clamp"], r"adaptive_law \(--law\) must be one of \['sigma', 'freeze', 'projection', 'augmented'\]"),

@@ -323,6 +323,38 @@ def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
         assert dx < C_LOOP_X_TOL and dtau < C_LOOP_TAU_TOL
 
 
+def test_exported_tick_drives_mujoco_c_like_the_mjx_loop_and_equals_the_library_tick(study, results, tmp_path):
+    """`coopjax export` of the σ = 500 controller, run by `coopjax.sil` on MuJoCo C through the
+    disturbed case (with the adaptive laws, 20 s): it tracks the MJX closed loop within the
+    baseline's tolerances, and on the measurements it recorded (every 10th tick) its ticks
+    equal `controller_tick` to 1e-12."""
+    from test_deploy import assert_tick_equal
+
+    from coopjax import controller as C
+    from coopjax import export as X
+    from coopjax import sil
+
+    gains = E.gain_sets()["sigma_500"]
+    folder = X.export_tick(tmp_path / "export", gains, torque_limit=study.plant.torque_limit)
+    report, timed = sil.run(folder, "disturb", record_every=10)
+    traj = results["sigma_500"][0]
+    row = study.labels.index(("disturb", True))
+    out = report.trajectory
+    assert not report.diverged and out["ok"].all() and len(out["x"]) == E.DURATION_TICKS
+    dx, dtau = np.abs(out["x"] - traj.x[row]).max(), np.abs(out["tau"] - traj.tau[row]).max()
+    print(f"\nexported tick on MuJoCo C: max |x - x_MJX| {dx:.2e}, max |τ - τ_MJX| {dtau:.2e} N m; "
+          f"latency p50 {report.percentiles()['p50']:.0f} µs")
+    assert dx < C_LOOP_X_TOL and dtau < C_LOOP_TAU_TOL
+
+    tick = jax.jit(C.controller_tick, static_argnums=0)
+    model, limit = C.paper_model(), jnp.asarray(study.plant.torque_limit)
+    assert len(timed.records) == E.DURATION_TICKS // 10
+    for meas, ref, state, got in timed.records:
+        want = tick(C.ControllerConfig(), model, gains, C.ControllerState(**state), C.Measurements(**meas),
+                    C.References(**ref), True, limit)
+        assert_tick_equal(got, *want)
+
+
 def test_cpu_batches_run_in_groups_of_cpu_group_per_device():
     from coopjax import devices as D
 

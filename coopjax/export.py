@@ -1,0 +1,196 @@
+"""The controller tick as a program for a real-time loop (``docs/deploy.md``).
+
+`export_tick` serialises one tick of `coopjax.controller.controller_tick` (spec §10: the
+estimate (5), the virtual control (9), the allocation (12)-(14) and the adaptive laws (10))
+with `jax.export`: float64, one scenario (batch 1), for the CPU.  It writes a folder:
+
+    manifest.json    the format, the versions, the settings (allocation, adaptive law, with or
+                     without adaptation, effort scale), the control period, the sizes, the
+                     flat layout of the program's parameters, inputs and outputs (each field's
+                     group, name, shape and slice), what each measurement is (frame, unit),
+                     and the sha256 of the three files below
+    tick.jax         the serialised program: (parameters (P,), inputs (I,)) -> outputs (O,)
+    gains.json       the gains (`coopjax.gains` file format)
+    constants.json   what the tick knows of the load, the grasp, the person's priors
+                     (`ControllerModel`) and the arms' effort limits τ_max
+
+`coopjax.deploy.load` reads it back with jax and numpy only.  The gains and constants are
+inputs of the program, not constants folded into it, so the tick computes exactly what the
+library's tick computes (tested to 1e-12) and the hashes guard what it runs with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coopjax import controller as C
+from coopjax import deploy as D
+from coopjax import gains as Gn
+from coopjax import outputs
+
+#: What each measurement is, for the manifest and the user who wires the arms to it
+#: (spec §10; world frame {I}: z up, the frame of the arms' bases and the motion capture).
+MEASUREMENT_DOCS = {
+    "gamma_dot": "(N,) joint rates γ̇ of all arms, arm after arm, in the joint order of robot_jacobian (rad/s)",
+    "robot_inertia": "(N, N) joint-space inertia B_R of the arms (kg m^2), blockdiag over arms",
+    "robot_bias": "(N,) b_R = C_R γ̇ + g_R, Coriolis, centrifugal and gravity torques (N m)",
+    "ee_pos": "(n, 3) grasp points p_i (the arms' tool points), world frame (m)",
+    "robot_jacobian": "(6n, N) J_R = blockdiag(J_i); rows of arm i: [linear velocity of p_i; angular velocity], "
+                      "world frame",
+    "robot_bias_acceleration": "(6n,) J̇_R γ̇, the bias acceleration of each grasp point, world frame (m/s^2, rad/s^2)",
+    "load_pos": "(3,) s, the load frame's origin (its centre of mass), world frame (m)",
+    "load_rpy": "(3,) Θ = (φ, θ, ψ), the load's roll-pitch-yaw, R = Rz(ψ) Ry(θ) Rx(φ) (rad)",
+    "load_vel": "(3,) ṡ, world frame (m/s)",
+    "load_ang_vel": "(3,) ω, the load's angular velocity, world frame (rad/s)",
+    "human_delta": "(7,) δ = η - μ, the person's joint deflections, link angle minus motor angle (rad)",
+    "human_jacobian": "(6, 7) J_H, the person's hand Jacobian at the link angles, world frame",
+}
+REFERENCE_DOCS = {
+    "x": "(S,) x_r = [s_r; Θ_r; p_r1; ...; p_rn], the load pose and grasp points (m, rad)",
+    "x_dot": "(S,) ẋ_r (the attitude entries are RPY rates Θ̇_r, not ω_r)",
+    "x_ddot": "(S,) ẍ_r",
+}
+
+
+def _shapes(tree) -> dict[str, tuple[int, ...]]:
+    return {f.name: tuple(np.shape(getattr(tree, f.name))) for f in dataclasses.fields(tree)}
+
+
+def canonical_gains(gains: Gn.Gains, n_arms: int) -> Gn.Gains:
+    """`gains` with every field at its full shape: Γ1-Γ3 (S,), Γ_d and Γ_K (7,), the rest ()."""
+    s = 6 + 3 * n_arms
+    shapes = {"gamma1": (s,), "gamma2": (s,), "gamma3": (s,), "gamma_d": (Gn.N_HUMAN_JOINTS,),
+              "gamma_k": (Gn.N_HUMAN_JOINTS,)}
+    return Gn.Gains(**{f: np.broadcast_to(np.asarray(getattr(gains, f), np.float64), shapes.get(f, ())).copy()
+                       for f in Gn.FIELDS})
+
+
+@dataclasses.dataclass(frozen=True)
+class TickProgram:
+    """The flat program of one tick and its layout (what `export_tick` serialises)."""
+
+    function: object
+    parameters: tuple[D.Field, ...]
+    inputs: tuple[D.Field, ...]
+    outputs: tuple[D.Field, ...]
+    parameter_vector: np.ndarray
+
+
+def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn.Gains, torque_limit,
+                 adaptive: bool = True) -> TickProgram:
+    """The tick as f(parameters (P,), inputs (I,)) -> outputs (O,) on flat float64 vectors.
+
+    parameters: the gains (`Gains` fields) and the constants (`ControllerModel` fields and
+    torque_limit (N,) τ_max).  inputs: `Measurements`, `References`, `ControllerState`.
+    outputs: τ (N,), the next `ControllerState`, the `Diagnostics` (flags as 0.0 / 1.0)."""
+    model = C.validate_model(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), model))
+    gains = canonical_gains(Gn.validate(gains, model.n_arms, dt=config.dt), model.n_arms)
+    limit = np.asarray(torque_limit, np.float64).reshape(-1)
+    constants = {**_shapes(model), "torque_limit": limit.shape}
+    parameters = D.make_layout({"gains": _shapes(gains), "constants": constants})
+    n_joints = limit.shape[0]
+    s = 6 + 3 * model.n_arms
+    meas_shapes = {"gamma_dot": (n_joints,), "robot_inertia": (n_joints, n_joints), "robot_bias": (n_joints,),
+                   "ee_pos": (model.n_arms, 3), "robot_jacobian": (6 * model.n_arms, n_joints),
+                   "robot_bias_acceleration": (6 * model.n_arms,), "load_pos": (3,), "load_rpy": (3,),
+                   "load_vel": (3,), "load_ang_vel": (3,), "human_delta": (Gn.N_HUMAN_JOINTS,),
+                   "human_jacobian": (6, Gn.N_HUMAN_JOINTS)}
+    state = C.initial_state(model)
+    inputs = D.make_layout({"measurements": meas_shapes, "references": {k: (s,) for k in ("x", "x_dot", "x_ddot")},
+                            "state": _shapes(state)})
+    vector = np.concatenate([np.ravel(getattr(gains, f.name)) if f.group == "gains" else
+                             np.ravel(limit if f.name == "torque_limit" else getattr(model, f.name))
+                             for f in parameters])
+
+    def unpack(p, x):
+        pp, xx = D.unflatten(p, parameters), D.unflatten(x, inputs)
+        const = dict(pp["constants"])
+        lim = const.pop("torque_limit")
+        return (Gn.Gains(**pp["gains"]), C.ControllerModel(**const), lim, C.ControllerState(**xx["state"]),
+                C.Measurements(**xx["measurements"]), C.References(**xx["references"]))
+
+    def library_tick(p, x):
+        g, md, lim, st, meas, ref = unpack(p, x)
+        return C.controller_tick(config, md, g, st, meas, ref, adaptive, torque_limit=lim)
+
+    def tick(p, x):
+        tau, new, diag = library_tick(p, x)
+        parts = [tau] + [getattr(new, f.name).reshape(-1) for f in dataclasses.fields(new)]
+        parts += [jnp.asarray(getattr(diag, f.name), tau.dtype).reshape(-1) for f in dataclasses.fields(diag)]
+        return jnp.concatenate(parts)
+
+    x0 = jax.ShapeDtypeStruct((D.layout_size(inputs),), jnp.float64)
+    p0 = jax.ShapeDtypeStruct((D.layout_size(parameters),), jnp.float64)
+    _, new_s, diag_s = jax.eval_shape(library_tick, p0, x0)
+    diag_shapes = {f.name: getattr(diag_s, f.name).shape for f in dataclasses.fields(diag_s)}
+    flags = frozenset(("diagnostics", f.name) for f in dataclasses.fields(diag_s)
+                      if getattr(diag_s, f.name).dtype == jnp.bool_)
+    outs = D.make_layout({"torque": {"torque": (n_joints,)}, "state": _shapes(new_s), "diagnostics": diag_shapes},
+                         flags)
+    return TickProgram(function=tick, parameters=parameters, inputs=inputs, outputs=outs, parameter_vector=vector)
+
+
+def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = None,
+                model: C.ControllerModel | None = None, torque_limit=None, adaptive: bool = True,
+                settings: dict | None = None) -> Path:
+    """Write the export folder of one tick (module docstring) into `out_dir` and return it.
+
+    config: the tick's static settings (default `ControllerConfig()`: 100 Hz, the paper's
+    allocation and law).  model: what the tick knows of the load and grasp (default
+    `paper_model()`).  torque_limit: (N,) the arms' effort limits τ_max (N m) (default: the
+    scene's).  adaptive: False exports the tick without adaptation (d̂, K̂ kept).  settings:
+    more entries for the manifest's settings (e.g. the effort scale)."""
+    if jax.dtypes.canonicalize_dtype(np.float64) != np.float64:
+        raise RuntimeError("exporting the tick needs float64: call coopjax.configure('float64') first")
+    config = config or C.ControllerConfig()
+    model = model or C.paper_model()
+    if torque_limit is None:
+        from coopjax import scene
+
+        torque_limit = np.concatenate([np.asarray(a) for a in scene.load_scene()[1].torque_limit])
+    program = tick_program(config, model, gains, torque_limit, adaptive)
+    from jax import export
+
+    p0 = jax.ShapeDtypeStruct((D.layout_size(program.parameters),), jnp.float64)
+    x0 = jax.ShapeDtypeStruct((D.layout_size(program.inputs),), jnp.float64)
+    exported = export.export(jax.jit(program.function), platforms=("cpu",))(p0, x0)
+
+    folder = outputs.output_dir(out_dir)
+    (folder / D.MANIFEST).unlink(missing_ok=True)  # a folder without its manifest is no export until done
+    pars = D.unflatten(program.parameter_vector, program.parameters)
+    outputs.atomic_write(folder / D.PROGRAM, lambda f: f.write(exported.serialize()))
+    outputs.write_json(folder / D.GAINS, {k: np.asarray(v).tolist() for k, v in pars["gains"].items()})
+    outputs.write_json(folder / D.CONSTANTS, {k: np.asarray(v).tolist() for k, v in pars["constants"].items()})
+    n_arms = int(np.shape(model.grasp_points)[0])
+    manifest = {
+        "format": D.FORMAT,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "versions": {**outputs.versions(), "python": platform.python_version()},
+        "platforms": list(exported.platforms),
+        "calling_convention_version": exported.calling_convention_version,
+        "dtype": "float64",
+        "batch": 1,
+        "period_s": config.dt,
+        "sizes": {"n_arms": n_arms, "joints": int(np.size(torque_limit)), "S": 6 + 3 * n_arms,
+                  "parameters": D.layout_size(program.parameters), "inputs": D.layout_size(program.inputs),
+                  "outputs": D.layout_size(program.outputs)},
+        "settings": {"allocation": config.allocation, "adaptive_law": config.adaptive_law, "adaptive": bool(adaptive),
+                     "min_cos_pitch": config.min_cos_pitch, "min_singular_value": config.min_singular_value,
+                     **(settings or {})},
+        "gains_sha256": D.sha256(folder / D.GAINS),
+        "files": {name: D.sha256(folder / name) for name in (D.PROGRAM, D.GAINS, D.CONSTANTS)},
+        "parameters": D.layout_to_json(program.parameters),
+        "inputs": D.layout_to_json(program.inputs),
+        "outputs": D.layout_to_json(program.outputs),
+        "measurements": MEASUREMENT_DOCS,
+        "references": REFERENCE_DOCS,
+    }
+    outputs.write_json(folder / D.MANIFEST, manifest)
+    return folder

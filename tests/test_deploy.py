@@ -1,0 +1,221 @@
+"""The exported tick (`coopjax.export`, `coopjax.deploy`, `coopjax sil`): equal to the
+library's tick, loadable with jax and numpy only, refused when tampered with or mismatched,
+and refusing bad measurements before it runs.  The closed loop it drives on MuJoCo C
+against the MJX loop, on recorded measurements of the disturbed case, is in
+test_experiments (it shares that module's MJX trajectories)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import _virtual as V
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from coopjax import cli
+from coopjax import controller as C
+from coopjax import deploy as D
+from coopjax import experiments as E
+from coopjax import export as X
+
+# The exported program is the library's tick traced again on the same backend: agreement to
+# round-off (measured 0 on the paper's configuration), relative to the size of each output.
+EXPORT_RTOL = 1e-12
+
+
+def _fields(tree) -> dict:
+    return {f.name: np.asarray(getattr(tree, f.name)) for f in dataclasses.fields(tree)}
+
+
+@pytest.fixture(scope="module")
+def limit(mj_scene):
+    return np.concatenate([np.asarray(a) for a in mj_scene[1].torque_limit])
+
+
+@pytest.fixture(scope="module")
+def paper_export(tmp_path_factory, limit):
+    """The paper's controller with σ = 500, exported once."""
+    return X.export_tick(tmp_path_factory.mktemp("export") / "paper", E.gain_sets()["sigma_500"], torque_limit=limit)
+
+
+@pytest.fixture(scope="module")
+def controller(paper_export):
+    return D.load(paper_export)
+
+
+def _inputs(seed=0):
+    rng = np.random.default_rng(seed)
+    return _fields(V.random_measurements(rng, (6, 6))), _fields(V.random_references(rng, 12))
+
+
+def assert_tick_equal(out: D.Tick, tau, new, diag):
+    scale = max(1.0, float(np.abs(np.asarray(tau)).max()))
+    np.testing.assert_allclose(out.torque, np.asarray(tau), rtol=0, atol=EXPORT_RTOL * scale)
+    for f in dataclasses.fields(new):
+        want = np.asarray(getattr(new, f.name))
+        np.testing.assert_allclose(out.state[f.name], want, rtol=0, atol=EXPORT_RTOL * max(1.0, np.abs(want).max()))
+    for f in dataclasses.fields(diag):
+        want = np.asarray(getattr(diag, f.name))
+        if want.dtype == bool:
+            assert out.diagnostics[f.name] == bool(want), f.name
+        else:
+            np.testing.assert_allclose(out.diagnostics[f.name], want, rtol=0,
+                                       atol=EXPORT_RTOL * max(1.0, np.abs(want).max()), err_msg=f.name)
+
+
+@pytest.mark.parametrize("allocation,law,adaptive", [("torque_weighted", "augmented", True),
+                                                     ("pinv", "projection", True), ("pinv", "sigma", False)])
+def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law, adaptive):
+    """Every allocation and law family, with and without adaptation, on random inputs over
+    a few ticks of its own state."""
+    config = C.ControllerConfig(allocation=allocation, adaptive_law=law)
+    gains, model = E.gain_sets()["sigma_500"], C.paper_model()
+    ctl = D.load(X.export_tick(tmp_path / "x", gains, config, model, limit, adaptive=adaptive))
+    assert ctl.settings["allocation"] == allocation and ctl.settings["adaptive_law"] == law
+    tick = jax.jit(C.controller_tick, static_argnums=0)
+    state, lib_state = ctl.initial_state(), C.initial_state(model)
+    for seed in range(3):
+        meas, ref = _inputs(seed)
+        meas["gamma_dot"] = meas["gamma_dot"] * 20.0  # large enough to saturate some wrists
+        out = ctl(meas, ref, state)
+        tau, new, diag = tick(config, model, gains, lib_state, C.Measurements(**meas), C.References(**ref), adaptive,
+                              jnp.asarray(limit))
+        assert_tick_equal(out, tau, new, diag)
+        state, lib_state = out.state, new
+
+
+def test_deploy_loads_and_runs_with_mujoco_and_mjx_blocked(paper_export):
+    """A fresh interpreter where importing mujoco or mujoco.mjx fails: coopjax.deploy loads
+    the export and runs a tick, and neither module was imported."""
+    meas, ref = _inputs()
+    np.savez(paper_export.parent / "inputs.npz", **{f"m_{k}": v for k, v in meas.items()},
+             **{f"r_{k}": v for k, v in ref.items()})
+    script = (
+        "import sys\n"
+        "sys.modules['mujoco'] = None\nsys.modules['mujoco.mjx'] = None\nsys.modules['mujoco_mjx'] = None\n"
+        "import numpy as np\nimport coopjax.deploy as d\n"
+        "c = d.load(sys.argv[1])\nz = np.load(sys.argv[2])\n"
+        "m = {k[2:]: z[k] for k in z.files if k[0] == 'm'}\nr = {k[2:]: z[k] for k in z.files if k[0] == 'r'}\n"
+        "out = c(m, r, c.initial_state())\n"
+        "assert out.diagnostics['ok'] and np.isfinite(out.torque).all()\n"
+        "loaded = [k for k in sys.modules if k.split('.')[0] in ('mujoco', 'mujoco_mjx') and sys.modules[k]]\n"
+        "print('LOADED', loaded, 'TAU', out.torque.tolist())\n")
+    proc = subprocess.run([sys.executable, "-c", script, str(paper_export), str(paper_export.parent / "inputs.npz")],
+                          check=False, capture_output=True, text=True, timeout=600,
+                          env=os.environ.copy())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "LOADED []" in proc.stdout
+    tau = json.loads(proc.stdout.split("TAU", 1)[1])
+    here = D.load(paper_export)
+    np.testing.assert_array_equal(tau, here(meas, ref, here.initial_state()).torque)
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _edit_json(path, edit):
+    value = json.loads(path.read_text())
+    edit(value)
+    path.write_text(json.dumps(value))
+
+
+@pytest.mark.parametrize("name,edit,message", [
+    ("gains.json", lambda g: g.update(sigma=400.0), r"gains\.json: the gains hash differs"),
+    ("constants.json", lambda c: c.update(mass=3.0), r"constants\.json: the constants hash differs"),
+    ("manifest.json", lambda m: m["versions"].update(jax="99.1.0"),
+     r"made with jax 99\.1\.0, this is jax .*: load it with jax >= 99\.1\.0"),
+    ("manifest.json", lambda m: m.update(format="coopjax-controller-tick/0"), r"format 'coopjax-controller-tick/0'"),
+    ("manifest.json", lambda m: m["inputs"][-1].update(shape=[3, 11], stop=m["inputs"][-1]["stop"] - 3),
+     r"tick\.jax takes vectors of shapes \[\(136,\), \(531,\)\]; the manifest's layout gives .* inputs \(528,\)"),
+])
+def test_a_tampered_or_mismatched_export_is_refused_naming_what_differs(tmp_path, paper_export, name, edit, message):
+    folder = _copy(paper_export, tmp_path / "x")
+    _edit_json(folder / name, edit)
+    with pytest.raises(D.ExportError, match=message):
+        D.load(folder)
+
+
+def test_a_changed_program_and_a_missing_folder_are_refused(tmp_path, paper_export):
+    folder = _copy(paper_export, tmp_path / "x")
+    with open(folder / "tick.jax", "ab") as f:
+        f.write(b"\0")
+    with pytest.raises(D.ExportError, match=r"tick\.jax: the program hash differs"):
+        D.load(folder)
+    with pytest.raises(D.ExportError, match="does not exist"):
+        D.load(tmp_path / "nowhere")
+    (folder / "manifest.json").unlink()
+    with pytest.raises(D.ExportError, match="manifest.json is missing"):
+        D.load(folder)
+
+
+def test_bad_measurements_are_refused_before_the_tick_naming_the_field(controller):
+    meas, ref = _inputs()
+    state = controller.initial_state()
+    bad = dict(meas, robot_jacobian=meas["robot_jacobian"][:, :11])
+    with pytest.raises(ValueError, match=r"measurements\.robot_jacobian must have shape \(12, 12\), got \(12, 11\)"):
+        controller(bad, ref, state)
+    bad = dict(meas, load_rpy=np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match=r"measurements\.load_rpy must be finite; entry \(1,\) is nan"):
+        controller(bad, ref, state)
+    with pytest.raises(ValueError, match=r"references\.x_dot must be finite; entry \(4,\) is inf"):
+        controller(meas, dict(ref, x_dot=np.where(np.arange(12) == 4, np.inf, ref["x_dot"])), state)
+    with pytest.raises(ValueError, match=r"measurements: missing \['human_delta'\]"):
+        controller({k: v for k, v in meas.items() if k != "human_delta"}, ref, state)
+    with pytest.raises(ValueError, match=r"state: missing \['eps'\]; unknown \['z'\]"):
+        controller(meas, ref, {**{k: v for k, v in state.items() if k != "eps"}, "z": 0.0})
+    assert controller(meas, ref, state).diagnostics["ok"]
+
+
+def test_export_and_sil_commands(tmp_path, capsys):
+    """`coopjax export` then `coopjax sil` for 2 s of the disturbed case: the report's
+    latency distribution and tracking, and the flags refused before any work."""
+    out = tmp_path / "exp"
+    assert cli.main(["export", "--gains", "sigma_500", "--allocation", "torque_weighted", "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["settings"]["allocation"] == "torque_weighted" and manifest["period_s"] == 0.01
+    assert set(manifest["measurements"]) == {f.name for f in dataclasses.fields(C.Measurements)}
+    report = tmp_path / "sil.json"
+    assert cli.main(["sil", "--export", str(out), "--case", "disturb", "--duration", "2", "--out", str(report)]) == 0
+    text = capsys.readouterr().out
+    assert "tick latency (µs): p50" in text and "over the 10 ms budget" in text
+    rep = json.loads(report.read_text())
+    lat = rep["latency_us"]
+    assert rep["ticks"] == 200 and not rep["diverged"] and rep["settings"]["allocation"] == "torque_weighted"
+    assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] and all(0 <= i < 200 for i in rep["over_budget_ticks"])
+    assert cli.main(["sil", "--export", str(out), "--case", "dance", "--duration", "2"]) == 2
+    assert "--case must be one of ['assist', 'no interaction', 'disturb']" in capsys.readouterr().err
+    assert cli.main(["sil", "--export", str(tmp_path / "none")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert cli.main(["export", "--gains", str(tmp_path / "missing.json"), "--out", str(tmp_path / "y")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_sil_pins_itself_to_a_core_before_jax_starts(paper_export, tmp_path):
+    """In a fresh process: building the command's parser starts nothing in JAX (so a command
+    can still set XLA's flags and its cores), and `coopjax sil --cpu 0` runs on core 0 only.
+    Once JAX has started, pinning is refused (XLA has sized its thread pool)."""
+    report = tmp_path / "sil.json"
+    script = ("import sys\nfrom jax._src import xla_bridge as xb\nfrom coopjax import cli\ncli.build_parser()\n"
+              "print('STARTED', xb.backends_are_initialized())\n"
+              "sys.exit(cli.main(['sil', '--export', sys.argv[1], '--cpu', '0', '--duration', '0.5', '--out', "
+              "sys.argv[2]]))\n")
+    proc = subprocess.run([sys.executable, "-c", script, str(paper_export), str(report)], check=False,
+                          capture_output=True, text=True, timeout=600, env=os.environ.copy())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "STARTED False" in proc.stdout and "running on core(s) [0]" in proc.stdout
+    rep = json.loads(report.read_text())
+    assert rep["cores"] == [0] and rep["ticks"] == 50 and not rep["diverged"]
+    with pytest.raises(ValueError, match=r"--cpu must be one of this process's CPU cores"):
+        D.pin_to_core(10_000)
+    with pytest.raises(RuntimeError, match="before JAX starts its backends"):
+        D.pin_to_core(sorted(os.sched_getaffinity(0))[0])
