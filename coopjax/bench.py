@@ -144,8 +144,9 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
                 times.append(time.perf_counter() - t0)
         t = min(times)
         steps = n * ticks * setup.config.substeps
-        rows.append({"dtype": dtype, "batch": n, "ticks": ticks, "seconds_per_chunk": t,
+        rows.append({"dtype": dtype, "batch": n, "ticks": ticks, "backend": "jax", "seconds_per_chunk": t,
                      "physics_steps_per_s": steps / t,
+                     "scenario_seconds_per_s": n * ticks * setup.config.controller.dt / t,
                      "scenarios_per_s": n / (t * n_ticks / ticks),
                      "compile_s": t_compile, "program_bytes": _memory(run), "peak_bytes": _peak_bytes(),
                      "diverged_share": float(np.mean(np.asarray(D.gather(loops.diverged))[:n]))})
@@ -246,8 +247,9 @@ def baseline_rate(scenarios: int, ticks: int, seed: int = 0, variant: E.Variant 
     finally:
         if pinned:
             os.sched_setaffinity(0, cores)
-    return {"scenarios": scenarios, "ticks": ticks, "physics_steps": steps, "seconds": seconds,
+    return {"scenarios": scenarios, "ticks": ticks, "backend": "mujoco-c", "physics_steps": steps, "seconds": seconds,
             "physics_steps_per_s": steps / seconds,
+            "scenario_seconds_per_s": steps * float(loop.model.opt.timestep) / seconds,
             "scenarios_per_s": steps / seconds / (setup.reference.n_ticks * setup.config.substeps),
             "one_core": pinned}
 
@@ -432,12 +434,13 @@ def format_report(report: dict) -> str:
     controller = (f"controller: allocation {report['allocation']}, law {report['law']}, effort limits "
                   f"x{report['effort_scale']:g}" if "allocation" in report else "controller: the paper's")
     lines = [f"device: {dev['machine']} ({dev['device_count']} device(s) in the batch mesh)", controller, "",
-             f"| dtype | batch | physics steps/s | {E.DURATION:g} s scenarios/s | x MuJoCo C + NumPy | compile (s) | "
-             "program memory (MiB) | peak device memory (MiB) |",
-             "|" + " --- |" * 8]
+             f"| dtype | batch | physics steps/s | scenario-seconds/s | {E.DURATION:g} s scenarios/s | "
+             "x MuJoCo C + NumPy | compile (s) | program memory (MiB) | peak device memory (MiB) |",
+             "|" + " --- |" * 9]
     for r in report["throughput"]:
         ratio = r.get("ratio_to_baseline")
-        lines.append(f"| {r['dtype']} | {r['batch']} | {r['physics_steps_per_s']:,.0f} | {r['scenarios_per_s']:,.2f} | "
+        lines.append(f"| {r['dtype']} | {r['batch']} | {r['physics_steps_per_s']:,.0f} | "
+                     f"{r.get('scenario_seconds_per_s', float('nan')):,.1f} | {r['scenarios_per_s']:,.2f} | "
                      f"{'n/a' if ratio is None else f'{ratio:,.1f}'} | {r['compile_s']:.0f} | "
                      f"{_mb(r['program_bytes'])} | {_mb(r['peak_bytes'])} |")
     if report.get("gradients"):
@@ -468,7 +471,9 @@ def format_report(report: dict) -> str:
     if ref:
         lines += ["", f"baseline: MuJoCo C mj_step + NumPy controller, {ref['scenarios']} scenarios x {ref['ticks']} "
                       f"ticks on {'one pinned' if ref['one_core'] else 'one'} CPU core: "
-                      f"{ref['physics_steps_per_s']:,.0f} physics steps/s ({ref['scenarios_per_s']:.3f} scenarios/s)"]
+                      f"{ref['physics_steps_per_s']:,.0f} physics steps/s, "
+                      f"{ref.get('scenario_seconds_per_s', float('nan')):.2f} scenario-seconds/s "
+                      f"({ref['scenarios_per_s']:.3f} scenarios/s)"]
     return "\n".join(lines)
 
 

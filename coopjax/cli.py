@@ -163,7 +163,7 @@ def cmd_tune(args) -> int:
         val_every=args.val_every, val_n=args.val_n, val_horizon=args.val_horizon, val_seed=args.val_seed,
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
         val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
-        estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale,
+        estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale, diverged_score=args.diverged_score,
         es_sigma=args.es_sigma, **{k: v for k, v in vars(args).items()
                                    if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
     out = Path(args.resume or args.out)
@@ -438,6 +438,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the gradient method's estimate: first (through the rollouts, default), zeroth (antithetic "
                         "θ perturbations through the forward program; sees divergence) or blend (both, weighted per "
                         "step by their variances)")
+    p.add_argument("--diverged-score", default=d.diverged_score,
+                   help="how a diverged person is scored: constant (default; the bound, no gradient) or approach "
+                        "(the bound plus its barrier over the ticks it stayed bounded: its gradient counts)")
     p.add_argument("--zo-pairs", type=int, default=d.zo_pairs, help="antithetic pairs of the zeroth-order estimate")
     p.add_argument("--zo-scale", type=float, default=d.zo_scale,
                    help="the zeroth-order perturbations' scale in θ (log-gain units)")

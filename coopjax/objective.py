@@ -23,6 +23,13 @@ bound pays the barrier before it diverges, and that is where the gradient points
 divergence.  The growth of V_A was the other candidate; it rises for a transient that then
 decays too, while the error barrier measures exactly the quantity the divergence test uses.
 
+That constant is also the gradient's blind spot: where most people diverge, most of the
+batch adds nothing to the gradient.  ``diverged="approach"`` scores a diverged scenario
+ℓ_bound + w_b B_i instead, with B_i its barrier over the ticks it stayed bounded (its
+records are zeros from the tick it diverged on): a diverged person still scores at least
+ℓ_bound, and now its gradient is that of its approach to the bound, the last bounded
+stretch of its run, where the barrier is not zero.
+
 The batch loss is the mean of ℓ_i or its CVaR_α (the mean of the worst ⌈αB⌉).
 
 Everything is a sum over ticks, so a run is scored chunk by chunk: `chunk_terms` gives
@@ -42,6 +49,9 @@ from coopjax import metrics as Mt
 from coopjax import rollout as RO
 
 AGGREGATES = ("mean", "cvar")
+#: How a diverged scenario is scored (module docstring): the constant ℓ_bound, or ℓ_bound
+#: plus its barrier over the ticks it stayed bounded.
+DIVERGED_SCORES = ("constant", "approach")
 #: The per-scenario sums `chunk_terms` returns.
 TERMS = ("pos_sq", "att_sq", "saturation", "barrier_p")
 
@@ -55,7 +65,9 @@ class Objective:
     divergence: weight of the barrier B (dimensionless).  aggregate: "mean" or "cvar";
     alpha: the CVaR share in (0, 1].  barrier_onset r0 in [0, 1), barrier_power p >= 1.
     margin: weight of the optional stability-margin penalty max(ρ - (1 - margin_epsilon), 0)^2
-      (`coopjax.margin`; 0: off).
+      (`coopjax.margin`; 0: off).  diverged: `DIVERGED_SCORES`, how a diverged scenario is
+      scored ("constant": ℓ_bound, no gradient; "approach": ℓ_bound + w_b B over its bounded
+      ticks).
     """
 
     position: float = 100.0
@@ -68,8 +80,12 @@ class Objective:
     barrier_power: float = 4.0
     margin: float = 0.0
     margin_epsilon: float = 0.002
+    diverged: str = "constant"
 
     def __post_init__(self):
+        if self.diverged not in DIVERGED_SCORES:
+            raise ValueError(f"diverged_score (--diverged-score) must be one of {list(DIVERGED_SCORES)}, "
+                             f"got {self.diverged!r}")
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"objective (--objective) must be one of {AGGREGATES}, got {self.aggregate!r}")
         if not 0.0 < self.alpha <= 1.0:
@@ -106,14 +122,16 @@ class Objective:
 
     def per_scenario(self, terms: dict, diverged: jax.Array, n_ticks: int, n_steady: int,
                      max_error: float) -> jax.Array:
-        """(B,) ℓ_i from the terms summed over the run."""
+        """(B,) ℓ_i from the terms summed over the run (a diverged scenario's terms over the
+        ticks before it diverged)."""
         tiny = 1e-12  # keeps the square roots differentiable at a zero error
         pos = jnp.sqrt(terms["pos_sq"] / n_steady + tiny)
         att = jnp.sqrt(terms["att_sq"] / n_steady + tiny)
         bar = (terms["barrier_p"] / n_ticks + tiny) ** (1.0 / self.barrier_power) - tiny ** (1.0 / self.barrier_power)
         loss = (self.position * pos + self.attitude * att + self.saturation * terms["saturation"] / n_ticks
                 + self.divergence * bar)
-        return jnp.where(diverged, self.bound_score(max_error), loss)
+        bound = self.bound_score(max_error)
+        return jnp.where(diverged, bound + self.divergence * bar if self.diverged == "approach" else bound, loss)
 
     def aggregate_loss(self, losses: jax.Array) -> jax.Array:
         """The batch loss from (B,) ℓ_i: their mean, or CVaR_α, the mean of the worst ⌈αB⌉."""

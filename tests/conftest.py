@@ -76,6 +76,12 @@ SCHEDULE = ("tuner", "paper_study", "test_outputs.py", "test_render.py", "test_p
             "test_saturation.py")
 
 
+#: Tests that run first in their group: the tuner's margin test compiles the one-person margin
+#: program early, so that notebook 02 (last in the paper study's group, on the other core)
+#: reads it from the persistent cache instead of compiling it again.
+FIRST_IN_GROUP = ("test_tune.py::test_stability_margin_of_a_stable_and_an_unstable_gain_set",)
+
+
 def _family(nodeid: str) -> str:
     name = nodeid.split("/")[-1]
     for family, prefixes in PROGRAM_FAMILIES.items():
@@ -87,4 +93,9 @@ def _family(nodeid: str) -> str:
 def pytest_collection_modifyitems(config, items):
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_family(item.nodeid)))
-    items.sort(key=lambda item: SCHEDULE.index(f) if (f := _family(item.nodeid)) in SCHEDULE else len(SCHEDULE))
+    def key(item):
+        family = _family(item.nodeid)
+        first = any(item.nodeid.split("/")[-1].startswith(p) for p in FIRST_IN_GROUP)
+        return (SCHEDULE.index(family) if family in SCHEDULE else len(SCHEDULE), not first)
+
+    items.sort(key=key)

@@ -17,7 +17,8 @@ def test_baseline_rate_runs_on_one_core():
     ref = bench.baseline_rate(scenarios=2, ticks=20)
     assert ref["physics_steps"] == 2 * 20 * 10
     assert ref["physics_steps_per_s"] > 0 and ref["seconds"] > 0
-    assert ref["one_core"]
+    assert ref["one_core"] and ref["backend"] == "mujoco-c"
+    assert ref["scenario_seconds_per_s"] == pytest.approx(ref["physics_steps_per_s"] * 1e-3)  # 1 ms steps
 
 
 def test_bench_refuses_bad_settings():
@@ -63,6 +64,11 @@ def test_bench_prints_and_writes_every_number(tmp_path, capsys):
     for row in report["throughput"]:
         assert row["physics_steps_per_s"] > 0 and row["compile_s"] > 0 and row["ratio_to_baseline"] > 0
         assert row["scenarios_per_s"] == pytest.approx(row["physics_steps_per_s"] / 20000)
+        # a scenario-second is 1000 physics steps of 1 ms
+        assert row["backend"] == "jax" and row["scenario_seconds_per_s"] == pytest.approx(
+            row["physics_steps_per_s"] / 1000)
+    assert report["baseline"]["scenario_seconds_per_s"] == pytest.approx(
+        report["baseline"]["physics_steps_per_s"] / 1000)
     rows = {g["mode"]: g for g in report["gradients"]}
     assert list(rows) == ["reverse", "forward"]
     for g in rows.values():

@@ -179,6 +179,44 @@ def test_a_person_who_diverges_adds_nothing_to_the_gradient_and_no_nan(engines, 
             np.testing.assert_allclose(mixed.grad[k], 0.5 * pair.grad[k], rtol=1e-9, atol=1e-14 * pair.grad_norm)
 
 
+def test_a_diverged_person_scored_by_its_approach_adds_the_gradient_of_its_bounded_ticks(setup, space, engines):
+    """Objective(diverged="approach"): a person pushed until the loop diverges (5000 N at
+    0.05 s) scores ℓ_bound plus its barrier over the ticks before it diverged, and its share
+    of the gradient is that score's gradient (central differences), where the constant score
+    gives it none; a bounded person (120 N) scores and shares exactly as before."""
+    forces = np.array([120.0, 5000.0])
+    one = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), MC.sample_scenarios(2, GROUP))
+    h = dataclasses.replace(one.human, holds=jnp.ones(GROUP, bool), pulse_times=jnp.full((GROUP, 2), 0.05),
+                            pulse_width=jnp.full(GROUP, 0.3), pulse_forces=jnp.stack([forces, forces], 1),
+                            assist_gain=jnp.zeros(GROUP), shake_force=jnp.zeros(GROUP))
+    pushed = dataclasses.replace(one, human=h)
+    approach = T.Engine(setup, space, Objective(diverged="approach"), chunk_ticks=CHUNK, group=GROUP)
+    theta = space.initial()
+    old = engines["reverse"].value_and_grad(theta, pushed, HORIZON)
+    new = approach.value_and_grad(theta, pushed, HORIZON)
+    bound = Objective().bound_score(setup.config.max_error)
+    print(f"\nlosses constant {old.losses.tolist()}, approach {new.losses.tolist()}; "
+          f"share norms constant {old.person_norms.tolist()}, approach {new.person_norms.tolist()}")
+    assert old.diverged.tolist() == new.diverged.tolist() == [False, True]
+    assert new.losses[0] == old.losses[0] and old.losses[1] == pytest.approx(bound)
+    assert bound < new.losses[1] <= bound + Objective().divergence
+    np.testing.assert_array_equal(new.shares[0], old.shares[0])
+    assert old.person_norms[1] == 0.0 < new.person_norms[1] and not new.nonfinite.any()
+    # the diverged person's share against central differences of its score (a batch of it twice)
+    twice = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[1], a.shape), pushed)
+    both = approach.value_and_grad(theta, twice, HORIZON)
+    for field, i in (("gamma2", 0), ("gamma_d", 0)):
+        plus = approach.value_and_grad(_bump(theta, field, i, FD_EPS), twice, HORIZON, grad=False)
+        minus = approach.value_and_grad(_bump(theta, field, i, -FD_EPS), twice, HORIZON, grad=False)
+        assert plus.diverged.all() and minus.diverged.all()
+        fd = (plus.loss - minus.loss) / (2 * FD_EPS)
+        g = float(both.grad[field][i])
+        print(f"d ℓ_diverged / d θ[{field}][{i}]: reverse {g:+.6e}, central difference {fd:+.6e}")
+        assert abs(g - fd) <= FD_RTOL * max(abs(fd), 1e-6 * both.loss)
+    with pytest.raises(ValueError, match=r"diverged_score \(--diverged-score\) must be one of"):
+        Objective(diverged="zero")
+
+
 def test_person_shares_are_masked_excluded_and_clipped():
     shares = np.array([[1.0, 0.0], [0.0, 2.0], [np.nan, 1.0], [3.0, 4.0], [np.inf, 0.0], [300.0, 400.0]])
     diverged = np.array([False, False, False, False, True, False])

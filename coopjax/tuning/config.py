@@ -41,6 +41,9 @@ class TuneConfig:
     estimator: the gradient method's estimate (`coopjax.tuning.estimators`): "first"
     (through the rollouts), "zeroth" (zo_pairs antithetic θ perturbations of scale
     zo_scale through the forward program) or "blend" (both, weighted per step).
+    diverged_score: how a diverged person is scored (`Objective.diverged`): "constant"
+    (ℓ_bound, no share of the gradient) or "approach" (ℓ_bound plus its barrier over the
+    ticks it stayed bounded, whose gradient it then adds).
     allocation, law, effort_scale, r_on, d_max, k_max, proj_tol: the controller variant
     (`experiments.Variant`); the law's numbers are tuned with the paper's gains
     (`GainSpace`).
@@ -73,6 +76,7 @@ class TuneConfig:
     person_clip: float | None = None
     method: str = "gradient"
     estimator: str = "first"
+    diverged_score: str = "constant"
     zo_pairs: int = 8
     zo_scale: float = 0.05
     popsize: int | None = None
@@ -138,7 +142,7 @@ class TuneConfig:
     def make_objective(self) -> Objective:
         p, a, s, d = self.weights
         return Objective(position=p, attitude=a, saturation=s, divergence=d, aggregate=self.objective, alpha=self.alpha,
-                         margin=self.margin_weight)
+                         margin=self.margin_weight, diverged=self.diverged_score)
 
     def to_json(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}

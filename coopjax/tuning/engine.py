@@ -67,16 +67,16 @@ def check_person_clip(person_clip: float | None) -> None:
         raise ValueError(f"person_clip (--person-clip) must be a positive number, got {person_clip}")
 
 
-def combine_person_gradients(shares: np.ndarray, diverged: np.ndarray, person_clip: float | None = None
-                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def combine_person_gradients(shares: np.ndarray, diverged: np.ndarray, person_clip: float | None = None,
+                             keep_diverged: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The batch gradient from each person's share of it: (its sum (P,), the shares' norms
     (n,), the non-finite mask (n,)); `person_shares` says how the shares are kept."""
-    kept, norms, nonfinite = person_shares(shares, diverged, person_clip)
+    kept, norms, nonfinite = person_shares(shares, diverged, person_clip, keep_diverged)
     return kept.sum(0), norms, nonfinite
 
 
-def person_shares(shares: np.ndarray, diverged: np.ndarray, person_clip: float | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def person_shares(shares: np.ndarray, diverged: np.ndarray, person_clip: float | None = None,
+                  keep_diverged: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each person's share of the batch gradient as it is summed: (the kept shares (n, P),
     their norms before clipping (n,), the non-finite mask (n,)).
 
@@ -85,11 +85,15 @@ def person_shares(shares: np.ndarray, diverged: np.ndarray, person_clip: float |
     the objective; it is set to 0 here rather than computed, because the derivative of a
     step from a state at the divergence bound can overflow (0 · inf = NaN) and would poison
     the sum.  A person not flagged diverged whose share is still non-finite is excluded and
-    counted (never a silent NaN).  person_clip κ (None: off): every share is scaled down to
+    counted (never a silent NaN).  keep_diverged (the objective's ``diverged="approach"``):
+    a diverged person's share is its barrier's gradient over the ticks it stayed bounded,
+    kept where it is finite (and excluded and counted like any other where it is not).
+    person_clip κ (None: off): every share is scaled down to
     at most κ times the median norm of the non-zero shares, so that one person near the
     divergence bound, whose sensitivity grows without limit over a long horizon, cannot set
     the step's direction alone."""
-    shares = np.where(np.asarray(diverged)[:, None], 0.0, shares)
+    if not keep_diverged:
+        shares = np.where(np.asarray(diverged)[:, None], 0.0, shares)
     nonfinite = ~np.all(np.isfinite(shares), axis=1)
     shares = np.where(nonfinite[:, None], 0.0, shares)
     norms = np.linalg.norm(shares, axis=1)
@@ -129,7 +133,10 @@ class Engine:
         # The programs are module-level jits keyed by the static settings, so every engine
         # of the same settings and shapes shares them.  The inputs arrive placed (scenarios
         # and states split over the mesh, θ and the reference replicated).
-        self._static = dict(config=setup.config, objective=objective, spec=space.spec)
+        # The chunk programs read only the objective's per-tick terms, not how a diverged
+        # person is scored, so every such setting shares them.
+        self._static = dict(config=setup.config, objective=dataclasses.replace(objective, diverged="constant"),
+                            spec=space.spec)
 
     def check(self, horizon_ticks: int, window_ticks: int | None = None) -> None:
         """Refuse a horizon outside the reference or a window that is not a multiple of the
@@ -245,7 +252,8 @@ class Engine:
                     g_floats = jax.tree_util.tree_map(jnp.zeros_like, g_floats)
             rows_flat = jax.vmap(lambda row: ravel_pytree(row)[0])(total)
             shares.append(host(rows_flat, n))
-        kept, norms, nonfinite = person_shares(np.concatenate(shares), diverged, self.person_clip)
+        kept, norms, nonfinite = person_shares(np.concatenate(shares), diverged, self.person_clip,
+                                               keep_diverged=self.objective.diverged == "approach")
         summed = kept.sum(0)
         result.grad = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(summed, flat.dtype)))
         result.person_norms, result.nonfinite, result.shares = norms, nonfinite, kept

@@ -1,5 +1,6 @@
-"""The training diverged share and the loss against the step for the three estimators
-(tuning/cpu_estimators/run.sh), and their table."""
+"""The training diverged share and the loss against the step for the three estimators and
+the first-order one with diverged people scored by their approach (tuning/cpu_estimators/
+run.sh), and their table."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ HERE = Path(__file__).resolve().parent
 #: The first-order run: first/ once `run.sh first` has made it, else cpu_gradient/ (the same
 #: settings and people, but a 100-step schedule: its learning rate decays more slowly).
 FIRST = HERE / "first" if (HERE / "first" / "history.csv").exists() else HERE.parent / "cpu_gradient"
-RUNS = {f"first-order ({FIRST.name})": FIRST, "zeroth-order": HERE / "zeroth", "blend": HERE / "blend"}
+RUNS = {f"first-order ({FIRST.name})": FIRST, "zeroth-order": HERE / "zeroth", "blend": HERE / "blend",
+        "first-order, diverged scored by approach": HERE / "approach"}
 
 
 def history(folder: Path) -> list[dict]:
