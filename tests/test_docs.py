@@ -59,3 +59,16 @@ def test_the_checks_catch_a_missing_path_and_a_broken_link():
     assert _named_paths("run `docs/nowhere.md` or `tuning/gpu_study.sh`, into `docs/<name>/` or `runs/x`") == [
         "docs/nowhere.md", "tuning/gpu_study.sh"]
     assert LINK.findall("[a](saturation.md) and [b](https://example.org)") == ["saturation.md", "https://example.org"]
+
+
+#: What a user reads: the README, the docs, the studies' pages and the notebooks.
+USER_TEXT = PAGES + sorted((ROOT / "docs" / "results").rglob("*.md")) + sorted((ROOT / "tuning").rglob("*.md")) \
+    + NOTEBOOKS
+ISSUE_NUMBER = re.compile(r"\bissues? ?#?\d+|#\d{2,}\b", re.IGNORECASE)
+
+
+def test_no_page_a_user_reads_names_an_issue_number():
+    """Development history stays out of the user's pages: no "issue 13" or "#15"."""
+    found = [f"{p.relative_to(ROOT)}: {m.group(0)!r}" for p in USER_TEXT for m in ISSUE_NUMBER.finditer(p.read_text())]
+    assert not found, found
+    assert ISSUE_NUMBER.search("the GPU study (issue #15)") and ISSUE_NUMBER.search("issue 13's command")

@@ -1,4 +1,4 @@
-"""The closed loop and the main job (issue 4): the paper's six cases over 20 s on the MJX
+"""The closed loop and the main job: the paper's six cases over 20 s on the MJX
 plant, float64.  One compiled chunk program serves every test here and the CLI test."""
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ import pytest
 from coopjax import scene
 
 PI = math.pi
-# What the issue asks of the MJCF: end-effector within 1 mm and 0.1 degree, masses within 1%.
+# What the MJCF must reproduce: end-effector within 1 mm and 0.1 degree, masses within 1%.
 EE_POSITION_TOL = 1e-3  # m
 EE_ANGLE_TOL = math.radians(0.1)  # rad
 MASS_RTOL = 0.01

@@ -1,4 +1,4 @@
-"""Monte Carlo sampler and batch statistics (issue 5, part 1): no MJX, cheap."""
+"""Monte Carlo sampler and batch statistics: no MJX, cheap."""
 
 from __future__ import annotations
 

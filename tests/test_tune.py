@@ -1,4 +1,4 @@
-"""The tuner (issue 13): the tuned variable, the objective, the gradients, the stability
+"""The tuner: the tuned variable, the objective, the gradients, the stability
 margin, resuming and bad input.  float64 on the CPU; every engine here runs programs of
 GROUP people and chunks of CHUNK ticks, so the compiled chunk programs are shared."""
 

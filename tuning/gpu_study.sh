@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The tuning study on one GPU (issue #15), in resumable phases:
+# The tuning study on one GPU, in resumable phases:
 #   bash tuning/gpu_study.sh PHASE [OUT]
 # OUT (default tuning/gpu) holds one run folder per tuner; run a phase again with the same
 # OUT, or after copying the folder back, and every tuner resumes from its checkpoint with

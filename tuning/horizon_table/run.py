@@ -1,4 +1,4 @@
-"""How the closed-loop gradient behaves with the horizon (issue 13, item 4).
+"""How the closed-loop gradient behaves with the horizon.
 
 For horizons of 1, 2, 5, 10 and 20 s: the reverse-mode gradient of the tuning objective
 w.r.t. the tied θ at the σ = 500 gains, over 5 batches of fresh sampled people (adaptive

@@ -1,4 +1,4 @@
-"""Does the stability margin predict divergence? (issue 13, item 3)
+"""Does the stability margin predict divergence?
 
 For n sampled people (adaptive laws on): the spectral radius of the linearised 100 Hz tick
 map at the grasp equilibrium (`coopjax.margin`) against whether their 20 s closed loop on

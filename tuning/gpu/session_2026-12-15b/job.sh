@@ -1,4 +1,4 @@
-# Session job (issue 15), 2026-12-15 second session. Timeline, one H100/H200:
+# The GPU job of 2026-12-15 (second run). Timeline, one H100/H200:
 #  A: gradient_s500 (its reverse-mode programs compile first, on the CPU)
 #     beside it cmaes_table_i (forward programs: compiles in about 1 min, runs while A compiles)
 #  B: gradient_table_i (same programs as A: the persistent cache serves them)
