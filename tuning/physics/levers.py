@@ -61,7 +61,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     if ls is not None:
         model.opt.ls_iterations = ls
     model.opt.solver = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}[solver]
-    setup = E.paper_setup(E.DURATION, dtype)
+    setup = E.paper_setup(E.DURATION, dtype, gains=E.gain_sets(dtype)["sigma_500"])
     period = setup.config.controller.dt
     setup = dataclasses.replace(setup, plant=P.make_plant(model, timestep=timestep),
                                 config=dataclasses.replace(setup.config, substeps=round(period / timestep)))
