@@ -212,7 +212,7 @@ class CLoop:
         self.delta_dofs = np.asarray(idx.human_delta_dofs)
         self.human_joints = self.model.dof_jntid[self.delta_dofs]
         self.load_qpos, self.load_dofs = np.asarray(idx.load_qpos), np.asarray(idx.load_dofs)
-        self.limit = cat(idx.torque_limit)
+        self.limit = idx.robot_torque_limit
 
     def _measure(self, m, d):
         nv, dofs = m.nv, self.robot_dofs

@@ -192,7 +192,7 @@ def cmd_export(args) -> int:
     devices.configure("float64", cache=not args.no_cache)
     gains = variant.apply(experiments.named_gains(args.gains, np.float64))
     _, index = scene.load_scene()
-    limit = np.concatenate([np.asarray(a) for a in index.torque_limit]) * variant.effort_scale
+    limit = index.robot_torque_limit * variant.effort_scale
     config = variant.loop_config().controller
     folder = export.export_tick(args.out, gains, config, torque_limit=limit, adaptive=args.adaptive == "with",
                                 settings={"effort_scale": variant.effort_scale, "gains_source": args.gains})

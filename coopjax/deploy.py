@@ -132,16 +132,17 @@ class Controller:
     law and the rest of what the tick was exported with.
     """
 
-    def __init__(self, folder: Path, manifest: dict, exported, parameters: np.ndarray):
+    def __init__(self, folder: Path, manifest: dict, layouts: dict[str, tuple[Field, ...]], exported,
+                 parameters: np.ndarray):
         self.folder = folder
         self.manifest = manifest
         self.period = float(manifest["period_s"])
         self.settings = dict(manifest["settings"])
-        self._inputs = _layout_from_json(manifest["inputs"])
-        self._outputs = _layout_from_json(manifest["outputs"])
+        self._inputs, self._outputs = layouts["inputs"], layouts["outputs"]
         self._input_size = layout_size(self._inputs)
         self._groups = {g: [f for f in self._inputs if f.group == g] for g in INPUT_GROUPS}
-        self._constants = unflatten(parameters, _layout_from_json(manifest["parameters"]))["constants"]
+        self._flags = [f.name for f in self._outputs if f.flag]
+        self._constants = unflatten(parameters, layouts["parameters"])["constants"]
         self._parameters = jax.device_put(parameters)
         self._call = jax.jit(exported.call)
         self._buffer = np.empty(self._input_size)
@@ -195,9 +196,8 @@ class Controller:
         out = np.asarray(self._call(self._parameters, self.pack(measurements, references, state)))
         parts = unflatten(out, self._outputs)
         diagnostics = parts["diagnostics"]
-        for f in self._outputs:
-            if f.flag:
-                diagnostics[f.name] = bool(diagnostics[f.name])
+        for name in self._flags:
+            diagnostics[name] = bool(diagnostics[name])
         return Tick(parts["torque"]["torque"], parts["state"], diagnostics)
 
 
@@ -238,8 +238,7 @@ def _read_json(path: Path, what: str) -> dict:
     return value
 
 
-def _parameter_vector(folder: Path, manifest: dict) -> np.ndarray:
-    layout = _layout_from_json(manifest["parameters"])
+def _parameter_vector(folder: Path, layout: tuple[Field, ...]) -> np.ndarray:
     values = {"gains": _read_json(folder / GAINS, "the gains of the export"),
               "constants": _read_json(folder / CONSTANTS, "the load, grasp and actuator constants of the export")}
     vector = np.zeros(layout_size(layout))
@@ -287,7 +286,8 @@ def load(folder) -> Controller:
     if exported_with is None or _version_tuple(exported_with) > _version_tuple(here):
         raise ExportError(f"the export was made with jax {exported_with}, this is jax {here}: load it with "
                           f"jax >= {exported_with} (or export again with this one)")
-    parameters = _parameter_vector(folder, manifest)
+    layouts = {k: _layout_from_json(manifest[k]) for k in ("parameters", "inputs", "outputs")}
+    parameters = _parameter_vector(folder, layouts["parameters"])
 
     jax.config.update("jax_enable_x64", True)
     from jax import export
@@ -296,16 +296,15 @@ def load(folder) -> Controller:
         exported = export.deserialize(bytearray((folder / PROGRAM).read_bytes()))
     except Exception as err:  # noqa: BLE001  (jax raises several kinds for an unreadable program)
         raise ExportError(f"{folder / PROGRAM} cannot be deserialised by jax {here}: {err}") from None
-    sizes = {"parameters": layout_size(_layout_from_json(manifest["parameters"])),
-             "inputs": layout_size(_layout_from_json(manifest["inputs"]))}
+    sizes = {k: layout_size(layout) for k, layout in layouts.items()}
     got_in = [tuple(a.shape) for a in exported.in_avals]
     if got_in != [(sizes["parameters"],), (sizes["inputs"],)]:
         raise ExportError(f"{PROGRAM} takes vectors of shapes {got_in}; the manifest's layout gives "
                           f"parameters ({sizes['parameters']},) and inputs ({sizes['inputs']},)")
-    n_out = layout_size(_layout_from_json(manifest["outputs"]))
     got_out = [tuple(a.shape) for a in exported.out_avals]
-    if got_out != [(n_out,)]:
-        raise ExportError(f"{PROGRAM} returns shapes {got_out}; the manifest's layout gives outputs ({n_out},)")
+    if got_out != [(sizes["outputs"],)]:
+        raise ExportError(f"{PROGRAM} returns shapes {got_out}; the manifest's layout gives outputs "
+                          f"({sizes['outputs']},)")
     if any(str(a.dtype) != "float64" for a in (*exported.in_avals, *exported.out_avals)):
         raise ExportError(f"{PROGRAM} is not a float64 program; the manifest's layout is float64")
-    return Controller(folder, manifest, exported, parameters)
+    return Controller(folder, manifest, layouts, exported, parameters)

@@ -82,6 +82,11 @@ class TickProgram:
     outputs: tuple[D.Field, ...]
     parameter_vector: np.ndarray
 
+    def arguments(self) -> tuple[jax.ShapeDtypeStruct, jax.ShapeDtypeStruct]:
+        """The program's two arguments, (parameters (P,), inputs (I,)), as float64 shapes."""
+        return (jax.ShapeDtypeStruct((D.layout_size(self.parameters),), jnp.float64),
+                jax.ShapeDtypeStruct((D.layout_size(self.inputs),), jnp.float64))
+
 
 def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn.Gains, torque_limit,
                  adaptive: bool = True) -> TickProgram:
@@ -154,13 +159,11 @@ def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = No
     if torque_limit is None:
         from coopjax import scene
 
-        torque_limit = np.concatenate([np.asarray(a) for a in scene.load_scene()[1].torque_limit])
+        torque_limit = scene.load_scene()[1].robot_torque_limit
     program = tick_program(config, model, gains, torque_limit, adaptive)
     from jax import export
 
-    p0 = jax.ShapeDtypeStruct((D.layout_size(program.parameters),), jnp.float64)
-    x0 = jax.ShapeDtypeStruct((D.layout_size(program.inputs),), jnp.float64)
-    exported = export.export(jax.jit(program.function), platforms=("cpu",))(p0, x0)
+    exported = export.export(jax.jit(program.function), platforms=("cpu",))(*program.arguments())
 
     folder = outputs.output_dir(out_dir)
     (folder / D.MANIFEST).unlink(missing_ok=True)  # a folder without its manifest is no export until done

@@ -79,7 +79,7 @@ class Plant:
     @property
     def torque_limit(self) -> np.ndarray:
         """(N,) effort limits of the robot actuators (N m)."""
-        return _concat(self.index.torque_limit)
+        return self.index.robot_torque_limit
 
     @property
     def velocity_limit(self) -> np.ndarray:

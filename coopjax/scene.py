@@ -356,6 +356,12 @@ class SceneIndex:
     def arm_joint_counts(self) -> tuple[int, ...]:
         return tuple(len(q) for q in self.arm_qpos)
 
+    @property
+    def robot_torque_limit(self) -> np.ndarray:
+        """(N,) effort limits τ_max of all robot actuators (N m), arm 1 first (the stacking of
+        γ, τ and J_R)."""
+        return np.concatenate([np.asarray(a, dtype=float) for a in self.torque_limit])
+
 
 def _find(model, objtype, name: str, what: str) -> int:
     i = mujoco.mj_name2id(model, objtype, name)

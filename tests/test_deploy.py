@@ -36,7 +36,7 @@ def _fields(tree) -> dict:
 
 @pytest.fixture(scope="module")
 def limit(mj_scene):
-    return np.concatenate([np.asarray(a) for a in mj_scene[1].torque_limit])
+    return mj_scene[1].robot_torque_limit
 
 
 @pytest.fixture(scope="module")
@@ -218,4 +218,4 @@ def test_sil_pins_itself_to_a_core_before_jax_starts(paper_export, tmp_path):
     with pytest.raises(ValueError, match=r"--cpu must be one of this process's CPU cores"):
         D.pin_to_core(10_000)
     with pytest.raises(RuntimeError, match="before JAX starts its backends"):
-        D.pin_to_core(sorted(os.sched_getaffinity(0))[0])
+        D.pin_to_core(min(os.sched_getaffinity(0)))
