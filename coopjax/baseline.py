@@ -24,6 +24,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from coopjax import gains as Gn
 from coopjax.controller import ControllerState, Measurements, References, initial_state
 from coopjax.load import G0
 from coopjax.rollout import LoopConfig
@@ -86,6 +87,23 @@ def torque_weighted_wrench(jac, grasp, u_load, u_robot, torque_limit):
     return np.linalg.solve(kkt, np.concatenate([-(jac * w) @ u_robot, u_load]))[:n_f]
 
 
+def scheduled_gains(g: dict, ratio: float, dt: float) -> dict:
+    """`coopjax.saturation.scheduled_gains` (S1, S2) in NumPy on the dict of `_np(gains)`."""
+    sched, j = g["schedule"], Gn.N_HUMAN_JOINTS
+    n = sched.shape[-1]
+    u = min(max(ratio, 0.0), Gn.SCHEDULE_R_MAX) * (n - 1) / Gn.SCHEDULE_R_MAX
+    b = min(int(np.floor(u)), n - 2)
+    t = min(max(u - b, 0.0), 1.0)
+    w = sched[:, b] + (sched[:, b + 1] - sched[:, b]) * t * t * (3.0 - 2.0 * t)
+    sigma = float(g["sigma"]) * np.exp(w[0])
+
+    def rate(gamma, offset):
+        rho0 = gamma * float(g["sigma"]) * dt / Gn.EULER_BOUND
+        return Gn.EULER_BOUND / (1.0 + np.exp(-(np.log(rho0 / (1.0 - rho0)) + offset))) / (sigma * dt)
+
+    return {**g, "sigma": sigma, "gamma_d": rate(g["gamma_d"], w[1:1 + j]), "gamma_k": rate(g["gamma_k"], w[1 + j:])}
+
+
 def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torque_limit=None):
     """The tick of `coopjax.controller.controller_tick` in NumPy: returns (τ (N,),
     (e_I, d̂, K̂) of the next tick, dict of e_p, f_hat_h, h, wrench, ok).
@@ -93,7 +111,8 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torqu
     x_dot = W v, Ẇv, y of (9), f̂_H of (5), τ by the closed form (14) (or, with
     config.allocation "torque_weighted", f from the KKT system of `torque_weighted_wrench`
     and τ = J_R^T f + u_R), h of (10) and the forward-Euler step of e_I, d̂, K̂
-    (σ-modification, spec §7; the windup remedies of `coopjax.saturation` are JAX only).
+    (σ-modification, spec §7, with the gain schedule (S1) where the gains have one; the
+    windup remedies of `coopjax.saturation` are JAX only).
     Where T_L or J_R^p is singular the tick returns the static hold J_R^T G^+ b_L + b_R and
     keeps the state; where J_H is singular f̂_H = h = 0 (as the JAX tick).
     """
@@ -161,7 +180,12 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torqu
     lifted_t_inv_t = _block_diag(np.eye(3), t_inv.T)
     h = (np.linalg.pinv(jac_h) @ human_grasp.T @ np.linalg.inv(big_m) @ lifted_t_inv_t @ z2[:6]
          if human_ok else np.zeros(7))
-    dt, sigma = config.dt, float(g["sigma"])
+    dt = config.dt
+    if g["schedule"].shape[-1]:
+        if torque_limit is None:
+            raise ValueError("gains with a schedule need torque_limit, the effort limits τ_max (N,)")
+        g = scheduled_gains(g, np.max(np.abs(tau) / np.asarray(torque_limit, float)), dt)
+    sigma = float(g["sigma"])
     e_int = st["e_int"] + dt * e_p
     d_hat, k_next = st["d_hat"], st["k_hat"]
     if bool(adaptive):

@@ -164,7 +164,7 @@ def cmd_tune(args) -> int:
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
         val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
         estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale, diverged_score=args.diverged_score,
-        es_sigma=args.es_sigma, **{k: v for k, v in vars(args).items()
+        es_sigma=args.es_sigma, schedule=args.schedule, **{k: v for k, v in vars(args).items()
                                    if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
@@ -420,7 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default) or a gains .json file")
     p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
                    help="one scalar per block and axis group (default) or every entry (--no-tie)")
-    p.add_argument("--freeze", default="", help="comma-separated gain fields kept fixed (gamma1, ..., sigma)")
+    p.add_argument("--freeze", default="", help="comma-separated gain fields kept fixed (gamma1, ..., sigma, schedule)")
+    p.add_argument("--schedule", type=int, default=d.schedule,
+                   help="knots of a gain schedule of sigma, gamma_d, gamma_k over the saturation ratio, tuned with the "
+                        "gains from zero offsets (0: none, the default; 5 with --no-tie: 126 tuned numbers)")
     p.add_argument("--batch", type=int, default=d.batch, help=f"people per step (default {d.batch})")
     p.add_argument("--steps", type=int, default=d.steps, help=f"optimizer steps (default {d.steps})")
     p.add_argument("--horizon", type=float, default=d.horizon, help=f"seconds of closed loop per step ({d.horizon:g})")

@@ -630,11 +630,17 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     "sigma" (10); "freeze" scales h and the integrator's e_P by χ(τ_c); "projection" projects
     the rates of d̂ and vec(K̂) and keeps them on their balls; "augmented" adapts on
     ẽ = e - ε and advances ε with Δy = Λ^-1 (clip(τ_c) - τ_c).  Each is the "sigma" tick
-    while nothing saturates (and the estimates stay inside their bounds).
+    while nothing saturates (and the estimates stay inside their bounds).  Gains with a
+    schedule (`Gains.schedule`, any law) adapt with σ, Γ_d and Γ_K at this tick's saturation
+    ratio ((S1), `saturation.scheduled_gains`).
     """
+    scheduled = gains.schedule.shape[-1] > 0
     if config.needs_torque_limit and torque_limit is None:
         raise ValueError(f"allocation {config.allocation!r} with adaptive_law {config.adaptive_law!r} needs "
                          "torque_limit, the effort limits τ_max (N,)")
+    if scheduled and torque_limit is None:
+        raise ValueError("gains with a schedule need torque_limit, the effort limits τ_max (N,) of the saturation "
+                         "ratio the schedule reads")
     law = config.adaptive_law
     terms = model_terms(config, model, meas, reference_rpy=ref.x[3:6])
     e_p, e_d = tracking_errors(ref, terms.x, terms.x_dot)
@@ -645,8 +651,10 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
 
     z1, z2 = backstepping_errors(gains, state.e_int, e_p, e_d)
     z2_adapt, eps, chi = z2, state.eps, jnp.ones((), tau.dtype)
+    if law == "freeze" or scheduled:
+        ratio = S.saturation_ratio(tau, jnp.asarray(torque_limit, tau.dtype))
     if law == "freeze":
-        chi = S.freeze_factor(S.saturation_ratio(tau, torque_limit), gains.r_on)
+        chi = S.freeze_factor(ratio, gains.r_on)
     elif law == "augmented":
         limit = jnp.asarray(torque_limit, tau.dtype)
         delta_y = deficit_acceleration(config, terms, meas, maps, jnp.clip(tau, -limit, limit) - tau)
@@ -655,10 +663,11 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     h = regressor(terms, model, meas.human_jacobian, z2_adapt, terms.human_ok)
     if law == "freeze":
         h = chi * h
-    d_dot, k_dot = adaptation_rates(gains, model, h, meas.human_delta, state.d_hat, state.k_hat)
+    adapt_gains = S.scheduled_gains(gains, ratio, config.dt) if scheduled else gains
+    d_dot, k_dot = adaptation_rates(adapt_gains, model, h, meas.human_delta, state.d_hat, state.k_hat)
     if law == "projection":
-        d_dot = S.project_rate(state.d_hat, d_dot, gains.gamma_d, gains.d_max, gains.proj_tol)
-        k_rows = jnp.broadcast_to(gains.gamma_k.reshape((-1,) + (1,) * (state.k_hat.ndim - 1)), state.k_hat.shape)
+        d_dot = S.project_rate(state.d_hat, d_dot, adapt_gains.gamma_d, gains.d_max, gains.proj_tol)
+        k_rows = jnp.broadcast_to(adapt_gains.gamma_k.reshape((-1,) + (1,) * (state.k_hat.ndim - 1)), state.k_hat.shape)
         k_dot = S.project_rate(state.k_hat.reshape(-1), k_dot.reshape(-1), k_rows.reshape(-1), gains.k_max,
                                gains.proj_tol).reshape(state.k_hat.shape)
     dt, adapt = config.dt, jnp.asarray(adaptive)

@@ -64,10 +64,11 @@ def _shapes(tree) -> dict[str, tuple[int, ...]]:
 
 
 def canonical_gains(gains: Gn.Gains, n_arms: int) -> Gn.Gains:
-    """`gains` with every field at its full shape: Γ1-Γ3 (S,), Γ_d and Γ_K (7,), the rest ()."""
+    """`gains` with every field at its full shape: Γ1-Γ3 (S,), Γ_d and Γ_K (7,), the schedule
+    (15, B), the rest ()."""
     s = 6 + 3 * n_arms
     shapes = {"gamma1": (s,), "gamma2": (s,), "gamma3": (s,), "gamma_d": (Gn.N_HUMAN_JOINTS,),
-              "gamma_k": (Gn.N_HUMAN_JOINTS,)}
+              "gamma_k": (Gn.N_HUMAN_JOINTS,), "schedule": np.shape(gains.schedule)}
     return Gn.Gains(**{f: np.broadcast_to(np.asarray(getattr(gains, f), np.float64), shapes.get(f, ())).copy()
                        for f in Gn.FIELDS})
 

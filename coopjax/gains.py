@@ -4,7 +4,9 @@
 S = 6 + 3n), of the adaptation gains Γ_d, Γ_K (7 entries, one per human joint) and the
 σ-modification leakage σ, and the numbers of the windup remedies of the laws
 (`coopjax.saturation`): the freeze onset r_on, the projection bounds d_max, k_max and its
-tolerance ε.  Gradient-based tuning works on `LogGains` (logarithms, and logits for the
+tolerance ε, and the gain schedule of the adaptive laws (`schedule`: offsets of σ, Γ_d
+and Γ_K at knots of the saturation ratio, `coopjax.saturation.scheduled_gains`; none by
+default).  Gradient-based tuning works on `LogGains` (logarithms, and logits for the
 numbers that live in (0, 1)), so every gain stays valid under any step.  Pure pytrees;
 callers jit and vmap.
 
@@ -18,6 +20,7 @@ joint stiffness, at most diag(60, 60, 60, 60, 10, 10, 10) N m/rad in the trainin
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -51,7 +54,15 @@ CONTROL_DT = 0.01
 #: The paper's gains (Table I, σ).
 PAPER_FIELDS = ("gamma1", "gamma2", "gamma3", "gamma_d", "gamma_k", "sigma")
 LAW_FIELDS = tuple(LAW_DEFAULTS)
-FIELDS = PAPER_FIELDS + LAW_FIELDS
+#: The gain schedule (`saturation.scheduled_gains`): its rows are the offsets of σ, then of
+#: Γ_d and Γ_K joint by joint, at B knots of the saturation ratio spread evenly over
+#: [0, SCHEDULE_R_MAX]; B = 0 is no schedule.
+SCHEDULE_ROWS = 1 + 2 * N_HUMAN_JOINTS
+SCHEDULE_R_MAX = 2.0
+#: The gain each row of the schedule offsets.
+SCHEDULE_ROW_FIELDS = ("sigma",) + ("gamma_d",) * N_HUMAN_JOINTS + ("gamma_k",) * N_HUMAN_JOINTS
+#: Every field of `Gains`, the schedule last.
+FIELDS = PAPER_FIELDS + LAW_FIELDS + ("schedule",)
 #: Fields that live in an open unit interval (log-odds in `LogGains`); r_on may also be 0.
 UNIT_FIELDS = ("r_on", "proj_tol")
 
@@ -66,6 +77,9 @@ class Gains:
     r_on: () the worst joint's |τ_c| / τ_max at which the "freeze" law starts to freeze.
     d_max: () bound of |d̂| (N m), k_max: () bound of |K̂|_F (N m/rad), proj_tol: () the
       tolerance ε in (0, 1): the "projection" law.
+    schedule: (SCHEDULE_ROWS, B) the offsets of log σ and of the log-odds of the Euler
+      factors Γ_d σ dt and Γ_K σ dt at the B knots `schedule_knots(B)` (rows: σ, Γ_d's 7
+      joints, Γ_K's 7); B = 0: none (`saturation.scheduled_gains`).
     """
 
     gamma1: jax.Array
@@ -78,12 +92,13 @@ class Gains:
     d_max: jax.Array
     k_max: jax.Array
     proj_tol: jax.Array
+    schedule: jax.Array
 
 
 @pytree_dataclass
 class LogGains:
-    """The same fields as `Gains`, unconstrained: natural logarithms, and log-odds for the
-    fields of `UNIT_FIELDS`."""
+    """The same fields as `Gains`, unconstrained: natural logarithms, log-odds for the
+    fields of `UNIT_FIELDS`, and the schedule's offsets as they are."""
 
     gamma1: jax.Array
     gamma2: jax.Array
@@ -95,6 +110,7 @@ class LogGains:
     d_max: jax.Array
     k_max: jax.Array
     proj_tol: jax.Array
+    schedule: jax.Array
 
 
 def table_i(n_arms: int = 2, dtype=None) -> Gains:
@@ -112,7 +128,7 @@ def table_i(n_arms: int = 2, dtype=None) -> Gains:
         gamma1=block("gamma1"), gamma2=block("gamma2"), gamma3=block("gamma3"),
         gamma_d=jnp.full(N_HUMAN_JOINTS, a["gamma_d"], dtype=dtype),
         gamma_k=jnp.full(N_HUMAN_JOINTS, a["gamma_k"], dtype=dtype),
-        sigma=jnp.asarray(a["sigma"], dtype=dtype), **law_defaults(dtype),
+        sigma=jnp.asarray(a["sigma"], dtype=dtype), **law_defaults(dtype), schedule=no_schedule(dtype),
     )
 
 
@@ -122,9 +138,34 @@ def law_defaults(dtype=None) -> dict[str, jax.Array]:
     return {f: jnp.asarray(v, dtype=dtype) for f, v in LAW_DEFAULTS.items()}
 
 
+def no_schedule(dtype=None) -> jax.Array:
+    """(SCHEDULE_ROWS, 0): no gain schedule."""
+    dtype = jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype
+    return jnp.zeros((SCHEDULE_ROWS, 0), dtype)
+
+
+def with_schedule(gains: Gains, n_knots: int) -> Gains:
+    """`gains` with a schedule of `n_knots` knots: zero offsets (the same gains) where they
+    have none, their own where they have one of `n_knots` (anything else is refused)."""
+    have = np.shape(gains.schedule)[-1]
+    if have == n_knots:
+        return gains
+    if have:
+        raise ValueError(f"the initial gains have a schedule of {have} knots; --schedule {n_knots} asks for "
+                         f"{n_knots} (pass --schedule {have} or 0 to tune theirs)")
+    return dataclasses.replace(gains, schedule=jnp.zeros((SCHEDULE_ROWS, n_knots), gains.sigma.dtype))
+
+
+def schedule_knots(n_knots: int) -> np.ndarray:
+    """(B,) the saturation ratios of the schedule's knots, evenly spread over [0, SCHEDULE_R_MAX]."""
+    return np.linspace(0.0, SCHEDULE_R_MAX, n_knots)
+
+
 def to_log(gains: Gains) -> LogGains:
     def one(f):
         v = getattr(gains, f)
+        if f == "schedule":
+            return v
         return jnp.log(v) - jnp.log1p(-v) if f in UNIT_FIELDS else jnp.log(v)
 
     return LogGains(**{f: one(f) for f in FIELDS})
@@ -133,6 +174,8 @@ def to_log(gains: Gains) -> LogGains:
 def from_log(log_gains: LogGains) -> Gains:
     def one(f):
         v = getattr(log_gains, f)
+        if f == "schedule":
+            return v
         return jax.nn.sigmoid(v) if f in UNIT_FIELDS else jnp.exp(v)
 
     return Gains(**{f: one(f) for f in FIELDS})
@@ -161,7 +204,8 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
     shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)} | {f: () for f in LAW_FIELDS}
     if n_arms is not None:
         shapes.update({f"gamma{k}": (6 + 3 * n_arms,) for k in (1, 2, 3)})
-    for f in FIELDS:
+    check_schedule(gains.schedule)
+    for f in FIELDS[:-1]:
         value = np.asarray(getattr(gains, f), dtype=float)
         want = shapes.get(f)
         if want is not None and value.shape != want:
@@ -197,6 +241,17 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
     return gains
 
 
+def check_schedule(schedule) -> None:
+    """Refuse a schedule that is not (SCHEDULE_ROWS, B) with B = 0 or B >= 2, or not finite."""
+    value = np.asarray(schedule, dtype=float)
+    if value.ndim != 2 or value.shape[0] != SCHEDULE_ROWS or value.shape[1] == 1:
+        raise ValueError(f"gains.schedule must have shape ({SCHEDULE_ROWS}, B) with B = 0 (no schedule) or B >= 2 "
+                         f"knots (rows: sigma, gamma_d x {N_HUMAN_JOINTS}, gamma_k x {N_HUMAN_JOINTS}), "
+                         f"got {value.shape}")
+    if not np.all(np.isfinite(value)):
+        raise ValueError("gains.schedule must be finite")
+
+
 def compositions(gains: Gains):
     """Diagonals of Γ_I = Γ1 + Γ3Γ2Γ1 + Γ3, Γ_P = Γ2Γ1 + Γ3Γ1 + Γ3Γ2 + 2I and
     Γ_D = Γ1 + Γ2 + Γ3 (spec §3; diagonal gains commute).  Each (S,)."""
@@ -212,12 +267,51 @@ def error_poles(gains: Gains) -> np.ndarray:
 
 
 def gains_to_dict(gains: Gains) -> dict:
-    return {f: np.asarray(getattr(gains, f)).tolist() for f in FIELDS}
+    """The JSON form: every field as numbers; the schedule (if any) as its knots and each
+    gain's offsets (`schedule_to_dict`)."""
+    out = {f: np.asarray(getattr(gains, f)).tolist() for f in FIELDS[:-1]}
+    if np.shape(gains.schedule)[-1]:
+        out["schedule"] = schedule_to_dict(gains.schedule)
+    return out
+
+
+def schedule_to_dict(schedule) -> dict:
+    """{"knots": (B,), "sigma": (B,), "gamma_d": (7, B), "gamma_k": (7, B)} of a schedule."""
+    value, j = np.asarray(schedule, dtype=float), N_HUMAN_JOINTS
+    return {"knots": schedule_knots(value.shape[-1]).tolist(), "sigma": value[0].tolist(),
+            "gamma_d": value[1:1 + j].tolist(), "gamma_k": value[1 + j:].tolist()}
+
+
+def schedule_from_dict(values) -> np.ndarray:
+    """(SCHEDULE_ROWS, B) from the form of `schedule_to_dict`, refusing what it is not, naming
+    the key."""
+    keys = ("knots", "sigma", "gamma_d", "gamma_k")
+    if not isinstance(values, dict) or sorted(values) != sorted(keys):
+        got = sorted(values) if isinstance(values, dict) else type(values).__name__
+        raise ValueError(f"gains.schedule must be an object with keys {list(keys)}, got {got}")
+    try:
+        at = np.asarray(values["knots"], dtype=float)
+        rows = {k: np.asarray(values[k], dtype=float) for k in keys[1:]}
+    except (TypeError, ValueError):
+        raise ValueError(f"gains.schedule entries must be numbers (knots and sigma: lists of B; gamma_d and "
+                         f"gamma_k: {N_HUMAN_JOINTS} lists of B)") from None
+    n = at.size
+    if at.ndim != 1 or n < 2 or not np.allclose(at, schedule_knots(n)):
+        raise ValueError(f"gains.schedule.knots must be B >= 2 saturation ratios evenly spread over "
+                         f"[0, {SCHEDULE_R_MAX:g}] (e.g. {schedule_knots(5).tolist()}), got {values['knots']}")
+    for k, want in (("sigma", (n,)), ("gamma_d", (N_HUMAN_JOINTS, n)), ("gamma_k", (N_HUMAN_JOINTS, n))):
+        if rows[k].shape != want:
+            raise ValueError(f"gains.schedule.{k} must have shape {want} (one offset per knot), "
+                             f"got {rows[k].shape}")
+    out = np.concatenate([rows["sigma"][None], rows["gamma_d"], rows["gamma_k"]])
+    check_schedule(out)
+    return out
 
 
 def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gains:
     """Gains from a mapping of the fields; a missing or unknown key is an error naming it.
-    The numbers of the windup remedies (`LAW_FIELDS`) may be left out: `LAW_DEFAULTS`."""
+    The numbers of the windup remedies (`LAW_FIELDS`) may be left out (`LAW_DEFAULTS`), and
+    so may the schedule (none)."""
     missing = [f for f in PAPER_FIELDS if f not in values]
     if missing:
         raise ValueError(f"gains are missing key(s) {missing}; required: {list(PAPER_FIELDS)}")
@@ -225,8 +319,9 @@ def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gain
     unknown = sorted(set(values) - set(FIELDS))
     if unknown:
         raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS)}")
-    arrays = {}
-    for f in FIELDS:
+    arrays = {"schedule": (schedule_from_dict(values["schedule"]) if "schedule" in values
+                           else np.zeros((SCHEDULE_ROWS, 0)))}
+    for f in FIELDS[:-1]:
         if not _numbers(values[f]):
             raise ValueError(f"gains.{f} must be a number or a list of numbers, got {values[f]!r}")
         arrays[f] = np.asarray(values[f], dtype=float)

@@ -23,6 +23,17 @@ windup.  Three standard remedies, each equal to the paper's law while no actuato
   and the laws adapt on ẽ = e - ε (z̃2 = Γ_h ẽ, h̃ = Λ_h z̃2).  ε advances by the exact
   zero-order-hold map of this linear system over one tick (stable for any stable gains).
 
+A gain schedule (`Gains.schedule`, any law) changes the adaptation gains with r through
+offsets on log σ and on the log-odds of the Euler factors ρ_j = Γ_j σ dt (Γ_d, Γ_K, each
+joint), so any offsets keep every ρ_j inside (0, `EULER_BOUND`):
+
+    log σ(r) = log σ + w_σ(r),  logit ρ_j(r) = logit ρ_j + w_j(r),  Γ_j(r) = ρ_j(r) / (σ(r) dt),    (S1)
+    w(r) = w_b + (w_{b+1} - w_b) S((r - r_b) / Δ)  on [r_b, r_{b+1}],  held beyond the last knot,    (S2)
+
+with the offsets w_b at B knots r_b spread evenly over [0, `SCHEDULE_R_MAX`] (spacing Δ) and
+the smooth step S below: C¹ in r, equal offsets at every knot shift the gain by a constant,
+and zero offsets are the unscheduled gains.
+
 ``"sigma"`` is the paper's law (10) with σ-modification.  Where the laws are applied and
 how they enter the tick: `coopjax.controller.controller_tick`.  Every function here is pure
 and works on arrays of any float dtype; callers jit and vmap.
@@ -30,11 +41,13 @@ and works on arrays of any float dtype; callers jit and vmap.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import expm
 
-from coopjax.gains import Gains, compositions
+from coopjax.gains import EULER_BOUND, N_HUMAN_JOINTS, SCHEDULE_R_MAX, Gains, compositions
 
 #: The adaptive laws of `ControllerConfig.adaptive_law`.
 ADAPTIVE_LAWS = ("sigma", "freeze", "projection", "augmented")
@@ -59,6 +72,34 @@ def smooth_step(x: jax.Array) -> jax.Array:
 def freeze_factor(ratio: jax.Array, r_on: jax.Array) -> jax.Array:
     """() χ = 1 - S((r - r_on) / (1 - r_on)): 1 while r <= r_on, 0 once r >= 1 (remedy A)."""
     return 1.0 - smooth_step((ratio - r_on) / (1.0 - r_on))
+
+
+def schedule_offsets(schedule: jax.Array, ratio: jax.Array) -> jax.Array:
+    """(SCHEDULE_ROWS,) the offsets w(r) of (S2).  schedule: (SCHEDULE_ROWS, B), B >= 2.
+    ratio: () the saturation ratio r."""
+    n_knots = schedule.shape[-1]
+    u = jnp.clip(ratio, 0.0, SCHEDULE_R_MAX) * ((n_knots - 1) / SCHEDULE_R_MAX)
+    b = jnp.clip(jnp.floor(u), 0, n_knots - 2).astype(jnp.int32)
+    low, high = jnp.take(schedule, b, axis=-1), jnp.take(schedule, b + 1, axis=-1)
+    return low + (high - low) * smooth_step(u - b)
+
+
+def scheduled_gains(gains: Gains, ratio: jax.Array, dt: float) -> Gains:
+    """The gains the adaptive laws use at saturation ratio r (S1): σ, Γ_d and Γ_K offset by
+    the schedule, the other fields kept.  dt: the control period (s).  Gains without a
+    schedule (B = 0) come back as they are."""
+    if gains.schedule.shape[-1] == 0:
+        return gains
+    w = schedule_offsets(gains.schedule, ratio)
+    sigma = gains.sigma * jnp.exp(w[0])
+
+    def rate(gamma, offset):
+        rho0 = gamma * gains.sigma * dt / EULER_BOUND
+        return EULER_BOUND * jax.nn.sigmoid(jnp.log(rho0) - jnp.log1p(-rho0) + offset) / (sigma * dt)
+
+    j = N_HUMAN_JOINTS
+    return dataclasses.replace(gains, sigma=sigma, gamma_d=rate(gains.gamma_d, w[1:1 + j]),
+                               gamma_k=rate(gains.gamma_k, w[1 + j:]))
 
 
 def _safe_norm(v: jax.Array) -> jax.Array:

@@ -242,6 +242,33 @@ def test_experiments_runs_a_gains_file(tmp_path, capsys):
     assert not (tmp_path / "exp" / "table_i").exists()
 
 
+def test_experiments_runs_a_scheduled_gains_file(tmp_path, capsys):
+    """A gain set with a schedule (what `coopjax tune --schedule` writes) loads, validates and
+    runs the six cases (1 s): its adaptive cases differ from the same set with zero offsets,
+    its cases without adaptation do not, and the results record the schedule."""
+    import dataclasses
+
+    from coopjax import experiments, gains
+
+    flat = gains.with_schedule(experiments.gain_sets()["sigma_500"], 3)
+    gains.save_gains(flat, tmp_path / "flat.json")
+    gains.save_gains(dataclasses.replace(flat, schedule=flat.schedule - 2.0), tmp_path / "slow.json")
+    argv = ["experiments", "--duration", "1", "--gains", str(tmp_path / "flat.json"), "--gains", str(tmp_path / "slow.json"),
+            "--out", str(tmp_path / "exp"), "--quiet"]
+    assert cli.main(argv) == 0
+    capsys.readouterr()
+    results = {n: json.loads((tmp_path / "exp" / n / "results.json").read_text()) for n in ("flat", "slow")}
+    cases = {n: {(c["behaviour"], c["adaptive"]): c for c in r["cases"]} for n, r in results.items()}
+    assert len(cases["slow"]) == 6
+    for key, case in cases["slow"].items():
+        assert (case != cases["flat"][key]) == key[1], key  # only the adaptive cases read the schedule
+    manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
+    assert manifest["settings"]["gains"]["slow"]["schedule"]["sigma"] == [-2.0, -2.0, -2.0]
+    (tmp_path / "bad.json").write_text(json.dumps(gains.gains_to_dict(flat) | {"schedule": {"knots": [0, 2]}}))
+    assert cli.main(["experiments", "--gains", str(tmp_path / "bad.json"), "--quiet"]) == 2
+    assert "gains.schedule must be an object with keys" in capsys.readouterr().err
+
+
 def test_the_main_job_splits_its_scenarios_over_the_cores_before_jax_starts():
     """`coopjax experiments`, run as a program, sets one XLA host device per core (at most
     one per scenario) and the fast-compile flag in a fresh process, keeps a user's own

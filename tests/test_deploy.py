@@ -24,6 +24,7 @@ from coopjax import controller as C
 from coopjax import deploy as D
 from coopjax import experiments as E
 from coopjax import export as X
+from coopjax import gains as Gn
 
 # The exported program is the library's tick traced again on the same backend: agreement to
 # round-off (measured 0 on the paper's configuration), relative to the size of each output.
@@ -70,13 +71,17 @@ def assert_tick_equal(out: D.Tick, tau, new, diag):
                                        atol=EXPORT_RTOL * max(1.0, np.abs(want).max()), err_msg=f.name)
 
 
-@pytest.mark.parametrize("allocation,law,adaptive", [("torque_weighted", "augmented", True),
-                                                     ("pinv", "projection", True), ("pinv", "sigma", False)])
-def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law, adaptive):
-    """Every allocation and law family, with and without adaptation, on random inputs over
-    a few ticks of its own state."""
+@pytest.mark.parametrize("allocation,law,adaptive,scheduled", [("torque_weighted", "augmented", True, False),
+                                                               ("pinv", "projection", True, True),
+                                                               ("pinv", "sigma", False, False)])
+def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law, adaptive, scheduled):
+    """Every allocation and law family, with and without adaptation, and a gain schedule, on
+    random inputs over a few ticks of its own state."""
     config = C.ControllerConfig(allocation=allocation, adaptive_law=law)
     gains, model = E.gain_sets()["sigma_500"], C.paper_model()
+    if scheduled:
+        offsets = np.random.default_rng(9).normal(scale=0.5, size=(Gn.SCHEDULE_ROWS, 4))
+        gains = dataclasses.replace(gains, schedule=jnp.asarray(offsets))
     ctl = D.load(X.export_tick(tmp_path / "x", gains, config, model, limit, adaptive=adaptive))
     assert ctl.settings["allocation"] == allocation and ctl.settings["adaptive_law"] == law
     tick = jax.jit(C.controller_tick, static_argnums=0)

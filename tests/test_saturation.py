@@ -5,6 +5,7 @@ jitted tick per controller configuration."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -322,20 +323,139 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
         np.testing.assert_allclose(diag.h, C.regressor(terms, model, meas.human_jacobian, z2t), atol=1e-12)
 
 
+# ------------------------------------------------------------------ D: the gain schedule
+
+
+def _scheduled_case(seed, ratio, n_knots=5, scale=0.5):
+    """A tick, the limits that put its saturation ratio at `ratio` (pinv allocation), and its
+    gains with random offsets at `n_knots` knots."""
+    meas, model, gains, state, ref = _case(seed, torque_scale=4.0)
+    tau0, _, _ = C.controller_tick(_cfg(), model, gains, state, meas, ref, True, jnp.asarray(HEBI_LIMITS))
+    limits = HEBI_LIMITS * float(S.saturation_ratio(tau0, jnp.asarray(HEBI_LIMITS))) / ratio
+    offsets = np.random.default_rng(seed + 1).normal(scale=scale, size=(Gn.SCHEDULE_ROWS, n_knots))
+    return (meas, model, dataclasses.replace(gains, schedule=jnp.asarray(offsets)), state, ref), limits
+
+
+def test_schedule_offsets_take_the_knots_values_and_join_them_by_the_smooth_step():
+    """(S2): w(r_b) = w_b at every knot, the smooth step between two knots, the last value
+    beyond R_MAX, zero slope at the knots (C¹)."""
+    sched = jnp.asarray(np.random.default_rng(3).normal(size=(Gn.SCHEDULE_ROWS, 5)))
+    at = Gn.schedule_knots(5)
+    for b, r in enumerate(at):
+        np.testing.assert_allclose(S.schedule_offsets(sched, jnp.asarray(r)), sched[:, b], rtol=0, atol=1e-15)
+    r, t = 0.85, 0.7  # 70% of the way from the knot r = 0.5 to r = 1.0
+    want = sched[:, 1] + (sched[:, 2] - sched[:, 1]) * (3 * t**2 - 2 * t**3)
+    np.testing.assert_allclose(S.schedule_offsets(sched, jnp.asarray(r)), want, rtol=1e-14)
+    np.testing.assert_allclose(S.schedule_offsets(sched, jnp.asarray(7.0)), sched[:, -1], rtol=0, atol=1e-15)
+    slope = jax.jacfwd(S.schedule_offsets, argnums=1)
+    for r in at[1:-1]:
+        assert np.abs(np.asarray(slope(sched, jnp.asarray(r)))).max() < 1e-12
+
+
+def test_a_schedule_keeps_every_euler_factor_inside_its_bound_and_zero_offsets_are_the_gains():
+    """(S1) under offsets of ±30 (far past any tuner's step): every Γ_j σ dt in (0, 1); zero
+    offsets give the unscheduled gains; equal offsets at every knot are a constant shift:
+    σ e^c and Γ_j with logit(Γ_j σ dt) + c_j."""
+    gains = Gn.table_i(2)
+    dt = CFG_DT
+    for offset in (-30.0, 30.0):
+        g = dataclasses.replace(gains, schedule=jnp.full((Gn.SCHEDULE_ROWS, 4), offset))
+        for r in (0.0, 0.8, 1.7, 5.0):
+            s = S.scheduled_gains(g, jnp.asarray(r), dt)
+            for f in ("gamma_d", "gamma_k"):
+                rho = np.asarray(getattr(s, f)) * float(s.sigma) * dt
+                assert np.all((rho > 0) & (rho < Gn.EULER_BOUND)), (offset, r, f)
+    zero = S.scheduled_gains(dataclasses.replace(gains, schedule=jnp.zeros((Gn.SCHEDULE_ROWS, 3))), 1.2, dt)
+    for f in ("sigma", "gamma_d", "gamma_k"):
+        np.testing.assert_allclose(getattr(zero, f), getattr(gains, f), rtol=1e-13)
+    c = np.random.default_rng(4).normal(size=Gn.SCHEDULE_ROWS)
+    shifted = S.scheduled_gains(dataclasses.replace(gains, schedule=jnp.asarray(np.tile(c[:, None], 3))), 0.7, dt)
+    sigma = float(gains.sigma) * np.exp(c[0])
+    rho0 = np.asarray(gains.gamma_d) * float(gains.sigma) * dt
+    rho = 1.0 / (1.0 + np.exp(-(np.log(rho0 / (1 - rho0)) + c[1:8])))
+    np.testing.assert_allclose(shifted.sigma, sigma, rtol=1e-14)
+    np.testing.assert_allclose(shifted.gamma_d, rho / (sigma * dt), rtol=1e-12)
+    assert S.scheduled_gains(gains, 1.0, dt) is gains  # no schedule: the gains as they are
+
+
+@pytest.mark.parametrize("ratio", [0.6, 1.3, 2.4])
+def test_a_scheduled_tick_adapts_with_the_gains_at_its_saturation_ratio(tick, ratio):
+    """The tick with a schedule equals the tick without one run with the gains
+    `scheduled_gains` gives at the tick's own saturation ratio, and the NumPy baseline's tick
+    with the same schedule (an independent evaluation of (S1, S2)); zero offsets are the
+    unscheduled tick."""
+    case, limits = _scheduled_case(70, ratio)
+    meas, model, gains, state, ref = case
+    lim = jnp.asarray(limits)
+    tau, new, _ = tick(_cfg(), model, gains, state, meas, ref, True, lim)
+    assert float(S.saturation_ratio(tau, lim)) == pytest.approx(ratio, rel=1e-12)
+    at_ratio = dataclasses.replace(S.scheduled_gains(gains, jnp.asarray(ratio), CFG_DT), schedule=Gn.no_schedule())
+    tau_w, want, _ = tick(_cfg(), model, at_ratio, state, meas, ref, True, lim)
+    np.testing.assert_array_equal(tau, tau_w)
+    for f in ("e_int", "d_hat", "k_hat"):
+        np.testing.assert_allclose(getattr(new, f), getattr(want, f), rtol=1e-12, atol=1e-14)
+    _, unscheduled, _ = tick(_cfg(), model, dataclasses.replace(gains, schedule=Gn.no_schedule()), state, meas, ref,
+                             True, lim)
+    assert np.abs(np.asarray(new.d_hat - unscheduled.d_hat)).max() > 1e-9  # the schedule acts
+    _, new_np, _ = NP.controller_tick(_cfg(), model, gains, state, meas, ref, True, limits)
+    for a, b in zip(new_np, (new.e_int, new.d_hat, new.k_hat)):
+        np.testing.assert_allclose(a, np.asarray(b), rtol=1e-9, atol=1e-12)
+    flat = dataclasses.replace(gains, schedule=jnp.zeros_like(gains.schedule))
+    _, same, _ = tick(_cfg(), model, flat, state, meas, ref, True, lim)
+    for f in ("d_hat", "k_hat"):
+        np.testing.assert_allclose(getattr(same, f), getattr(unscheduled, f), rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="gains with a schedule need torque_limit"):
+        C.controller_tick(_cfg(), model, gains, state, meas, ref, True)
+
+
+def test_a_scheduled_gain_set_round_trips_through_its_json_and_bad_ones_are_refused(tmp_path):
+    """The JSON form names the knots and each gain's offsets; a file without a schedule has
+    none; each malformed schedule is refused naming what is wrong."""
+    g = dataclasses.replace(Gn.table_i(2), schedule=jnp.asarray(
+        np.random.default_rng(5).normal(size=(Gn.SCHEDULE_ROWS, 4))))
+    path = tmp_path / "scheduled.json"
+    Gn.save_gains(g, path)
+    form = json.loads(path.read_text())["schedule"]
+    assert form["knots"] == Gn.schedule_knots(4).tolist() and np.shape(form["gamma_k"]) == (7, 4)
+    back = Gn.load_gains(path, n_arms=2)
+    np.testing.assert_array_equal(back.schedule, g.schedule)
+    assert "schedule" not in Gn.gains_to_dict(Gn.table_i(2))
+    assert Gn.gains_from_dict(Gn.gains_to_dict(Gn.table_i(2))).schedule.shape == (Gn.SCHEDULE_ROWS, 0)
+    good = Gn.gains_to_dict(g)
+    bad = {
+        r"an object with keys \['knots', 'sigma', 'gamma_d', 'gamma_k'\], got \['gamma_d', 'gamma_k', 'knots'\]": {k: v for k, v in good["schedule"].items() if k != "sigma"},
+        r"knots must be B >= 2 saturation ratios evenly spread over \[0, 2\]": good["schedule"] | {"knots": [0, 1, 3, 4]},
+        r"schedule.gamma_d must have shape \(7, 4\)": good["schedule"] | {"gamma_d": good["schedule"]["gamma_d"][:6]},
+        r"schedule.sigma must have shape \(4,\)": good["schedule"] | {"sigma": [0.0, 1.0]},
+        "schedule must be finite": good["schedule"] | {"sigma": [0.0, float("nan"), 0.0, 0.0]},
+        "entries must be numbers": good["schedule"] | {"sigma": ["a", 0, 0, 0]},
+        "must be an object": [[0.0]],
+    }
+    for message, schedule in bad.items():
+        with pytest.raises(ValueError, match=message):
+            Gn.gains_from_dict(good | {"schedule": schedule})
+    with pytest.raises(ValueError, match=r"gains.schedule must have shape \(15, B\) with B = 0"):
+        Gn.validate(dataclasses.replace(g, schedule=jnp.zeros((15, 1))))
+
+
 # ------------------------------------------------------------------ gradients
 
 
 @pytest.mark.parametrize("allocation,law", [("torque_weighted", "sigma"), ("pinv", "freeze"),
                                             ("pinv", "projection"), ("torque_weighted", "augmented")])
 def test_gradients_through_every_variant_match_central_differences(allocation, law):
-    """d (τ_j + |d̂'|² + |K̂'|² + |ε'|²) / d log(gains) for every gain field, in a saturated
-    tick (the freeze factor strictly between 0 and 1; the projection active)."""
+    """d (τ_j + |d̂'|² + |K̂'|² + |ε'|²) / d log(gains) for every gain field and every offset
+    of a gain schedule, in a saturated tick (the freeze factor strictly between 0 and 1; the
+    projection active; the saturation ratio between two knots of the schedule)."""
     meas, model, gains, state, ref = _case(60, torque_scale=4.0)
     cfg = _cfg(allocation, law)
     limits = jnp.asarray(HEBI_LIMITS)
+    tau0, _, _ = C.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
+    ratio = 0.95 if law == "freeze" else 1.3  # freeze: inside the smooth step; else saturated, between knots
+    limits = limits * float(S.saturation_ratio(tau0, limits)) / ratio
+    schedule = np.random.default_rng(61).normal(scale=0.3, size=(Gn.SCHEDULE_ROWS, 3))
+    gains = dataclasses.replace(gains, schedule=jnp.asarray(schedule))
     if law == "freeze":
-        tau0, _, _ = C.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
-        limits = limits * float(S.saturation_ratio(tau0, limits)) / 0.95  # r = 0.95: inside the smooth step
         gains = dataclasses.replace(gains, r_on=jnp.asarray(0.9))
     if law == "projection":
         gains = dataclasses.replace(gains, d_max=jnp.linalg.norm(state.d_hat) * 1.01,
@@ -353,7 +473,8 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
         g = grad(log_gains, j)
         for field in Gn.FIELDS:
             value = getattr(log_gains, field)
-            for k in ([()] if value.ndim == 0 else (0, value.shape[0] - 1)):
+            for k in ([()] if value.ndim == 0 else (0, value.shape[0] - 1) if value.ndim == 1
+                      else np.ndindex(value.shape)):
                 bump = lambda e: dataclasses.replace(log_gains, **{field: value.at[k].add(e)})  # noqa: E731
                 fd = (f(bump(FD_EPS_VARIANTS), j) - f(bump(-FD_EPS_VARIANTS), j)) / (2 * FD_EPS_VARIANTS)
                 got = getattr(g, field)[k]
@@ -362,6 +483,8 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
                                            err_msg=f"{allocation}/{law}: d score[{j}] / d {field}[{k}]")
                 checked += abs(float(fd)) > 1e-8
     assert checked > 10
+    knot = int(ratio * (schedule.shape[1] - 1) / Gn.SCHEDULE_R_MAX)  # the knots either side of r move the laws
+    assert np.all(np.abs(np.asarray(grad(log_gains, 0).schedule)[:, [knot, knot + 1]]).max(axis=0) > 1e-9)
     if law in ("freeze", "projection"):
         law_fields = S.LAW_GAINS[law]
         assert any(abs(float(np.asarray(getattr(grad(log_gains, 0), f)))) > 1e-9 for f in law_fields)
@@ -455,3 +578,26 @@ def test_the_tuner_tunes_the_numbers_of_the_law_in_use():
     assert freeze.fields == ("r_on",)
     with pytest.raises(ValueError, match=r"law \(--law\) must be one of"):
         T.GainSpace(base, CFG_DT, law="clamp")
+
+
+def test_the_tuner_tunes_a_schedule_from_zero_offsets():
+    """`coopjax tune --schedule B`: B knots of zero offsets added to the initial gains (the
+    same gains at θ = 0), 3B tuned numbers tied (σ, Γ_d, Γ_K per knot), 15B untied (126 with
+    the 51 at B = 5); a tied step moves every joint of a gain alike; config.json's n_params."""
+    from coopjax import tuning as T
+
+    space = T.gain_space(T.TuneConfig(schedule=5, tie=False), CFG_DT, jnp.float64)
+    assert space.size == 126 and "a gain schedule of 5 knots" in space.describe()
+    tied = T.gain_space(T.TuneConfig(schedule=5), CFG_DT, jnp.float64)
+    assert tied.size == 12 + 15 and tied.initial()["schedule"].shape == (15,)
+    np.testing.assert_array_equal(tied.gains(tied.initial()).schedule, np.zeros((Gn.SCHEDULE_ROWS, 5)))
+    theta = tied.initial() | {"schedule": jnp.arange(15.0)}
+    sched = np.asarray(tied.gains(theta).schedule)
+    np.testing.assert_array_equal(sched[0], np.arange(5.0))
+    np.testing.assert_array_equal(sched[1:8], np.tile(np.arange(5.0, 10.0), (7, 1)))
+    np.testing.assert_array_equal(sched[8:], np.tile(np.arange(10.0, 15.0), (7, 1)))
+    assert T.gain_space(T.TuneConfig(schedule=5, freeze=("schedule",)), CFG_DT, jnp.float64).size == 12
+    with pytest.raises(ValueError, match=r"schedule \(--schedule\) must be 0 \(no schedule\) or an integer >= 2"):
+        T.TuneConfig(schedule=1)
+    with pytest.raises(ValueError, match="the initial gains have a schedule of 5 knots; --schedule 3 asks for 3"):
+        Gn.with_schedule(space.base, 3)

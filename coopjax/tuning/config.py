@@ -46,7 +46,9 @@ class TuneConfig:
     ticks it stayed bounded, whose gradient it then adds).
     allocation, law, effort_scale, r_on, d_max, k_max, proj_tol: the controller variant
     (`experiments.Variant`); the law's numbers are tuned with the paper's gains
-    (`GainSpace`).
+    (`GainSpace`).  schedule: the knots of a gain schedule of σ, Γ_d and Γ_K over the
+    saturation ratio (`saturation.scheduled_gains`), tuned with the gains from zero offsets
+    (0: none, or the initial gains' own schedule if they have one).
     """
 
     init: str = "sigma_500"
@@ -88,6 +90,7 @@ class TuneConfig:
     d_max: float | None = None
     k_max: float | None = None
     proj_tol: float | None = None
+    schedule: int = 0
 
     @property
     def variant(self) -> E.Variant:
@@ -101,6 +104,9 @@ class TuneConfig:
                   ("val_every (--val-every)", self.val_every, 1), ("val_n (--val-n)", self.val_n, 1)]
         if self.group is not None:
             checks.append(("group (--group)", self.group, 1))
+        if not (is_integer(self.schedule) and (self.schedule == 0 or self.schedule >= 2)):
+            raise ValueError(f"schedule (--schedule) must be 0 (no schedule) or an integer >= 2 (its knots), "
+                             f"got {self.schedule!r}")
         for name, value, low in checks:
             if not (is_integer(value) and value >= low):
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")

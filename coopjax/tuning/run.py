@@ -94,8 +94,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     variant = config.variant
     setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant)
     dt = setup.config.controller.dt
-    space = GainSpace(variant.apply(initial_gains(config.init, dtype)), dt, tie=config.tie, freeze=config.freeze,
-                      law=variant.law)
+    space = gain_space(config, dt, dtype)
     objective = config.make_objective()
     engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.mode, config.group,
                     person_clip=config.person_clip)
@@ -194,6 +193,15 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=True,
                            files=[out / CHECKPOINT, out / "config.json", *files])
     return state
+
+
+def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:
+    """The tuned variable of a run: its initial gains (with the variant's numbers and, with
+    config.schedule, a schedule of zero offsets) and how θ maps to them."""
+    base = config.variant.apply(initial_gains(config.init, dtype))
+    if config.schedule:
+        base = Gn.with_schedule(base, config.schedule)
+    return GainSpace(base, dt, tie=config.tie, freeze=config.freeze, law=config.variant.law)
 
 
 def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace) -> list[Path]:

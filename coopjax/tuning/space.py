@@ -5,7 +5,9 @@ and σ are log-scaled (positive under any step); the adaptation gains are parame
 through their Euler factors ρ = Γ σ dt, bounded by a logistic map.  With ``tie`` one scalar
 scales each block and axis group (position, attitude, the arms' points; Γ_d; Γ_K; σ: 12
 numbers for two arms), otherwise every entry has its own (51 for two arms); frozen fields
-keep their initial values.
+keep their initial values.  A base with a gain schedule (`Gains.schedule`, B knots) adds its
+offsets, added to the base's: one per gain (σ, Γ_d, Γ_K) and knot when tied (3B), one per
+row and knot otherwise (15B; with the 51, 126 numbers at B = 5).
 
 The Euler bound.  The adaptive laws (10) advance by forward Euler over dt; their leakage
 part d̂ ← d̂ - dt Γ_d σ (d̂ - d̂_0) is stable for 0 < Γ_d σ dt < 2 and does not overshoot for
@@ -37,9 +39,16 @@ def _axis_groups(n_axes: int) -> np.ndarray:
     return np.concatenate([np.zeros(3, int), np.ones(3, int), np.full(n_axes - 6, 2)])
 
 
-def _groups(tie: bool, field: str, size: int) -> np.ndarray:
+def _groups(tie: bool, field: str, shape: tuple[int, ...]) -> np.ndarray:
+    """The θ entry of each entry of `field` (an array of the field's shape)."""
+    if field == "schedule":  # (rows, knots): tied, one offset per gain (σ, Γ_d, Γ_K) and knot
+        rows, n_knots = shape
+        order = {"sigma": 0, "gamma_d": 1, "gamma_k": 2}
+        row_group = np.array([order[f] for f in Gn.SCHEDULE_ROW_FIELDS]) if tie else np.arange(rows)
+        return row_group[:, None] * n_knots + np.arange(n_knots)[None, :]
     if field == "sigma" or field in Gn.LAW_FIELDS:
         return np.zeros((), int)
+    size = int(np.prod(shape))
     if not tie:
         return np.arange(size)
     return _axis_groups(size) if field in ("gamma1", "gamma2", "gamma3") else np.zeros(size, int)
@@ -59,7 +68,7 @@ def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
     def expand(field):
         if field not in theta:
             return jnp.zeros(jnp.shape(getattr(base, field)), base.sigma.dtype)
-        return theta[field][_groups(spec.tie, field, int(np.size(getattr(base, field))))]
+        return theta[field][_groups(spec.tie, field, np.shape(getattr(base, field)))]
 
     sigma = base.sigma * jnp.exp(expand("sigma"))
     out = {f: getattr(base, f) * jnp.exp(expand(f)) for f in ("gamma1", "gamma2", "gamma3")}
@@ -75,6 +84,7 @@ def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
             out[f] = jax.nn.sigmoid(jnp.log(v0) - jnp.log1p(-v0) + expand(f))
         else:
             out[f] = v0 * jnp.exp(expand(f))
+    out["schedule"] = base.schedule + expand("schedule") if "schedule" in theta else base.schedule
     return Gn.Gains(**out, sigma=sigma)
 
 
@@ -111,11 +121,11 @@ class GainSpace:
 
     def groups(self, field: str) -> np.ndarray:
         """Index of the θ entry that each entry of `field` uses."""
-        return _groups(self.tie, field, int(np.size(getattr(self.base, field))))
+        return _groups(self.tie, field, np.shape(getattr(self.base, field)))
 
     @property
     def fields(self) -> tuple[str, ...]:
-        read = Gn.PAPER_FIELDS + Sat.LAW_GAINS[self.law]
+        read = Gn.PAPER_FIELDS + Sat.LAW_GAINS[self.law] + (("schedule",) if self.base.schedule.shape[-1] else ())
         return tuple(f for f in Gn.FIELDS if f in read and f not in self.freeze)
 
     def initial(self) -> dict[str, jax.Array]:
@@ -139,4 +149,6 @@ class GainSpace:
     def describe(self) -> str:
         mode = "tied (one scalar per block and axis group)" if self.tie else "every entry"
         frozen = f", frozen: {', '.join(self.freeze)}" if self.freeze else ""
-        return f"{self.size} tuned numbers, {mode}{frozen}"
+        knots = self.base.schedule.shape[-1]
+        schedule = f", a gain schedule of {knots} knots" if knots and "schedule" not in self.freeze else ""
+        return f"{self.size} tuned numbers, {mode}{schedule}{frozen}"
