@@ -164,6 +164,7 @@ def cmd_tune(args) -> int:
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
         val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
         estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale, diverged_score=args.diverged_score,
+        windup_weight=args.windup_weight,
         es_sigma=args.es_sigma, schedule=args.schedule, **{k: v for k, v in vars(args).items()
                                    if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
     out = Path(args.resume or args.out)
@@ -452,6 +453,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"CMA-ES initial step size in θ (default {d.es_sigma:g}, about ±35%% on a gain)")
     p.add_argument("--person-clip", type=float, metavar="K",
                    help="clip each person's share of the gradient to K times the median share's norm (default: off)")
+    p.add_argument("--windup-weight", type=float, default=d.windup_weight,
+                   help="weight (1/N) of the divergence precursor: the RMS error of the human-wrench estimate, which "
+                        "grows as the adaptive laws wind up (default 0: off)")
     p.add_argument("--margin-weight", type=float, default=d.margin_weight,
                    help="weight of the stability-margin penalty (0: off; costs a Jacobian per person and step)")
     p.add_argument("--val-every", type=int, default=d.val_every, help=f"validate every k steps ({d.val_every})")

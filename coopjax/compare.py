@@ -8,8 +8,9 @@ bounded); the saturated share of the ticks (median); the stability margin (the s
 radius of the error dynamics at the grasp equilibrium, `coopjax.margin`, over the first
 `margin_n` people; < 1 is locally stable); the paired change of the attitude-norm RMSE
 against the same people without the adaptive laws; and what the tuner spent (simulated
-scenario-seconds, wall time).  The figure puts every run's held-out loss against its
-scenario-seconds on one axis.
+scenario-seconds, wall time, and of it the search time: wall less compiling).  The figure
+puts every run's held-out loss against its scenario-seconds on one axis and against its
+search time on the other.
 
 Every entry must hold the same people (seed, count, duration, precision): the command
 refuses a mix and names the field.
@@ -110,7 +111,10 @@ def row(name: str, report: dict, history: list[dict] | None = None, radius: np.n
         out |= {"margin_p50": float(np.median(radius)), "margin_max": float(np.max(radius)),
                 "margin_unstable_share": float(np.mean(radius >= 1.0)), "margin_people": len(radius)}
     if history is not None:
-        out |= {"scenario_seconds": history[-1]["scenario_seconds"], "wall_s": history[-1]["wall_s"]}
+        last = history[-1]
+        out |= {"scenario_seconds": last["scenario_seconds"], "wall_s": last["wall_s"]}
+        if last.get("compile_s") is not None:
+            out["search_s"] = last["wall_s"] - last["compile_s"]
     return out
 
 
@@ -162,7 +166,7 @@ def table_markdown(rows: list[dict]) -> str:
             "without the adaptive laws (mrad)", "steady position RMSE median / p95 / CVaR10 (mm)",
             "saturated ticks, median with (without) the laws", "paired attitude change (median; improved)"]
     head += ["stability margin median / max (unstable)"] if margin else []
-    head += ["tuner's scenario-seconds", "tuner's wall time (s)"]
+    head += ["tuner's scenario-seconds", "tuner's wall time (s), of it searching"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in rows:
         change = r.get("paired_attitude_change_median_pct")
@@ -178,7 +182,8 @@ def table_markdown(rows: list[dict]) -> str:
             cells.append(f"{r['margin_p50']:.4f} / {r['margin_max']:.4f} ({_pct(r['margin_unstable_share'])} of "
                          f"{r['margin_people']})" if "margin_p50" in r else "n/a")
         cells += [f"{r['scenario_seconds']:,.0f}" if "scenario_seconds" in r else "-",
-                  f"{r['wall_s']:,.0f}" if "wall_s" in r else "-"]
+                  (f"{r['wall_s']:,.0f}" + (f" ({r['search_s']:,.0f})" if "search_s" in r else "")
+                   if "wall_s" in r else "-")]
         lines.append("| " + " | ".join(cells) + " |")
     quarters = [r for r in rows if r.get("diverged_by_saturation_quarter")]
     if quarters:

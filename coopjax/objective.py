@@ -30,6 +30,13 @@ records are zeros from the tick it diverged on): a diverged person still scores 
 ℓ_bound, and now its gradient is that of its approach to the bound, the last bounded
 stretch of its run, where the barrier is not zero.
 
+A smooth precursor of divergence can be added: w_f RMS_t |f̂_H - f_H|, the error of the
+human-wrench estimate (5) over the run (N and N m alike).  Under saturation the laws (10)
+wind up: d̂ and K̂ integrate an error the torque cannot remove and f̂_H drifts away from the
+person's wrench long before the tracking error reaches the bound, so this term grows, and
+has a gradient, in the people who are still bounded but on their way out.  Off by default
+(w_f = 0).
+
 The batch loss is the mean of ℓ_i or its CVaR_α (the mean of the worst ⌈αB⌉).
 
 Everything is a sum over ticks, so a run is scored chunk by chunk: `chunk_terms` gives
@@ -53,7 +60,7 @@ AGGREGATES = ("mean", "cvar")
 #: plus its barrier over the ticks it stayed bounded.
 DIVERGED_SCORES = ("constant", "approach")
 #: The per-scenario sums `chunk_terms` returns.
-TERMS = ("pos_sq", "att_sq", "saturation", "barrier_p")
+TERMS = ("pos_sq", "att_sq", "saturation", "barrier_p", "wrench_error_sq")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +74,8 @@ class Objective:
     margin: weight of the optional stability-margin penalty max(ρ - (1 - margin_epsilon), 0)^2
       (`coopjax.margin`; 0: off).  diverged: `DIVERGED_SCORES`, how a diverged scenario is
       scored ("constant": ℓ_bound, no gradient; "approach": ℓ_bound + w_b B over its bounded
-      ticks).
+      ticks).  windup (1/N): weight w_f of the RMS error of the human-wrench estimate, the
+      precursor of divergence (module docstring; 0: off).
     """
 
     position: float = 100.0
@@ -81,6 +89,7 @@ class Objective:
     margin: float = 0.0
     margin_epsilon: float = 0.002
     diverged: str = "constant"
+    windup: float = 0.0
 
     def __post_init__(self):
         if self.diverged not in DIVERGED_SCORES:
@@ -90,7 +99,7 @@ class Objective:
             raise ValueError(f"objective (--objective) must be one of {AGGREGATES}, got {self.aggregate!r}")
         if not 0.0 < self.alpha <= 1.0:
             raise ValueError(f"alpha (--alpha) must be in (0, 1], got {self.alpha}")
-        for name in ("position", "attitude", "saturation", "divergence", "margin"):
+        for name in ("position", "attitude", "saturation", "divergence", "margin", "windup"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"Objective.{name} weight must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.barrier_onset < 1.0:
@@ -107,14 +116,16 @@ class Objective:
     def chunk_terms(self, records: RO.TickRecord, t: jax.Array, transient_end, max_error: float) -> dict:
         """Per-scenario sums over one chunk.  records: (B, T, ...) `TickRecord`; t: (T,) s.
         Returns {name: (B,)} for `TERMS`: the steady squared error norms (m², rad²), the
-        torque excess (N m) and the barrier's p-th powers."""
+        torque excess (N m), the barrier's p-th powers and the squared error of the
+        human-wrench estimate (N², N² m²), each summed over the chunk's ticks."""
         e = Mt.tracking_error(records.x, records.x_ref)                      # (B, T, S)
         steady = (t >= transient_end).astype(e.dtype)[None, :]
         r = jnp.max(jnp.abs(e), axis=-1) / max_error                         # (B, T)
         return {"pos_sq": jnp.sum(steady * jnp.sum(e[..., :3] ** 2, -1), 1),
                 "att_sq": jnp.sum(steady * jnp.sum(e[..., 3:6] ** 2, -1), 1),
                 "saturation": jnp.sum(records.saturation, 1),
-                "barrier_p": jnp.sum(self.barrier(r) ** self.barrier_power, 1)}
+                "barrier_p": jnp.sum(self.barrier(r) ** self.barrier_power, 1),
+                "wrench_error_sq": jnp.sum((records.f_hat_h - records.f_h) ** 2, (1, 2))}
 
     def bound_score(self, max_error: float) -> float:
         """ℓ_bound, the score of a diverged scenario."""
@@ -130,6 +141,8 @@ class Objective:
         bar = (terms["barrier_p"] / n_ticks + tiny) ** (1.0 / self.barrier_power) - tiny ** (1.0 / self.barrier_power)
         loss = (self.position * pos + self.attitude * att + self.saturation * terms["saturation"] / n_ticks
                 + self.divergence * bar)
+        if self.windup:
+            loss = loss + self.windup * jnp.sqrt(terms["wrench_error_sq"] / n_ticks + tiny)
         bound = self.bound_score(max_error)
         return jnp.where(diverged, bound + self.divergence * bar if self.diverged == "approach" else bound, loss)
 

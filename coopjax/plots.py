@@ -151,17 +151,19 @@ def learning_curve(history: list[dict], path: Path) -> Path:
 def tuners_against_cost(runs: dict[str, list[dict]], path: Path) -> Path:
     """Tuning runs side by side: each run's held-out validation loss against the simulated
     scenario-seconds it had spent (training and validation), on one axis, and against its
-    wall time."""
+    search time (wall time less compiling, what `--time-budget` counts; the wall time of a
+    history that did not record its compiling)."""
     plt = _matplotlib()
     fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8))
     for name, history in runs.items():
-        pts = [(r["scenario_seconds"], r["wall_s"], r["val_loss"]) for r in history if r.get("val_loss") is not None]
+        pts = [(r["scenario_seconds"], r["wall_s"] - (r.get("compile_s") or 0.0), r["val_loss"])
+               for r in history if r.get("val_loss") is not None]
         if not pts:
             continue
         secs, wall, val = (np.array(c, float) for c in zip(*pts))
         axes[0].plot(secs, val, "o-", lw=1.5, label=name)
         axes[1].plot(wall, val, "o-", lw=1.5, label=name)
-    for ax, label in ((axes[0], "simulated scenario-seconds (s)"), (axes[1], "wall time (s)")):
+    for ax, label in ((axes[0], "simulated scenario-seconds (s)"), (axes[1], "search time: wall less compiling (s)")):
         ax.set_xlabel(label)
         ax.set_ylabel("held-out validation loss")
         ax.set_yscale("log")

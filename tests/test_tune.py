@@ -217,6 +217,37 @@ def test_a_diverged_person_scored_by_its_approach_adds_the_gradient_of_its_bound
         Objective(diverged="zero")
 
 
+def test_the_windup_precursor_adds_the_wrench_estimates_rms_error_and_its_gradient(setup, space, engines, people,
+                                                                                    reverse):
+    """Objective(windup=w): the chunk's term is Σ_t |f̂_H - f_H|² of its records; each
+    person's ℓ_i gains w RMS_t |f̂_H - f_H|, on the programs of the plain objective; the
+    reverse-mode gradient of the new loss matches central differences."""
+    from coopjax import rollout as RO
+
+    rng = np.random.default_rng(0)
+    f_hat, f = rng.normal(size=(2, 3, 4, 6))
+    zeros = np.zeros((3, 4, 12))
+    records = RO.TickRecord(x=zeros, x_ref=zeros, tau=zeros, saturation=np.zeros((3, 4)), f_hat_h=f_hat, f_h=f,
+                            weld=np.zeros((3, 4, 3, 2)), lyapunov=np.zeros((3, 4, 3)), ok=np.ones((3, 4), bool))
+    terms = Objective().chunk_terms(records, jnp.arange(4) * 0.01, 0.0, 1.0)
+    np.testing.assert_allclose(terms["wrench_error_sq"], np.sum((f_hat - f) ** 2, (1, 2)), rtol=1e-14)
+    w = 0.05
+    engine = T.Engine(setup, space, Objective(windup=w), chunk_ticks=CHUNK, group=GROUP)
+    theta = space.initial()
+    res = engine.value_and_grad(theta, people, HORIZON)
+    rms = np.sqrt(res.terms["wrench_error_sq"] / HORIZON)
+    assert np.all(rms > 1.0)  # the estimate starts at its prior, far from the shaking person's wrench
+    np.testing.assert_allclose(res.losses - reverse.losses, w * rms, rtol=1e-9)
+    for field, i in (("gamma_d", 0), ("sigma", 0)):
+        plus = engine.value_and_grad(_bump(theta, field, i, FD_EPS), people, HORIZON, grad=False).loss
+        minus = engine.value_and_grad(_bump(theta, field, i, -FD_EPS), people, HORIZON, grad=False).loss
+        fd = (plus - minus) / (2 * FD_EPS)
+        assert abs(float(res.grad[field][i]) - fd) <= FD_RTOL * max(abs(fd), 1e-6 * res.loss)
+    assert abs(float(res.grad["gamma_d"][0]) - float(reverse.grad["gamma_d"][0])) > 1e-8  # the term acts
+    with pytest.raises(ValueError, match="Objective.windup weight must be >= 0"):
+        Objective(windup=-1.0)
+
+
 def test_person_shares_are_masked_excluded_and_clipped():
     shares = np.array([[1.0, 0.0], [0.0, 2.0], [np.nan, 1.0], [3.0, 4.0], [np.inf, 0.0], [300.0, 400.0]])
     diverged = np.array([False, False, False, False, True, False])

@@ -41,6 +41,8 @@ class TuneConfig:
     estimator: the gradient method's estimate (`coopjax.tuning.estimators`): "first"
     (through the rollouts), "zeroth" (zo_pairs antithetic θ perturbations of scale
     zo_scale through the forward program) or "blend" (both, weighted per step).
+    windup_weight: the weight (1/N) of the divergence precursor, the RMS error of the
+    human-wrench estimate (`Objective.windup`; 0: off).
     diverged_score: how a diverged person is scored (`Objective.diverged`): "constant"
     (ℓ_bound, no share of the gradient) or "approach" (ℓ_bound plus its barrier over the
     ticks it stayed bounded, whose gradient it then adds).
@@ -79,6 +81,7 @@ class TuneConfig:
     method: str = "gradient"
     estimator: str = "first"
     diverged_score: str = "constant"
+    windup_weight: float = 0.0
     zo_pairs: int = 8
     zo_scale: float = 0.05
     popsize: int | None = None
@@ -148,7 +151,7 @@ class TuneConfig:
     def make_objective(self) -> Objective:
         p, a, s, d = self.weights
         return Objective(position=p, attitude=a, saturation=s, divergence=d, aggregate=self.objective, alpha=self.alpha,
-                         margin=self.margin_weight, diverged=self.diverged_score)
+                         margin=self.margin_weight, diverged=self.diverged_score, windup=self.windup_weight)
 
     def to_json(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}

@@ -134,9 +134,9 @@ class Engine:
         # of the same settings and shapes shares them.  The inputs arrive placed (scenarios
         # and states split over the mesh, θ and the reference replicated).
         # The chunk programs read only the objective's per-tick terms, not how a diverged
-        # person is scored, so every such setting shares them.
-        self._static = dict(config=setup.config, objective=dataclasses.replace(objective, diverged="constant"),
-                            spec=space.spec)
+        # person is scored nor the precursor's weight, so every such setting shares them.
+        shared = dataclasses.replace(objective, diverged="constant", windup=0.0)
+        self._static = dict(config=setup.config, objective=shared, spec=space.spec)
 
     def check(self, horizon_ticks: int, window_ticks: int | None = None) -> None:
         """Refuse a horizon outside the reference or a window that is not a multiple of the
