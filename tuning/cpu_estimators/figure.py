@@ -1,6 +1,6 @@
-"""The training diverged share and the loss against the step for the three estimators and
-the first-order one with diverged people scored by their approach (tuning/cpu_estimators/
-run.sh), and their table."""
+"""The training diverged share and the loss against the step for the three estimators, the
+first-order one with diverged people scored by their approach and the first-order one with
+the windup precursor in the objective (tuning/cpu_estimators/run.sh), and their table."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ HERE = Path(__file__).resolve().parent
 #: settings and people, but a 100-step schedule: its learning rate decays more slowly).
 FIRST = HERE / "first" if (HERE / "first" / "history.csv").exists() else HERE.parent / "cpu_gradient"
 RUNS = {f"first-order ({FIRST.name})": FIRST, "zeroth-order": HERE / "zeroth", "blend": HERE / "blend",
-        "first-order, diverged scored by approach": HERE / "approach"}
+        "first-order, diverged scored by approach": HERE / "approach",
+        "first-order, windup precursor (w_f = 0.1 /N)": HERE / "windup"}
 
 
 def history(folder: Path) -> list[dict]:
