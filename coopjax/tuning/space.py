@@ -5,9 +5,9 @@ and σ are log-scaled (positive under any step); the adaptation gains are parame
 through their Euler factors ρ = Γ σ dt, bounded by a logistic map.  With ``tie`` one scalar
 scales each block and axis group (position, attitude, the arms' points; Γ_d; Γ_K; σ: 12
 numbers for two arms), otherwise every entry has its own (51 for two arms); frozen fields
-keep their initial values.  A base with a gain schedule (`Gains.schedule`, B knots) adds its
-offsets, added to the base's: one per gain (σ, Γ_d, Γ_K) and knot when tied (3B), one per
-row and knot otherwise (15B; with the 51, 126 numbers at B = 5).
+keep their initial values.  When the base has a gain schedule (`Gains.schedule`, B knots),
+θ also shifts its offsets: one number per gain (σ, Γ_d, Γ_K) and knot when tied (3B), one
+per row and knot otherwise (15B; with the 51, 126 numbers at B = 5).
 
 The Euler bound.  The adaptive laws (10) advance by forward Euler over dt; their leakage
 part d̂ ← d̂ - dt Γ_d σ (d̂ - d̂_0) is stable for 0 < Γ_d σ dt < 2 and does not overshoot for
