@@ -61,8 +61,10 @@ SCHEDULE_ROWS = 1 + 2 * N_HUMAN_JOINTS
 SCHEDULE_R_MAX = 2.0
 #: The gain each row of the schedule offsets.
 SCHEDULE_ROW_FIELDS = ("sigma",) + ("gamma_d",) * N_HUMAN_JOINTS + ("gamma_k",) * N_HUMAN_JOINTS
-#: Every field of `Gains`, the schedule last.
-FIELDS = PAPER_FIELDS + LAW_FIELDS + ("schedule",)
+#: The fields that are numbers or lists of numbers (in a gains file too), and every field of
+#: `Gains`: those and the schedule.
+NUMBER_FIELDS = PAPER_FIELDS + LAW_FIELDS
+FIELDS = NUMBER_FIELDS + ("schedule",)
 #: Fields that live in an open unit interval (log-odds in `LogGains`); r_on may also be 0.
 UNIT_FIELDS = ("r_on", "proj_tol")
 
@@ -181,6 +183,15 @@ def from_log(log_gains: LogGains) -> Gains:
     return Gains(**{f: one(f) for f in FIELDS})
 
 
+def shift_euler_factor(gamma, sigma, new_sigma, dt: float, offset):
+    """The adaptation gain Γ' whose Euler factor, at leakage σ', is Γ's shifted by `offset` in
+    log-odds: logit(Γ' σ' dt / EULER_BOUND) = logit(Γ σ dt / EULER_BOUND) + offset.  The
+    coordinate of the tuner's space and of the gain schedule (S1): Γ' σ' dt stays inside
+    (0, EULER_BOUND) for any offset.  gamma, offset: (7,) or broadcastable; dt: s."""
+    rho0 = gamma * sigma * dt / EULER_BOUND
+    return EULER_BOUND * jax.nn.sigmoid(jnp.log(rho0) - jnp.log1p(-rho0) + offset) / (new_sigma * dt)
+
+
 def check_euler_factors(gains: Gains, dt: float = CONTROL_DT) -> None:
     """Refuse adaptation gains whose Euler factor Γ_j σ dt reaches `EULER_BOUND`, naming the
     field (the one check every command and the tuner's gain space share)."""
@@ -205,7 +216,7 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
     if n_arms is not None:
         shapes.update({f"gamma{k}": (6 + 3 * n_arms,) for k in (1, 2, 3)})
     check_schedule(gains.schedule)
-    for f in FIELDS[:-1]:
+    for f in NUMBER_FIELDS:
         value = np.asarray(getattr(gains, f), dtype=float)
         want = shapes.get(f)
         if want is not None and value.shape != want:
@@ -269,7 +280,7 @@ def error_poles(gains: Gains) -> np.ndarray:
 def gains_to_dict(gains: Gains) -> dict:
     """The JSON form: every field as numbers; the schedule (if any) as its knots and each
     gain's offsets (`schedule_to_dict`)."""
-    out = {f: np.asarray(getattr(gains, f)).tolist() for f in FIELDS[:-1]}
+    out = {f: np.asarray(getattr(gains, f)).tolist() for f in NUMBER_FIELDS}
     if np.shape(gains.schedule)[-1]:
         out["schedule"] = schedule_to_dict(gains.schedule)
     return out
@@ -319,9 +330,8 @@ def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gain
     unknown = sorted(set(values) - set(FIELDS))
     if unknown:
         raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS)}")
-    arrays = {"schedule": (schedule_from_dict(values["schedule"]) if "schedule" in values
-                           else np.zeros((SCHEDULE_ROWS, 0)))}
-    for f in FIELDS[:-1]:
+    arrays = {"schedule": schedule_from_dict(values["schedule"]) if "schedule" in values else no_schedule()}
+    for f in NUMBER_FIELDS:
         if not _numbers(values[f]):
             raise ValueError(f"gains.{f} must be a number or a list of numbers, got {values[f]!r}")
         arrays[f] = np.asarray(values[f], dtype=float)

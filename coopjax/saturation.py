@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import expm
 
-from coopjax.gains import EULER_BOUND, N_HUMAN_JOINTS, SCHEDULE_R_MAX, Gains, compositions
+from coopjax.gains import N_HUMAN_JOINTS, SCHEDULE_R_MAX, Gains, compositions, shift_euler_factor
 
 #: The adaptive laws of `ControllerConfig.adaptive_law`.
 ADAPTIVE_LAWS = ("sigma", "freeze", "projection", "augmented")
@@ -90,16 +90,11 @@ def scheduled_gains(gains: Gains, ratio: jax.Array, dt: float) -> Gains:
     schedule (B = 0) come back as they are."""
     if gains.schedule.shape[-1] == 0:
         return gains
-    w = schedule_offsets(gains.schedule, ratio)
+    w, j = schedule_offsets(gains.schedule, ratio), N_HUMAN_JOINTS
     sigma = gains.sigma * jnp.exp(w[0])
-
-    def rate(gamma, offset):
-        rho0 = gamma * gains.sigma * dt / EULER_BOUND
-        return EULER_BOUND * jax.nn.sigmoid(jnp.log(rho0) - jnp.log1p(-rho0) + offset) / (sigma * dt)
-
-    j = N_HUMAN_JOINTS
-    return dataclasses.replace(gains, sigma=sigma, gamma_d=rate(gains.gamma_d, w[1:1 + j]),
-                               gamma_k=rate(gains.gamma_k, w[1 + j:]))
+    return dataclasses.replace(gains, sigma=sigma,
+                               gamma_d=shift_euler_factor(gains.gamma_d, gains.sigma, sigma, dt, w[1:1 + j]),
+                               gamma_k=shift_euler_factor(gains.gamma_k, gains.sigma, sigma, dt, w[1 + j:]))
 
 
 def _safe_norm(v: jax.Array) -> jax.Array:

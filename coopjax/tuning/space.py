@@ -73,9 +73,7 @@ def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
     sigma = base.sigma * jnp.exp(expand("sigma"))
     out = {f: getattr(base, f) * jnp.exp(expand(f)) for f in ("gamma1", "gamma2", "gamma3")}
     for f in ADAPTIVE_FIELDS:
-        rho0 = getattr(base, f) * base.sigma * spec.dt / EULER_BOUND
-        u = jnp.log(rho0) - jnp.log1p(-rho0) + expand(f)
-        out[f] = EULER_BOUND * jax.nn.sigmoid(u) / (sigma * spec.dt)
+        out[f] = Gn.shift_euler_factor(getattr(base, f), base.sigma, sigma, spec.dt, expand(f))
     for f in Gn.LAW_FIELDS:  # the windup remedies' numbers: logistic in (0, 1), else log-scaled
         v0 = getattr(base, f)
         if f not in theta:
@@ -84,7 +82,7 @@ def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
             out[f] = jax.nn.sigmoid(jnp.log(v0) - jnp.log1p(-v0) + expand(f))
         else:
             out[f] = v0 * jnp.exp(expand(f))
-    out["schedule"] = base.schedule + expand("schedule") if "schedule" in theta else base.schedule
+    out["schedule"] = base.schedule + expand("schedule")
     return Gn.Gains(**out, sigma=sigma)
 
 
