@@ -100,3 +100,32 @@ def pytest_collection_modifyitems(config, items):
         return (SCHEDULE.index(family) if family in SCHEDULE else len(SCHEDULE), not first)
 
     items.sort(key=key)
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Where the time went: each worker's busy seconds and each program family's (setup, call
+    and teardown of its tests), so that a CI log shows the critical path and the balance."""
+    workers, spans, groups = {}, {}, {}
+    for reports in terminalreporter.stats.values():
+        for rep in reports:
+            duration, nodeid = getattr(rep, "duration", None), getattr(rep, "nodeid", "")
+            if duration is None or not nodeid or not hasattr(rep, "when"):
+                continue
+            node = getattr(rep, "node", None)
+            worker = getattr(getattr(node, "gateway", None), "id", "main")
+            workers[worker] = workers.get(worker, 0.0) + duration
+            start, stop = getattr(rep, "start", None), getattr(rep, "stop", None)
+            if start is not None and stop is not None:
+                first, last = spans.get(worker, (start, stop))
+                spans[worker] = (min(first, start), max(last, stop))
+            family = _family(nodeid)
+            groups[family] = groups.get(family, 0.0) + duration
+    if not workers:
+        return
+    terminalreporter.section("time by worker and by group")
+    origin = min((first for first, _ in spans.values()), default=0.0)
+    for worker, seconds in sorted(workers.items()):
+        ended = f", its last test ended {spans[worker][1] - origin:.0f} s after the first began" if worker in spans else ""
+        terminalreporter.write_line(f"worker {worker}: {seconds:.0f} s busy{ended}")
+    for family, seconds in sorted(groups.items(), key=lambda kv: -kv[1]):
+        terminalreporter.write_line(f"  {family}: {seconds:.0f} s")
