@@ -146,18 +146,20 @@ class ChunkProgram:
         return self.step._cache_size()
 
 
-def chunk_program(setup: Setup | Study, mesh: Mesh | None = None) -> ChunkProgram:
+def chunk_program(setup: Setup | Study, mesh: Mesh | None = None, donate: bool = False) -> ChunkProgram:
     """The jitted batch step over one chunk of ticks: (gains, scenarios, reference, loops,
     ticks) -> (loops, records), the plant and loop settings of `setup` built in.  The
     scenarios, loop states and records are split over `mesh` (default: all devices), the
-    gains, reference and ticks replicated."""
+    gains, reference and ticks replicated.  With `donate` the loop states' buffers passed
+    in are given to the program for its output (the caller must not read them again)."""
     mesh = D.batch_mesh() if mesh is None else mesh
     batch, whole = D.batch_sharding(mesh), D.replicated(mesh)
     plant, config = setup.plant, setup.config
 
     def run(gains, scenarios, reference, loops, ticks):
         return jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
-    return ChunkProgram(jax.jit(run, in_shardings=(whole, batch, whole, batch, whole), out_shardings=batch), mesh)
+    return ChunkProgram(jax.jit(run, in_shardings=(whole, batch, whole, batch, whole), out_shardings=batch,
+                                donate_argnums=(3,) if donate else ()), mesh)
 
 
 def initial_loops(study: Study) -> RO.LoopState:

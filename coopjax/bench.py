@@ -101,16 +101,18 @@ def _compile_all(lowered: dict, parallel: int) -> dict:
         return dict(pool.map(one, lowered.items()))
 
 
-def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: E.Variant | None = None):
+def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: E.Variant | None = None,
+                  donate: bool = False):
     """The forward chunk program of n sampled people (adaptive laws on, σ = 500, the
-    remedies' numbers of `variant`), its placed arguments (gains, scenarios, reference,
-    loop states) and the first chunk's ticks, and the mesh."""
+    remedies' numbers of `variant`; the loop states donated with `donate`), its placed
+    arguments (gains, scenarios, reference, loop states) and the first chunk's ticks, and
+    the mesh."""
     study = B.Study.of(setup, MC.sample_scenarios(seed, n, dtype=setup.dtype), (("sampled", True),) * n)
     mesh = D.batch_mesh()
     scenarios, loops = B.placed_batch(study, mesh)
     gains = (variant or E.Variant()).apply(E.gain_sets(setup.dtype)["sigma_500"])
     args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
-    return B.chunk_program(study, mesh), args, D.replicate(np.arange(0, ticks, dtype=np.int32), mesh), mesh
+    return B.chunk_program(study, mesh, donate=donate), args, D.replicate(np.arange(0, ticks, dtype=np.int32), mesh), mesh
 
 
 def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None,

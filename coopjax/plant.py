@@ -234,13 +234,16 @@ def simulate(plant: Plant, state: PlantState, tau, human_command, human_holds, n
     return jax.lax.fori_loop(0, n_steps, body, state)
 
 
-def simulate_with_human_wrench(plant: Plant, state: PlantState, tau, human_command, human_holds, n_steps: int):
+def simulate_with_human_wrench(plant: Plant, state: PlantState, tau, human_command, human_holds, n_steps: int,
+                               fuse: bool = False):
     """`simulate`, and the human wrench f_H (6,) of the last step (`human_wrench`).  One
-    step body in the loop, so the compiled program holds one copy of the MJX step."""
+    step body in the loop, so the compiled program holds one copy of the MJX step; with
+    `fuse` the loop is unrolled into `n_steps` copies (one straight-line body)."""
     def body(_, carry):
         return step_with_human_wrench(plant, carry[0], tau, human_command, human_holds)
 
-    return jax.lax.fori_loop(0, n_steps, body, (state, jnp.zeros(6, dtype=state.qpos.dtype)))
+    return jax.lax.fori_loop(0, n_steps, body, (state, jnp.zeros(6, dtype=state.qpos.dtype)),
+                             unroll=n_steps if fuse else 1)
 
 
 def torque_saturation(plant: Plant, tau: jax.Array) -> jax.Array:

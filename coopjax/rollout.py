@@ -47,6 +47,9 @@ class LoopConfig:
     max_error: position (m) or attitude (rad) tracking error beyond which a scenario is
       called diverged.
     checkpoint: rematerialise each tick in the backward pass (memory O(ticks x carry)).
+    fuse_substeps: unroll the tick's `substeps` physics steps into one straight-line body
+      (the compiler may fuse across steps; the program holds `substeps` copies of the MJX
+      step and compiles longer) instead of a loop over one copy.  Same arithmetic.
     """
 
     substeps: int = 10
@@ -54,6 +57,7 @@ class LoopConfig:
     delay_ticks: int = 0
     max_error: float = 1.0
     checkpoint: bool = True
+    fuse_substeps: bool = False
 
     def __post_init__(self):
         for name, low in (("substeps", 1), ("delay_ticks", 0)):
@@ -265,7 +269,7 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         follow = H.follow_update(person, carry.follow, human.eta, dt)
 
         state, f_h = P.simulate_with_human_wrench(plant, carry.plant, applied, command, person.holds,
-                                                  config.substeps)
+                                                  config.substeps, fuse=config.fuse_substeps)
 
         finite = jnp.all(jnp.isfinite(state.qpos)) & jnp.all(jnp.isfinite(state.qvel))
         bad = ~finite | ~diag.ok | (jnp.max(jnp.abs(diag.e_p)) > config.max_error)

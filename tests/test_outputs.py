@@ -191,10 +191,14 @@ def test_run_folders_refuse_other_runs_and_resume_their_own(tmp_path):
     assert not (tmp_path / "empty").exists()  # a refused resume creates nothing
 
 
+SHORT_RUN_S = 1.0
+
+
 def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path):
-    """The main job of two gain sets (Table I and σ = 500, the paper's controller: the
-    paper study's program), killed while it writes the second: the resume runs only that
-    one and leaves the first as it was."""
+    """The main job of two gain sets (Table I and σ = 500, the paper's controller), killed
+    while it writes the second: the resume runs only that one and leaves the first as it
+    was.  1 s runs: the bookkeeping does not depend on the length, and the 1 s program is
+    the one `coopjax experiments --duration 1` compiles in tests/test_cli.py."""
     from coopjax import experiments
 
     sets = experiments.gain_sets()
@@ -211,12 +215,12 @@ def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path)
     import unittest.mock
 
     with unittest.mock.patch.object(experiments, "write_outputs", write_then_die), pytest.raises(KeyboardInterrupt):
-        experiments.main_job(tmp_path / "exp", progress=False, gains=sets)
+        experiments.main_job(tmp_path / "exp", duration=SHORT_RUN_S, progress=False, gains=sets)
     manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
     assert manifest["done"] == ["table_i"] and not manifest["complete"]
     first = (tmp_path / "exp" / "table_i" / "table_ii.md").read_text()
     with unittest.mock.patch.object(experiments.B, "run_study", wraps=experiments.B.run_study) as runs:
-        job = experiments.main_job(tmp_path / "exp", progress=False, resume=True, gains=sets)
+        job = experiments.main_job(tmp_path / "exp", duration=SHORT_RUN_S, progress=False, resume=True, gains=sets)
     assert runs.call_count == 1  # sigma_500, not table_i again
     manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
     runs_all = ["table_i", "sigma_500"]

@@ -32,6 +32,8 @@ HOLD_DRIFT_TOL = 3e-4
 # At rest K delta = -J_H^T f_H holds to how still the arm is after 2 s (measured 5e-8).
 SPRING_REL_TOL = 1e-5
 AT_REST_QVEL = 1e-5
+# The same float64 arithmetic compiled as a loop or unrolled: round-off relative to the state.
+STATE_ROUND_OFF = 1e-12
 # Central differences with eps 1e-6 in float64 on a 30-step rollout.
 GRAD_REL_TOL = 1e-5
 
@@ -229,6 +231,28 @@ def test_physics_rate_is_configurable_and_checked():
         P.make_plant(timestep=0.008)
     with pytest.raises(ValueError, match="timestep must be > 0"):
         P.make_plant(timestep=0.0)
+
+
+FUSED_STEPS = 2   # the fewest steps that have a loop to unroll (each copy adds a step's compile)
+
+
+def test_fused_physics_steps_equal_the_loop(plant, grasp):
+    """`simulate_with_human_wrench(fuse=True)` (`LoopConfig.fuse_substeps`): the steps are
+    one straight-line body, with one loop fewer in the lowered program, and give the loop's
+    states and human wrench to round-off."""
+    s0 = grasp["s0"]
+    tau = jnp.asarray(grasp["tau_hold"]) + 0.5  # off the hold: the state moves
+    cmd = jnp.asarray(grasp["cmd0"]) + 0.05
+
+    def program(fuse):
+        return jax.jit(lambda pl, s, t, c: P.simulate_with_human_wrench(pl, s, t, c, True, FUSED_STEPS, fuse=fuse))
+
+    loops = {fuse: program(fuse).lower(plant, s0, tau, cmd).as_text().count("stablehlo.while") for fuse in (False, True)}
+    assert loops[True] == loops[False] - 1, loops
+    (looped, f_loop), (fused, f_fused) = program(False)(plant, s0, tau, cmd), program(True)(plant, s0, tau, cmd)
+    assert np.abs(np.asarray(looped.qvel - s0.qvel)).max() > 1e-6
+    for a, b in ((looped.qpos, fused.qpos), (looped.qvel, fused.qvel), (f_loop, f_fused)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=STATE_ROUND_OFF * (1 + np.abs(np.asarray(a)).max()))
 
 
 # ------------------------------------------------------------------ gradients

@@ -15,7 +15,8 @@ x_NAME.npz (the six cases' x, for the differences) and table.md.
 
 The levers (`CONFIGS`): float32; the physics step (2 ms, five substeps a tick, against 1 ms
 and ten); the constraint solver's line-search iterations; the conjugate-gradient solver
-instead of Newton.  The solver runs one iteration in every configuration (the condition of
+instead of Newton; the tick's ten physics steps fused into one unrolled body; the loop
+states' buffers donated to the chunk program.  The solver runs one iteration in every configuration (the condition of
 reverse-mode gradients through MJX, `coopjax.plant.make_plant`), so its tolerance never
 acts and is not a lever here.
 """
@@ -31,15 +32,21 @@ import time
 
 #: Accuracy bound of a physics change (RMS difference of x over the paper's 20 s cases).
 POS_TOL, ATT_TOL = 1e-4, 1e-3
-#: name: (dtype, physics step (s), line-search iterations (None: the scene's), solver)
+#: name: (dtype, physics step (s), line-search iterations (None: the scene's), solver, program)
+#: program: "" (the toolkit's), "fused" (the tick's physics steps unrolled,
+#: `LoopConfig.fuse_substeps`) or "donated" (the loop states' buffers donated to the chunk
+#: program, `batch.chunk_program(donate=True)`).
 CONFIGS = {
-    "base": ("float64", 1e-3, None, "newton"),
-    "f32": ("float32", 1e-3, None, "newton"),
-    "dt_2ms": ("float64", 2e-3, None, "newton"),
-    "ls_2": ("float64", 1e-3, 2, "newton"),
-    "ls_1": ("float64", 1e-3, 1, "newton"),
-    "cg": ("float64", 1e-3, None, "cg"),
-    "f32_dt_2ms": ("float32", 2e-3, None, "newton"),
+    "base": ("float64", 1e-3, None, "newton", ""),
+    "f32": ("float32", 1e-3, None, "newton", ""),
+    "dt_2ms": ("float64", 2e-3, None, "newton", ""),
+    "ls_2": ("float64", 1e-3, 2, "newton", ""),
+    "ls_1": ("float64", 1e-3, 1, "newton", ""),
+    "cg": ("float64", 1e-3, None, "cg", ""),
+    "f32_dt_2ms": ("float32", 2e-3, None, "newton", ""),
+    "fused": ("float64", 1e-3, None, "newton", "fused"),
+    "donated": ("float64", 1e-3, None, "newton", "donated"),
+    "f32_fused": ("float32", 1e-3, None, "newton", "fused"),
 }
 
 
@@ -55,7 +62,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     from coopjax import experiments as E
     from coopjax import plant as P
 
-    dtype_name, timestep, ls, solver = CONFIGS[name]
+    dtype_name, timestep, ls, solver, program_kind = CONFIGS[name]
     dtype = devices.configure(dtype_name)
     model, _ = scene.load_scene()
     if ls is not None:
@@ -64,9 +71,10 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     setup = E.paper_setup(E.DURATION, dtype, gains=E.gain_sets(dtype)["sigma_500"])
     period = setup.config.controller.dt
     setup = dataclasses.replace(setup, plant=P.make_plant(model, timestep=timestep),
-                                config=dataclasses.replace(setup.config, substeps=round(period / timestep)))
+                                config=dataclasses.replace(setup.config, substeps=round(period / timestep),
+                                                           fuse_substeps=program_kind == "fused"))
     out = {"config": name, "dtype": dtype_name, "timestep": timestep, "substeps": setup.config.substeps,
-           "ls_iterations": int(model.opt.ls_iterations), "solver": solver, "batch": batch, "ticks": ticks,
+           "ls_iterations": int(model.opt.ls_iterations), "solver": solver, "program": program_kind, "batch": batch, "ticks": ticks,
            "device": bench._device_info()}
 
     study = E.paper_study(setup=setup)
@@ -78,7 +86,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
 
     outputs.write_npz(os.path.join(folder, f"x_{name}.npz"), x=np.asarray(traj.x, dtype=np.float64))
 
-    program, args, ticks0, mesh = bench._chunk_inputs(setup, batch, ticks)
+    program, args, ticks0, mesh = bench._chunk_inputs(setup, batch, ticks, donate=program_kind == "donated")
     t0 = time.perf_counter()
     run = program.step.lower(*args, ticks0).compile()
     out["compile_s"] = time.perf_counter() - t0
@@ -109,12 +117,12 @@ def table(rows: dict, folder) -> str:
     base = rows.get("base", {})
     xs = {n: np.load(os.path.join(folder, f"x_{n}.npz"))["x"] for n in rows
           if os.path.exists(os.path.join(folder, f"x_{n}.npz"))}
-    header = ("| configuration | dtype | step (ms) | ls iter | solver | scenario-s/s | x base | compile (s) "
+    header = ("| configuration | dtype | step (ms) | ls iter | solver | program | scenario-s/s | x base | compile (s) "
               "| RMS dx vs base, worst case (m, rad) | within 1e-4 m, 1e-3 rad |")
-    lines = [header, "|" + " --- |" * 10]
+    lines = [header, "|" + " --- |" * 11]
     for name, r in rows.items():
         if "error" in r:
-            lines.append(f"| {name} | {r['error']} |" + " |" * 8)
+            lines.append(f"| {name} | {r['error']} |" + " |" * 9)
             continue
         dx, ok = "", ""
         if "base" in xs and name in xs:
@@ -126,6 +134,7 @@ def table(rows: dict, folder) -> str:
         speed = r["scenario_seconds_per_s"]
         ratio = f"{speed / base['scenario_seconds_per_s']:.2f}" if "scenario_seconds_per_s" in base else ""
         lines.append(f"| {name} | {r['dtype']} | {r['timestep'] * 1e3:g} | {r['ls_iterations']} | {r['solver']} | "
+                     f"{r.get('program') or 'loop'} | "
                      f"{speed:,.1f} | {ratio} | {r['compile_s']:.0f} | {dx} | {ok} |")
     return "\n".join(lines)
 
