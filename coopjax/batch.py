@@ -23,6 +23,7 @@ The driver, in the order data flows through it:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Hashable, Iterator
 from typing import Any
 
@@ -133,33 +134,49 @@ def take(tree, rows):
 
 @dataclasses.dataclass(frozen=True)
 class ChunkProgram:
-    """A jitted chunk step and the device mesh its batch is split over."""
+    """A jitted chunk step, the plant it runs (placed on the mesh) and the device mesh its
+    batch is split over."""
 
     step: Callable
+    plant: P.Plant
     mesh: Mesh
 
     def __call__(self, gains, scenarios, reference, loops, ticks) -> tuple[RO.LoopState, RO.TickRecord]:
-        return self.step(gains, scenarios, reference, loops, ticks)
+        return self.step(self.plant, gains, scenarios, reference, loops, ticks)
+
+    def lower(self, gains, scenarios, reference, loops, ticks):
+        """The step lowered for these arguments (`.compile()` gives the executable, called
+        as ``compiled(program.plant, gains, scenarios, reference, loops, ticks)``)."""
+        return self.step.lower(self.plant, gains, scenarios, reference, loops, ticks)
 
     def compiled_count(self) -> int:
         """How many programs the step has compiled (new shapes or settings add one)."""
         return self.step._cache_size()
 
 
-def chunk_program(setup: Setup | Study, mesh: Mesh | None = None, donate: bool = False) -> ChunkProgram:
-    """The jitted batch step over one chunk of ticks: (gains, scenarios, reference, loops,
-    ticks) -> (loops, records), the plant and loop settings of `setup` built in.  The
-    scenarios, loop states and records are split over `mesh` (default: all devices), the
-    gains, reference and ticks replicated.  With `donate` the loop states' buffers passed
-    in are given to the program for its output (the caller must not read them again)."""
-    mesh = D.batch_mesh() if mesh is None else mesh
+@functools.lru_cache(maxsize=None)
+def _chunk_step(config: RO.LoopConfig, mesh: Mesh, donate: bool) -> Callable:
+    """The jitted step of one loop config and mesh, shared by every `chunk_program` of those
+    settings: the plant, gains, scenarios, reference, loops and ticks are its arguments, so a
+    second study of the same shapes reuses the program without tracing it again."""
     batch, whole = D.batch_sharding(mesh), D.replicated(mesh)
-    plant, config = setup.plant, setup.config
 
-    def run(gains, scenarios, reference, loops, ticks):
+    def run(plant, gains, scenarios, reference, loops, ticks):
         return jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
-    return ChunkProgram(jax.jit(run, in_shardings=(whole, batch, whole, batch, whole), out_shardings=batch,
-                                donate_argnums=(3,) if donate else ()), mesh)
+    return jax.jit(run, in_shardings=(whole, whole, batch, whole, batch, whole), out_shardings=batch,
+                   donate_argnums=(4,) if donate else ())
+
+
+def chunk_program(setup: Setup | Study, mesh: Mesh | None = None, donate: bool = False) -> ChunkProgram:
+    """The batch step over one chunk of ticks: (gains, scenarios, reference, loops, ticks) ->
+    (loops, records), on the plant and loop settings of `setup`.  The scenarios, loop states
+    and records are split over `mesh` (default: all devices), the plant, gains, reference and
+    ticks replicated.  Every program of one loop config and mesh shares one jitted function
+    (the plant is an argument, not a constant), so studies of the same shapes trace and
+    compile once per process.  With `donate` the loop states' buffers passed in are given to
+    the program for its output (the caller must not read them again)."""
+    mesh = D.batch_mesh() if mesh is None else mesh
+    return ChunkProgram(_chunk_step(setup.config, mesh, donate), D.replicate(setup.plant, mesh), mesh)
 
 
 def initial_loops(study: Study) -> RO.LoopState:

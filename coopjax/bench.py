@@ -112,7 +112,8 @@ def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: E.
     scenarios, loops = B.placed_batch(study, mesh)
     gains = (variant or E.Variant()).apply(E.gain_sets(setup.dtype)["sigma_500"])
     args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
-    return B.chunk_program(study, mesh, donate=donate), args, D.replicate(np.arange(0, ticks, dtype=np.int32), mesh), mesh
+    ticks0 = D.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
+    return B.chunk_program(study, mesh, donate=donate), args, ticks0, mesh
 
 
 def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None,
@@ -125,15 +126,15 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
     inputs, lowered = {}, {}
     for n in sizes:
         program, args, ticks0, mesh = _chunk_inputs(setup, n, ticks, variant=variant)
-        inputs[n] = (mesh, args)
-        lowered[n] = program.step.lower(*args, ticks0)
+        inputs[n] = (mesh, (program.plant, *args))
+        lowered[n] = program.lower(*args, ticks0)
     compiled = _compile_all(lowered, parallel)
     rows = []
     for n in sizes:
-        mesh, (g, sc, ref, loops) = inputs[n]
+        mesh, (pl, g, sc, ref, loops) = inputs[n]
         run, t_compile = compiled[n]
-        def chunk(k, lp, run=run, g=g, sc=sc, ref=ref, mesh=mesh):
-            return run(g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
+        def chunk(k, lp, run=run, pl=pl, g=g, sc=sc, ref=ref, mesh=mesh):
+            return run(pl, g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
 
         with _timing_lock(lock):
             loops, out = chunk(0, loops)  # warm-up
@@ -205,15 +206,15 @@ def compile_profile(batch: int, ticks: int, dtype: str, variant: E.Variant | Non
     setup = E.paper_setup(E.DURATION, dtype, variant=variant)
     program, args, span, _ = _chunk_inputs(setup, batch, ticks, variant=variant)
     t0 = time.perf_counter()
-    lowered = program.step.lower(*args, span)
+    lowered = program.lower(*args, span)
     t_lower = time.perf_counter() - t0
     text = lowered.as_text()
     t0 = time.perf_counter()
     run = lowered.compile()
     t_compile = time.perf_counter() - t0
-    jax.block_until_ready(run(*args, span))
+    jax.block_until_ready(run(program.plant, *args, span))
     t0 = time.perf_counter()
-    jax.block_until_ready(run(*args, span))
+    jax.block_until_ready(run(program.plant, *args, span))
     seconds = time.perf_counter() - t0
     return {"batch": batch, "ticks": ticks, "dtype": dtype, "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "hlo_chars": len(text), "hlo_lines": text.count("\n"), "lower_s": t_lower, "compile_s": t_compile,

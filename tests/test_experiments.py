@@ -171,13 +171,15 @@ def test_sensor_noise_is_seeded_per_scenario(study, program, results):
 
 def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
     """Monte Carlo scenarios (`coopjax.montecarlo`) of the same batch size reuse the compiled
-    program: only values change.  Each diverged scenario is flagged, never NaN."""
+    program, through a second `chunk_program` too: only values change.  Each diverged scenario is flagged, never NaN."""
     from coopjax import montecarlo as MC
 
     sampled = MC.sample_scenarios(11, len(study.labels))
     before = program.compiled_count()
+    fresh = B.chunk_program(study)  # a second program of the same settings shares the jitted step
+    assert fresh.step is program.step
     traj = B.run_study(dataclasses.replace(study, scenarios=sampled), progress=False, max_ticks=200,
-                       program=program)
+                       program=fresh)
     assert program.compiled_count() == before
     assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
     stats = MC.batch_statistics(np.asarray(Mt.norm_rmse(traj, "all"))[:, 1], traj.diverged)

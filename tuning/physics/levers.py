@@ -88,13 +88,13 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
 
     program, args, ticks0, mesh = bench._chunk_inputs(setup, batch, ticks, donate=program_kind == "donated")
     t0 = time.perf_counter()
-    run = program.step.lower(*args, ticks0).compile()
+    run = program.lower(*args, ticks0).compile()
     out["compile_s"] = time.perf_counter() - t0
     g, sc, ref, loops = args
     from coopjax import devices as D
 
     def chunk(k, lp):
-        return run(g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
+        return run(program.plant, g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
 
     loops, res = chunk(0, loops)
     jax.block_until_ready((loops, res))
