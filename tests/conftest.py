@@ -125,7 +125,8 @@ def pytest_terminal_summary(terminalreporter):
     terminalreporter.section("time by worker and by group")
     origin = min((first for first, _ in spans.values()), default=0.0)
     for worker, seconds in sorted(workers.items()):
-        ended = f", its last test ended {spans[worker][1] - origin:.0f} s after the first began" if worker in spans else ""
+        ended = (f", its last test ended {spans[worker][1] - origin:.0f} s after the first began"
+                 if worker in spans else "")
         terminalreporter.write_line(f"worker {worker}: {seconds:.0f} s busy{ended}")
     for family, seconds in sorted(groups.items(), key=lambda kv: -kv[1]):
         terminalreporter.write_line(f"  {family}: {seconds:.0f} s")

@@ -247,12 +247,14 @@ def test_fused_physics_steps_equal_the_loop(plant, grasp):
     def program(fuse):
         return jax.jit(lambda pl, s, t, c: P.simulate_with_human_wrench(pl, s, t, c, True, FUSED_STEPS, fuse=fuse))
 
-    loops = {fuse: program(fuse).lower(plant, s0, tau, cmd).as_text().count("stablehlo.while") for fuse in (False, True)}
+    loops = {fuse: program(fuse).lower(plant, s0, tau, cmd).as_text().count("stablehlo.while")
+             for fuse in (False, True)}
     assert loops[True] == loops[False] - 1, loops
     (looped, f_loop), (fused, f_fused) = program(False)(plant, s0, tau, cmd), program(True)(plant, s0, tau, cmd)
     assert np.abs(np.asarray(looped.qvel - s0.qvel)).max() > 1e-6
     for a, b in ((looped.qpos, fused.qpos), (looped.qvel, fused.qvel), (f_loop, f_fused)):
-        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=STATE_ROUND_OFF * (1 + np.abs(np.asarray(a)).max()))
+        scale = 1 + np.abs(np.asarray(a)).max()
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=STATE_ROUND_OFF * scale)
 
 
 # ------------------------------------------------------------------ gradients

@@ -74,7 +74,8 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
                                 config=dataclasses.replace(setup.config, substeps=round(period / timestep),
                                                            fuse_substeps=program_kind == "fused"))
     out = {"config": name, "dtype": dtype_name, "timestep": timestep, "substeps": setup.config.substeps,
-           "ls_iterations": int(model.opt.ls_iterations), "solver": solver, "program": program_kind, "batch": batch, "ticks": ticks,
+           "ls_iterations": int(model.opt.ls_iterations), "solver": solver, "program": program_kind,
+           "batch": batch, "ticks": ticks,
            "device": bench._device_info()}
 
     study = E.paper_study(setup=setup)
@@ -94,7 +95,8 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     from coopjax import devices as D
 
     def chunk(k, lp):
-        return run(program.plant, g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
+        span = D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh)
+        return run(program.plant, g, sc, ref, lp, span)
 
     loops, res = chunk(0, loops)
     jax.block_until_ready((loops, res))
