@@ -164,8 +164,9 @@ def cmd_tune(args) -> int:
         seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
         val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
         estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale, diverged_score=args.diverged_score,
-        windup_weight=args.windup_weight, es_sigma=args.es_sigma, schedule=args.schedule, **{k: v for k, v in vars(args).items()
-                                   if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
+        windup_weight=args.windup_weight, es_sigma=args.es_sigma, schedule=args.schedule,
+        **{k: v for k, v in vars(args).items()
+           if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
     state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
