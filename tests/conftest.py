@@ -11,18 +11,31 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jax
-import pytest
+# The suite's time goes on compiling programs, not on running them (docs/testing.md has the
+# measurements side by side).  XLA's backend optimisations off: the paper study's chunk
+# program compiles 2.1x faster and runs 1.5x slower.  Four optional HLO passes off, the
+# while loops' simplifications and the whole-module simplification XLA reruns after it
+# turns scatters into loops (the gradients' scatter-adds): a gradient program compiles
+# about a fifth faster, with bitwise the same results; a forward program is unchanged.  No
+# source locations in the lowered programs (JAX's traceback frames in every instruction's
+# metadata), so a large program lowers, compiles and loads from the cache faster.  Set
+# before JAX starts (the environment is inherited by the CLI subprocesses and the notebook
+# kernels); COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of XLA and JAX.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0",
+                  "--xla_disable_hlo_passes=simplify-while-loops,while-loop-invariant-code-motion,"
+                  "while-loop-constant-sinking,post_scatter_expansion_simplification")
+TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0"}
+TEST_DEFAULTS = os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") == "1"
+if not TEST_DEFAULTS:
+    for name, value in TEST_JAX_ENV.items():
+        os.environ.setdefault(name, value)
 
-from coopjax._xla import add_xla_flags  # importing coopjax sets the CPU fusion flag
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
-# The suite's time goes on compiling small programs, not on running them: XLA's backend
-# optimisations off (the paper study's chunk program compiles 2.1x faster and runs 1.5x
-# slower; measured side by side in docs/testing.md).  Set before JAX starts its backends,
-# inherited by the CLI subprocesses and the notebook kernels; COOPJAX_TEST_XLA_DEFAULTS=1
-# keeps XLA's defaults.
-TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0",)
-if os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") != "1":
+from coopjax._xla import add_xla_flags  # noqa: E402  (importing coopjax sets the CPU fusion flag)
+
+if not TEST_DEFAULTS:
     add_xla_flags(*TEST_XLA_FLAGS)
 
 CACHE_DIR = Path(os.environ.get("COOPJAX_JAX_CACHE", Path(__file__).resolve().parent.parent / ".jax_cache"))
@@ -30,6 +43,9 @@ CACHE_DIR = Path(os.environ.get("COOPJAX_JAX_CACHE", Path(__file__).resolve().pa
 
 def pytest_configure(config):
     jax.config.update("jax_enable_x64", True)
+    if not TEST_DEFAULTS:  # in case JAX was imported before this file
+        jax.config.update("jax_include_full_tracebacks_in_locations", False)
+        jax.config.update("jax_traceback_in_locations_limit", 0)
     jax.config.update("jax_compilation_cache_dir", str(CACHE_DIR))
     os.environ["COOPJAX_JAX_CACHE"] = str(CACHE_DIR)  # subprocesses (notebook kernels, the CLI) share it
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
@@ -83,8 +99,14 @@ SCHEDULE = ("tuner", "paper_study", "test_outputs.py", "test_render.py", "test_p
 FIRST_IN_GROUP = ("test_tune.py::test_stability_margin_of_a_stable_and_an_unstable_gain_set",)
 
 
+def _name(nodeid: str) -> str:
+    """A node id from its file's name on (a parameter id may itself hold a "/")."""
+    path, sep, rest = nodeid.partition("::")
+    return path.rsplit("/", 1)[-1] + sep + rest
+
+
 def _family(nodeid: str) -> str:
-    name = nodeid.split("/")[-1]
+    name = _name(nodeid)
     for family, prefixes in PROGRAM_FAMILIES.items():
         if any(name.startswith(p) for p in prefixes):
             return family
@@ -96,7 +118,7 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(_family(item.nodeid)))
     def key(item):
         family = _family(item.nodeid)
-        first = any(item.nodeid.split("/")[-1].startswith(p) for p in FIRST_IN_GROUP)
+        first = any(_name(item.nodeid).startswith(p) for p in FIRST_IN_GROUP)
         return (SCHEDULE.index(family) if family in SCHEDULE else len(SCHEDULE), not first)
 
     items.sort(key=key)
