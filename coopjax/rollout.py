@@ -47,6 +47,10 @@ class LoopConfig:
     max_error: position (m) or attitude (rad) tracking error beyond which a scenario is
       called diverged.
     checkpoint: rematerialise each tick in the backward pass (memory O(ticks x carry)).
+    checkpoint_policy: what the per-tick checkpoint may keep from the forward pass instead
+      of recomputing it, by the name of a `jax.checkpoint_policies` member (one of
+      `CHECKPOINT_POLICIES`); "" keeps only the tick's inputs.  The gradient is the same;
+      memory and time are not.
     fuse_substeps: unroll the tick's `substeps` physics steps into one straight-line body
       (the compiler may fuse across steps; the program holds `substeps` copies of the MJX
       step and compiles longer) instead of a loop over one copy.  Same arithmetic.
@@ -57,6 +61,7 @@ class LoopConfig:
     delay_ticks: int = 0
     max_error: float = 1.0
     checkpoint: bool = True
+    checkpoint_policy: str = ""
     fuse_substeps: bool = False
 
     def __post_init__(self):
@@ -68,6 +73,22 @@ class LoopConfig:
         m = self.max_error
         if not (is_real(m) and math.isfinite(m) and m > 0):
             raise ValueError(f"LoopConfig.max_error must be a finite number > 0 (m or rad), got {m!r}")
+        if self.checkpoint_policy not in ("",) + CHECKPOINT_POLICIES:
+            raise ValueError(f"LoopConfig.checkpoint_policy must be '' or one of {CHECKPOINT_POLICIES}, "
+                             f"got {self.checkpoint_policy!r}")
+
+
+#: The `jax.checkpoint_policies` a `LoopConfig` may name for its per-tick checkpoint.
+CHECKPOINT_POLICIES = ("dots_saveable", "dots_with_no_batch_dims_saveable", "everything_saveable")
+
+
+def checkpointed(tick, config: LoopConfig):
+    """`tick` as `advance` scans it: under `jax.checkpoint` with the config's policy, or as
+    it is when `config.checkpoint` is off."""
+    if not config.checkpoint:
+        return tick
+    policy = getattr(jax.checkpoint_policies, config.checkpoint_policy) if config.checkpoint_policy else None
+    return jax.checkpoint(tick, policy=policy)
 
 
 @pytree_dataclass
@@ -287,8 +308,7 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         out = jax.tree_util.tree_map(lambda a: jnp.where(stop, jnp.zeros_like(a), a), out)
         return new, out
 
-    body = jax.checkpoint(tick) if config.checkpoint else tick
-    return jax.lax.scan(body, loop, ticks)
+    return jax.lax.scan(checkpointed(tick, config), loop, ticks)
 
 
 def rollout(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario,

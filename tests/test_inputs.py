@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -29,6 +30,31 @@ def test_loop_counts_accept_numpy_integers_and_refuse_the_rest():
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="LoopConfig.substeps must be an integer >= 1"):
             RO.LoopConfig(substeps=bad)
+
+
+def test_the_checkpoint_policy_is_named_from_the_allowed_ones_and_leaves_the_gradient_unchanged():
+    """`LoopConfig.checkpoint_policy` names a `jax.checkpoint_policies` member; `checkpointed`
+    puts it on the tick's checkpoint, and every policy (and no checkpoint) gives the same
+    gradient of a scanned tick with a matrix product in it."""
+    with pytest.raises(ValueError, match=r"LoopConfig.checkpoint_policy must be '' or one of \('dots_saveable'"):
+        RO.LoopConfig(checkpoint_policy="dots")
+    a = jnp.array([[0.9, 0.2], [-0.3, 1.1]])
+
+    def tick(x, _):
+        return jnp.sin(a @ x) + 0.1 * x, jnp.sum(x ** 2)
+
+    def loss(x, config):
+        return jnp.sum(jax.lax.scan(RO.checkpointed(tick, config), x, None, length=5)[1])
+
+    x0 = jnp.array([0.3, -0.7])
+    configs = [RO.LoopConfig(checkpoint=False), RO.LoopConfig()] + [RO.LoopConfig(checkpoint_policy=p)
+                                                                     for p in RO.CHECKPOINT_POLICIES]
+    grads = [jax.grad(loss)(x0, c) for c in configs]
+    for g in grads[1:]:
+        np.testing.assert_allclose(g, grads[0], rtol=1e-14)
+    for c in configs[2:]:
+        remat = [e for e in jax.make_jaxpr(RO.checkpointed(tick, c))(x0, None).eqns if "policy" in e.params]
+        assert remat and remat[0].params["policy"] is getattr(jax.checkpoint_policies, c.checkpoint_policy)
 
 
 @pytest.mark.parametrize("duration", [float("inf"), 0.001, -1.0])

@@ -15,8 +15,10 @@ it finishes; ``--resume`` keeps those of the same settings and runs the rest.
     python tuning/gradient/levers.py --batch 1024 --ticks 100 --f32 --out DIR        # a GPU
     python tuning/gradient/levers.py --batch 8 --ticks 20 --serial --out DIR         # the CPU
 
-The levers: the per-tick `jax.checkpoint` (on or off), the chunk length of the engine
-(ticks per compiled program) and the constraint solver's line-search iterations.
+The levers: the per-tick `jax.checkpoint` (on or off) and its policy (what it keeps from the
+forward pass), the chunk length of the engine (ticks per compiled program), the constraint
+solver's line-search iterations, and float32 for the whole gradient (residuals included)
+beside the run's float64.
 """
 
 from __future__ import annotations
@@ -30,16 +32,28 @@ import sys
 import tempfile
 import time
 
-#: name: (per-tick checkpoint, chunk ticks, solver line-search iterations)
+#: name: the settings that differ from `BASE`.  checkpoint: the per-tick `jax.checkpoint`;
+#: policy: what that checkpoint keeps (`LoopConfig.checkpoint_policy`); chunk: ticks per
+#: compiled program; ls: the solver's line-search iterations; dtype: the configuration's
+#: own precision (None: the run's, `--f32` or float64).
+BASE = {"checkpoint": True, "policy": "", "chunk": 100, "ls": 8, "dtype": None}
 CONFIGS = {
-    "base": (True, 100, 8),
-    "no_remat": (False, 100, 8),
-    "chunk_25": (True, 25, 8),
-    "no_remat_chunk_25": (False, 25, 8),
-    "ls_2": (True, 100, 2),
-    "ls_1": (True, 100, 1),
-    "ls_0": (True, 100, 0),
+    "base": {},
+    "no_remat": {"checkpoint": False},
+    "remat_dots": {"policy": "dots_saveable"},
+    "chunk_25": {"chunk": 25},
+    "no_remat_chunk_25": {"checkpoint": False, "chunk": 25},
+    "ls_2": {"ls": 2},
+    "ls_1": {"ls": 1},
+    "ls_0": {"ls": 0},
+    "f32": {"dtype": "float32"},
 }
+
+
+def settings_of(name: str, f32: bool) -> dict:
+    """The configuration's settings, its precision resolved."""
+    c = BASE | CONFIGS[name]
+    return c | {"dtype": c["dtype"] or ("float32" if f32 else "float64")}
 
 
 def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int = 1) -> dict:
@@ -54,20 +68,23 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     from coopjax import tuning as T
     from coopjax.objective import Objective
 
-    dtype = devices.configure("float32" if f32 else "float64")
-    checkpoint, chunk, ls = CONFIGS[name]
+    c = settings_of(name, f32)
+    checkpoint, chunk, ls = c["checkpoint"], c["chunk"], c["ls"]
+    dtype = devices.configure(c["dtype"])
     setup = E.paper_setup(E.DURATION, dtype)
     model, _ = scene.load_scene()
     model.opt.ls_iterations = ls
     setup = dataclasses.replace(setup, plant=P.make_plant(model),
-                                config=dataclasses.replace(setup.config, checkpoint=checkpoint))
+                                config=dataclasses.replace(setup.config, checkpoint=checkpoint,
+                                                           checkpoint_policy=c["policy"]))
     dt = setup.config.controller.dt
     space = T.GainSpace(E.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
     chunk = min(chunk, ticks)
     engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
     people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
     theta = space.initial()
-    out = {"config": name, "checkpoint": checkpoint, "chunk_ticks": chunk, "ls_iterations": ls, "batch": batch,
+    out = {"config": name, "checkpoint": checkpoint, "policy": c["policy"], "chunk_ticks": chunk, "ls_iterations": ls,
+           "batch": batch,
            "ticks": ticks, "dtype": np.dtype(setup.dtype).name, "device": bench._device_info()}
     for key, grad in (("forward", False), ("reverse", True)):
         t0 = time.perf_counter()
@@ -126,7 +143,8 @@ def main() -> int:
     for name in names if args.resume else ():
         path = out / f"{name}.json"
         old = json.loads(path.read_text()) if path.exists() else {}
-        if "error" not in old and all(old.get(k) == v for k, v in settings.items()):
+        want = settings | {"dtype": settings_of(name, args.f32)["dtype"]}
+        if "error" not in old and all(old.get(k) == v for k, v in want.items()):
             rows[name] = old
     lock = tempfile.mkstemp()[1]
     runs = {}
@@ -152,12 +170,12 @@ def table(rows: dict) -> str:
 
     base = rows.get("base", {}).get("x")
     base_grad = rows.get("base", {}).get("grad")
-    header = ("| configuration | checkpoint | chunk | ls iter | forward (s) | reverse (s) | ratio "
+    header = ("| configuration | checkpoint | chunk | ls iter | dtype | forward (s) | reverse (s) | ratio "
               "| compile fwd / rev (s) | peak memory (GB) | RMS dx vs base (m, rad) | max rel. ∇ diff vs base |")
-    lines = [header, "|" + " --- |" * 11]
+    lines = [header, "|" + " --- |" * 12]
     for name, r in rows.items():
         if "error" in r:
-            lines.append(f"| {name} | | | | | | | | | | {r['error']} |")
+            lines.append(f"| {name} |" + " |" * 10 + f" {r['error']} |")
             continue
         dx = dg = ""
         if base_grad is not None:
@@ -167,7 +185,8 @@ def table(rows: dict) -> str:
             d = np.asarray(r["x"]) - np.asarray(base)
             dx = f"{np.sqrt(np.mean(d[..., :3] ** 2)):.1e}, {np.sqrt(np.mean(d[..., 3:] ** 2)):.1e}"
         peak = r["reverse"]["peak_bytes"]
-        lines.append(f"| {name} | {r['checkpoint']} | {r['chunk_ticks']} | {r['ls_iterations']} | "
+        remat = f"{r['checkpoint']}" + (f" ({r['policy']})" if r.get("policy") else "")
+        lines.append(f"| {name} | {remat} | {r['chunk_ticks']} | {r['ls_iterations']} | {r['dtype']} | "
                      f"{r['forward']['seconds']:.3f} | {r['reverse']['seconds']:.3f} | {r['ratio']:.2f} | "
                      f"{r['forward']['compile_s']:.0f} / {r['reverse']['compile_s']:.0f} | "
                      f"{'' if peak is None else f'{peak / 1e9:.1f}'} | {dx} | {dg} |")
