@@ -13,17 +13,13 @@ from pathlib import Path
 
 # The suite's time goes on compiling programs, not on running them (docs/testing.md has the
 # measurements side by side).  XLA's backend optimisations off: the paper study's chunk
-# program compiles 2.1x faster and runs 1.5x slower.  Four optional HLO passes off, the
-# while loops' simplifications and the whole-module simplification XLA reruns after it
-# turns scatters into loops (the gradients' scatter-adds): a gradient program compiles
-# about a fifth faster, with bitwise the same results; a forward program is unchanged.  No
-# source locations in the lowered programs (JAX's traceback frames in every instruction's
-# metadata), so a large program lowers, compiles and loads from the cache faster.  Set
-# before JAX starts (the environment is inherited by the CLI subprocesses and the notebook
-# kernels); COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of XLA and JAX.
-TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0",
-                  "--xla_disable_hlo_passes=simplify-while-loops,while-loop-invariant-code-motion,"
-                  "while-loop-constant-sinking,post_scatter_expansion_simplification")
+# program compiles 2.1x faster and runs 1.5x slower.  No source locations in the lowered
+# programs (JAX's traceback frames in every instruction's metadata, which XLA carries
+# through its passes and parses again on every cache load): a notebook kernel loads the
+# tuner's reverse-mode program from the cache 7 to 10 s sooner.  Set before JAX starts (the
+# environment is inherited by the CLI subprocesses and the notebook kernels);
+# COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of XLA and JAX.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0",)
 TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0"}
 TEST_DEFAULTS = os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") == "1"
 if not TEST_DEFAULTS:
