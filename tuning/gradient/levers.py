@@ -58,6 +58,7 @@ def settings_of(name: str, f32: bool) -> dict:
 
 def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int = 1) -> dict:
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
     from coopjax import bench, devices, scene
@@ -70,6 +71,10 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
 
     c = settings_of(name, f32)
     checkpoint, chunk, ls = c["checkpoint"], c["chunk"], c["ls"]
+    # the same people in every configuration: drawn in float64 (a float32 draw of the same
+    # seed is another population), then cast to the configuration's precision
+    devices.configure("float64")
+    drawn = jax.tree_util.tree_map(np.asarray, MC.sample_scenarios(0, batch, dtype=np.float64))
     dtype = devices.configure(c["dtype"])
     setup = E.paper_setup(E.DURATION, dtype)
     model, _ = scene.load_scene()
@@ -81,7 +86,8 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     space = T.GainSpace(E.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
     chunk = min(chunk, ticks)
     engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
-    people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
+    people = jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, setup.dtype) if np.issubdtype(a.dtype, np.floating) else jnp.asarray(a), drawn)
     theta = space.initial()
     out = {"config": name, "checkpoint": checkpoint, "policy": c["policy"], "chunk_ticks": chunk, "ls_iterations": ls,
            "batch": batch,
