@@ -90,8 +90,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
         lambda a: jnp.asarray(a, setup.dtype) if np.issubdtype(a.dtype, np.floating) else jnp.asarray(a), drawn)
     theta = space.initial()
     out = {"config": name, "checkpoint": checkpoint, "policy": c["policy"], "chunk_ticks": chunk, "ls_iterations": ls,
-           "batch": batch,
-           "ticks": ticks, "dtype": np.dtype(setup.dtype).name, "device": bench._device_info()}
+           "batch": batch, "ticks": ticks, "dtype": np.dtype(setup.dtype).name, "device": bench._device_info()}
     for key, grad in (("forward", False), ("reverse", True)):
         t0 = time.perf_counter()
         engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles, and one chunk of work
