@@ -11,15 +11,18 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-# The suite's time goes on compiling programs, not on running them (docs/testing.md has the
-# measurements side by side).  XLA's backend optimisations off: the paper study's chunk
-# program compiles 2.1x faster and runs 1.5x slower.  No source locations in the lowered
+# The suite's time goes on compiling programs and running the paper's 20 s cases
+# (docs/testing.md has the measurements side by side).  XLA's backend at optimisation level
+# 2 (its default is 3) and LLVM's expensive passes off, as the main job compiles: measured
+# group by group from a cold cache, the paper study's tests took 792 s against 975 s with
+# the backend's optimisations off (level 0: faster compiles, slower runs), the tuner's 816 s
+# against 797 s.  No source locations in the lowered
 # programs (JAX's traceback frames in every instruction's metadata, which XLA carries
 # through its passes and parses again on every cache load): a notebook kernel loads the
 # tuner's reverse-mode program from the cache 7 to 10 s sooner.  Set before JAX starts (the
 # environment is inherited by the CLI subprocesses and the notebook kernels);
 # COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of XLA and JAX.
-TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0",)
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=2", "--xla_llvm_disable_expensive_passes=true")
 TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0"}
 TEST_DEFAULTS = os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") == "1"
 if not TEST_DEFAULTS:
