@@ -13,7 +13,7 @@ from pathlib import Path
 
 # The suite's time goes on compiling programs and running the paper's 20 s cases
 # (docs/testing.md has the measurements side by side).  XLA's backend at optimisation level
-# 2 (its default is 3) and LLVM's expensive passes off, as the main job compiles: measured
+# 2 (its default is 3) and LLVM's expensive passes off (the main job's choice): measured
 # group by group from a cold cache, the paper study's tests took 792 s against 975 s with
 # the backend's optimisations off (level 0: faster compiles, slower runs), the tuner's 816 s
 # against 797 s.  No source locations in the lowered
