@@ -16,13 +16,12 @@ from pathlib import Path
 # 2 (its default is 3) and LLVM's expensive passes off (the main job's choice): measured
 # group by group from a cold cache, the paper study's tests took 792 s against 975 s with
 # the backend's optimisations off (level 0: faster compiles, slower runs), the tuner's 816 s
-# against 797 s.  No source locations in the lowered
-# programs (JAX's traceback frames in every instruction's metadata, which XLA carries
-# through its passes and parses again on every cache load): a notebook kernel loads the
-# tuner's reverse-mode program from the cache 7 to 10 s sooner.  Set before JAX starts (the
-# environment is inherited by the CLI subprocesses and the notebook kernels);
-# COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of XLA and JAX.
-TEST_XLA_FLAGS = ("--xla_backend_optimization_level=2", "--xla_llvm_disable_expensive_passes=true")
+# against 797 s.  No source locations in the lowered programs (JAX's traceback frames in
+# every instruction's metadata, which XLA carries through its passes and parses again on
+# every cache load): a notebook kernel loads the tuner's reverse-mode program from the cache
+# 7 to 10 s sooner.  Set before JAX starts (the environment is inherited by the CLI
+# subprocesses and the notebook kernels); COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of
+# XLA and JAX.
 TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0"}
 TEST_DEFAULTS = os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") == "1"
 if not TEST_DEFAULTS:
@@ -32,8 +31,10 @@ if not TEST_DEFAULTS:
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-from coopjax._xla import add_xla_flags  # noqa: E402  (importing coopjax sets the CPU fusion flag)
+# importing coopjax sets the CPU fusion flag
+from coopjax._xla import CPU_FAST_COMPILE_FLAG, add_xla_flags  # noqa: E402
 
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=2", CPU_FAST_COMPILE_FLAG)
 if not TEST_DEFAULTS:
     add_xla_flags(*TEST_XLA_FLAGS)
 
