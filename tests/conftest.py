@@ -19,10 +19,17 @@ from pathlib import Path
 # against 797 s.  No source locations in the lowered programs (JAX's traceback frames in
 # every instruction's metadata, which XLA carries through its passes and parses again on
 # every cache load): a notebook kernel loads the tuner's reverse-mode program from the cache
-# 7 to 10 s sooner.  Set before JAX starts (the environment is inherited by the CLI
+# 7 to 10 s sooner.  The backend at level 0 for the two tuner programs that compile for
+# minutes and run a few times (`coopjax.tuning.programs.compiler_options`): the
+# forward-mode chunk (the tuner's group alone: its test 163 s against 348 s) and the
+# stability margin (204 s against 242 s); the reverse-mode chunk keeps level 2, since the
+# tuner's runs call it many times (at level 0 the group's resumed runs took twice as long).
+# Set before JAX starts (the environment is inherited by the CLI
 # subprocesses and the notebook kernels); COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of
 # XLA and JAX.
-TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0"}
+TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0",
+                "COOPJAX_XLA_OPTIONS_CHUNK_JVP": "xla_backend_optimization_level=0",
+                "COOPJAX_XLA_OPTIONS_MARGIN_PROGRAM": "xla_backend_optimization_level=0"}
 TEST_DEFAULTS = os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") == "1"
 if not TEST_DEFAULTS:
     for name, value in TEST_JAX_ENV.items():
@@ -97,6 +104,9 @@ SCHEDULE = ("tuner", "paper_study", "test_outputs.py", "test_render.py", "test_p
 #: program early, so that notebook 02 (last in the paper study's group, on the other core)
 #: reads it from the persistent cache instead of compiling it again.
 FIRST_IN_GROUP = ("test_tune.py::test_stability_margin_of_a_stable_and_an_unstable_gain_set",)
+#: Tests that run last in their group: the notebooks that run in the worker's process
+#: (tests/test_notebooks.py) find the programs of their group's tests in its memory.
+LAST_IN_GROUP = ("test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[",)
 
 
 def _name(nodeid: str) -> str:
@@ -118,8 +128,10 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(_family(item.nodeid)))
     def key(item):
         family = _family(item.nodeid)
-        first = any(_name(item.nodeid).startswith(p) for p in FIRST_IN_GROUP)
-        return (SCHEDULE.index(family) if family in SCHEDULE else len(SCHEDULE), not first)
+        name = _name(item.nodeid)
+        rank = 0 if any(name.startswith(p) for p in FIRST_IN_GROUP) else \
+            2 if any(name.startswith(p) for p in LAST_IN_GROUP) else 1
+        return (SCHEDULE.index(family) if family in SCHEDULE else len(SCHEDULE), rank)
 
     items.sort(key=key)
 

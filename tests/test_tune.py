@@ -338,6 +338,23 @@ def test_the_blend_is_the_first_order_gradient_at_alpha_1_and_the_zeroth_order_o
 # ------------------------------------------------------------------ the stability margin
 
 
+def test_a_programs_xla_options_are_read_from_its_variable_and_bad_ones_refused(monkeypatch):
+    """`COOPJAX_XLA_OPTIONS_<PROGRAM>`: XLA_FLAGS' form (a leading --, commas or spaces) into
+    the dict `jax.jit(compiler_options=...)` takes; none set gives None (XLA_FLAGS alone);
+    a pair without its value is refused naming the variable."""
+    from coopjax.tuning import programs
+
+    monkeypatch.setenv("COOPJAX_XLA_OPTIONS_CHUNK_VJP",
+                       "--xla_backend_optimization_level=0, xla_llvm_disable_expensive_passes=true")
+    assert programs.compiler_options("chunk_vjp") == {"xla_backend_optimization_level": "0",
+                                                      "xla_llvm_disable_expensive_passes": "true"}
+    monkeypatch.delenv("COOPJAX_XLA_OPTIONS_CHUNK_VJP")
+    assert programs.compiler_options("chunk_vjp") is None
+    monkeypatch.setenv("COOPJAX_XLA_OPTIONS_CHUNK_VJP", "xla_backend_optimization_level")
+    with pytest.raises(ValueError, match="COOPJAX_XLA_OPTIONS_CHUNK_VJP: 'xla_backend_optimization_level' is not"):
+        programs.compiler_options("chunk_vjp")
+
+
 def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
     """σ = 500 (Euler factors Γσ dt = 0.75) is locally stable at the grasp equilibrium;
     Γ_d σ dt = 3 makes the Euler step of the d̂ leakage unstable (factor 1 - 3 = -2)."""

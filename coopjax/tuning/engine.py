@@ -58,7 +58,7 @@ class Result:
 
     @property
     def grad_norm(self) -> float:
-        return float(optax.global_norm(self.grad)) if self.grad is not None else float("nan")
+        return float(optax.tree.norm(self.grad)) if self.grad is not None else float("nan")
 
 
 def check_person_clip(person_clip: float | None) -> None:

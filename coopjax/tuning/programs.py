@@ -9,11 +9,21 @@ arguments, so every engine of the same settings and shapes shares one compiled p
 θ comes in one row per scenario (leaves (B, ...)), so that the people of a batch never share
 a derivative: the θ cotangent comes out per person, and a population of gain sets (one
 candidate per group of rows) runs in the same program.
+
+Each program takes XLA options of its own from ``COOPJAX_XLA_OPTIONS_<NAME>``, read at
+import (NAME: CHUNK_FORWARD, CHUNK_VJP, CHUNK_JVP, MARGIN_PROGRAM, MARGIN_PENALTY):
+``name=value`` pairs of XLA's debug options separated by commas or spaces, over
+``XLA_FLAGS`` for that program alone.  ``xla_backend_optimization_level=0`` compiles a
+program faster and runs it slower, which pays where a run calls a program few times (the
+test suite sets it for the forward-mode chunk, which compiled in 163 s instead of 348 s
+on the 2-core CPU, and the margin).  An unknown name fails the program's first compile,
+naming it.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +36,27 @@ from coopjax import rollout as RO
 from coopjax._pytree import split_floats
 from coopjax.objective import Objective
 from coopjax.tuning.space import GainSpace, gains_of
+
+OPTIONS_ENV = "COOPJAX_XLA_OPTIONS_"
+
+
+def parse_compiler_options(text: str, source: str) -> dict[str, str]:
+    """{name: value} of ``"name=value name=value"`` (commas or spaces between pairs, a
+    leading ``--`` allowed, as in ``XLA_FLAGS``); `source` names the setting in the error."""
+    options = {}
+    for pair in text.replace(",", " ").split():
+        name, sep, value = pair.removeprefix("--").partition("=")
+        if not sep or not name or not value:
+            raise ValueError(f"{source}: {pair!r} is not name=value (e.g. xla_backend_optimization_level=0)")
+        options[name] = value
+    return options
+
+
+def compiler_options(program: str) -> dict[str, str] | None:
+    """The XLA options of one program from ``COOPJAX_XLA_OPTIONS_<PROGRAM>`` (None: none set)."""
+    variable = OPTIONS_ENV + program.upper()
+    return parse_compiler_options(os.environ.get(variable, ""), variable) or None
+
 
 def _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
     """One chunk of the batch: (the next `LoopState`s, the objective's per-scenario terms).
@@ -51,13 +82,13 @@ def _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks
 _STATIC = ("config", "objective", "spec")
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@functools.partial(jax.jit, static_argnames=_STATIC, compiler_options=compiler_options("chunk_forward"))
 def chunk_forward(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
     """jit: (next loops, terms) of one chunk."""
     return _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end)
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@functools.partial(jax.jit, static_argnames=_STATIC, compiler_options=compiler_options("chunk_vjp"))
 def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
               g_floats, g_terms):
     """jit: the chunk's vector-Jacobian product, (cotangents of the next floats and of the
@@ -68,7 +99,7 @@ def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, ref
     return pull((g_floats, g_terms))
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@functools.partial(jax.jit, static_argnames=_STATIC, compiler_options=compiler_options("chunk_jvp"))
 def chunk_jvp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
               d_theta, d_floats):
     """jit: the chunk with the tangents of every θ direction (leading axis P of d_theta, the
@@ -91,7 +122,8 @@ def initial_loops(config, n_ticks, plant, scenarios):
     return jax.vmap(lambda sc: RO.initial_loop_state(plant, config, sc, n_ticks))(scenarios)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "settle_ticks"))
+@functools.partial(jax.jit, static_argnames=("config", "settle_ticks"),
+                   compiler_options=compiler_options("margin_program"))
 def margin_program(config, settle_ticks, plant, gains, scenario, held):
     """jit: one person's stability margin (`coopjax.margin.stability_margin`) on the held
     reference `held` (one tick).  The plant, gains and reference are arguments, so every
@@ -121,4 +153,4 @@ def margin_penalty_program(setup: B.Setup, space: GainSpace, objective: Objectiv
         radius = jax.vmap(lambda sc: Mg.stability_margin(setup.plant, setup.config, gains, sc, setup.reference,
                                                           settle_ticks))(people)
         return objective.margin * jnp.mean(objective.margin_penalty(jnp.where(jnp.isfinite(radius), radius, 2.0)))
-    return jax.jit(jax.value_and_grad(penalty))
+    return jax.jit(jax.value_and_grad(penalty), compiler_options=compiler_options("margin_penalty"))
