@@ -24,9 +24,8 @@ from pathlib import Path
 # forward-mode chunk (the tuner's group alone: its test 163 s against 348 s) and the
 # stability margin (204 s against 242 s); the reverse-mode chunk keeps level 2, since the
 # tuner's runs call it many times (at level 0 the group's resumed runs took twice as long).
-# Set before JAX starts (the environment is inherited by the CLI
-# subprocesses and the notebook kernels); COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of
-# XLA and JAX.
+# Set before JAX starts (the environment is inherited by the CLI subprocesses and the
+# notebook kernels); COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of XLA and JAX.
 TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0",
                 "COOPJAX_XLA_OPTIONS_CHUNK_JVP": "xla_backend_optimization_level=0",
                 "COOPJAX_XLA_OPTIONS_MARGIN_PROGRAM": "xla_backend_optimization_level=0"}

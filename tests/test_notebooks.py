@@ -47,12 +47,12 @@ def _execute_in_this_process(book, monkeypatch) -> None:
     Figures display inline as a kernel's do (the inline backend and its PNG format are set
     up explicitly: a kernel process does it when it imports the backend, once per process).
     Raises on the first cell that fails."""
-    import matplotlib
+    import matplotlib.pyplot as plt
     from ipykernel.inprocess.ipkernel import InProcessInteractiveShell
     from ipykernel.inprocess.manager import InProcessKernelManager
 
     monkeypatch.chdir(NOTEBOOKS)
-    backend = matplotlib.get_backend()
+    backend = plt.get_backend()
     manager = InProcessKernelManager()
     manager.start_kernel()
     client = manager.client()
@@ -63,13 +63,13 @@ def _execute_in_this_process(book, monkeypatch) -> None:
         reply = client.get_shell_msg(timeout=CELL_TIMEOUT)
         assert reply["parent_header"]["msg_id"] == msg_id
         outputs = []
-        while True:  # the kernel has published everything of this cell before its reply
-            try:
-                msg = client.get_iopub_msg(timeout=0.05)
-            except Exception:  # queue.Empty
-                break
+        while True:  # the cell's messages, up to the kernel's "idle" after it (its last, as nbclient reads them)
+            msg = client.get_iopub_msg(timeout=CELL_TIMEOUT)
             if msg["msg_type"] in ("stream", "display_data", "execute_result", "error"):
                 outputs.append(nbformat.v4.output_from_msg(msg))
+            elif (msg["msg_type"] == "status" and msg["content"]["execution_state"] == "idle"
+                  and msg["parent_header"].get("msg_id") == msg_id):
+                break
         if reply["content"]["status"] != "ok":
             trace = "\n".join(reply["content"].get("traceback", []))
             raise AssertionError(f"cell failed:\n{source}\n{trace}")
@@ -85,7 +85,7 @@ def _execute_in_this_process(book, monkeypatch) -> None:
         client.stop_channels()
         manager.shutdown_kernel()
         InProcessInteractiveShell.clear_instance()  # the next notebook gets a fresh namespace
-        matplotlib.pyplot.switch_backend(backend)
+        plt.switch_backend(backend)
 
 
 @pytest.mark.parametrize("name", NAMES)
