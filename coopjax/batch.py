@@ -10,7 +10,9 @@ The driver, in the order data flows through it:
 1. `chunk_program`: one jitted step, (gains, scenarios, reference, loops, ticks) ->
    (loops, `TickRecord`s), the vmapped `rollout.advance` over `CHUNK_TICKS` ticks, with
    the batch split over a device mesh (`coopjax.devices`).  Every argument is traced, so
-   other gains, people or references of the same shapes reuse the compiled program.
+   other gains, people or references of the same shapes reuse the compiled program; the
+   reference is handed over held to whole blocks of ticks (`program_reference`), so runs
+   of other durations do too.
 2. `batch_groups` / `placed_batch`: the rows that run together (the whole batch on a GPU;
    `cpu_group` per CPU device), padded to the group size and placed on the mesh.
 3. `stream`: the chunks of every group in order, with a progress bar.
@@ -34,6 +36,7 @@ from jax.sharding import Mesh
 
 from coopjax import devices as D
 from coopjax import plant as P
+from coopjax import references as R
 from coopjax import rollout as RO
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import Gains
@@ -48,6 +51,11 @@ CHUNK_TICKS = 100
 #: at 32 or more scenarios per program, and runs at 16; larger CPU batches therefore go
 #: in groups of this size through the same compiled program.  GPUs take the whole batch.
 CPU_GROUP = 16
+
+#: Reference ticks per block: chunk programs are handed the study's reference held to a
+#: whole number of blocks (`program_reference`), so that runs of any duration up to 2048
+#: ticks (20.48 s at 100 Hz: the paper's 20 s, and shorter runs) share one compiled program.
+REFERENCE_BLOCK = 2048
 
 
 def float_dtype(dtype=None) -> np.dtype:
@@ -179,6 +187,12 @@ def chunk_program(setup: Setup | Study, mesh: Mesh | None = None, donate: bool =
     return ChunkProgram(_chunk_step(setup.config, mesh, donate), D.replicate(setup.plant, mesh), mesh)
 
 
+def program_reference(reference: ReferenceTrajectory) -> ReferenceTrajectory:
+    """The reference as chunk programs take it: held at its last sample to a whole number
+    of `REFERENCE_BLOCK` ticks (`coopjax.references.held`; the same closed loop)."""
+    return R.held(reference, -(-reference.n_ticks // REFERENCE_BLOCK) * REFERENCE_BLOCK)
+
+
 def initial_loops(study: Study) -> RO.LoopState:
     """(B, ...) `LoopState`s of the study's scenarios (NumPy, on the host)."""
     init = jax.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, study.reference.n_ticks)))
@@ -242,7 +256,7 @@ def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = T
     mesh = program.mesh
     groups, per = batch_groups(study.size, mesh, cpu_group)
     loops_all = initial_loops(study)
-    gains, reference = D.replicate(study.gains, mesh), D.replicate(study.reference, mesh)
+    gains, reference = D.replicate(study.gains, mesh), D.replicate(program_reference(study.reference), mesh)
     done = 0 if start is None else start.group * n_ticks + start.first
     bar = tqdm(total=n_ticks * len(groups), initial=done, unit="tick", desc=f"{desc} (the first chunk compiles)",
                disable=not progress)

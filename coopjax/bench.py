@@ -111,7 +111,7 @@ def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: E.
     mesh = D.batch_mesh()
     scenarios, loops = B.placed_batch(study, mesh)
     gains = (variant or E.Variant()).apply(E.gain_sets(setup.dtype)["sigma_500"])
-    args = (D.replicate(gains, mesh), scenarios, D.replicate(study.reference, mesh), loops)
+    args = (D.replicate(gains, mesh), scenarios, D.replicate(B.program_reference(study.reference), mesh), loops)
     ticks0 = D.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
     return B.chunk_program(study, mesh, donate=donate), args, ticks0, mesh
 

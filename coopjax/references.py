@@ -123,6 +123,21 @@ class ReferenceTrajectory:
         return self.t.shape[0]
 
 
+def held(reference: ReferenceTrajectory, n_ticks: int) -> ReferenceTrajectory:
+    """The reference over n_ticks (>= its own) ticks, every field held at its last sample
+    beyond its end.
+
+    A closed loop run over the first ticks of the held reference is the run over the
+    original: it reads the ticks it runs, and an assisting person's look-ahead, clipped to
+    the last tick, finds the same last sample.  Programs handed references held to one
+    length compile once for runs of any duration up to it (`coopjax.batch.stream`)."""
+    n = reference.n_ticks
+    if not (isinstance(n_ticks, int) and n_ticks >= n):
+        raise ValueError(f"n_ticks must be an integer >= the reference's {n} ticks, got {n_ticks!r}")
+    return jax.tree_util.tree_map(
+        lambda a: np.concatenate([a, np.repeat(np.asarray(a)[-1:], n_ticks - n, axis=0)]), reference)
+
+
 def sample(waypoints: Waypoints, grasp_points, human_grasp_point, duration: float, dt: float,
            workspace=None, dtype=None) -> ReferenceTrajectory:
     """Sample the consistent references at t = 0, dt, ..., < duration, and refuse them if they

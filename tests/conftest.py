@@ -80,10 +80,12 @@ def mj_scene():
 # The groups and modules start in the order of `SCHEDULE` (the largest first, so that the
 # two largest start at once on two cores), then the rest in file order.
 PROGRAM_FAMILIES = {
-    # the paper study's 6-scenario, 20 s chunk programs (the paper's and the torque-weighted
-    # allocation) and what runs them: the main job, the Monte Carlo, the notebooks' studies
+    # the paper study's 6-scenario chunk programs (the paper's and the torque-weighted
+    # allocation; runs up to 20.48 s share one) and what runs them: the main job, the Monte
+    # Carlo, the notebooks' studies
     "paper_study": ("test_experiments.py", "test_montecarlo.py",
                     "test_cli.py::test_experiments_", "test_cli.py::test_montecarlo_", "test_cli.py::test_every_",
+                    "test_cli.py::test_a_short_experiments_",
                     "test_outputs.py::test_a_killed_main_job_",
                     "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[01",
                     "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[02"),

@@ -229,13 +229,14 @@ def test_tune_runs_the_zeroth_order_estimator(tmp_path, capsys):
 
 def test_experiments_runs_a_gains_file(tmp_path, capsys):
     """`coopjax experiments --gains FILE` (the tuner's gains.json): the six cases with those
-    gains, in a folder named after the file (20 s: test_experiments' compiled program)."""
+    gains, in a folder named after the file (1 s, through the main job's compiled program)."""
 
     from coopjax import experiments, gains
 
     path = tmp_path / "tuned.json"
     gains.save_gains(experiments.gain_sets()["sigma_500"], path)
-    assert cli.main(["experiments", "--gains", str(path), "--out", str(tmp_path / "exp"), "--quiet"]) == 0
+    argv = ["experiments", "--duration", "1", "--gains", str(path), "--out", str(tmp_path / "exp"), "--quiet"]
+    assert cli.main(argv) == 0
     assert "gains tuned (σ = 500)" in capsys.readouterr().out
     results = json.loads((tmp_path / "exp" / "tuned" / "results.json").read_text())
     assert results["sigma"] == 500 and len(results["cases"]) == 6

@@ -325,6 +325,36 @@ def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
         assert dx < C_LOOP_X_TOL and dtau < C_LOOP_TAU_TOL
 
 
+def test_a_shorter_run_goes_through_the_same_program_and_is_the_start_of_the_longer(study, program, results):
+    """Chunk programs take the reference held at its last sample to whole blocks of ticks
+    (`batch.program_reference`), so a 1 s study runs through the 20 s study's compiled
+    program.  Its records are the first second of the 20 s run, bitwise, except where the
+    assisting person's 0.5 s look-ahead passes the end of the 1 s reference (the 20 s one
+    starts to move at 1 s); there the held last sample is what the C + NumPy loop's own
+    look-ahead, clipped to the last tick, reads."""
+    from coopjax import baseline as NP
+
+    gains = E.gain_sets()["sigma_500"]
+    short = dataclasses.replace(E.paper_study(duration=1.0), gains=gains)
+    n = short.reference.n_ticks
+    compiled = program.compiled_count()
+    traj = B.run_study(short, progress=False, program=program)
+    assert program.compiled_count() == compiled
+    longer = results["sigma_500"][0]
+    loop = NP.CLoop(short.config)
+    for i, (behaviour, adaptive) in enumerate(short.labels):
+        lead = int(round(float(short.scenarios.human.assist_lead[i]) / short.config.controller.dt))
+        same = n - lead if behaviour == "assist" else n
+        for name in ("x", "tau", "f_h", "f_hat_h"):
+            np.testing.assert_array_equal(getattr(traj, name)[i, :same], getattr(longer, name)[i, :same], err_msg=name)
+        if behaviour == "assist":
+            out = loop.rollout(gains, jax.tree_util.tree_map(lambda a: a[i], short.scenarios), short.reference)
+            dx, dtau = np.abs(out["x"] - traj.x[i]).max(), np.abs(out["tau"] - traj.tau[i]).max()
+            print(f"\n1 s, assist, adaptive {adaptive}: same as the 20 s run for {same} of {n} ticks; "
+                  f"max |x_C - x_MJX| {dx:.2e}, max |τ_C - τ_MJX| {dtau:.2e} N m")
+            assert 0 < same < n and dx < C_LOOP_X_TOL and dtau < C_LOOP_TAU_TOL
+
+
 def test_exported_tick_drives_mujoco_c_like_the_mjx_loop_and_equals_the_library_tick(study, results, tmp_path):
     """`coopjax export` of the σ = 500 controller, run by `coopjax.sil` on MuJoCo C through the
     disturbed case (with the adaptive laws, 20 s): it tracks the MJX closed loop within the

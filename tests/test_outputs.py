@@ -197,8 +197,8 @@ SHORT_RUN_S = 1.0
 def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path):
     """The main job of two gain sets (Table I and σ = 500, the paper's controller), killed
     while it writes the second: the resume runs only that one and leaves the first as it
-    was.  1 s runs: the bookkeeping does not depend on the length, and the 1 s program is
-    the one `coopjax experiments --duration 1` compiles in tests/test_cli.py."""
+    was.  1 s runs: the bookkeeping does not depend on the length, and they go through the
+    20 s study's compiled program (`batch.program_reference`)."""
     from coopjax import experiments
 
     sets = experiments.gain_sets()

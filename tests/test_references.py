@@ -115,3 +115,25 @@ def test_arm_conditioning_holds_the_welded_grasp_along_the_paper_reference():
     mujoco.mj_jacSite(model, data, jacp, jacr, idx.ee_sites[0])
     keyframe = np.linalg.svd(np.vstack([jacp, jacr])[:, list(idx.arm_dofs[0])], compute_uv=False)[-1]
     assert sv[0, 0] == pytest.approx(keyframe, rel=1e-6)
+
+
+def test_a_held_reference_keeps_its_ticks_and_holds_its_last_sample():
+    """`references.held`: the first T ticks are the reference's, every later tick its last
+    sample, in every field; a length below T is refused.  Chunk programs get the reference
+    held to whole `batch.REFERENCE_BLOCK`s."""
+    ref = R.sample(E.PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, 1.0, 0.01)
+    n = ref.n_ticks
+    held = R.held(ref, n + 7)
+    assert held.n_ticks == n + 7
+    for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(held)):
+        assert b.shape == (n + 7, *a.shape[1:]) and b.dtype == a.dtype
+        np.testing.assert_array_equal(b[:n], a)
+        np.testing.assert_array_equal(b[n:], np.broadcast_to(np.asarray(a)[-1], (7, *a.shape[1:])))
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(np.array_equal, R.held(ref, n), ref))
+    with pytest.raises(ValueError, match=f"n_ticks must be an integer >= the reference's {n} ticks, got {n - 1}"):
+        R.held(ref, n - 1)
+    from coopjax import batch as B  # what chunk programs are handed: whole blocks of ticks
+
+    block = B.REFERENCE_BLOCK
+    assert B.program_reference(ref).n_ticks == block == B.program_reference(R.held(ref, block)).n_ticks
+    assert B.program_reference(R.held(ref, block + 1)).n_ticks == 2 * block
