@@ -466,8 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-margin", type=int, default=d.val_margin,
                    help="validation people whose stability margin is computed at each validation (0: none)")
     p.add_argument("--seed", type=int, default=d.seed, help="training people's seed stream (default 0)")
-    p.add_argument("--group", type=int, help="scenarios per compiled program (default: whole batch on a GPU, "
-                   f"{tuning.CPU_GRAD_GROUP} per CPU device)")
+    p.add_argument("--group", type=int, help="scenarios per compiled program (default: whole batch on a GPU; "
+                   f"per CPU device {tuning.CPU_GRAD_GROUP} in reverse mode, {tuning.CPU_JVP_GROUP} in forward mode)")
     p.add_argument("--out", default="tune_out", help="run folder (default: tune_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings; a larger --steps or "
                    "--time-budget extends it)")

@@ -18,7 +18,7 @@ from coopjax import montecarlo as MC
 from coopjax import tuning as T
 from coopjax.objective import Objective
 
-GROUP = 2         # people per compiled program
+GROUP = 2         # people per compiled program (reverse mode; forward mode: `tuning.CPU_JVP_GROUP`)
 CHUNK = 10        # ticks per compiled chunk
 HORIZON = 20      # ticks (0.2 s) of the gradient tests
 FD_EPS = 1e-5     # central differences in θ
@@ -47,7 +47,8 @@ def people():
 
 @pytest.fixture(scope="module")
 def engines(setup, space):
-    return {m: T.Engine(setup, space, Objective(), chunk_ticks=CHUNK, mode=m, group=GROUP) for m in T.MODES}
+    return {m: T.Engine(setup, space, Objective(), chunk_ticks=CHUNK, mode=m, group=GROUP if m == "reverse" else None)
+            for m in T.MODES}
 
 
 def _bump(theta, field, i, eps):
@@ -137,6 +138,7 @@ def test_reverse_gradient_matches_central_differences(engines, space, people, re
 
 def test_forward_mode_equals_reverse_mode_and_windows_truncate_both_alike(engines, space, people, reverse):
     theta = space.initial()
+    assert engines["forward"].group == T.CPU_JVP_GROUP == 1  # one person per JVP program on the CPU
     fwd = engines["forward"].value_and_grad(theta, people, HORIZON)
     assert fwd.loss == pytest.approx(reverse.loss, rel=1e-12)  # another program: round-off apart
     for k in theta:

@@ -36,6 +36,12 @@ from coopjax.tuning.space import GainSpace
 #: result never ready) on the chunk VJP at 8 scenarios and runs it at 2 (the tests); like
 #: `batch.CPU_GROUP` for the forward, larger CPU batches go through it in groups.
 CPU_GRAD_GROUP = 2
+#: Forward-mode rows per CPU program.  With every θ direction's tangent folded into their
+#: right-hand sides, the JVP's batched triangular solves of 2 people are large enough for
+#: jaxlib 0.10.2 to split them over the CPU's thread pool and wait for the parts
+#: (`ParallelBatchMap`); two such solves at once on a 2-thread pool wait for each other
+#: forever (seen in the test suite).  One person per program keeps every solve whole.
+CPU_JVP_GROUP = 1
 MODES = ("reverse", "forward")
 
 @dataclasses.dataclass
@@ -112,9 +118,9 @@ class Engine:
     setup: the paper's setup (its full reference; the horizon picks how many ticks run).
     space: `GainSpace`.  objective: `Objective`.  chunk_ticks: ticks per compiled chunk.
     mode: "reverse" or "forward".  group: scenarios per program (default: the whole batch
-    on a GPU, `CPU_GRAD_GROUP` per CPU device).  person_clip: `combine_person_gradients`'s
-    κ (None: off).  The programs compile on first use and serve every batch of the same
-    group size, every horizon and every window.
+    on a GPU; per CPU device `CPU_GRAD_GROUP` in reverse mode, `CPU_JVP_GROUP` in forward).
+    person_clip: `combine_person_gradients`'s κ (None: off).  The programs compile on first
+    use and serve every batch of the same group size, every horizon and every window.
     """
 
     def __init__(self, setup: B.Setup, space: GainSpace, objective: Objective, chunk_ticks: int = B.CHUNK_TICKS,
@@ -129,7 +135,8 @@ class Engine:
         self.chunk_ticks = chunk_ticks
         self.mesh = D.batch_mesh() if mesh is None else mesh
         cpu = self.mesh.devices.reshape(-1)[0].platform == "cpu"
-        self.group = group if group is not None else (CPU_GRAD_GROUP * self.mesh.devices.size if cpu else None)
+        per_device = CPU_JVP_GROUP if mode == "forward" else CPU_GRAD_GROUP
+        self.group = group if group is not None else (per_device * self.mesh.devices.size if cpu else None)
         # The programs are module-level jits keyed by the static settings, so every engine
         # of the same settings and shapes shares them.  The inputs arrive placed (scenarios
         # and states split over the mesh, θ and the reference replicated).
