@@ -145,8 +145,8 @@ class Controller:
         self._constants = unflatten(parameters, layouts["parameters"])["constants"]
         self._parameters = jax.device_put(parameters)
         self._call = jax.jit(exported.call)
-        self._buffer = np.empty(self._input_size)
-        self._call(self._parameters, self._buffer * 0.0).block_until_ready()  # compile now, not at the first tick
+        self._buffer = np.zeros(self._input_size)
+        self._call(self._parameters, self._buffer).block_until_ready()  # compile now, not at the first tick
 
     @property
     def fields(self) -> dict[str, dict[str, tuple[int, ...]]]:
