@@ -7,7 +7,7 @@ result never comes: both of XLA's intra-op threads run a batched Cholesky (LAPAC
 through jaxlib's FFI) whose kernel splits its batch into tasks on that same pool and waits
 for them (``jax::ParallelBatchMap``), so no thread is left to run the tasks.  With
 ``PJRT_NPROC=8`` (a larger pool) the same program finishes.  The drivers avoid it with
-groups (`batch.CPU_GROUP`, `tune.CPU_GRAD_GROUP`).
+groups (`batch.CPU_GROUP`, `tuning.CPU_GRAD_GROUP`).
 """
 
 import sys
