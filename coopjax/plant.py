@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 from coopjax._pytree import pytree_dataclass, static_field
+from coopjax._quaternions import compact_quaternions
 from coopjax._xla import import_mjx
 from coopjax.scene import DEFAULT_TIMESTEP, SceneIndex, load_scene, scale_effort_limits
 
@@ -144,6 +145,7 @@ def step_input(plant: Plant, state: PlantState, tau, human_command, human_holds)
     return _data(plant, state).replace(ctrl=ctrl, eq_active=eq_active)
 
 
+@compact_quaternions
 def _step_data(plant: Plant, state: PlantState, tau, human_command, human_holds) -> mjx.Data:
     return mjx.step(plant.model, step_input(plant, state, tau, human_command, human_holds))
 
@@ -308,12 +310,14 @@ class LoadTerms:
     ang_vel: jax.Array
 
 
+@compact_quaternions
 def _site_jacobian(plant: Plant, d: mjx.Data, site: int) -> jax.Array:
     """(6, nv) geometric Jacobian of a site: rows [linear; angular] in {I}."""
     jacp, jacr = mjx.jac(plant.model, d, d.site_xpos[site], plant.model.site_bodyid[site])
     return jnp.concatenate([jacp.T, jacr.T], axis=0)
 
 
+@compact_quaternions
 def kinematics(plant: Plant, qpos: jax.Array) -> mjx.Data:
     """Positions of every body, site and centre of mass at qpos (mjx.kinematics and
     com_pos): what `robot_terms`, `human_terms` and `weld_residuals` share."""
@@ -348,6 +352,7 @@ def _robot_jacobian(plant: Plant, d: mjx.Data) -> jax.Array:
     return jnp.concatenate([_site_jacobian(plant, d, s)[:, dofs] for s in plant.index.ee_sites], axis=0)
 
 
+@compact_quaternions
 def robot_terms(plant: Plant, state: PlantState, kin: mjx.Data | None = None) -> RobotTerms:
     """B_R, b_R, p_i, J_R and J_R_dot gamma_dot from the robot encoders, computed from the
     plant's own model (spec section 10).  `kin`: `kinematics` of state.qpos, if at hand."""

@@ -11,6 +11,7 @@ import pytest
 import _sim
 from coopjax import controller as C
 from coopjax import plant as P
+from coopjax import _quaternions as Q
 
 # Kinematics and dynamics are the same computations in MJX and C: round-off only.
 DYNAMICS_TOL = 1e-9
@@ -255,6 +256,57 @@ def test_fused_physics_steps_equal_the_loop(plant, grasp):
     for a, b in ((looped.qpos, fused.qpos), (looped.qvel, fused.qvel), (f_loop, f_fused)):
         scale = 1 + np.abs(np.asarray(a)).max()
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=STATE_ROUND_OFF * scale)
+
+
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-13), (np.float32, 1e-5)])
+def test_compact_quaternion_helpers_equal_mjxs_own(dtype, tol):
+    """The compact helpers are MJX's polynomials: equal to MJX's own on random (unit and
+    not) quaternions, in the input's dtype."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        u, v, x, angle = (jnp.asarray(rng.normal(size=n), dtype) for n in (4, 4, 3, ()))
+        cases = {"quat_mul": (u, v), "quat_to_mat": (u / jnp.linalg.norm(u),), "rotate": (x, u),
+                 "axis_angle_to_quat": (x / jnp.linalg.norm(x), angle)}
+        for name, args in cases.items():
+            ours, theirs = Q.COMPACT[name](*args), Q.MJX_OWN[name](*args)
+            assert ours.dtype == theirs.dtype == dtype and ours.shape == theirs.shape, name
+            np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=0, atol=tol * 10, err_msg=name)
+
+
+def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant, grasp, monkeypatch):
+    """`P.step` (the compact helpers in MJX's place) against `mjx.step` with MJX's own: the
+    same state to round-off, from a trace of at most 70% of the operations; MJX's helpers
+    are back after the call, and the choice is checked."""
+    from jax.extend.core import jaxprs_in_params
+    from mujoco.mjx._src import math as mjx_math
+
+    s0 = grasp["s0"]
+    tau, cmd = jnp.asarray(grasp["tau_hold"]) + 0.5, jnp.asarray(grasp["cmd0"]) + 0.05
+    ours = jax.jit(lambda pl, s: P.step(pl, s, tau, cmd, True))
+    theirs = jax.jit(lambda pl, s: P._state(P.mjx.step(pl.model, P.step_input(pl, s, tau, cmd, True))))
+    a, b = ours(plant, s0), theirs(plant, s0)
+    assert np.abs(np.asarray(a.qvel - s0.qvel)).max() > 1e-6
+    for x, y in ((a.qpos, b.qpos), (a.qvel, b.qvel)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=STATE_ROUND_OFF * (1 + np.abs(y).max()))
+
+    def n_ops(fn):
+        def count(jaxpr):
+            return sum(1 + sum(count(j) for j in jaxprs_in_params(e.params)) for e in jaxpr.eqns)
+        return count(jax.make_jaxpr(fn)(plant, s0).jaxpr)
+    compact, own = n_ops(lambda pl, s: P.step(pl, s, tau, cmd, True)), n_ops(theirs)
+    print(f"\none physics step traces to {compact} operations with the compact helpers, {own} with MJX's own")
+    assert compact <= 0.7 * own
+    assert all(getattr(mjx_math, name) is fn for name, fn in Q.MJX_OWN.items())
+    with Q.compact_quaternions():
+        with Q.compact_quaternions():
+            assert mjx_math.quat_mul is Q.quat_mul
+        assert mjx_math.quat_mul is Q.quat_mul  # until the outermost use ends
+    assert mjx_math.quat_mul is Q.MJX_OWN["quat_mul"]
+    monkeypatch.setenv("COOPJAX_MJX_QUATERNIONS", "mjx")  # MJX's own, for a side-by-side measurement
+    assert n_ops(lambda pl, s: P.step(pl, s, tau, cmd, True)) > compact / 0.7
+    monkeypatch.setenv("COOPJAX_MJX_QUATERNIONS", "fast")
+    with pytest.raises(ValueError, match="COOPJAX_MJX_QUATERNIONS must be 'compact' or 'mjx', got 'fast'"):
+        P.step(plant, s0, tau, cmd, True)
 
 
 # ------------------------------------------------------------------ gradients

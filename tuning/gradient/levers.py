@@ -17,8 +17,9 @@ it finishes; ``--resume`` keeps those of the same settings and runs the rest.
 
 The levers: the per-tick `jax.checkpoint` (on or off) and its policy (what it keeps from the
 forward pass), the chunk length of the engine (ticks per compiled program), the constraint
-solver's line-search iterations, and float32 for the whole gradient (residuals included)
-beside the run's float64.
+solver's line-search iterations, float32 for the whole gradient (residuals included)
+beside the run's float64, and MJX's own quaternion helpers in place of the compact ones the
+plant traces (`coopjax._quaternions`).
 """
 
 from __future__ import annotations
@@ -35,8 +36,10 @@ import time
 #: name: the settings that differ from `BASE`.  checkpoint: the per-tick `jax.checkpoint`;
 #: policy: what that checkpoint keeps (`LoopConfig.checkpoint_policy`); chunk: ticks per
 #: compiled program; ls: the solver's line-search iterations; dtype: the configuration's
-#: own precision (None: the run's, `--f32` or float64).
-BASE = {"checkpoint": True, "policy": "", "chunk": 100, "ls": 8, "dtype": None}
+#: own precision (None: the run's, `--f32` or float64); quaternions: MJX's quaternion helpers
+#: in the plant's traces, "compact" (the toolkit's) or "mjx" (MJX's own,
+#: ``COOPJAX_MJX_QUATERNIONS``).
+BASE = {"checkpoint": True, "policy": "", "chunk": 100, "ls": 8, "dtype": None, "quaternions": "compact"}
 CONFIGS = {
     "base": {},
     "no_remat": {"checkpoint": False},
@@ -47,6 +50,7 @@ CONFIGS = {
     "ls_1": {"ls": 1},
     "ls_0": {"ls": 0},
     "f32": {"dtype": "float32"},
+    "mjx_quaternions": {"quaternions": "mjx"},
 }
 
 
@@ -71,6 +75,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
 
     c = settings_of(name, f32)
     checkpoint, chunk, ls = c["checkpoint"], c["chunk"], c["ls"]
+    os.environ["COOPJAX_MJX_QUATERNIONS"] = c["quaternions"]  # read when the plant is traced
     # the same people in every configuration: drawn in float64 (a float32 draw of the same
     # seed is another population), then cast to the configuration's precision
     devices.configure("float64")
@@ -90,7 +95,8 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
         lambda a: jnp.asarray(a, setup.dtype) if np.issubdtype(a.dtype, np.floating) else jnp.asarray(a), drawn)
     theta = space.initial()
     out = {"config": name, "checkpoint": checkpoint, "policy": c["policy"], "chunk_ticks": chunk, "ls_iterations": ls,
-           "batch": batch, "ticks": ticks, "dtype": np.dtype(setup.dtype).name, "device": bench._device_info()}
+           "quaternions": c["quaternions"], "batch": batch, "ticks": ticks, "dtype": np.dtype(setup.dtype).name,
+           "device": bench._device_info()}
     for key, grad in (("forward", False), ("reverse", True)):
         t0 = time.perf_counter()
         engine.value_and_grad(theta, people, chunk, grad=grad)  # compiles, and one chunk of work

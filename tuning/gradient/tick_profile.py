@@ -44,6 +44,8 @@ def _stages():
     from mujoco.mjx._src import collision_driver, constraint, sensor, smooth, solver
     from mujoco.mjx._src import forward as F
 
+    from coopjax._quaternions import compact_quaternions
+
     def chain(*fns):
         def run(m, d):
             for fn in fns:
@@ -51,7 +53,7 @@ def _stages():
             return d
         return run
 
-    return {  # mjx.forward's fwd_position split in four, then the rest of mjx.step
+    stages = {  # mjx.forward's fwd_position split in four, then the rest of mjx.step
         "kinematics": chain(smooth.kinematics, smooth.com_pos, smooth.camlight, smooth.tendon),
         "mass matrix": chain(smooth.crb, smooth.tendon_armature),
         "factorisation": smooth.factor_m,
@@ -61,6 +63,7 @@ def _stages():
         "constraint solve": chain(solver.solve, sensor.sensor_acc),
         "integration": F.euler,
     }
+    return {name: compact_quaternions(fn) for name, fn in stages.items()}  # as the plant traces them
 
 
 def _time(fn, *args, repeat: int):
@@ -133,6 +136,7 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     from mujoco import mjx
 
     from coopjax import bench, devices
+    from coopjax._quaternions import compact_quaternions
     from coopjax import controller as C
     from coopjax import experiments as E
     from coopjax import montecarlo as MC
@@ -171,12 +175,13 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     for name, stage in _stages().items():
         part(name, lambda x, stage=stage: stage(model, x), d)
         d = jax.jit(jax.vmap(lambda x, stage=stage: stage(model, x)))(d)
-    whole = jax.jit(jax.vmap(lambda x: mjx.step(model, x)))(d0)
+    step = compact_quaternions(mjx.step)
+    whole = jax.jit(jax.vmap(lambda x: step(model, x)))(d0)
     chain_error = max(float(jnp.max(jnp.abs(getattr(d, f) - getattr(whole, f)))) for f in ("qpos", "qvel"))
     if not chain_error < (1e-9 if np.dtype(dtype) == np.float64 else 1e-4):  # else the times mean nothing
         raise RuntimeError(f"the stages' chain differs from mjx.step by {chain_error:.3g} (an MJX change?)")
     report["chain_error"] = chain_error
-    part("physics step (mjx.step)", lambda x: mjx.step(model, x), d0)
+    part("physics step (mjx.step)", lambda x: step(model, x), d0)
 
     loop_in = (loops.plant, tau, command, holds)
     part(f"{substeps} physics steps (one tick)",

@@ -16,9 +16,10 @@ x_NAME.npz (the six cases' x, for the differences) and table.md.
 The levers (`CONFIGS`): float32; the physics step (2 ms, five substeps a tick, against 1 ms
 and ten); the constraint solver's line-search iterations; the conjugate-gradient solver
 instead of Newton; the tick's ten physics steps fused into one unrolled body; the loop
-states' buffers donated to the chunk program.  The solver runs one iteration in every configuration (the condition of
-reverse-mode gradients through MJX, `coopjax.plant.make_plant`), so its tolerance never
-acts and is not a lever here.
+states' buffers donated to the chunk program; MJX's own quaternion helpers instead of the
+compact ones the plant traces (`coopjax._quaternions`).  The solver runs one iteration in
+every configuration (the condition of reverse-mode gradients through MJX,
+`coopjax.plant.make_plant`), so its tolerance never acts and is not a lever here.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ POS_TOL, ATT_TOL = 1e-4, 1e-3
 #: name: (dtype, physics step (s), line-search iterations (None: the scene's), solver, program)
 #: program: "" (the toolkit's), "fused" (the tick's physics steps unrolled,
 #: `LoopConfig.fuse_substeps`) or "donated" (the loop states' buffers donated to the chunk
-#: program, `batch.chunk_program(donate=True)`).
+#: program, `batch.chunk_program(donate=True)`) or "mjx_quaternions" (MJX's own quaternion
+#: helpers in the plant's traces instead of the compact ones, `coopjax._quaternions`).
 CONFIGS = {
     "base": ("float64", 1e-3, None, "newton", ""),
     "f32": ("float32", 1e-3, None, "newton", ""),
@@ -47,6 +49,7 @@ CONFIGS = {
     "fused": ("float64", 1e-3, None, "newton", "fused"),
     "donated": ("float64", 1e-3, None, "newton", "donated"),
     "f32_fused": ("float32", 1e-3, None, "newton", "fused"),
+    "mjx_quaternions": ("float64", 1e-3, None, "newton", "mjx_quaternions"),
 }
 
 
@@ -63,6 +66,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     from coopjax import plant as P
 
     dtype_name, timestep, ls, solver, program_kind = CONFIGS[name]
+    os.environ["COOPJAX_MJX_QUATERNIONS"] = "mjx" if program_kind == "mjx_quaternions" else "compact"
     dtype = devices.configure(dtype_name)
     model, _ = scene.load_scene()
     if ls is not None:
