@@ -17,9 +17,10 @@ forward chunk program compiles in half the time and runs 1.2 times as fast, the 
 reverse-mode chunk compiles a third sooner (docs/speed.md).
 
 `compact_quaternions` puts them in place of MJX's own for the duration of a call (a
-context manager and a decorator); the plant's functions that call MJX use it, so MJX code
-outside coopjax is untouched.  ``COOPJAX_MJX_QUATERNIONS=mjx`` keeps MJX's own (for a
-side-by-side measurement).
+context manager and a decorator).  The plant's two functions whose MJX calls use the helpers
+(`coopjax.plant.kinematics` and the physics step; MJX's mass matrix, velocities, RNE and
+Jacobians do not) trace with it, so MJX code outside coopjax is untouched.
+``COOPJAX_MJX_QUATERNIONS=mjx`` keeps MJX's own (for a side-by-side measurement).
 
 Quaternions are [w, x, y, z], as MuJoCo's.
 """
@@ -42,17 +43,16 @@ from mujoco.mjx._src import math as _mjx_math  # noqa: E402
 #: The MJX helpers replaced, by name, with MJX's own kept for other shapes and for restoring.
 MJX_OWN = {name: getattr(_mjx_math, name) for name in ("quat_mul", "quat_to_mat", "rotate", "axis_angle_to_quat")}
 
-# (u v)_i = sum_j SIGN[i, j] u[INDEX[i, j]] v_j: the Hamilton product as a matrix of u times v.
-_MUL_INDEX = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
-_MUL_SIGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], dtype=float)
-
-
 def _product_coefficients() -> np.ndarray:
-    """(4, 16) P with u v = (u @ P).reshape(4, 4) @ v: the Hamilton product as a bilinear form."""
+    """(4, 16) P with u v = (u @ P).reshape(4, 4) @ v: the Hamilton product as a bilinear form.
+    Row i of the (4, 4) matrix of u is sign[i, j] u[index[i, j]] (the terms of
+    `mjx._src.math.quat_mul`)."""
+    index = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+    sign = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], dtype=float)
     p = np.zeros((4, 4, 4))
     for i in range(4):
         for j in range(4):
-            p[_MUL_INDEX[i, j], i, j] = _MUL_SIGN[i, j]
+            p[index[i, j], i, j] = sign[i, j]
     return p.reshape(4, 16)
 
 

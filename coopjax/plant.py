@@ -310,7 +310,6 @@ class LoadTerms:
     ang_vel: jax.Array
 
 
-@compact_quaternions
 def _site_jacobian(plant: Plant, d: mjx.Data, site: int) -> jax.Array:
     """(6, nv) geometric Jacobian of a site: rows [linear; angular] in {I}."""
     jacp, jacr = mjx.jac(plant.model, d, d.site_xpos[site], plant.model.site_bodyid[site])
@@ -352,7 +351,6 @@ def _robot_jacobian(plant: Plant, d: mjx.Data) -> jax.Array:
     return jnp.concatenate([_site_jacobian(plant, d, s)[:, dofs] for s in plant.index.ee_sites], axis=0)
 
 
-@compact_quaternions
 def robot_terms(plant: Plant, state: PlantState, kin: mjx.Data | None = None) -> RobotTerms:
     """B_R, b_R, p_i, J_R and J_R_dot gamma_dot from the robot encoders, computed from the
     plant's own model (spec section 10).  `kin`: `kinematics` of state.qpos, if at hand."""
