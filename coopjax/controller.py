@@ -248,7 +248,8 @@ class Diagnostics:
     wrench: (6n,) f, the wrenches asked of the robots (12) (G f = u_L for either allocation).
     adaptation_weight: () χ of the "freeze" law (1 for the others).
     allocation_ok: () bool, False where the torque-weighted allocation fell back to G^+
-      (an arm's J_i without full row rank).
+      (an arm's J_i with a singular value at or below config.min_singular_value).  The
+      fallback is a valid torque (the paper's allocation), so ``ok`` does not include it.
     lyapunov: (3,) [½|e_I|², ½|z1|², ½|z2|²], the error part of V_A (spec §8).
     attitude_ok, arm_ok, human_ok: () bool, see `ModelTerms`; reference pitch counts too.
     finite: () bool, the torque and the new state are finite.
@@ -441,8 +442,9 @@ def allocation_maps(config: ControllerConfig, terms: ModelTerms, meas: Measureme
     f = A^-1 G^T (G A^-1 G^T)^-1 (u_L + G A^-1 c) - A^-1 c, i.e.
     Q = A^-1 G^T (G A^-1 G^T)^-1 and R = (Q G - I) A^-1 J_R D^-2.
     A is block diagonal (J_R is), one 6×6 block A_i = J_i D_i^-2 J_i^T per arm, positive
-    definite where J_i has full row rank: an arm whose J_i has a singular value below
-    config.min_singular_value falls back to Q = G^+, R = 0 (``ok`` False).
+    definite where J_i has full row rank: where an arm's J_i (6 × N_i, all six rows, so a
+    wrist singularity counts) has a singular value at or below config.min_singular_value,
+    the allocation falls back to Q = G^+, R = 0 (``ok`` False).
     torque_limit: (N,) τ_max (N m), needed for "torque_weighted".
     """
     n = terms.grasp.shape[1] // 6
@@ -456,9 +458,9 @@ def allocation_maps(config: ControllerConfig, terms: ModelTerms, meas: Measureme
     weight = 1.0 / jnp.asarray(torque_limit, jac.dtype) ** 2               # D^-2
     rows = jac.reshape(n, 6, n_joints)                                        # J_i, zero off arm i
     blocks = jnp.einsum("aij,j,akj->aik", rows, weight, rows)                 # A_i
-    # λ_min(A_i) >= σ_min(J_i)² / max τ_max²: a full-rank arm passes this floor.
-    floor = (config.min_singular_value / jnp.max(jnp.asarray(torque_limit, jac.dtype))) ** 2
-    ok = jnp.all(jax.lax.stop_gradient(jnp.linalg.eigvalsh(blocks)[:, 0]) > floor)
+    # σ_min(J_i)² = λ_min(J_i J_i^T), per arm: the documented test, independent of τ_max.
+    grams = jnp.einsum("aij,akj->aik", rows, rows)
+    ok = jnp.all(jax.lax.stop_gradient(jnp.linalg.eigvalsh(grams)[:, 0]) > config.min_singular_value ** 2)
     blocks = jnp.where(ok, blocks, jnp.eye(6, dtype=jac.dtype))
     a_inv_gt = jnp.linalg.solve(blocks, terms.grasp.T.reshape(n, 6, 6)).reshape(6 * n, 6)
     a_inv_jw = jnp.linalg.solve(blocks, (rows * weight)).reshape(6 * n, n_joints)

@@ -200,6 +200,7 @@ def summarize(study: B.Study, traj: RO.Trajectory) -> dict:
             "behaviour": b, "adaptive": bool(a), "diverged": bool(traj.diverged[i]),
             "max_saturation_Nm": float(traj.saturation[i].max()),
             "saturated_share": float((traj.saturation[i] > 0).mean()),
+            "fallback_share": float(np.asarray(traj.fallback[i]).mean()),
             "max_torque_over_limit": float((np.abs(traj.tau[i]) / limit).max()),
             "max_arm_weld_m": float(traj.weld[i][:, :-1, 0].max()),
             "max_arm_weld_rad": float(traj.weld[i][:, :-1, 1].max()),

@@ -226,7 +226,8 @@ def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> B.Runnin
     steady = (t >= transient_end).astype(e.dtype)[None, :, None]
     sums = {"steady_sq": jnp.sum(steady * sq, 1), "transient_sq": jnp.sum((1 - steady) * sq, 1),
             "steady_norm_sq": jnp.sum(steady * norms, 1), "transient_norm_sq": jnp.sum((1 - steady) * norms, 1),
-            "saturated_ticks": jnp.sum(records.saturation > 0, 1)}
+            "saturated_ticks": jnp.sum(records.saturation > 0, 1),
+            "fallback_ticks": jnp.sum(records.fallback, 1)}
     maxima = {"max_saturation": jnp.max(records.saturation, 1),
               "max_abs_torque": jnp.max(jnp.abs(records.tau), (1, 2)),
               "max_arm_weld": jnp.max(records.weld[:, :, :-1, 0], (1, 2)),
@@ -241,8 +242,8 @@ def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgra
     devices) and reduce every chunk on the devices to per-scenario running sums, so that
     memory stays O(batch).  Returns NumPy arrays over the B scenarios: steady and
     transient RMSE per component (B, S) and of |e_s|, |e_Θ| (B, 2), the largest torque
-    saturation, saturated share of ticks, largest arm-weld violation and |f_H|, and the
-    diverged flags and ticks.
+    saturation, saturated share of ticks, share of ticks the allocation fell back to G^+,
+    largest arm-weld violation and |f_H|, and the diverged flags and ticks.
 
     checkpoint: a file (``.npz``) where the progress is saved after every chunk, and from
     which a run continues if it exists (the same result as a run never stopped)."""
@@ -265,6 +266,7 @@ def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgra
         "steady_norm_rmse": np.sqrt(sums["steady_norm_sq"] / n_steady),
         "transient_norm_rmse": np.sqrt(sums["transient_norm_sq"] / n_transient),
         "max_saturation": maxima["max_saturation"], "saturated_share": sums["saturated_ticks"] / n,
+        "fallback_share": sums["fallback_ticks"] / n,
         "max_abs_torque": maxima["max_abs_torque"], "max_arm_weld": maxima["max_arm_weld"],
         "max_f_h": maxima["max_f_h"],
         "diverged": np.asarray(final.diverged), "diverged_tick": np.asarray(final.diverged_tick),
@@ -315,12 +317,13 @@ def load_progress(path: Path, loops_template: RO.LoopState) -> B.Progress:
 
 def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
     """Statistics per case (without/with adaptive, `batch_statistics`) of the steady and
-    transient error-norm RMSEs, the saturated share and the largest arm-weld violation,
+    transient error-norm RMSEs, the saturated share, the allocation's fallback share (ticks
+    where the torque-weighted allocation fell back to G^+) and the largest arm-weld violation,
     and the paired comparison per person: the share of people whose steady attitude-norm
     RMSE the adaptive laws lowered, and the median relative change."""
     n = len(metrics["diverged"])
     keys = [k for k in ("steady_rmse", "transient_rmse", "steady_norm_rmse", "transient_norm_rmse", "max_saturation",
-                        "saturated_share", "max_abs_torque", "max_arm_weld", "max_f_h") if k in metrics]
+                        "saturated_share", "fallback_share", "max_abs_torque", "max_arm_weld", "max_f_h") if k in metrics]
     values = np.concatenate([np.reshape(np.asarray(metrics[k], float), (n, -1)) for k in keys] or [np.zeros((n, 0))],
                             axis=1)
     finite = np.all(np.isfinite(values), axis=1)  # a diverged scenario is frozen: its metrics stay finite
@@ -338,6 +341,10 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
             for j, part in enumerate(("position_m", "attitude_rad")):
                 stats[f"{label}_{part}"] = batch_statistics(metrics[key][rows, j], div, worst_share)
         stats["saturated_share"] = batch_statistics(metrics["saturated_share"][rows], div, worst_share)
+        if "fallback_share" in metrics:
+            share = np.asarray(metrics["fallback_share"])[rows]
+            stats["fallback_share"] = batch_statistics(share, div, worst_share)
+            out.setdefault("people_in_fallback", {})[case] = {"people": int(np.sum(share > 0)), "of": int(rows.sum())}
         stats["max_arm_weld_m"] = batch_statistics(metrics["max_arm_weld"][rows], div, worst_share)
         out["cases"][case] = stats
     if len(out["cases"]) == 2:
@@ -392,6 +399,11 @@ def format_summary(summary: dict) -> str:
                      f"attitude-norm RMSE for {100 * p['attitude_improved_share']:.1f}% of them; median change "
                      f"{p['attitude_change_median_pct']:+.1f}% (p5 {p['attitude_change_p5_pct']:+.1f}%, "
                      f"p95 {p['attitude_change_p95_pct']:+.1f}%).")
+    fallback = summary.get("people_in_fallback")
+    if fallback:
+        lines.append("People whose allocation fell back to G^+ (an arm near a singular Jacobian) on at least one "
+                     "tick: " + ", ".join(f"{case} adaptive {v['people']} of {v['of']}" for case, v in fallback.items())
+                     + ".")
     q = summary.get("diverged_by_saturation_quarter")
     if q and q["people"]:
         lines.append("Diverged with the adaptive laws per quarter of saturated share without them: " + ", ".join(

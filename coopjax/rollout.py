@@ -150,6 +150,8 @@ class TickRecord:
     f_hat_h: (T, 6) the estimate (5).  f_h: (T, 6) the true human wrench over the tick.
     weld: (T, n + 1, 2) weld violation [m, rad], arms then hand.
     lyapunov: (T, 3) the error part of V_A.  ok: (T,) controller diagnostics ok.
+    fallback: (T,) bool, the torque-weighted allocation fell back to the paper's G^+ at the
+      tick (an arm near a singularity; always False with the paper's allocation).
 
     A diverged scenario records zeros from the tick it is flagged on, never NaN.
     """
@@ -163,6 +165,7 @@ class TickRecord:
     weld: jax.Array
     lyapunov: jax.Array
     ok: jax.Array
+    fallback: jax.Array
 
 
 @pytree_dataclass
@@ -303,7 +306,8 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         weld = P.weld_residuals(plant, carry.plant, kin)
         weld = weld.at[-1].multiply(person.holds)  # the hand weld counts only while it is on
         out = TickRecord(x=x_true, x_ref=ref.x, tau=tau, saturation=jnp.max(jnp.maximum(jnp.abs(tau) - limit, 0.0)),
-                         f_hat_h=diag.f_hat_h, f_h=f_h, weld=weld, lyapunov=diag.lyapunov, ok=diag.ok)
+                         f_hat_h=diag.f_hat_h, f_h=f_h, weld=weld, lyapunov=diag.lyapunov, ok=diag.ok,
+                         fallback=~diag.allocation_ok)
         # A diverged scenario records zeros from the tick it is flagged, never NaN.
         out = jax.tree_util.tree_map(lambda a: jnp.where(stop, jnp.zeros_like(a), a), out)
         return new, out

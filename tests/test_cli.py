@@ -152,6 +152,10 @@ def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
     summary = json.loads((out_dir / "montecarlo.json").read_text())
     assert (summary["allocation"], summary["law"], summary["effort_scale"]) == ("torque_weighted", "sigma", 1.0)
     assert summary["nonfinite_scenarios"] == 0
+    # the allocation's fallback per person: these arms stay away from their singularities
+    assert summary["cases"]["with"]["fallback_share"]["max"] == 0.0
+    assert summary["people_in_fallback"] == {"without": {"people": 0, "of": 3}, "with": {"people": 0, "of": 3}}
+    assert "| with adaptive | fallback_share |" in (out_dir / "montecarlo.md").read_text()
     manifest = json.loads((out_dir / "manifest.json").read_text())
     assert manifest["settings"]["allocation"] == "torque_weighted"
 

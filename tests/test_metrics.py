@@ -15,7 +15,8 @@ def _traj(errors, diverged=False):
     z = np.zeros(errors.shape[0])
     return Trajectory(t=t, x=np.zeros_like(errors), x_ref=errors, tau=np.zeros((len(t), 12)), saturation=z,
                       f_hat_h=np.zeros((len(t), 6)), f_h=np.zeros((len(t), 6)), weld=np.zeros((len(t), 3, 2)),
-                      lyapunov=np.zeros((len(t), 3)), ok=np.ones(len(t), bool), diverged=np.asarray(diverged),
+                      lyapunov=np.zeros((len(t), 3)), ok=np.ones(len(t), bool), fallback=np.zeros(len(t), bool),
+                      diverged=np.asarray(diverged),
                       diverged_tick=np.asarray(len(t)))
 
 

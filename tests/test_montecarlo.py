@@ -81,15 +81,19 @@ def test_summary_table_and_plot_of_a_batch_with_diverged_and_zero_errors(tmp_pat
     b = 6
     norms = np.array([[0.01, 0.1], [0.02, 0.2], [0.0, 0.0], [0.005, 0.05], [0.0, 0.0], [0.01, 0.02]])
     metrics = {"steady_norm_rmse": norms, "transient_norm_rmse": norms / 2, "saturated_share": np.zeros(b),
-               "max_arm_weld": np.full(b, 1e-4), "diverged": np.array([False, False, False, False, True, False]),
+               "fallback_share": np.array([0.0, 0.0, 0.0, 0.25, 0.5, 0.0]), "max_arm_weld": np.full(b, 1e-4), "diverged": np.array([False, False, False, False, True, False]),
                "adaptive": np.array([False] * 3 + [True] * 3), "transient_end": np.asarray(5.0)}
     summary = MC.summarize(metrics)
     assert summary["cases"]["with"]["steady_attitude_rad"]["diverged_share"] == pytest.approx(1 / 3)
     assert summary["cases"]["without"]["steady_attitude_rad"]["count"] == 3
     # people 0 and 2 are paired (person 1's adaptive run diverged): 0.1 -> 0.05 and 0 -> 0.02
     assert summary["paired"]["people"] == 2 and summary["paired"]["attitude_improved_share"] == 0.5
+    # the fallback share is a statistic of the bounded people; the count names every person who fell back
+    assert summary["cases"]["with"]["fallback_share"]["max"] == 0.25
+    assert summary["people_in_fallback"] == {"without": {"people": 0, "of": 3}, "with": {"people": 2, "of": 3}}
     text = MC.format_summary(summary)
     assert "| with adaptive | steady_attitude_rad |" in text and "t >= 5 s" in text
+    assert "on at least one tick: without adaptive 0 of 3, with adaptive 2 of 3." in text
     assert plots.montecarlo_distribution(metrics, tmp_path / "d.png").stat().st_size > 0
 
 

@@ -136,6 +136,57 @@ def test_torque_weighted_allocation_falls_back_to_the_pseudo_inverse_for_an_arm_
     np.testing.assert_allclose(fallback, paper, rtol=0, atol=ROUND_OFF * np.abs(np.asarray(paper)).max())
 
 
+def _with_arm_jacobian(case, jac_0):
+    """The case with arm 0's J_0 (6, 6) replaced (arm 1 kept)."""
+    meas = case[0]
+    jac = np.asarray(meas.robot_jacobian).copy()
+    jac[:6, :6] = jac_0
+    return (dataclasses.replace(meas, robot_jacobian=jnp.asarray(jac)),) + tuple(case[1:])
+
+
+def test_torque_weighted_allocation_falls_back_at_a_wrist_singularity_and_the_tick_records_it(tick):
+    """The analytic arm with its wrist's fifth joint at 0 has its fourth and sixth axes on
+    one line: rank J_0 = 5 while J_0^p keeps full rank, so the tick's arm check passes and
+    only the allocation sees the singularity.  It falls back to G^+ (the paper's torque, to
+    round-off), the tick stays ok and reports allocation_ok False, as the NumPy tick does."""
+    gamma = jnp.array([0.3, -0.6, 1.1, 0.4, 0.0, -0.7])
+    jac_0 = np.asarray(V.arm_jacobian(gamma, np.zeros(3)))
+    sv = np.linalg.svd(jac_0, compute_uv=False)
+    assert sv[-1] < 1e-12 and np.linalg.svd(jac_0[:3], compute_uv=False)[-1] > 1e-2
+    meas, model, gains, state, ref = _with_arm_jacobian(_case(3), jac_0)
+    limits = jnp.asarray(HEBI_LIMITS)
+    tau, _, diag = tick(_cfg("torque_weighted"), model, gains, state, meas, ref, True, limits)
+    assert bool(diag.arm_ok) and bool(diag.ok) and not bool(diag.allocation_ok)
+    tau_paper, _, diag_paper = tick(_cfg("pinv"), model, gains, state, meas, ref, True, limits)
+    assert bool(diag_paper.allocation_ok)
+    np.testing.assert_allclose(tau, tau_paper, rtol=0, atol=ROUND_OFF * np.abs(np.asarray(tau_paper)).max())
+    tau_np, _, diag_np = NP.controller_tick(_cfg("torque_weighted"), model, gains, state, meas, ref, True, HEBI_LIMITS)
+    assert diag_np["ok"] and not diag_np["allocation_ok"]
+    np.testing.assert_allclose(tau_np, np.asarray(tau), rtol=0, atol=1e-9 * np.abs(tau_np).max())
+
+
+@pytest.mark.parametrize("factor", [0.9, 1.1])
+def test_torque_weighted_allocation_tests_the_smallest_singular_value_of_each_arm(tick, factor):
+    """An arm whose J_0 has σ_min = factor × min_singular_value: below the threshold the
+    allocation falls back (ok False), above it it is the torque-weighted one (ok True, the
+    KKT solve's torque); the threshold does not depend on τ_max (the JAX and NumPy ticks
+    agree on the flag)."""
+    rng = np.random.default_rng(40)
+    u, _, vt = np.linalg.svd(rng.normal(size=(6, 6)))
+    threshold = C.ControllerConfig().min_singular_value
+    jac_0 = u @ np.diag([1.2, 0.9, 0.7, 0.5, 0.3, factor * threshold]) @ vt
+    meas, model, gains, state, ref = _with_arm_jacobian(_case(4), jac_0)
+    assert np.linalg.svd(jac_0[:3], compute_uv=False)[-1] > 10 * threshold  # the arm check passes
+    cfg = _cfg("torque_weighted")
+    terms = C.model_terms(cfg, model, meas)
+    for limits in (HEBI_LIMITS, 100 * HEBI_LIMITS):
+        maps = C.allocation_maps(cfg, terms, meas, jnp.asarray(limits))
+        assert bool(maps.ok) == (factor > 1)
+        _, _, diag = tick(cfg, model, gains, state, meas, ref, True, jnp.asarray(limits))
+        _, _, diag_np = NP.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
+        assert bool(diag.allocation_ok) == diag_np["allocation_ok"] == (factor > 1) and bool(diag.ok)
+
+
 @pytest.mark.parametrize("adaptive", [True, False])
 def test_numpy_baseline_gives_the_torque_weighted_tick(tick, adaptive):
     """The NumPy tick solves the KKT system of the same minimisation; the JAX tick uses the

@@ -230,7 +230,8 @@ def test_the_windup_precursor_adds_the_wrench_estimates_rms_error_and_its_gradie
     f_hat, f = rng.normal(size=(2, 3, 4, 6))
     zeros = np.zeros((3, 4, 12))
     records = RO.TickRecord(x=zeros, x_ref=zeros, tau=zeros, saturation=np.zeros((3, 4)), f_hat_h=f_hat, f_h=f,
-                            weld=np.zeros((3, 4, 3, 2)), lyapunov=np.zeros((3, 4, 3)), ok=np.ones((3, 4), bool))
+                            weld=np.zeros((3, 4, 3, 2)), lyapunov=np.zeros((3, 4, 3)), ok=np.ones((3, 4), bool),
+                            fallback=np.zeros((3, 4), bool))
     terms = Objective().chunk_terms(records, jnp.arange(4) * 0.01, 0.0, 1.0)
     np.testing.assert_allclose(terms["wrench_error_sq"], np.sum((f_hat - f) ** 2, (1, 2)), rtol=1e-14)
     w = 0.05
