@@ -74,11 +74,19 @@ def _add_variant_flags(p) -> None:
                    f"(default {Gn.LAW_DEFAULTS['proj_tol']:g})")
 
 
+VARIANT_FLAGS = ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS)
+
+
 def _variant(args) -> experiments.Variant | None:
     """The `Variant` the flags name, or None where no flag was given."""
-    names = ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS)
-    given = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    given = {k: getattr(args, k) for k in VARIANT_FLAGS if getattr(args, k) is not None}
     return experiments.Variant(**given) if given else None
+
+
+def _controller(args, gains: str) -> experiments.Variant:
+    """The controller that runs gain set `gains`: the allocation and law its file records,
+    each flag given overriding it (`experiments.controller_for`)."""
+    return experiments.controller_for(gains, **{k: getattr(args, k) for k in VARIANT_FLAGS})
 
 
 def cmd_scene(args) -> int:
@@ -123,10 +131,11 @@ def cmd_experiments(args) -> int:
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
           f"{args.duration:g} s each, {dtype.name}")
-    gains = {Path(g).stem if g.endswith(".json") else g: experiments.named_gains(g, dtype)
-             for g in args.gains} if args.gains else None  # None: the default sets and the torque-aware run
+    names = {Path(g).stem if g.endswith(".json") else g: g for g in args.gains or ()}
+    gains = {name: experiments.named_gains(g, dtype) for name, g in names.items()} or None  # None: the default runs
+    controllers = {name: _controller(args, g) for name, g in names.items()}
     job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype, progress=not args.quiet,
-                               gains=gains, resume=bool(args.resume), variant=variant)
+                               gains=gains, resume=bool(args.resume), variant=variant, controllers=controllers)
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -135,7 +144,7 @@ def cmd_experiments(args) -> int:
 
 
 def cmd_montecarlo(args) -> int:
-    variant = _variant(args) or experiments.Variant()
+    variant = _controller(args, args.gains)
     dtype = devices.configure(_precision(args), cache=not args.no_cache, distributed=args.distributed)
     cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
     print(f"machine: {devices.machine_description()}")
@@ -165,8 +174,9 @@ def cmd_tune(args) -> int:
         val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
         estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale, diverged_score=args.diverged_score,
         windup_weight=args.windup_weight, es_sigma=args.es_sigma, schedule=args.schedule,
-        **{k: v for k, v in vars(args).items()
-           if k in ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS) and v is not None})
+        beyond_share=args.beyond_share, delay_ticks=args.delay_ticks,
+        **(experiments.recorded_controller(args.init)
+           | {k: v for k, v in vars(args).items() if k in VARIANT_FLAGS and v is not None}))
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
     state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
@@ -189,7 +199,7 @@ def cmd_compare(args) -> int:
 def cmd_export(args) -> int:
     from coopjax import export
 
-    variant = _variant(args) or experiments.Variant()
+    variant = _controller(args, args.gains)
     devices.configure("float64", cache=not args.no_cache)
     gains = variant.apply(experiments.named_gains(args.gains, np.float64))
     _, index = scene.load_scene()
@@ -225,7 +235,7 @@ def cmd_sil(args) -> int:
 def cmd_render(args) -> int:
     from coopjax import render
 
-    variant = _variant(args)
+    variant = _controller(args, args.gains)
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     width, height = _size(args.size)
     render.check_size(width, height)
@@ -314,8 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="DIR", help="continue the killed job in DIR from its first gain set not written")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
                    help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
-    p.add_argument("--gains", action="append", help="a gain set (table_i, sigma_500) or a gains .json file "
-                   "(repeat for several; default: table_i and sigma_500)")
+    p.add_argument("--gains", action="append", help="a gain set (table_i, sigma_500, robust) or a gains .json "
+                   "file, each run with the allocation and law its file records unless flags set them (repeat for "
+                   "several; default: table_i and sigma_500 with the paper's controller, σ = 500 with the "
+                   "torque-weighted allocation, and robust)")
     p.add_argument("--f32", action="store_true", help="float32 instead of float64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
@@ -327,7 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sampler seed (the same seed gives the same batch)")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
                    help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
-    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
+    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, robust (the shipped robust controller: "
+                   "its allocation and law too, unless flags set them), or a gains .json file")
     p.add_argument("--cases", choices=("both", "with", "without"), default="both",
                    help="run each person with and/or without the adaptive laws (default both)")
     p.add_argument("--ranges", choices=sorted(montecarlo.RANGE_PRESETS), default="training",
@@ -371,7 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--case", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}")
     p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed)")
     p.add_argument("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0)")
-    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
+    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, robust (the shipped robust controller: "
+                   "its allocation and law too, unless flags set them), or a gains .json file")
     p.add_argument("--adaptive", choices=("both", "with", "without"), default="both",
                    help="with and without the adaptive laws side by side (default), or one of them")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
@@ -386,7 +400,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("export", help="the controller tick with its gains as a jax.export program for a real-time loop")
-    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, or a gains .json file")
+    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, robust (the shipped robust controller: "
+                   "its allocation and law too, unless flags set them), or a gains .json file")
     p.add_argument("--adaptive", choices=("with", "without"), default="with",
                    help="with (default) or without the adaptive laws (d̂ and K̂ kept at their priors)")
     p.add_argument("--out", default="export_out", help="output folder (default: export_out)")
@@ -418,7 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("tune", help="tune the gains by gradients (or CMA-ES) through the closed loop")
-    p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default) or a gains .json file")
+    p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default), robust or a gains "
+                   ".json file (a file's recorded allocation and law too, unless flags set them)")
     p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
                    help="one scalar per block and axis group (default) or every entry (--no-tie)")
     p.add_argument("--freeze", default="", help="comma-separated gain fields kept fixed (gamma1, ..., sigma, schedule)")
@@ -463,6 +479,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-horizon", type=float, default=d.val_horizon,
                    help=f"seconds of each validation run (default {d.val_horizon:g})")
     p.add_argument("--val-seed", type=int, default=d.val_seed, help=f"validation people's seed ({d.val_seed})")
+    p.add_argument("--beyond-share", type=float, default=d.beyond_share,
+                   help="share of each step's (and the validation's) people drawn past the training ranges "
+                        f"(montecarlo --ranges beyond), in [0, 1] (default {d.beyond_share:g})")
+    p.add_argument("--delay-ticks", type=int, default=d.delay_ticks,
+                   help=f"control ticks of measurement-to-torque delay for every person (default {d.delay_ticks})")
     p.add_argument("--val-margin", type=int, default=d.val_margin,
                    help="validation people whose stability margin is computed at each validation (0: none)")
     p.add_argument("--seed", type=int, default=d.seed, help="training people's seed stream (default 0)")

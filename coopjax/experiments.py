@@ -73,14 +73,57 @@ def gain_sets(dtype=None) -> dict[str, Gains]:
             "sigma_500": dataclasses.replace(base, sigma=jnp.asarray(500.0, dtype=base.sigma.dtype))}
 
 
+#: The tuned controllers the package ships, each one gains file with the allocation and the
+#: law it is for (`coopjax.gains.save_gains`): "robust", the torque-weighted allocation with
+#: the freeze law, tuned to hold inside and past the training ranges (docs/saturation.md).
+SHIPPED_GAINS = {"robust": Path(__file__).parent / "gainsets" / "robust.json"}
+
+
+def gain_names() -> list[str]:
+    """Every name `--gains` takes besides a file: the paper's sets and the shipped ones."""
+    return sorted(gain_sets()) + sorted(SHIPPED_GAINS)
+
+
+def _gains_file(value: str) -> Path | None:
+    if value in SHIPPED_GAINS:
+        return SHIPPED_GAINS[value]
+    return Path(value) if Path(value).suffix == ".json" else None
+
+
 def named_gains(value: str, dtype=None) -> Gains:
-    """A gain set of `gain_sets` by name, or a gains JSON file (`coopjax.gains.load_gains`)."""
+    """A gain set by name (`gain_sets`, `SHIPPED_GAINS`), or a gains JSON file
+    (`coopjax.gains.load_gains`)."""
     sets = gain_sets(dtype)
     if value in sets:
         return sets[value]
-    if Path(value).suffix == ".json":
-        return load_gains(value, n_arms=2, dtype=dtype)
-    raise ValueError(f"--gains must be one of {sorted(sets)} or a gains .json file, got {value!r}")
+    path = _gains_file(value)
+    if path is None:
+        raise ValueError(f"--gains must be one of {gain_names()} or a gains .json file, got {value!r}")
+    return load_gains(path, n_arms=2, dtype=dtype)
+
+
+def recorded_controller(value: str) -> dict[str, str]:
+    """The allocation and law a gain set is for: {} for the paper's sets, what a gains file
+    records (`coopjax.gains.load_controller`) otherwise."""
+    if value in gain_sets():
+        return {}
+    path = _gains_file(value)
+    if path is None:
+        raise ValueError(f"--gains must be one of {gain_names()} or a gains .json file, got {value!r}")
+    record = Gn.load_controller(path)
+    try:
+        Variant(**record)
+    except ValueError as err:
+        raise ValueError(f"gains file {path}: {Gn.CONTROLLER_KEY}: {err}") from None
+    return record
+
+
+def controller_for(value: str, **given) -> Variant:
+    """The controller that runs gain set `value`: the allocation and law its file records,
+    unless `given` (the flags a user passed, None where not passed) sets them; the rest of
+    `given` (effort scale, the remedies' numbers) as given."""
+    given = {k: v for k, v in given.items() if v is not None}
+    return Variant(**(recorded_controller(value) | given))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -273,17 +316,22 @@ class MainJob(NamedTuple):
 
 #: The run the main job adds beside the paper's: σ = 500 with the torque-weighted allocation.
 TORQUE_AWARE_RUN = "sigma_500_torque_weighted"
+#: The shipped controller the main job runs beside them, with the allocation and law it records.
+ROBUST_RUN = "robust"
 
 
 def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, progress: bool = True,
-             gains: dict[str, Gains] | None = None, resume: bool = False, variant: Variant | None = None) -> MainJob:
+             gains: dict[str, Gains] | None = None, resume: bool = False, variant: Variant | None = None,
+             controllers: dict[str, Variant] | None = None) -> MainJob:
     """`coopjax experiments`: for each gain set of `gains` ({name: Gains}, default
     `gain_sets`), run the six cases, summarise and write the outputs to out_dir/<name>/.
 
     With `variant` None the gain sets run the paper's controller (`Variant()`, Table II) and,
-    with the default gain sets, `TORQUE_AWARE_RUN` runs beside them: σ = 500 with the
-    torque-weighted allocation.  With a `variant` every gain set runs that controller.  One
-    compiled program serves every run of one controller.
+    with the default gain sets, `TORQUE_AWARE_RUN` (σ = 500 with the torque-weighted
+    allocation) and `ROBUST_RUN` (the shipped "robust" gains with the controller their file
+    records) run beside them.  With a `variant` every gain set runs that controller;
+    `controllers` ({name: Variant}) sets it per gain set.  One compiled program serves
+    every run of one controller.
 
     The run folder is claimed before the first compile (`outputs.claim_run_folder`:
     another run's files are refused); the manifest lists the gain sets done so far, so
@@ -291,9 +339,11 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     complete once all are."""
     t0 = time.perf_counter()
     dtype = B.float_dtype(dtype)
-    runs = {name: (g, variant or Variant()) for name, g in (gains or gain_sets(dtype)).items()}
+    controllers = controllers or {}
+    runs = {name: (g, controllers.get(name, variant or Variant())) for name, g in (gains or gain_sets(dtype)).items()}
     if gains is None and variant is None:
         runs[TORQUE_AWARE_RUN] = (gain_sets(dtype)["sigma_500"], Variant(allocation="torque_weighted"))
+        runs[ROBUST_RUN] = (named_gains(ROBUST_RUN, dtype), controller_for(ROBUST_RUN))
     studies = {v: paper_study(duration, setup=paper_setup(duration, dtype, variant=v))
                for v in dict.fromkeys(v for _, v in runs.values())}
     settings = {"duration": duration, "dtype": dtype.name,

@@ -65,6 +65,9 @@ SCHEDULE_ROW_FIELDS = ("sigma",) + ("gamma_d",) * N_HUMAN_JOINTS + ("gamma_k",) 
 #: `Gains`: those and the schedule.
 NUMBER_FIELDS = PAPER_FIELDS + LAW_FIELDS
 FIELDS = NUMBER_FIELDS + ("schedule",)
+#: A gains file may name the controller it is for: {"allocation": ..., "law": ...}.
+CONTROLLER_KEY = "controller"
+CONTROLLER_FIELDS = ("allocation", "law")
 #: Fields that live in an open unit interval (log-odds in `LogGains`); r_on may also be 0.
 UNIT_FIELDS = ("r_on", "proj_tol")
 
@@ -319,17 +322,32 @@ def schedule_from_dict(values) -> np.ndarray:
     return out
 
 
+def controller_from_dict(values: dict) -> dict[str, str]:
+    """The controller a gains file records (`CONTROLLER_KEY`): {} where it records none, else
+    {"allocation": name, "law": name} (either may be left out; the names are checked where
+    they are used, `experiments.Variant`)."""
+    record = values.get(CONTROLLER_KEY, {})
+    if not isinstance(record, dict) or sorted(set(record) - set(CONTROLLER_FIELDS)) \
+            or not all(isinstance(v, str) for v in record.values()):
+        raise ValueError(f"gains.{CONTROLLER_KEY} must be an object with string entries among "
+                         f"{list(CONTROLLER_FIELDS)}, e.g. {{\"allocation\": \"torque_weighted\", \"law\": \"freeze\"}}, "
+                         f"got {record!r}")
+    return dict(record)
+
+
 def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gains:
     """Gains from a mapping of the fields; a missing or unknown key is an error naming it.
     The numbers of the windup remedies (`LAW_FIELDS`) may be left out (`LAW_DEFAULTS`), and
-    so may the schedule (none)."""
+    so may the schedule (none) and the controller the gains are for (`controller_from_dict`)."""
+    controller_from_dict(values)
+    values = {k: v for k, v in values.items() if k != CONTROLLER_KEY}
     missing = [f for f in PAPER_FIELDS if f not in values]
     if missing:
         raise ValueError(f"gains are missing key(s) {missing}; required: {list(PAPER_FIELDS)}")
     values = {**LAW_DEFAULTS, **values}
     unknown = sorted(set(values) - set(FIELDS))
     if unknown:
-        raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS)}")
+        raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS) + [CONTROLLER_KEY]}")
     arrays = {"schedule": schedule_from_dict(values["schedule"]) if "schedule" in values else no_schedule()}
     for f in NUMBER_FIELDS:
         if not _numbers(values[f]):
@@ -345,12 +363,15 @@ def _numbers(value) -> bool:
     return is_real(value)
 
 
-def save_gains(gains: Gains, path: str | Path) -> None:
-    outputs.write_json(path, gains_to_dict(gains))
+def save_gains(gains: Gains, path: str | Path, controller: dict[str, str] | None = None) -> None:
+    """The gains as JSON (`gains_to_dict`), with the controller they are for where given
+    ({"allocation": ..., "law": ...}: a tuned controller is one file)."""
+    record = {CONTROLLER_KEY: controller_from_dict({CONTROLLER_KEY: controller})} if controller else {}
+    outputs.write_json(path, gains_to_dict(gains) | record)
 
 
-def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains:
-    """Read a gains JSON file written by `save_gains` (or by hand) and validate it."""
+def read_gains_file(path: str | Path) -> dict:
+    """The JSON object of a gains file, or an error naming the file and what is wrong."""
     try:
         values = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -361,7 +382,21 @@ def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains
         raise ValueError(f"gains file {path} is not valid JSON: {err}") from err
     if not isinstance(values, dict):
         raise ValueError(f"gains file {path} must hold a JSON object with keys {list(FIELDS)}")
+    return values
+
+
+def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains:
+    """Read a gains JSON file written by `save_gains` (or by hand) and validate it."""
+    values = read_gains_file(path)
     try:
         return gains_from_dict(values, n_arms, dtype)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"gains file {path}: {err}") from None
+
+
+def load_controller(path: str | Path) -> dict[str, str]:
+    """The controller a gains file records (`controller_from_dict`; {} where none)."""
+    try:
+        return controller_from_dict(read_gains_file(path))
     except (TypeError, ValueError) as err:
         raise ValueError(f"gains file {path}: {err}") from None

@@ -76,6 +76,11 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     assert share(aware) < share(paper)
     manifest = json.loads((out_dir / "manifest.json").read_text())
     assert manifest["settings"]["variants"]["sigma_500_torque_weighted"]["allocation"] == "torque_weighted"
+    # the shipped robust controller runs with the allocation and law its file records, and holds in all six cases
+    robust = json.loads((out_dir / "robust" / "results.json").read_text())
+    assert (robust["allocation"], robust["law"]) == ("torque_weighted", "freeze")
+    assert not any(c["diverged"] for c in robust["cases"]) and "allocation torque_weighted, law freeze" in printed
+    assert manifest["settings"]["gains"]["robust"] == Gn.gains_to_dict(E.named_gains("robust", np.float64))
 
 
 def test_a_short_experiments_run_resumes_and_prints_its_missing_statistics(tmp_path, capsys):
@@ -142,12 +147,16 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
 
 
 def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
-    """`--allocation torque_weighted`: 3 people x 2 cases of 6 s, the batch of the main job's
-    torque-aware run (its compiled program); montecarlo.json records the controller."""
+    """A gains file that records its controller (torque_weighted, freeze) runs it, a flag
+    overriding one part (--law sigma): 3 people x 2 cases of 6 s, the batch of the main
+    job's torque-aware run (its compiled program); montecarlo.json records the controller."""
 
+    gains_file = tmp_path / "tuned.json"
+    Gn.save_gains(E.named_gains("sigma_500", np.float64), gains_file,
+                  controller={"allocation": "torque_weighted", "law": "freeze"})
     out_dir = tmp_path / "mc"
-    assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--duration", str(MC_DURATION), "--allocation",
-                     "torque_weighted", "--out", str(out_dir), "--quiet"]) == 0
+    assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--duration", str(MC_DURATION), "--gains",
+                     str(gains_file), "--law", "sigma", "--out", str(out_dir), "--quiet"]) == 0
     assert "allocation torque_weighted, law sigma, effort limits x1" in capsys.readouterr().out
     summary = json.loads((out_dir / "montecarlo.json").read_text())
     assert (summary["allocation"], summary["law"], summary["effort_scale"]) == ("torque_weighted", "sigma", 1.0)

@@ -79,3 +79,50 @@ def test_gains_file_round_trip_and_errors(tmp_path):
     path.write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         G.load_gains(path)
+
+
+def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
+    """save_gains(..., controller=) writes the allocation and law beside the numbers; the
+    gains read back unchanged, the record reads back as written, a malformed record or an
+    unknown name is refused naming the file and the field, and flags override the record
+    (`experiments.controller_for`)."""
+    from coopjax import experiments as E
+
+    path = tmp_path / "tuned.json"
+    G.save_gains(G.table_i(2), path, controller={"allocation": "torque_weighted", "law": "freeze"})
+    assert G.gains_to_dict(G.load_gains(path, n_arms=2)) == G.gains_to_dict(G.table_i(2))
+    assert G.load_controller(path) == {"allocation": "torque_weighted", "law": "freeze"}
+    ran = E.controller_for(str(path))
+    assert (ran.allocation, ran.law) == ("torque_weighted", "freeze")
+    ran = E.controller_for(str(path), law="sigma", allocation=None, r_on=0.8)
+    assert (ran.allocation, ran.law, ran.r_on) == ("torque_weighted", "sigma", 0.8)
+    assert E.controller_for("table_i") == E.Variant()  # the paper's sets record no controller
+    plain = tmp_path / "plain.json"
+    G.save_gains(G.table_i(2), plain)
+    assert G.load_controller(plain) == {} and "controller" not in json.loads(plain.read_text())
+    values = json.loads(path.read_text())
+    for record, message in (("torque_weighted", r"gains.controller must be an object"),
+                            ({"allocation": "torque_weighted", "gain": "x"}, r"gains.controller must be an object"),
+                            ({"law": 3}, r"gains.controller must be an object")):
+        path.write_text(json.dumps(values | {"controller": record}))
+        with pytest.raises(ValueError, match=f"gains file {path}: {message}"):
+            G.load_controller(path)
+        with pytest.raises(ValueError, match=message):
+            G.load_gains(path)
+    path.write_text(json.dumps(values | {"controller": {"law": "clamp"}}))
+    with pytest.raises(ValueError, match=r"controller: adaptive_law \(--law\) must be one of"):
+        E.controller_for(str(path))
+
+
+def test_the_shipped_robust_controller_is_one_file():
+    """`--gains robust`: the torque-weighted allocation with the freeze law and its tuned
+    numbers, valid gains for two arms; every name --gains takes is listed in its errors."""
+    from coopjax import experiments as E
+
+    robust = E.named_gains("robust")
+    assert G.validate(robust, n_arms=2) is not None and 0 <= float(robust.r_on) < 1
+    ran = E.controller_for("robust")
+    assert (ran.allocation, ran.law, ran.effort_scale) == ("torque_weighted", "freeze", 1.0)
+    assert E.gain_names() == ["sigma_500", "table_i", "robust"]
+    with pytest.raises(ValueError, match=r"--gains must be one of \['sigma_500', 'table_i', 'robust'\]"):
+        E.named_gains("robustt")

@@ -403,6 +403,8 @@ def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
         assert (tmp_path / "whole" / name).stat().st_size > 0, name
     assert (tmp_path / "whole" / "gains.json").read_text() == (tmp_path / "split" / "gains.json").read_text()
     best = Gn.load_gains(tmp_path / "whole" / "gains.json", n_arms=2)
+    # a tuned controller is one file: the gains record the allocation and the law they were tuned for
+    assert Gn.load_controller(tmp_path / "whole" / "gains.json") == {"allocation": "pinv", "law": "sigma"}
     assert all(np.all(np.isfinite(np.asarray(getattr(best, f)))) for f in Gn.FIELDS)
     losses = [r["loss"] for r in whole.history if r["loss"] is not None]
     assert len(losses) == config.steps and all(np.isfinite(losses))
@@ -440,9 +442,32 @@ def test_a_run_out_of_time_budget_validates_where_it_stops_and_resumes(tmp_path)
     assert drop(resumed.history)[2:] == drop(whole.history)[2:]
 
 
+def test_a_share_of_the_people_is_drawn_past_the_training_ranges():
+    """beyond_share: round(share n) of a step's n people come from the ranges past the
+    training ones (after the others, from their own seed); share 0 is the plain sampler."""
+    from coopjax import montecarlo as MC
+    from coopjax.tuning.config import beyond_seed
+    from coopjax.tuning.run import population
+
+    ranges = MC.SamplerRanges()
+    plain = population(_config(), 11, 8, ranges, np.float64)
+    want = MC.sample_scenarios(11, 8, ranges, dtype=np.float64)
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(want)))
+    mixed = population(_config(beyond_share=0.4), 11, 8, ranges, np.float64)  # 3 of 8
+    inside = MC.sample_scenarios(11, 5, ranges, dtype=np.float64)
+    past = MC.sample_scenarios(beyond_seed(11), 3, MC.RANGE_PRESETS["beyond"], dtype=np.float64)
+    np.testing.assert_array_equal(mixed.human.follow_time, np.concatenate([inside.human.follow_time,
+                                                                           past.human.follow_time]))
+    assert np.asarray(mixed.human.follow_time).shape == (8,) and float(np.max(past.human.follow_time)) > 0.08
+
+
 def test_bad_runs_and_checkpoints_are_refused(tmp_path):
     with pytest.raises(ValueError, match=r"lr \(--lr\) must be > 0"):
         _config(lr=0.0)
+    with pytest.raises(ValueError, match=r"beyond_share \(--beyond-share\) must be a number in \[0, 1\]"):
+        _config(beyond_share=1.5)
+    with pytest.raises(ValueError, match=r"delay_ticks \(--delay-ticks\) must be an integer >= 0"):
+        _config(delay_ticks=-1)
     with pytest.raises(ValueError, match=r"batch \(--batch\) must be an integer >= 1"):
         _config(batch=0)
     with pytest.raises(ValueError, match=r"objective \(--objective\) must be one of"):

@@ -10,7 +10,7 @@ import optax
 
 from coopjax import experiments as E
 from coopjax import gains as Gn
-from coopjax._checks import is_integer
+from coopjax._checks import is_integer, is_real
 from coopjax.objective import Objective
 from coopjax.tuning import es as ES
 from coopjax.tuning import estimators as Est
@@ -51,6 +51,10 @@ class TuneConfig:
     (`GainSpace`).  schedule: the knots of a gain schedule of σ, Γ_d and Γ_K over the
     saturation ratio (`saturation.scheduled_gains`), tuned with the gains from zero offsets
     (0: none, or the initial gains' own schedule if they have one).
+    beyond_share: the share of every step's people (and of the validation people) drawn past
+    the training ranges (`montecarlo.RANGE_PRESETS["beyond"]`), the rest inside them, so that
+    the tuned gains must hold on both.  delay_ticks: control ticks between a measurement and
+    its torque for every person of the run (`LoopConfig.delay_ticks`).
     """
 
     init: str = "sigma_500"
@@ -94,6 +98,8 @@ class TuneConfig:
     k_max: float | None = None
     proj_tol: float | None = None
     schedule: int = 0
+    beyond_share: float = 0.0
+    delay_ticks: int = 0
 
     @property
     def variant(self) -> E.Variant:
@@ -110,6 +116,9 @@ class TuneConfig:
         if not (is_integer(self.schedule) and (self.schedule == 0 or self.schedule >= 2)):
             raise ValueError(f"schedule (--schedule) must be 0 (no schedule) or an integer >= 2 (its knots), "
                              f"got {self.schedule!r}")
+        if not (is_real(self.beyond_share) and 0.0 <= self.beyond_share <= 1.0):
+            raise ValueError(f"beyond_share (--beyond-share) must be a number in [0, 1], got {self.beyond_share!r}")
+        checks.append(("delay_ticks (--delay-ticks)", self.delay_ticks, 0))
         for name, value, low in checks:
             if not (is_integer(value) and value >= low):
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
@@ -170,6 +179,11 @@ def training_seed(seed: int, step: int) -> int:
     return int(np.random.SeedSequence([seed, step, 0x7475]).generate_state(1, np.uint32)[0])
 
 
+def beyond_seed(seed: int) -> int:
+    """The seed of the people past the training ranges drawn beside those of `seed`."""
+    return int(np.random.SeedSequence([seed, 0x6279]).generate_state(1, np.uint32)[0])
+
+
 def directions_seed(seed: int, step: int) -> int:
     """The seed of the zeroth-order directions of training step `step`."""
     return int(np.random.SeedSequence([seed, step, 0x7a6f]).generate_state(1, np.uint32)[0])
@@ -180,11 +194,11 @@ def _ticks(seconds: float, dt: float) -> int:
 
 
 def initial_gains(init: str, dtype) -> Gn.Gains:
-    """--init: a gain set of `experiments.gain_sets` or a gains JSON file (two arms)."""
+    """--init: a gain set by name (`experiments.gain_names`) or a gains JSON file (two arms)."""
     try:
         return E.named_gains(init, dtype)
     except ValueError as err:
         if "--gains must be one of" in str(err):
-            raise ValueError(f"--init must be one of {sorted(E.gain_sets(dtype))} or a gains .json file, "
+            raise ValueError(f"--init must be one of {E.gain_names()} or a gains .json file, "
                              f"got {init!r}") from None
         raise

@@ -27,8 +27,8 @@ from coopjax._xla import compile_seconds
 from coopjax.tuning import es as ES
 from coopjax.tuning import estimators as Est
 from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
-from coopjax.tuning.config import (TuneConfig, _ticks, default_optimizer, directions_seed, initial_gains,
-                                   training_seed)
+from coopjax.tuning.config import (TuneConfig, _ticks, beyond_seed, default_optimizer, directions_seed,
+                                   initial_gains, training_seed)
 from coopjax.tuning.engine import Engine
 from coopjax.tuning.programs import margin_penalty_program, margins
 from coopjax.tuning.space import GainSpace
@@ -92,7 +92,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     ranges = MC.SamplerRanges() if ranges is None else ranges
     dtype = B.float_dtype(config.dtype)
     variant = config.variant
-    setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant)
+    setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant, config=RO.LoopConfig(delay_ticks=config.delay_ticks))
     dt = setup.config.controller.dt
     space = gain_space(config, dt, dtype)
     objective = config.make_objective()
@@ -121,7 +121,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         state = RunState(theta0, opt0, 0, theta0, float("inf"), -1, [])
     outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=False)
     outputs.write_json(out / "config.json", config.to_json() | {"n_params": space.size})
-    val_people = MC.sample_scenarios(config.val_seed, config.val_n, ranges, dtype=dtype)
+    val_people = population(config, config.val_seed, config.val_n, ranges, dtype)
     scenario_s = state.history[-1]["scenario_seconds"] if state.history else 0.0
     wall0 = time.perf_counter() - (state.history[-1]["wall_s"] if state.history else 0.0)
     compile0 = compile_seconds() - ((state.history[-1].get("compile_s") or 0.0) if state.history else 0.0)
@@ -149,7 +149,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
             if v["val_loss"] < state.best_score:
                 state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
         if k < config.steps and not stopping:
-            people = MC.sample_scenarios(training_seed(config.seed, k), config.batch, ranges, dtype=dtype)
+            people = population(config, training_seed(config.seed, k), config.batch, ranges, dtype)
             if config.method == "cmaes":
                 es = state.opt_state
                 row |= es_generation(engine, es, k, people, horizon)
@@ -195,6 +195,17 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     return state
 
 
+def population(config: TuneConfig, seed: int, n: int, ranges: MC.SamplerRanges, dtype) -> RO.Scenario:
+    """n people of `seed`: round(config.beyond_share n) of them past the training ranges
+    (`montecarlo.RANGE_PRESETS["beyond"]`, from `beyond_seed(seed)`), after the others (in
+    `ranges`).  With no share, the people of `montecarlo.sample_scenarios(seed, n, ranges)`."""
+    n_beyond = int(round(config.beyond_share * n))
+    parts = [MC.sample_scenarios(seed, n - n_beyond, ranges, dtype=dtype)] if n > n_beyond else []
+    if n_beyond:
+        parts.append(MC.sample_scenarios(beyond_seed(seed), n_beyond, MC.RANGE_PRESETS["beyond"], dtype=dtype))
+    return parts[0] if len(parts) == 1 else B.concatenate(parts)
+
+
 def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:
     """The tuned variable of a run: its initial gains (with the variant's numbers and, with
     config.schedule, a schedule of zero offsets) and how θ maps to them."""
@@ -207,7 +218,7 @@ def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:
 def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace) -> list[Path]:
     """gains.json (best on validation), history.csv, learning_curve.png, summary.md."""
     best = space.gains(state.best_theta)
-    Gn.save_gains(best, out / "gains.json")
+    Gn.save_gains(best, out / "gains.json", controller={"allocation": config.allocation, "law": config.law})
 
     def write_csv(f):
         w = csv.DictWriter(f, fieldnames=HISTORY_KEYS)

@@ -1,0 +1,62 @@
+"""Gradient against CMA-ES on the robust controller at each size: one table and one figure.
+
+Reads the tuning runs of `tuning/robust/run.sh` (gradient_N/ and cmaes_N/ for each size N
+that ran) and writes race.md (per run: search time, steps, scenario-seconds, compile time,
+the best held-out validation loss and its attitude statistics, and per size the gradient's
+loss relative to CMA-ES's) and race.png (`coopjax.plots.tuners_against_cost`: validation
+loss against scenario-seconds and against search time).
+
+    python tuning/robust/race.py [DIR]      (default tuning/robust)
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+from coopjax import plots
+
+TUNERS = ("gradient", "cmaes")
+
+
+def read_history(run: Path) -> list[dict]:
+    with open(run / "history.csv", newline="") as f:
+        return [{k: (float(v) if v not in ("", None) else None) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def best_row(history: list[dict]) -> dict:
+    validated = [r for r in history if r.get("val_loss") is not None]
+    return min(validated, key=lambda r: r["val_loss"])
+
+
+def sizes(folder: Path) -> list[int]:
+    found = {int(p.name.split("_")[1]) for p in folder.glob("*_*") if p.is_dir() and (p / "history.csv").exists()
+             and p.name.split("_")[0] in TUNERS and p.name.split("_")[1].isdigit()}
+    return sorted(n for n in found if all((folder / f"{t}_{n}" / "history.csv").exists() for t in TUNERS))
+
+
+def main(folder: Path) -> str:
+    lines = ["| numbers | tuner | search (s) | steps | scenario-seconds | compile (s) | best validation loss (step) "
+             "| validation attitude median / CVaR10 (mrad) | gradient against CMA-ES |", "|" + " --- |" * 9]
+    runs = {}
+    for n in sizes(folder):
+        best = {}
+        for tuner in TUNERS:
+            history = read_history(folder / f"{tuner}_{n}")
+            runs[f"{tuner}, {n} numbers"] = history
+            last, b = history[-1], best_row(history)
+            best[tuner] = b["val_loss"]
+            ratio = f"{100 * (best['gradient'] / best['cmaes'] - 1):+.1f}%" if tuner == "cmaes" else ""
+            lines.append(f"| {n} | {tuner} | {last['wall_s'] - (last['compile_s'] or 0):.0f} | {int(last['step'])} | "
+                         f"{last['scenario_seconds']:,.0f} | {last['compile_s'] or 0:.0f} | {b['val_loss']:.4f} "
+                         f"({int(b['step'])}) | {1e3 * b['val_att_p50']:.1f} / {1e3 * b['val_att_cvar10']:.1f} | "
+                         f"{ratio} |")
+    plots.tuners_against_cost(runs, folder / "race.png")
+    text = "\n".join(lines) + "\n"
+    (folder / "race.md").write_text(text)
+    return text
+
+
+if __name__ == "__main__":
+    print(main(Path(sys.argv[1] if len(sys.argv) > 1 else "tuning/robust")))

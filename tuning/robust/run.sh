@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The robust controller tuned: the torque-weighted allocation with the freeze law (r_on tuned
+# with the gains), gradient against CMA-ES at equal search time (after compilation), the two
+# side by side, one core each.  Every step trains on 8 fresh people over 5 s, half of them
+# past the training ranges, all with one tick of delay, scored by the CVaR of the worst
+# quarter; every 5 steps both validate on the same 16 held-out people (the same mix, 20 s).
+#   bash tuning/robust/run.sh PHASE     (each phase resumes what is already there)
+#   tune127   127 numbers (--schedule 5 --no-tie): gradient_127/, cmaes_127/
+#   tune13    13 numbers (--tie, no schedule): gradient_13/, cmaes_13/
+#   tune652   652 numbers (--schedule 40 --no-tie): gradient_652/, cmaes_652/
+#   heldout   each tuned set of tune127 on 64 people in the training ranges (seed 77) and
+#             32 past them with one tick of delay (seed 78), 20 s, with and without the laws
+#   table     the held-out comparison and the tuners' curves (`coopjax compare`)
+# BUDGET (s of search per tuner) defaults to 900 for tune127 and 600 for the others.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+D=tuning/robust
+common=(--init table_i --allocation torque_weighted --law freeze --objective cvar --alpha 0.25
+        --beyond-share 0.5 --delay-ticks 1 --batch 8 --horizon 5 --steps 100 --val-n 16 --val-every 5 --quiet)
+run() {  # run NAME CORE BUDGET [flags]
+  local out=$D/$1 core=$2 budget=$3
+  shift 3
+  if [ -f "$out/gains.json" ] && grep -q '"complete": true' "$out/manifest.json" 2>/dev/null; then return 0; fi
+  if [ -f "$out/checkpoint.npz" ]; then taskset -c "$core" coopjax tune "${common[@]}" --time-budget "$budget" "$@" --resume "$out"
+  else taskset -c "$core" coopjax tune "${common[@]}" --time-budget "$budget" "$@" --out "$out"; fi
+}
+pair() {  # pair SIZE BUDGET [flags]: both tuners at once
+  local size=$1 budget=$2
+  shift 2
+  run gradient_$size 0 "$budget" --warmup 1 "$@" > $D/gradient_$size.log 2>&1 &
+  run cmaes_$size 1 "$budget" --method cmaes "$@" > $D/cmaes_$size.log 2>&1 &
+  wait
+}
+heldout() {  # heldout RUN: both populations of the held-out report
+  local g=$D/$1/gains.json
+  [ -f "$D/$1/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$g" --quiet --out "$D/$1/heldout"
+  [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
+    --gains "$g" --quiet --out "$D/$1/beyond"
+}
+case "${1:?phase: tune127, tune13, tune652, heldout or table}" in
+  tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
+  tune13) pair 13 "${BUDGET:-600}" --tie ;;
+  tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
+  heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
+  table) entries=()
+         for r in gradient_127 cmaes_127; do entries+=(--entry "$r=$D/$r/heldout,$D/$r"); done
+         coopjax compare "${entries[@]}" --margin-n 4 --out $D/table ;;
+  *) echo "unknown phase $1" >&2; exit 2 ;;
+esac
