@@ -6,6 +6,7 @@
 # quarter; every 5 steps both validate on the same 16 held-out people (the same mix, 20 s).
 #   bash tuning/robust/run.sh PHASE     (each phase resumes what is already there)
 #   tune127   127 numbers (--schedule 5 --no-tie): gradient_127/, cmaes_127/
+#   blend127  the same with the blend of the first- and zeroth-order gradients (core 1): blend_127/
 #   tune13    13 numbers (--tie, no schedule): gradient_13/, cmaes_13/
 #   tune652   652 numbers (--schedule 40 --no-tie): gradient_652/, cmaes_652/
 #   heldout   each tuned set of tune127 on 64 people in the training ranges (seed 77) and
@@ -27,7 +28,7 @@ run() {  # run NAME CORE BUDGET [flags]
 pair() {  # pair SIZE BUDGET [flags]: both tuners at once
   local size=$1 budget=$2
   shift 2
-  run gradient_$size 0 "$budget" --warmup 1 "$@" > $D/gradient_$size.log 2>&1 &
+  run gradient_$size 0 "$budget" --warmup 1 --window 1 "$@" > $D/gradient_$size.log 2>&1 &
   run cmaes_$size 1 "$budget" --method cmaes "$@" > $D/cmaes_$size.log 2>&1 &
   wait
 }
@@ -39,6 +40,8 @@ heldout() {  # heldout RUN: both populations of the held-out report
 }
 case "${1:?phase: tune127, tune13, tune652, heldout or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
+  blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
+              > $D/blend_127.log 2>&1 ;;
   tune13) pair 13 "${BUDGET:-600}" --tie ;;
   tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Which controller to use: the allocations and laws on 32 people past the training ranges
+# (seed 301, one tick of delay) and 32 inside them (seed 302), 20 s, float64, each person with
+# and without the adaptive laws; σ = 500 unless the row says Table I or robust.  Every run is
+# skipped once written; PAR runs side by side (default 2, one per core).
+#   bash tuning/robust/controllers.sh [run|table]     (docs/saturation.md shows the table)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+D=tuning/robust/controllers
+PAR=${PAR:-2}
+beyond="--seed 301 --ranges beyond --delay-ticks 1"
+inside="--seed 302"
+rows() {  # NAME|FLAGS
+  cat <<ROWS
+beyond__pinv__sigma|$beyond --allocation pinv --law sigma
+beyond__torque_weighted__sigma|$beyond --allocation torque_weighted --law sigma
+beyond__torque_weighted__projection|$beyond --allocation torque_weighted --law projection
+beyond__torque_weighted__augmented|$beyond --allocation torque_weighted --law augmented
+beyond__torque_weighted__freeze|$beyond --allocation torque_weighted --law freeze
+beyond__pinv__freeze|$beyond --allocation pinv --law freeze
+beyond__table_i__torque_weighted__freeze|$beyond --gains table_i --allocation torque_weighted --law freeze
+beyond__robust|$beyond --gains robust
+inside__torque_weighted__freeze|$inside --allocation torque_weighted --law freeze
+inside__table_i__torque_weighted__freeze|$inside --gains table_i --allocation torque_weighted --law freeze
+inside__robust|$inside --gains robust
+ROWS
+}
+case "${1:-run}" in
+  run)
+    mkdir -p $D
+    while IFS='|' read -r name flags; do
+      [ -f "$D/$name/montecarlo.json" ] && continue
+      coopjax montecarlo --n 32 $flags --quiet --out "$D/$name" > "$D/$name.log" 2>&1 &
+      while [ "$(jobs -rp | wc -l)" -ge "$PAR" ]; do wait -n || true; done
+    done < <(rows)
+    wait ;;
+  table) python tuning/robust/controllers_table.py $D ;;
+  *) echo "unknown phase $1" >&2; exit 2 ;;
+esac
