@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Which controller to use: the allocations and laws on 32 people past the training ranges
-# (seed 301, one tick of delay) and 32 inside them (seed 302), 20 s, float64, each person with
+# Which controller to use: the allocations and laws on N people (default 32) past the training ranges
+# (seed 301, one tick of delay) and N inside them (seed 302), 20 s, float64, each person with
 # and without the adaptive laws; σ = 500 unless the row says Table I or robust.  Every run is
 # skipped once written; PAR runs side by side (default 2, one per core).
 #   bash tuning/robust/controllers.sh [run|table]     (docs/saturation.md shows the table)
@@ -8,6 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 D=tuning/robust/controllers
 PAR=${PAR:-2}
+N=${N:-32}
 beyond="--seed 301 --ranges beyond --delay-ticks 1"
 inside="--seed 302"
 rows() {  # NAME|FLAGS
@@ -30,7 +31,7 @@ case "${1:-run}" in
     mkdir -p $D
     while IFS='|' read -r name flags; do
       [ -f "$D/$name/montecarlo.json" ] && continue
-      coopjax montecarlo --n 32 $flags --quiet --out "$D/$name" > "$D/$name.log" 2>&1 &
+      coopjax montecarlo --n "$N" $flags --quiet --out "$D/$name" > "$D/$name.log" 2>&1 &
       while [ "$(jobs -rp | wc -l)" -ge "$PAR" ]; do wait -n || true; done
     done < <(rows)
     wait ;;

@@ -1,9 +1,9 @@
 """Gradient against CMA-ES on the robust controller at each size: one table and one figure.
 
 Reads the tuning runs of `tuning/robust/run.sh` (gradient_N/ and cmaes_N/ for each size N
-that ran) and writes race.md (per run: search time, steps, scenario-seconds, compile time,
-the best held-out validation loss and its attitude statistics, and per size the gradient's
-loss relative to CMA-ES's) and race.png (`coopjax.plots.tuners_against_cost`: validation
+that ran, and blend_N/ where it ran) and writes race.md (per run: search time, steps, scenario-seconds, compile time,
+the best held-out validation loss and its attitude statistics, and each gradient run's best
+loss relative to CMA-ES's at the same size) and race.png (`coopjax.plots.tuners_against_cost`: validation
 loss against scenario-seconds and against search time).
 
     python tuning/robust/race.py [DIR]      (default tuning/robust)
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from coopjax import plots
 
-TUNERS = ("gradient", "cmaes")
+TUNERS = ("gradient", "blend", "cmaes")  # blend: the gradient method with --estimator blend
 
 
 def read_history(run: Path) -> list[dict]:
@@ -31,23 +31,23 @@ def best_row(history: list[dict]) -> dict:
 
 
 def sizes(folder: Path) -> list[int]:
-    found = {int(p.name.split("_")[1]) for p in folder.glob("*_*") if p.is_dir() and (p / "history.csv").exists()
-             and p.name.split("_")[0] in TUNERS and p.name.split("_")[1].isdigit()}
-    return sorted(n for n in found if all((folder / f"{t}_{n}" / "history.csv").exists() for t in TUNERS))
+    """The sizes N with both gradient_N/ and cmaes_N/ finished."""
+    found = {int(p.name.split("_")[1]) for p in folder.glob("*_*") if p.is_dir() and p.name.split("_")[1].isdigit()}
+    return sorted(n for n in found if all((folder / f"{t}_{n}" / "history.csv").exists() for t in ("gradient", "cmaes")))
 
 
 def main(folder: Path) -> str:
     lines = ["| numbers | tuner | search (s) | steps | scenario-seconds | compile (s) | best validation loss (step) "
-             "| validation attitude median / CVaR10 (mrad) | gradient against CMA-ES |", "|" + " --- |" * 9]
+             "| validation attitude median / CVaR10 (mrad) | loss against CMA-ES's |", "|" + " --- |" * 9]
     runs = {}
     for n in sizes(folder):
-        best = {}
-        for tuner in TUNERS:
+        tuners = [t for t in TUNERS if (folder / f"{t}_{n}" / "history.csv").exists()]
+        cmaes = best_row(read_history(folder / f"cmaes_{n}"))["val_loss"]
+        for tuner in tuners:
             history = read_history(folder / f"{tuner}_{n}")
             runs[f"{tuner}, {n} numbers"] = history
             last, b = history[-1], best_row(history)
-            best[tuner] = b["val_loss"]
-            ratio = f"{100 * (best['gradient'] / best['cmaes'] - 1):+.1f}%" if tuner == "cmaes" else ""
+            ratio = "" if tuner == "cmaes" else f"{100 * (b['val_loss'] / cmaes - 1):+.1f}%"
             lines.append(f"| {n} | {tuner} | {last['wall_s'] - (last['compile_s'] or 0):.0f} | {int(last['step'])} | "
                          f"{last['scenario_seconds']:,.0f} | {last['compile_s'] or 0:.0f} | {b['val_loss']:.4f} "
                          f"({int(b['step'])}) | {1e3 * b['val_att_p50']:.1f} / {1e3 * b['val_att_cvar10']:.1f} | "
