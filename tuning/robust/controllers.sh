@@ -35,6 +35,6 @@ case "${1:-run}" in
       while [ "$(jobs -rp | wc -l)" -ge "$PAR" ]; do wait -n || true; done
     done < <(rows)
     wait ;;
-  table) python tuning/robust/controllers_table.py $D ;;
+  table) python tuning/robust/controllers_table.py $(rows | cut -d'|' -f1 | sed "s|^|$D/|") | tee $D/table.md ;;
   *) echo "unknown phase $1" >&2; exit 2 ;;
 esac
