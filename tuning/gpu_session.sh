@@ -28,7 +28,7 @@ once() {  # once OUTPUT LOG CMD...: run CMD unless OUTPUT exists
   [ -e "$out" ] && return 0
   mark "start $(basename $out)"; "$@" > "$log" 2>&1; mark "exit $? $(basename $out)"
 }
-has_gains() { python3 -c "import sys; from coopjax import experiments; sys.exit(0 if '$1' in experiments.gain_sets() else 1)" 2>/dev/null; }
+has_gains() { python3 -c "import sys; from coopjax import experiments; sys.exit(0 if '$1' in experiments.gain_names() else 1)" 2>/dev/null; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $T
 python3 -c 'import jax; print(jax.__version__, jax.devices())' | tee -a $T; nproc >> $T
 ( while sleep 20; do echo "$(date -u +%T) $(nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv,noheader)" >> $S/smi.txt; snap; done ) & loop=$!
