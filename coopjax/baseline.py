@@ -111,7 +111,8 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torqu
     x_dot = W v, Ẇv, y of (9), f̂_H of (5), τ by the closed form (14) (or, with
     config.allocation "torque_weighted", f from the KKT system of `torque_weighted_wrench`
     and τ = J_R^T f + u_R, falling back to the paper's G^+ where an arm's J_i has a singular
-    value at or below config.min_singular_value, as the JAX tick), h of (10) and the forward-Euler step of e_I, d̂, K̂
+    value at or below config.min_singular_value, as the JAX tick), h of (10) and the
+    forward-Euler step of e_I, d̂, K̂
     (σ-modification, spec §7, with the gain schedule (S1) where the gains have one; the
     windup remedies of `coopjax.saturation` are JAX only).
     Where T_L or J_R^p is singular the tick returns the static hold J_R^T G^+ b_L + b_R and
@@ -167,8 +168,8 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torqu
     lifted_t = _block_diag(np.eye(3), t_l)
     jt_gp = m["robot_jacobian"].T @ grasp_pinv
     # the tick's fallback: an arm's J_i with a singular value at or below the threshold takes G^+
-    arm_rows = m["robot_jacobian"].reshape(n, 6, -1)
-    allocation_ok = all(np.linalg.svd(j, compute_uv=False).min() > config.min_singular_value for j in arm_rows)
+    allocation_ok = not weighted or all(np.linalg.svd(j, compute_uv=False).min() > config.min_singular_value
+                                        for j in m["robot_jacobian"].reshape(n, 6, -1))
     if weighted and allocation_ok:
         u_load = big_m @ lifted_t @ y[:6] + b_l - human_grasp @ f_hat_h
         u_robot = m["robot_inertia"] @ np.linalg.pinv(jac_p) @ y[6:] + m["robot_bias"]
@@ -203,7 +204,7 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torqu
     if not (np.all(np.isfinite(tau)) and all(np.all(np.isfinite(a)) for a in new)):
         return np.where(np.isfinite(hold), hold, 0.0), keep, {"e_p": e_p, "f_hat_h": f_hat_h, "h": h, "ok": False}
     return tau, new, {"e_p": e_p, "f_hat_h": f_hat_h, "h": h, "wrench": wrench, "ok": True,
-                      "allocation_ok": allocation_ok or not weighted}
+                      "allocation_ok": allocation_ok}
 
 
 def _x(m):

@@ -75,18 +75,25 @@ def _add_variant_flags(p) -> None:
 
 
 VARIANT_FLAGS = ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS)
+GAINS_HELP = ("sigma_500 (default), table_i, robust (the shipped robust controller: its allocation and law too, "
+              "unless flags set them), or a gains .json file")
+
+
+def _variant_flags(args) -> dict:
+    """The controller variant's flags the user gave ({field: value})."""
+    return {k: getattr(args, k) for k in VARIANT_FLAGS if getattr(args, k) is not None}
 
 
 def _variant(args) -> experiments.Variant | None:
     """The `Variant` the flags name, or None where no flag was given."""
-    given = {k: getattr(args, k) for k in VARIANT_FLAGS if getattr(args, k) is not None}
+    given = _variant_flags(args)
     return experiments.Variant(**given) if given else None
 
 
 def _controller(args, gains: str) -> experiments.Variant:
     """The controller that runs gain set `gains`: the allocation and law its file records,
     each flag given overriding it (`experiments.controller_for`)."""
-    return experiments.controller_for(gains, **{k: getattr(args, k) for k in VARIANT_FLAGS})
+    return experiments.controller_for(gains, **_variant_flags(args))
 
 
 def cmd_scene(args) -> int:
@@ -175,8 +182,7 @@ def cmd_tune(args) -> int:
         estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale, diverged_score=args.diverged_score,
         windup_weight=args.windup_weight, es_sigma=args.es_sigma, schedule=args.schedule,
         beyond_share=args.beyond_share, delay_ticks=args.delay_ticks,
-        **(experiments.recorded_controller(args.init)
-           | {k: v for k, v in vars(args).items() if k in VARIANT_FLAGS and v is not None}))
+        **(experiments.recorded_controller(args.init) | _variant_flags(args)))
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
     state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
@@ -339,8 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sampler seed (the same seed gives the same batch)")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
                    help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
-    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, robust (the shipped robust controller: "
-                   "its allocation and law too, unless flags set them), or a gains .json file")
+    p.add_argument("--gains", default="sigma_500", help=GAINS_HELP)
     p.add_argument("--cases", choices=("both", "with", "without"), default="both",
                    help="run each person with and/or without the adaptive laws (default both)")
     p.add_argument("--ranges", choices=sorted(montecarlo.RANGE_PRESETS), default="training",
@@ -384,8 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--case", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}")
     p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed)")
     p.add_argument("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0)")
-    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, robust (the shipped robust controller: "
-                   "its allocation and law too, unless flags set them), or a gains .json file")
+    p.add_argument("--gains", default="sigma_500", help=GAINS_HELP)
     p.add_argument("--adaptive", choices=("both", "with", "without"), default="both",
                    help="with and without the adaptive laws side by side (default), or one of them")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
@@ -400,8 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("export", help="the controller tick with its gains as a jax.export program for a real-time loop")
-    p.add_argument("--gains", default="sigma_500", help="sigma_500 (default), table_i, robust (the shipped robust controller: "
-                   "its allocation and law too, unless flags set them), or a gains .json file")
+    p.add_argument("--gains", default="sigma_500", help=GAINS_HELP)
     p.add_argument("--adaptive", choices=("with", "without"), default="with",
                    help="with (default) or without the adaptive laws (d̂ and K̂ kept at their priors)")
     p.add_argument("--out", default="export_out", help="output folder (default: export_out)")

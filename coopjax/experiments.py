@@ -79,37 +79,39 @@ def gain_sets(dtype=None) -> dict[str, Gains]:
 SHIPPED_GAINS = {"robust": Path(__file__).parent / "gainsets" / "robust.json"}
 
 
+#: The names of `gain_sets` (so that a name is checked without building the gains).
+PAPER_GAIN_SETS = ("sigma_500", "table_i")
+
+
 def gain_names() -> list[str]:
     """Every name `--gains` takes besides a file: the paper's sets and the shipped ones."""
-    return sorted(gain_sets()) + sorted(SHIPPED_GAINS)
+    return list(PAPER_GAIN_SETS) + sorted(SHIPPED_GAINS)
 
 
-def _gains_file(value: str) -> Path | None:
+def _gains_file(value: str) -> Path:
+    """The gains file of a shipped set's name or of a .json path, or the error naming the
+    names --gains takes."""
     if value in SHIPPED_GAINS:
         return SHIPPED_GAINS[value]
-    return Path(value) if Path(value).suffix == ".json" else None
+    if Path(value).suffix == ".json":
+        return Path(value)
+    raise ValueError(f"--gains must be one of {gain_names()} or a gains .json file, got {value!r}")
 
 
 def named_gains(value: str, dtype=None) -> Gains:
     """A gain set by name (`gain_sets`, `SHIPPED_GAINS`), or a gains JSON file
     (`coopjax.gains.load_gains`)."""
-    sets = gain_sets(dtype)
-    if value in sets:
-        return sets[value]
-    path = _gains_file(value)
-    if path is None:
-        raise ValueError(f"--gains must be one of {gain_names()} or a gains .json file, got {value!r}")
-    return load_gains(path, n_arms=2, dtype=dtype)
+    if value in PAPER_GAIN_SETS:
+        return gain_sets(dtype)[value]
+    return load_gains(_gains_file(value), n_arms=2, dtype=dtype)
 
 
 def recorded_controller(value: str) -> dict[str, str]:
     """The allocation and law a gain set is for: {} for the paper's sets, what a gains file
     records (`coopjax.gains.load_controller`) otherwise."""
-    if value in gain_sets():
+    if value in PAPER_GAIN_SETS:
         return {}
     path = _gains_file(value)
-    if path is None:
-        raise ValueError(f"--gains must be one of {gain_names()} or a gains .json file, got {value!r}")
     record = Gn.load_controller(path)
     try:
         Variant(**record)

@@ -330,8 +330,8 @@ def controller_from_dict(values: dict) -> dict[str, str]:
     if not isinstance(record, dict) or sorted(set(record) - set(CONTROLLER_FIELDS)) \
             or not all(isinstance(v, str) for v in record.values()):
         raise ValueError(f"gains.{CONTROLLER_KEY} must be an object with string entries among "
-                         f"{list(CONTROLLER_FIELDS)}, e.g. {{\"allocation\": \"torque_weighted\", \"law\": \"freeze\"}}, "
-                         f"got {record!r}")
+                         f"{list(CONTROLLER_FIELDS)}, e.g. {{\"allocation\": \"torque_weighted\", "
+                         f"\"law\": \"freeze\"}}, got {record!r}")
     return dict(record)
 
 

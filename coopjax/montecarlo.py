@@ -323,7 +323,8 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
     RMSE the adaptive laws lowered, and the median relative change."""
     n = len(metrics["diverged"])
     keys = [k for k in ("steady_rmse", "transient_rmse", "steady_norm_rmse", "transient_norm_rmse", "max_saturation",
-                        "saturated_share", "fallback_share", "max_abs_torque", "max_arm_weld", "max_f_h") if k in metrics]
+                        "saturated_share", "fallback_share", "max_abs_torque", "max_arm_weld", "max_f_h")
+            if k in metrics]
     values = np.concatenate([np.reshape(np.asarray(metrics[k], float), (n, -1)) for k in keys] or [np.zeros((n, 0))],
                             axis=1)
     finite = np.all(np.isfinite(values), axis=1)  # a diverged scenario is frozen: its metrics stay finite

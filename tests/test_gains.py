@@ -123,6 +123,6 @@ def test_the_shipped_robust_controller_is_one_file():
     assert G.validate(robust, n_arms=2) is not None and 0 <= float(robust.r_on) < 1
     ran = E.controller_for("robust")
     assert (ran.allocation, ran.law, ran.effort_scale) == ("torque_weighted", "freeze", 1.0)
-    assert E.gain_names() == ["sigma_500", "table_i", "robust"]
+    assert E.gain_names() == ["sigma_500", "table_i", "robust"] and list(E.PAPER_GAIN_SETS) == sorted(E.gain_sets())
     with pytest.raises(ValueError, match=r"--gains must be one of \['sigma_500', 'table_i', 'robust'\]"):
         E.named_gains("robustt")

@@ -92,7 +92,8 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     ranges = MC.SamplerRanges() if ranges is None else ranges
     dtype = B.float_dtype(config.dtype)
     variant = config.variant
-    setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant, config=RO.LoopConfig(delay_ticks=config.delay_ticks))
+    setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant,
+                                   config=RO.LoopConfig(delay_ticks=config.delay_ticks))
     dt = setup.config.controller.dt
     space = gain_space(config, dt, dtype)
     objective = config.make_objective()

@@ -33,7 +33,8 @@ def best_row(history: list[dict]) -> dict:
 def sizes(folder: Path) -> list[int]:
     """The sizes N with both gradient_N/ and cmaes_N/ finished."""
     found = {int(p.name.split("_")[1]) for p in folder.glob("*_*") if p.is_dir() and p.name.split("_")[1].isdigit()}
-    return sorted(n for n in found if all((folder / f"{t}_{n}" / "history.csv").exists() for t in ("gradient", "cmaes")))
+    return sorted(n for n in found
+                  if all((folder / f"{t}_{n}" / "history.csv").exists() for t in ("gradient", "cmaes")))
 
 
 def main(folder: Path) -> str:
