@@ -574,46 +574,46 @@ def initial_state(model: ControllerModel) -> ControllerState:
                            eps=jnp.zeros((3, s), dtype))
 
 
-#: Damping of the least-squares Δy, relative to trace(Λ^T Λ), where no exact factorisation
-#: of Λ is at hand (arms whose J_i is not square): a damped solve keeps Δy and its gradient
-#: finite where Λ is rank-deficient, and biases Δy by about this times cond(Λ on its range)².
-DEFICIT_DAMPING = 1e-10
+#: Singular values of Λ at or below this times the largest are zero in Δy = Λ^+ Δτ (the
+#: default of `jnp.linalg.pinv` for a 12 x 12 matrix is 2.7e-14; this leaves room for the
+#: round-off of a structurally rank-deficient Λ and is far below 1 / cond of any Λ met).
+DEFICIT_RTOL = 1e-12
 
 
-def deficit_acceleration(config: ControllerConfig, terms: ModelTerms, meas: Measurements, maps: AllocationMaps,
+def least_norm_solve(a: jax.Array, b: jax.Array, rtol: float = DEFICIT_RTOL) -> jax.Array:
+    """(S,) a^+ b, the least-squares solution of least norm of a x = b; a: (N, S), b: (N,).
+
+    The rank r and a basis of the row space come from an SVD of a held constant
+    (`stop_gradient`, whose own derivative is undefined where singular values repeat, as
+    they do at 0 for a rank-deficient a): with V_r the right singular vectors of the
+    singular values above rtol · s_max and U = a V_r diag(1/s_r), a = U (U^+ a) is a
+    full-rank factorisation, so a^+ = V^+ U^+ with V = U^+ a.  At a itself this is the SVD's
+    pseudo-inverse; its derivative is the pseudo-inverse's along every a of the same rank
+    (the rank of Λ is fixed by the allocation, not by the state)."""
+    _, s, vt = jnp.linalg.svd(jax.lax.stop_gradient(a), full_matrices=False)
+    keep = s > rtol * s[0]
+    basis = vt.T * jnp.where(keep, 1.0 / jnp.where(keep, s, 1.0), 0.0)   # V_r diag(1/s_r), zero columns beyond r
+    u = a @ basis                                                          # (N, k), orthonormal columns at a
+    fill = jnp.diag(jnp.where(keep, 0.0, 1.0)).astype(a.dtype)             # keeps the dropped coordinates at 0
+    gram = u.T @ u + fill
+    v = jnp.linalg.solve(gram, u.T @ a)                                    # U^+ a (k, S)
+    c = jnp.linalg.solve(gram, u.T @ b)                                    # U^+ b (k,)
+    return v.T @ jnp.linalg.solve(v @ v.T + fill, c)
+
+
+def deficit_acceleration(terms: ModelTerms, meas: Measurements, maps: AllocationMaps,
                          deficit: jax.Array) -> jax.Array:
     """(S,) Δy = Λ^+ Δτ, the task acceleration the torque deficit Δτ = τ - τ_c (N,) took
-    away (Λ of `task_inertia`).  0 where the tick's singularity guard trips (T_L or J_R^p
-    singular).
-
-    The paper's allocation with N = S: Λ is square and invertible, Δy solves Λ Δy = Δτ.
-    The torque-weighted allocation re-chooses the internal forces, so τ depends on y only
-    through the load wrench and Λ has rank 6: with every J_i square (N = 6n),
-    Λ = (J_R^T Q) K with K = [M 𝕋_L, G J_R^-T B_R (J_R^p)^+] (6, S), a rank factorisation,
-    so Λ^+ = K^+ (J_R^T Q)^+, the least-squares Δy of least norm (the part of Δτ that only
-    moves internal forces takes no acceleration away).  Otherwise a damped least-squares
-    solve (`DEFICIT_DAMPING`)."""
+    away, with Λ = `task_inertia` of the allocation in use (its fallback's where it fell
+    back): the least-squares Δy of least norm (`least_norm_solve`).  With the paper's
+    allocation and N = S, Λ is square and Δy solves Λ Δy = Δτ; with N > S (three arms,
+    arms of seven joints) Λ is tall; the torque-weighted allocation re-chooses the internal
+    forces, so Λ has rank 6 + N - 6n and the part of Δτ that only moves internal forces
+    takes no acceleration away.  0 where the tick's singularity guard trips (T_L or J_R^p
+    singular)."""
     lam = task_inertia(terms, meas, maps)
     guard = terms.attitude_ok & terms.arm_ok
-    n_joints, s = lam.shape
-    n_wrench = terms.grasp.shape[1]
-    eye = lambda k: jnp.eye(k, dtype=lam.dtype)  # noqa: E731
-    if config.allocation == "pinv" and n_joints == s:
-        dy = jnp.linalg.solve(jnp.where(guard, lam, eye(s)), deficit)
-    elif config.allocation == "torque_weighted" and n_joints == n_wrench:
-        jac = meas.robot_jacobian
-        left = jac.T @ maps.load                                                    # J_R^T Q (N, 6)
-        lifted_rate = eye(6).at[3:, 3:].set(terms.rate)
-        robot = meas.robot_inertia @ terms.jacobian_p_pinv
-        jac_t = jnp.where(guard, jac.T, eye(n_joints))
-        right = jnp.concatenate([terms.load_inertia @ lifted_rate,
-                                 terms.grasp @ jnp.linalg.solve(jac_t, robot)], axis=1)  # K (6, S)
-        v = jnp.linalg.solve(jnp.where(guard, left.T @ left, eye(6)), left.T @ deficit)
-        dy = right.T @ jnp.linalg.solve(jnp.where(guard, right @ right.T, eye(6)), v)
-    else:
-        normal = lam.T @ lam
-        normal = normal + DEFICIT_DAMPING * jnp.trace(normal) * eye(s)
-        dy = jnp.linalg.solve(jnp.where(guard, normal, eye(s)), lam.T @ deficit)
+    dy = least_norm_solve(jnp.where(guard, lam, jnp.eye(*lam.shape, dtype=lam.dtype)), deficit)
     return jnp.where(guard, dy, 0.0)
 
 
@@ -631,7 +631,7 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     The laws (config.adaptive_law, `coopjax.saturation`), from this tick's commanded τ_c:
     "sigma" (10); "freeze" scales h and the integrator's e_P by χ(τ_c); "projection" projects
     the rates of d̂ and vec(K̂) and keeps them on their balls; "augmented" adapts on
-    ẽ = e - ε and advances ε with Δy = Λ^-1 (clip(τ_c) - τ_c).  Each is the "sigma" tick
+    ẽ = e - ε and advances ε with Δy = Λ^+ (clip(τ_c) - τ_c).  Each is the "sigma" tick
     while nothing saturates (and the estimates stay inside their bounds).  Gains with a
     schedule (`Gains.schedule`, any law) adapt with σ, Γ_d and Γ_K at this tick's saturation
     ratio ((S1), `saturation.scheduled_gains`).
@@ -659,7 +659,7 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
         chi = S.freeze_factor(ratio, gains.r_on)
     elif law == "augmented":
         limit = jnp.asarray(torque_limit, tau.dtype)
-        delta_y = deficit_acceleration(config, terms, meas, maps, jnp.clip(tau, -limit, limit) - tau)
+        delta_y = deficit_acceleration(terms, meas, maps, jnp.clip(tau, -limit, limit) - tau)
         _, z2_adapt = backstepping_errors(gains, state.e_int - state.eps[0], e_p - state.eps[1], e_d - state.eps[2])
         eps = S.augmented_error_step(gains, state.eps, delta_y, config.dt)
     h = regressor(terms, model, meas.human_jacobian, z2_adapt, terms.human_ok)

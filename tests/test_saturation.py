@@ -356,7 +356,7 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
         deficit = jnp.clip(tau, -limits, limits) - tau
         assert float(jnp.abs(deficit).max()) > 1.0
         terms, maps, _, _, _ = _maps_and_u((meas, model, gains, state, ref), allocation, HEBI_LIMITS)
-        dy = C.deficit_acceleration(cfg, terms, meas, maps, deficit)
+        dy = C.deficit_acceleration(terms, meas, maps, deficit)
         lam = C.task_inertia(terms, meas, maps)
         if allocation == "pinv":  # square and invertible: Λ Δy = Δτ
             np.testing.assert_allclose(lam @ dy, deficit, rtol=0, atol=1e-9 * float(jnp.abs(deficit).max()))
@@ -372,6 +372,89 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
         e_p, e_d = diag.e_p, diag.e_d
         _, z2t = C.backstepping_errors(gains, state.e_int - eps0[0], e_p - eps0[1], e_d - eps0[2])
         np.testing.assert_allclose(diag.h, C.regressor(terms, model, meas.human_jacobian, z2t), atol=1e-12)
+
+
+# Δy against NumPy's SVD pseudo-inverse of the same Λ, relative to |Δy| (the issue's bound).
+DEFICIT_TOL = 1e-10
+
+
+def _singular_wrist(case):
+    """The case with arm 0's sixth row of J_0 set to its fourth: rank J_0 = 5, J_0^p kept."""
+    jac = np.asarray(case[0].robot_jacobian).copy()
+    jac[5] = jac[3]
+    return (dataclasses.replace(case[0], robot_jacobian=jnp.asarray(jac)),) + tuple(case[1:])
+
+
+def _deficit_case(allocation, joints_per_arm, seed, singular_wrist=False):
+    """(terms, meas, maps, Λ of the allocation in use, a random Δτ (N,)) of a random tick;
+    singular_wrist: `_singular_wrist`, so the torque-weighted allocation falls back to G^+."""
+    case = _case(seed, joints_per_arm)
+    if singular_wrist:
+        case = _singular_wrist(case)
+    n_joints = sum(joints_per_arm)
+    limits = np.random.default_rng(seed).uniform(2.0, 40.0, n_joints)
+    terms, maps, _, _, _ = _maps_and_u(case, allocation, limits)
+    assert bool(terms.arm_ok) and bool(terms.attitude_ok)
+    lam = C.task_inertia(terms, case[0], maps)
+    deficit = jnp.asarray(np.random.default_rng(seed + 100).normal(scale=5.0, size=n_joints))
+    return terms, case[0], maps, lam, deficit
+
+
+@pytest.mark.parametrize("allocation, joints_per_arm, rank", [
+    ("pinv", (6, 6, 6), 15),               # three arms: Λ is 18 x 15
+    ("pinv", (7, 7), 12),                  # two 7-joint arms: 14 x 12
+    ("torque_weighted", (7, 7), 8),        # rank 6 + N - 6n
+    ("torque_weighted", (6, 6), 6),
+    ("torque_weighted", (6, 6, 6), 6),
+])
+def test_augmented_deficit_is_the_least_norm_least_squares_solution(allocation, joints_per_arm, rank):
+    """Δy = Λ^+ Δτ (least squares, least norm) to 1e-10 against an SVD pseudo-inverse,
+    where Λ is square, tall or rank-deficient."""
+    for seed in (60, 61, 62):
+        terms, meas, maps, lam, deficit = _deficit_case(allocation, joints_per_arm, seed)
+        lam_np = np.asarray(lam)
+        sv = np.linalg.svd(lam_np, compute_uv=False)
+        assert int(np.sum(sv > 1e-9 * sv[0])) == rank
+        want = np.linalg.pinv(lam_np, rcond=1e-9) @ np.asarray(deficit)
+        dy = np.asarray(C.deficit_acceleration(terms, meas, maps, deficit))
+        np.testing.assert_allclose(dy, want, rtol=0, atol=DEFICIT_TOL * np.abs(want).max())
+
+
+def test_augmented_deficit_in_the_allocations_fallback_uses_the_fallbacks_task_inertia(tick):
+    """An arm at a wrist singularity: the torque-weighted allocation falls back to G^+, so its
+    Λ is the paper's (square, invertible): Λ Δy = Δτ to round-off, and the tick's ε is the
+    paper-allocation tick's, whose torque is the same."""
+    terms, meas, maps, lam, deficit = _deficit_case("torque_weighted", (6, 6), 63, singular_wrist=True)
+    assert not bool(maps.ok)
+    dy = C.deficit_acceleration(terms, meas, maps, deficit)
+    assert float(jnp.linalg.norm(lam @ dy - deficit)) < 1e-12 * float(jnp.linalg.norm(deficit))
+    meas, model, gains, state, ref = _singular_wrist(_case(63, (6, 6), torque_scale=50.0))
+    limits = jnp.asarray(HEBI_LIMITS)
+    tau_w, new_w, diag_w = tick(_cfg("torque_weighted", "augmented"), model, gains, state, meas, ref, True, limits)
+    tau_p, new_p, _ = tick(_cfg("pinv", "augmented"), model, gains, state, meas, ref, True, limits)
+    assert not bool(diag_w.allocation_ok) and bool(diag_w.ok)
+    assert float(jnp.abs(jnp.clip(tau_p, -limits, limits) - tau_p).max()) > 1.0
+    np.testing.assert_allclose(tau_w, tau_p, rtol=0, atol=ROUND_OFF * float(jnp.abs(tau_p).max()))
+    np.testing.assert_allclose(new_w.eps, new_p.eps, rtol=0, atol=1e-10 * float(jnp.abs(new_p.eps).max()))
+
+
+def test_augmented_deficit_derivative_matches_finite_differences():
+    """The derivative of Δy along a change of the robots' inertia (Λ keeps its rank, 6, under
+    the torque-weighted allocation) against central differences: the SVD held constant in
+    `least_norm_solve` does not cut it."""
+    terms, meas, maps, lam, deficit = _deficit_case("torque_weighted", (6, 6), 64)
+    a = np.random.default_rng(65).normal(size=(12, 12))
+    direction = jnp.asarray(0.1 * (a + a.T))
+
+    def dy_of(t):
+        m = dataclasses.replace(meas, robot_inertia=meas.robot_inertia + t * direction)
+        return C.deficit_acceleration(terms, m, maps, deficit)
+
+    _, tangent = jax.jvp(dy_of, (0.0,), (1.0,))
+    h = 1e-6
+    fd = (dy_of(h) - dy_of(-h)) / (2 * h)
+    assert float(jnp.abs(fd).max()) > 1e-3
+    np.testing.assert_allclose(tangent, fd, rtol=0, atol=1e-6 * float(jnp.abs(fd).max()))
 
 
 # ------------------------------------------------------------------ D: the gain schedule
