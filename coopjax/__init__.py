@@ -8,7 +8,10 @@ The stages, one module each, in the order data flows through them:
 * the controller (``docs/controller.md``, cited as "spec §N"): :mod:`coopjax.load` (the load's
   kinematics and dynamics in RPY, spec §1-2), :mod:`coopjax.gains` (the gain pytree,
   Table I, files), :mod:`coopjax.controller` (one control tick, eqs. (1)-(14)),
-  :mod:`coopjax.saturation` (the adaptive laws' windup remedies, ``docs/saturation.md``);
+  :mod:`coopjax.allocations` (the control allocations (12), one file each) and
+  :mod:`coopjax.laws` (the adaptive laws (10) and their windup remedies, one file each,
+  ``docs/saturation.md``), registries the user's own plug in to (:mod:`coopjax.plugins`,
+  ``docs/extending.md``);
 * the task: :mod:`coopjax.references` (the load reference and the workspace check),
   :mod:`coopjax.human` (the person: stiffness, following, intent);
 * the closed loop: :mod:`coopjax.rollout` (the 100 Hz tick over the 1 kHz plant, one

@@ -4,17 +4,14 @@
 matrix as one scalar expression per component: a product of two quaternions traces to
 about forty JAX operations (an index, a multiply or an add each).  MJX's kinematics makes
 such products for every joint and body of the tree, so on this scene (17 bodies, 27 joints)
-one `mjx.kinematics` traces to 11,716 operations and one `mjx.step` to 21,754.  Every
-program's trace, lowering and XLA compile grow with that count.
+every program's trace, lowering and XLA compile grow with the operation count.
 
 The same polynomials as contractions with constant coefficient tensors (the Hamilton
 product as a bilinear form, the rotation matrix as a quadratic form in the quaternion's
-components: two or three small matrix products each) trace to a handful of operations:
-`mjx.kinematics` to 3,118 and `mjx.step` to 12,302 (mujoco-mjx 3.17).  Each result is the
-same sum of the same products, so it agrees with MJX's to rounding (2.4e-16 on unit
-quaternions in float64; the paper's 20 s cases to 3e-16 rad).  On the 2-core CPU the
-forward chunk program compiles in half the time and runs 1.2 times as fast, the tuner's
-reverse-mode chunk compiles a third sooner (docs/speed.md).
+components: two or three small matrix products each) trace to a handful of operations.
+Each result is the same sum of the same products, so it agrees with MJX's to rounding (the
+tests); the programs compile sooner and run faster (docs/speed.md has the counts and
+times).
 
 `compact_quaternions` puts them in place of MJX's own for the duration of a call (a
 context manager and a decorator).  The plant's two functions whose MJX calls use the helpers

@@ -1,9 +1,9 @@
 """Process-level settings that must be in place before JAX initialises its backends (and
 before MuJoCo picks its OpenGL backend).
 
-XLA's CPU fusion emitters make MJX kinematics exponentially slow in the depth of the
-kinematic tree (measured with jax 0.10: 0.02 s at depth 6, 78 s at depth 9).  Turning them
-off removes the blow-up; the GPU backend is not affected.  Importing :mod:`coopjax` appends
+XLA's CPU fusion emitters make the compile of MJX kinematics exponential in the depth of
+the kinematic tree (docs/speed.md); turning them off removes the blow-up, and the GPU
+backend is not affected.  Importing :mod:`coopjax` appends
 the flag to ``XLA_FLAGS`` unless the user already chose a value for it.
 
 MuJoCo picks its offscreen OpenGL backend from ``MUJOCO_GL`` when it is imported.  With no
@@ -51,8 +51,8 @@ def set_xla_cpu_flags() -> None:
         add_xla_flags(CPU_FUSION_FLAG)
 
 
-#: LLVM's expensive passes off: on the 2-core CPU the main job's program compiles in 40 s
-#: instead of 59 s and runs 8% slower (measured with jaxlib 0.10.2, 2026-12-15).
+#: LLVM's expensive passes off: a program that runs once compiles sooner than it would run
+#: faster (docs/speed.md).
 CPU_FAST_COMPILE_FLAG = "--xla_llvm_disable_expensive_passes=true"
 
 

@@ -88,7 +88,7 @@ def torque_weighted_wrench(jac, grasp, u_load, u_robot, torque_limit):
 
 
 def scheduled_gains(g: dict, ratio: float, dt: float) -> dict:
-    """`coopjax.saturation.scheduled_gains` (S1, S2) in NumPy on the dict of `_np(gains)`."""
+    """`coopjax.laws.schedule.scheduled_gains` (S1, S2) in NumPy on the dict of `_np(gains)`."""
     sched, j = g["schedule"], Gn.N_HUMAN_JOINTS
     n = sched.shape[-1]
     u = min(max(ratio, 0.0), Gn.SCHEDULE_R_MAX) * (n - 1) / Gn.SCHEDULE_R_MAX
@@ -104,6 +104,10 @@ def scheduled_gains(g: dict, ratio: float, dt: float) -> dict:
     return {**g, "sigma": sigma, "gamma_d": rate(g["gamma_d"], w[1:1 + j]), "gamma_k": rate(g["gamma_k"], w[1 + j:])}
 
 
+#: The allocations the NumPy tick implements (`coopjax.allocations` of the same names).
+NUMPY_ALLOCATIONS = ("pinv", "torque_weighted")
+
+
 def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torque_limit=None):
     """The tick of `coopjax.controller.controller_tick` in NumPy: returns (τ (N,),
     (e_I, d̂, K̂) of the next tick, dict of e_p, f_hat_h, h, wrench, ok).
@@ -114,12 +118,16 @@ def controller_tick(config, model, gains, state, meas, ref, adaptive=True, torqu
     value at or below config.min_singular_value, as the JAX tick), h of (10) and the
     forward-Euler step of e_I, d̂, K̂
     (σ-modification, spec §7, with the gain schedule (S1) where the gains have one; the
-    windup remedies of `coopjax.saturation` are JAX only).
+    windup remedies of `coopjax.laws` and the allocations users register are JAX only:
+    refused, naming them).
     Where T_L or J_R^p is singular the tick returns the static hold J_R^T G^+ b_L + b_R and
     keeps the state; where J_H is singular f̂_H = h = 0 (as the JAX tick).
     """
-    if config.adaptive_law != "sigma":
-        raise ValueError(f"the NumPy baseline implements the adaptive law 'sigma' (10), got {config.adaptive_law!r}")
+    if config.law != "sigma":
+        raise ValueError(f"the NumPy baseline implements the adaptive law 'sigma' (10), got {config.law!r}")
+    if config.allocation not in NUMPY_ALLOCATIONS:
+        raise ValueError(f"the NumPy baseline implements the allocations {list(NUMPY_ALLOCATIONS)}, "
+                         f"got {config.allocation!r}")
     weighted = config.allocation == "torque_weighted"
     if weighted and torque_limit is None:
         raise ValueError("the torque-weighted allocation needs torque_limit, the effort limits τ_max (N,)")
@@ -302,7 +310,7 @@ class CLoop:
         d.eq_active[self.idx.human_weld] = bool(person["holds"])
         if controller is None:
             s0 = initial_state(scenario.model)
-            state = ControllerState(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat, s0.eps)))
+            state = ControllerState(*(np.asarray(a) for a in (s0.e_int, s0.d_hat, s0.k_hat, s0.law_state)))
         else:
             state = controller.initial_state()
         follow = d.qpos[self.mu_qpos] + d.qpos[self.delta_qpos]
@@ -326,7 +334,7 @@ class CLoop:
             ref = References(refs["x"][tick], refs["x_dot"][tick], refs["x_ddot"][tick])
             if controller is None:
                 tau, new, diag = controller_tick(ccfg, scenario.model, gains, state, meas, ref, adaptive, self.limit)
-                state = ControllerState(*new, eps=state.eps)
+                state = ControllerState(*new, law_state=state.law_state)
             else:
                 tau, state, diag = controller(meas, ref, state)
 

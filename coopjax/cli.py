@@ -37,7 +37,9 @@ import mujoco
 import numpy as np
 
 from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tuning
-from coopjax import gains as Gn
+from coopjax import allocations as Al
+from coopjax import laws as Lw
+from coopjax import plugins
 from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
 
@@ -56,32 +58,32 @@ def _precision(args) -> str:
 
 def _add_variant_flags(p) -> None:
     """The controller's answer to the effort limits: allocation, adaptive law, effort scale and
-    the windup remedies' numbers (`experiments.Variant`)."""
+    the laws' numbers (`experiments.Variant`), from the registries (`coopjax.allocations`,
+    `coopjax.laws`, with the plug-ins loaded)."""
     g = p.add_argument_group("actuator saturation")
-    g.add_argument("--allocation", help="pinv (default: the paper's f = G^+ u_L) or torque_weighted (the robot "
-                   "wrenches of least torque relative to the effort limits, same load wrench)")
-    g.add_argument("--law", help="adaptive law: sigma (default: the paper's (10)), freeze (conditional adaptation "
-                   "and integration), projection (bounded estimates) or augmented (the augmented error)")
+    g.add_argument("--allocation", choices=Al.names(), help="; ".join(
+        f"{a}: {Al.get(a).summary}" for a in Al.names()))
+    g.add_argument("--law", choices=Lw.names(), help="the adaptive law: " + "; ".join(
+        f"{name}: {Lw.get(name).summary}" for name in Lw.names()))
     g.add_argument("--effort-scale", type=float, help="the arms' effort limits times this (default 1; 10: the "
                    "unsaturated reference)")
-    g.add_argument("--r-on", type=float, help=f"freeze: |τ|/limit where freezing starts, in [0, 1) "
-                   f"(default {Gn.LAW_DEFAULTS['r_on']:g})")
-    g.add_argument("--d-max", type=float,
-                   help=f"projection: bound of |d̂| in N m (default {Gn.LAW_DEFAULTS['d_max']:g})")
-    g.add_argument("--k-max", type=float, help=f"projection: bound of |K̂|_F in N m/rad "
-                   f"(default {Gn.LAW_DEFAULTS['k_max']:g})")
-    g.add_argument("--proj-tol", type=float, help=f"projection: tolerance ε in (0, 1) "
-                   f"(default {Gn.LAW_DEFAULTS['proj_tol']:g})")
-
-
-VARIANT_FLAGS = ("allocation", "law", "effort_scale", *Gn.LAW_FIELDS)
-GAINS_HELP = ("sigma_500 (default), table_i, robust (the shipped robust controller: its allocation and law too, "
-              "unless flags set them), or a gains .json file")
+    for name, number in Lw.all_numbers().items():
+        g.add_argument(number.flag, dest=name, type=float,
+                       help=f"{Lw.law_of_number(name)}: {number.doc} (default {number.default:g})")
+    g.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
+                   help="a .py file or module that registers allocations or laws (read before the other flags)")
 
 
 def _variant_flags(args) -> dict:
-    """The controller variant's flags the user gave ({field: value})."""
-    return {k: getattr(args, k) for k in VARIANT_FLAGS if getattr(args, k) is not None}
+    """The controller variant's flags the user gave ({field: value}; the laws' numbers as
+    {"numbers": {name: value}})."""
+    given = {k: getattr(args, k) for k in ("allocation", "law", "effort_scale") if getattr(args, k, None) is not None}
+    numbers = {k: getattr(args, k) for k in Lw.all_numbers() if getattr(args, k, None) is not None}
+    return given | ({"numbers": numbers} if numbers else {})
+
+
+GAINS_HELP = ("sigma_500 (default), table_i, robust (the shipped robust controller: its allocation and law too, "
+              "unless flags set them), or a gains .json file")
 
 
 def _variant(args) -> experiments.Variant | None:
@@ -265,7 +267,9 @@ def _versus(text: str, variant: experiments.Variant | None) -> experiments.Varia
     if not sep:
         raise ValueError(f"--versus must be ALLOCATION,LAW (e.g. torque_weighted,freeze), got {text!r}")
     base = variant or experiments.Variant()
-    return dataclasses.replace(base, allocation=allocation.strip(), law=law.strip())
+    reads = {n.name for n in Lw.get(law.strip()).numbers}  # the numbers given for the first law that it reads too
+    return dataclasses.replace(base, allocation=allocation.strip(), law=law.strip(),
+                               numbers=tuple((k, v) for k, v in base.numbers if k in reads))
 
 
 def _integers(text: str, flag: str) -> tuple[int, ...]:
@@ -308,6 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
     read from the dataclasses' fields), so a command run as a program can still set XLA's
     flags and the process's cores before JAX starts."""
     parser = argparse.ArgumentParser(prog="coopjax", description=__doc__.split("\n")[0])
+    parser.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
+                        help="a .py file or module that registers allocations or adaptive laws (docs/extending.md)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("scene", help="summarise or rebuild the cooperative scene")
@@ -509,8 +515,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def load_plugins(argv: list[str]) -> None:
+    """Import every ``--plugin MODULE`` of `argv` (anywhere on the line) before the parser is
+    built, so that what they register is among the flags' choices (`coopjax.plugins`)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--plugin", action="append", default=[])
+    known, _ = pre.parse_known_args(argv)
+    for spec in known.plugin:
+        plugins.load(spec)
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        load_plugins(sys.argv[1:] if argv is None else list(argv))
+    except ValueError as err:
+        print(f"coopjax: error: {err}", file=sys.stderr)
+        return 2
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as stop:  # a refused flag (argparse printed why) or --help: the same status, returned
+        return int(stop.code or 0)
     args.own_process = argv is None  # run as a program (not called from Python): it may set process flags
     if args.own_process:
         signal.signal(signal.SIGINT, _on_interrupt)

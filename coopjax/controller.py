@@ -8,20 +8,21 @@ the next controller state and diagnostics.  The stages, in the order of spec §1
 3. `human_wrench_estimate`                  f̂_H                                   (5)
 4. `virtual_control`                        y                                     (9)
 5. `virtual_input`, `allocation_maps`,    u, f = Q u_L + R u_R, τ = J_R^T f + u_R  (9), (12)-(13)
-   `allocate`                               (Q = G^+, R = 0: the paper's f = G^+ u_L;
-                                            or the torque-weighted allocation below)
+   `allocate`                               (Q, R of `ControllerConfig.allocation`,
+                                            `coopjax.allocations`; the paper's Q = G^+, R = 0)
    (`joint_torque_closed_form` is the same τ as (14), `task_inertia` its Λ)
 6. `backstepping_errors`, `regressor`,      z1, z2, h, then forward Euler of
-   `adaptation_rates`                       e_I, d̂, K̂                             (10)
-   (with a windup remedy of `coopjax.saturation` where `adaptive_law` names one)
+   the adaptive law                         e_I, d̂, K̂                             (10)
+   (`ControllerConfig.law`, `coopjax.laws`: the paper's or a windup remedy)
 
 Two options of `ControllerConfig` handle the actuators' effort limits τ_max, which the
 paper does not model.  ``allocation="torque_weighted"`` chooses, among the robot wrenches
 that produce the same load wrench (G f = u_L), the one whose joint torques are smallest
 relative to their limits: f minimises ½ τ^T D^-2 τ with τ = J_R^T f + u_R, D = diag(τ_max),
-so the internal forces spare the weak joints.  ``adaptive_law`` picks the law (10) or one
-of its windup remedies (`coopjax.saturation`).  Both read τ_max from the plant
-(`controller_tick`'s ``torque_limit``).
+so the internal forces spare the weak joints (`coopjax.allocations`).  ``law`` picks the
+law (10) or one of its windup remedies (`coopjax.laws`).  Both read τ_max from the plant
+(`controller_tick`'s ``torque_limit``).  The tick looks its allocation and its law up once
+in their registries; users add their own (docs/extending.md).
 
 Sizes: n arms, N joints in all, S = 6 + 3n entries of x, 6 + N entries of v = [ṡ; ω; γ̇].
 Every vector is in the world frame {I} unless marked ^B.  All functions are pure and work
@@ -37,15 +38,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from coopjax import allocations as Al
+from coopjax import laws as Lw
 from coopjax import load as L
-from coopjax import saturation as S
+from coopjax.allocations import AllocationMaps
+from coopjax.laws.schedule import saturation_ratio, scheduled_gains
+from coopjax.laws.sigma import adaptation_rates  # noqa: F401  (the paper's (10), as C.adaptation_rates)
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import N_HUMAN_JOINTS, Gains, compositions
 from coopjax.scene import HUMAN_GRASP_POINT as PAPER_HUMAN_GRASP_POINT
 from coopjax.scene import PAPER_GRASP_POINTS
-
-#: The control allocations of `ControllerConfig.allocation`.
-ALLOCATIONS = ("pinv", "torque_weighted")
 
 #: The paper's load (spec §2).  Its grasp points (spec §1) are the scene's.
 PAPER_LOAD_MASS = 2.117
@@ -62,32 +64,31 @@ class ControllerConfig:
     min_singular_value: smallest singular value of each arm's J_i^p (m/rad) and of J_H
       below which a Jacobian is called singular.
 
-    allocation: "pinv" (the paper's f = G^+ u_L, (12)) or "torque_weighted" (the wrenches
-      of least torque relative to the effort limits, same load wrench; module docstring).
-    adaptive_law: "sigma" (the paper's (10) with σ-modification), "freeze", "projection" or
-      "augmented" (the windup remedies of `coopjax.saturation`).
+    allocation: a registered allocation (`coopjax.allocations`): "pinv" (the paper's
+      f = G^+ u_L, (12)), "torque_weighted" (the wrenches of least torque relative to the
+      effort limits, same load wrench), or one of the user's.
+    law: a registered adaptive law (`coopjax.laws`): "sigma" (the paper's (10) with
+      σ-modification), the windup remedies "freeze", "projection", "augmented", or one of
+      the user's.
     """
 
     dt: float = 0.01
     min_cos_pitch: float = 1e-3
     min_singular_value: float = 1e-4
     allocation: str = "pinv"
-    adaptive_law: str = "sigma"
+    law: str = "sigma"
 
     def __post_init__(self):
         for name in ("dt", "min_cos_pitch", "min_singular_value"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and np.isfinite(value)):
                 raise ValueError(f"ControllerConfig.{name} must be a positive finite number, got {value!r}")
-        if self.allocation not in ALLOCATIONS:
-            raise ValueError(f"allocation (--allocation) must be one of {list(ALLOCATIONS)}, got {self.allocation!r}")
-        if self.adaptive_law not in S.ADAPTIVE_LAWS:
-            raise ValueError(f"adaptive_law (--law) must be one of {list(S.ADAPTIVE_LAWS)}, got {self.adaptive_law!r}")
+        Al.get(self.allocation), Lw.get(self.law)  # refuse unknown names, listing the registered ones
 
     @property
     def needs_torque_limit(self) -> bool:
         """Whether the tick reads the effort limits τ_max."""
-        return self.allocation != "pinv" or self.adaptive_law in S.LAWS_NEEDING_LIMITS
+        return Al.get(self.allocation).reads_torque_limit or Lw.get(self.law).reads_torque_limit
 
 
 @pytree_dataclass
@@ -200,12 +201,13 @@ class References:
 @pytree_dataclass
 class ControllerState:
     """e_int: (S,) e_I = ∫ e_P.  d_hat: (7,) d̂.  k_hat: (7, 7) K̂, or (7,) diag(K̂).
-    eps: (3, S) [ε_I; ε_P; ε_D], the augmented error of the "augmented" law (0 otherwise)."""
+    law_state: the adaptive law's own state, of its `AdaptiveLaw.state_shape` ((3, S)
+    [ε_I; ε_P; ε_D] for the "augmented" law, (0,) for a law without one)."""
 
     e_int: jax.Array
     d_hat: jax.Array
     k_hat: jax.Array
-    eps: jax.Array
+    law_state: jax.Array
 
 
 @pytree_dataclass
@@ -420,54 +422,15 @@ def virtual_input(terms: ModelTerms, meas: Measurements, y: jax.Array, f_hat_h: 
     return jnp.concatenate([load, robot])
 
 
-@pytree_dataclass
-class AllocationMaps:
-    """The allocation as a linear map, f = Q u_L + R u_R (12), world frame.
-
-    load: (6n, 6) Q.  robot: (6n, N) R.  ok: () bool, False where the torque-weighted
-    allocation was not defined and G^+ stands in.  The paper's allocation is Q = G^+, R = 0.
-    """
-
-    load: jax.Array
-    robot: jax.Array
-    ok: jax.Array
-
-
 def allocation_maps(config: ControllerConfig, terms: ModelTerms, meas: Measurements,
                     torque_limit: jax.Array | None = None) -> AllocationMaps:
-    """Q, R of f = Q u_L + R u_R for `config.allocation` (12).
-
-    "pinv": Q = G^+, R = 0.  "torque_weighted": f minimises ½ τ^T D^-2 τ, τ = J_R^T f + u_R,
-    D = diag(τ_max), subject to G f = u_L.  With A = J_R D^-2 J_R^T and c = J_R D^-2 u_R,
-    f = A^-1 G^T (G A^-1 G^T)^-1 (u_L + G A^-1 c) - A^-1 c, i.e.
-    Q = A^-1 G^T (G A^-1 G^T)^-1 and R = (Q G - I) A^-1 J_R D^-2.
-    A is block diagonal (J_R is), one 6×6 block A_i = J_i D_i^-2 J_i^T per arm, positive
-    definite where J_i has full row rank: where an arm's J_i (6 × N_i, all six rows, so a
-    wrist singularity counts) has a singular value at or below config.min_singular_value,
-    the allocation falls back to Q = G^+, R = 0 (``ok`` False).
-    torque_limit: (N,) τ_max (N m), needed for "torque_weighted".
-    """
-    n = terms.grasp.shape[1] // 6
-    jac = meas.robot_jacobian
-    n_joints = jac.shape[1]
-    if config.allocation == "pinv":
-        return AllocationMaps(load=terms.grasp_pinv, robot=jnp.zeros((6 * n, n_joints), jac.dtype),
-                              ok=jnp.asarray(True))
-    if torque_limit is None:
-        raise ValueError("the torque-weighted allocation needs torque_limit, the effort limits τ_max (N,)")
-    weight = 1.0 / jnp.asarray(torque_limit, jac.dtype) ** 2               # D^-2
-    rows = jac.reshape(n, 6, n_joints)                                        # J_i, zero off arm i
-    blocks = jnp.einsum("aij,j,akj->aik", rows, weight, rows)                 # A_i
-    # σ_min(J_i)² = λ_min(J_i J_i^T), per arm: the documented test, independent of τ_max.
-    grams = jnp.einsum("aij,akj->aik", rows, rows)
-    ok = jnp.all(jax.lax.stop_gradient(jnp.linalg.eigvalsh(grams)[:, 0]) > config.min_singular_value ** 2)
-    blocks = jnp.where(ok, blocks, jnp.eye(6, dtype=jac.dtype))
-    a_inv_gt = jnp.linalg.solve(blocks, terms.grasp.T.reshape(n, 6, 6)).reshape(6 * n, 6)
-    a_inv_jw = jnp.linalg.solve(blocks, (rows * weight)).reshape(6 * n, n_joints)
-    schur = terms.grasp @ a_inv_gt                                            # G A^-1 G^T
-    q = a_inv_gt @ jnp.linalg.solve(schur, jnp.eye(6, dtype=jac.dtype))
-    r = (q @ terms.grasp - jnp.eye(6 * n, dtype=jac.dtype)) @ a_inv_jw
-    return AllocationMaps(load=jnp.where(ok, q, terms.grasp_pinv), robot=jnp.where(ok, r, 0.0), ok=ok)
+    """Q, R of f = Q u_L + R u_R (12) for `config.allocation` (`coopjax.allocations`), with
+    its fallback to the paper's G^+ (``ok`` False) where it is not defined.
+    torque_limit: (N,) τ_max (N m), needed by an allocation that reads it."""
+    allocation = Al.get(config.allocation)
+    if allocation.reads_torque_limit and torque_limit is None:
+        raise ValueError(f"the {config.allocation} allocation needs torque_limit, the effort limits τ_max (N,)")
+    return allocation.maps(config, terms, meas, torque_limit)
 
 
 def allocate(terms: ModelTerms, meas: Measurements, u: jax.Array,
@@ -545,76 +508,16 @@ def regressor(terms: ModelTerms, model: ControllerModel, human_jacobian: jax.Arr
     return jnp.where(human_ok, h, 0.0)
 
 
-def adaptation_rates(gains: Gains, model: ControllerModel, h: jax.Array, delta: jax.Array, d_hat: jax.Array,
-                     k_hat: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(10) with σ-modification in the Ioannou form (spec §7, slips 12, 18):
-
-    d̂̇ = -Γ_d (h + σ (d̂ - d_0)),   K̂̇ = Γ_K (h δ^T - σ (K̂ - K_0))   (full K̂, (7, 7)),
-    k̂̇ = Γ_K (h ⊙ δ - σ (k̂ - k_0))   (diagonal variant, k_hat (7,)).
-
-    d_0, K_0 are the model's priors (0 by default, the spec's law).  Returns (d̂̇, K̂̇).
-    """
-    sigma = gains.sigma
-    d_dot = -gains.gamma_d * (h + sigma * (d_hat - model.disturbance_prior))
-    if k_hat.ndim == 1:
-        k_dot = gains.gamma_k * (h * delta - sigma * (k_hat - model.stiffness_prior))
-    else:
-        k_dot = gains.gamma_k[:, None] * (jnp.outer(h, delta) - sigma * (k_hat - model.stiffness_prior))
-    return d_dot, k_dot
-
-
 # ----------------------------------------------------------------------------- the tick
 
 
-def initial_state(model: ControllerModel) -> ControllerState:
-    """e_I(0) = 0, d̂(0) = d_0, K̂(0) = K_0 (spec §7: 0 unless a prior is given), ε(0) = 0."""
+def initial_state(model: ControllerModel, law: str = "sigma") -> ControllerState:
+    """e_I(0) = 0, d̂(0) = d_0, K̂(0) = K_0 (spec §7: 0 unless a prior is given), and the
+    state of adaptive law `law` (`ControllerConfig.law`) at 0."""
     s = 6 + 3 * model.n_arms
     dtype = model.mass.dtype
     return ControllerState(e_int=jnp.zeros(s, dtype), d_hat=model.disturbance_prior, k_hat=model.stiffness_prior,
-                           eps=jnp.zeros((3, s), dtype))
-
-
-#: Singular values of Λ at or below this times the largest are zero in Δy = Λ^+ Δτ (the
-#: default of `jnp.linalg.pinv` for a 12 x 12 matrix is 2.7e-14; this leaves room for the
-#: round-off of a structurally rank-deficient Λ and is far below 1 / cond of any Λ met).
-DEFICIT_RTOL = 1e-12
-
-
-def least_norm_solve(a: jax.Array, b: jax.Array, rtol: float = DEFICIT_RTOL) -> jax.Array:
-    """(S,) a^+ b, the least-squares solution of least norm of a x = b; a: (N, S), b: (N,).
-
-    The rank r and a basis of the row space come from an SVD of a held constant
-    (`stop_gradient`, whose own derivative is undefined where singular values repeat, as
-    they do at 0 for a rank-deficient a): with V_r the right singular vectors of the
-    singular values above rtol · s_max and U = a V_r diag(1/s_r), a = U (U^+ a) is a
-    full-rank factorisation, so a^+ = V^+ U^+ with V = U^+ a.  At a itself this is the SVD's
-    pseudo-inverse; its derivative is the pseudo-inverse's along every a of the same rank
-    (the rank of Λ is fixed by the allocation, not by the state)."""
-    _, s, vt = jnp.linalg.svd(jax.lax.stop_gradient(a), full_matrices=False)
-    keep = s > rtol * s[0]
-    basis = vt.T * jnp.where(keep, 1.0 / jnp.where(keep, s, 1.0), 0.0)   # V_r diag(1/s_r), zero columns beyond r
-    u = a @ basis                                                          # (N, k), orthonormal columns at a
-    fill = jnp.diag(jnp.where(keep, 0.0, 1.0)).astype(a.dtype)             # keeps the dropped coordinates at 0
-    gram = u.T @ u + fill
-    v = jnp.linalg.solve(gram, u.T @ a)                                    # U^+ a (k, S)
-    c = jnp.linalg.solve(gram, u.T @ b)                                    # U^+ b (k,)
-    return v.T @ jnp.linalg.solve(v @ v.T + fill, c)
-
-
-def deficit_acceleration(terms: ModelTerms, meas: Measurements, maps: AllocationMaps,
-                         deficit: jax.Array) -> jax.Array:
-    """(S,) Δy = Λ^+ Δτ, the task acceleration the torque deficit Δτ = τ - τ_c (N,) took
-    away, with Λ = `task_inertia` of the allocation in use (its fallback's where it fell
-    back): the least-squares Δy of least norm (`least_norm_solve`).  With the paper's
-    allocation and N = S, Λ is square and Δy solves Λ Δy = Δτ; with N > S (three arms,
-    arms of seven joints) Λ is tall; the torque-weighted allocation re-chooses the internal
-    forces, so Λ has rank 6 + N - 6n and the part of Δτ that only moves internal forces
-    takes no acceleration away.  0 where the tick's singularity guard trips (T_L or J_R^p
-    singular)."""
-    lam = task_inertia(terms, meas, maps)
-    guard = terms.attitude_ok & terms.arm_ok
-    dy = least_norm_solve(jnp.where(guard, lam, jnp.eye(*lam.shape, dtype=lam.dtype)), deficit)
-    return jnp.where(guard, dy, 0.0)
+                           law_state=jnp.zeros(Lw.get(law).state_shape(s), dtype))
 
 
 def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gains, state: ControllerState,
@@ -625,25 +528,25 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     `adaptive` False (a bool, or a traced bool for a batch mixing both cases) keeps d̂ and K̂
     at their values: the paper's "without adaptive" case.  e_I, d̂ and K̂ advance by forward
     Euler over config.dt with the h of this tick.  torque_limit: (N,) the actuators' effort
-    limits τ_max (N m), read by the torque-weighted allocation and the "freeze" and
-    "augmented" laws (`ControllerConfig.needs_torque_limit`).
+    limits τ_max (N m), read by the allocation or the law that reads them
+    (`ControllerConfig.needs_torque_limit`) and by a gain schedule.
 
-    The laws (config.adaptive_law, `coopjax.saturation`), from this tick's commanded τ_c:
-    "sigma" (10); "freeze" scales h and the integrator's e_P by χ(τ_c); "projection" projects
-    the rates of d̂ and vec(K̂) and keeps them on their balls; "augmented" adapts on
-    ẽ = e - ε and advances ε with Δy = Λ^+ (clip(τ_c) - τ_c).  Each is the "sigma" tick
-    while nothing saturates (and the estimates stay inside their bounds).  Gains with a
-    schedule (`Gains.schedule`, any law) adapt with σ, Γ_d and Γ_K at this tick's saturation
-    ratio ((S1), `saturation.scheduled_gains`).
+    The allocation (config.allocation, `coopjax.allocations`) gives Q, R of (12); the law
+    (config.law, `coopjax.laws`) is given this tick's commanded τ_c and saturation ratio
+    and runs its steps (`laws.base`): χ = weight, z̃2 = adaptation_error, h = χ Λ_h z̃2,
+    the rates (10), the estimates after forward Euler as the law constrains them, e_I
+    advanced by dt χ e_P, and the law's own state.  Gains with a schedule (`Gains.schedule`,
+    any law) adapt with σ, Γ_d and Γ_K at this tick's saturation ratio ((S1),
+    `laws.schedule.scheduled_gains`).
     """
+    law = Lw.get(config.law)
     scheduled = gains.schedule.shape[-1] > 0
     if config.needs_torque_limit and torque_limit is None:
-        raise ValueError(f"allocation {config.allocation!r} with adaptive_law {config.adaptive_law!r} needs "
-                         "torque_limit, the effort limits τ_max (N,)")
+        raise ValueError(f"allocation {config.allocation!r} with law {config.law!r} needs torque_limit, the effort "
+                         "limits τ_max (N,)")
     if scheduled and torque_limit is None:
         raise ValueError("gains with a schedule need torque_limit, the effort limits τ_max (N,) of the saturation "
                          "ratio the schedule reads")
-    law = config.adaptive_law
     terms = model_terms(config, model, meas, reference_rpy=ref.x[3:6])
     e_p, e_d = tracking_errors(ref, terms.x, terms.x_dot)
     f_hat_h = human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat, terms.human_ok)
@@ -652,35 +555,21 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     wrench, tau = allocate(terms, meas, virtual_input(terms, meas, y, f_hat_h), maps)
 
     z1, z2 = backstepping_errors(gains, state.e_int, e_p, e_d)
-    z2_adapt, eps, chi = z2, state.eps, jnp.ones((), tau.dtype)
-    if law == "freeze" or scheduled:
-        ratio = S.saturation_ratio(tau, jnp.asarray(torque_limit, tau.dtype))
-    if law == "freeze":
-        chi = S.freeze_factor(ratio, gains.r_on)
-    elif law == "augmented":
-        limit = jnp.asarray(torque_limit, tau.dtype)
-        delta_y = deficit_acceleration(terms, meas, maps, jnp.clip(tau, -limit, limit) - tau)
-        _, z2_adapt = backstepping_errors(gains, state.e_int - state.eps[0], e_p - state.eps[1], e_d - state.eps[2])
-        eps = S.augmented_error_step(gains, state.eps, delta_y, config.dt)
-    h = regressor(terms, model, meas.human_jacobian, z2_adapt, terms.human_ok)
-    if law == "freeze":
-        h = chi * h
-    adapt_gains = S.scheduled_gains(gains, ratio, config.dt) if scheduled else gains
-    d_dot, k_dot = adaptation_rates(adapt_gains, model, h, meas.human_delta, state.d_hat, state.k_hat)
-    if law == "projection":
-        d_dot = S.project_rate(state.d_hat, d_dot, adapt_gains.gamma_d, gains.d_max, gains.proj_tol)
-        k_rows = jnp.broadcast_to(adapt_gains.gamma_k.reshape((-1,) + (1,) * (state.k_hat.ndim - 1)), state.k_hat.shape)
-        k_dot = S.project_rate(state.k_hat.reshape(-1), k_dot.reshape(-1), k_rows.reshape(-1), gains.k_max,
-                               gains.proj_tol).reshape(state.k_hat.shape)
+    limit = None if torque_limit is None else jnp.asarray(torque_limit, tau.dtype)
+    ratio = None if limit is None else saturation_ratio(tau, limit)
+    inputs = Lw.LawInputs(gains=gains, adapt_gains=scheduled_gains(gains, ratio, config.dt) if scheduled else gains,
+                          numbers=law.numbers_of(gains), model=model, state=state, terms=terms, meas=meas, maps=maps,
+                          e_p=e_p, e_d=e_d, z2=z2, tau=tau, torque_limit=limit, ratio=ratio, dt=config.dt)
+    chi = law.weight(inputs)
+    h = chi * regressor(terms, model, meas.human_jacobian, law.adaptation_error(inputs), terms.human_ok)
+    d_dot, k_dot = law.rates(inputs, h)
     dt, adapt = config.dt, jnp.asarray(adaptive)
-    d_next, k_next = state.d_hat + dt * d_dot, state.k_hat + dt * k_dot
-    if law == "projection":
-        d_next, k_next = S.onto_ball(d_next, gains.d_max), S.onto_ball(k_next, gains.k_max)
+    d_next, k_next = law.constrain(inputs, state.d_hat + dt * d_dot, state.k_hat + dt * k_dot)
     new = ControllerState(
-        e_int=state.e_int + dt * (chi * e_p if law == "freeze" else e_p),
+        e_int=state.e_int + dt * (chi * e_p),
         d_hat=jnp.where(adapt, d_next, state.d_hat),
         k_hat=jnp.where(adapt, k_next, state.k_hat),
-        eps=eps,
+        law_state=law.next_state(inputs),
     )
 
     finite = jnp.all(jnp.isfinite(tau)) & jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in

@@ -213,8 +213,8 @@ def pin_to_core(core: int) -> None:
     """Run this process (and so XLA's CPU threads) on CPU core `core` only; call it before
     JAX starts (before anything runs on JAX), as a real-time loop pinned to a core of its
     own would.  XLA's CPU runtime then runs the tick's independent operations one after the
-    other on that core instead of handing them between threads: on the 2-core Xeon of
-    ``docs/deploy.md`` this took the program from about 110 µs to about 50 µs a tick."""
+    other on that core instead of handing them between threads, which is faster for a
+    program this small (``docs/deploy.md`` has the latencies)."""
     from jax._src import xla_bridge
 
     allowed = sorted(os.sched_getaffinity(0))

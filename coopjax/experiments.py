@@ -28,6 +28,7 @@ from coopjax import batch as B
 from coopjax import controller as C
 from coopjax import gains as Gn
 from coopjax import human as H
+from coopjax import laws
 from coopjax import metrics as Mt
 from coopjax import outputs
 from coopjax import plant as P
@@ -131,50 +132,43 @@ def controller_for(value: str, **given) -> Variant:
 @dataclasses.dataclass(frozen=True)
 class Variant:
     """How the controller meets the actuators' effort limits (the ``--allocation``, ``--law``,
-    ``--effort-scale``, ``--r-on``, ``--d-max``, ``--k-max`` and ``--proj-tol`` flags of every
+    ``--effort-scale`` flags and the flags of the laws' numbers, e.g. ``--r-on``, of every
     command that runs the closed loop).
 
-    allocation: `controller.ALLOCATIONS` ("pinv": the paper's f = G^+ u_L).  law:
-    `saturation.ADAPTIVE_LAWS` ("sigma": the paper's (10)).  effort_scale: the robot
-    actuators' effort limits times this (10: the unsaturated reference).  r_on, d_max,
-    k_max, proj_tol: the windup remedies' numbers; None keeps the gains' (`Gains`).
-    The paper's controller on the HEBI arms is `Variant()`.  Checked when built, naming
-    the flag.
+    allocation: a registered allocation (`coopjax.allocations`; "pinv": the paper's
+    f = G^+ u_L).  law: a registered adaptive law (`coopjax.laws`; "sigma": the paper's
+    (10)).  effort_scale: the robot actuators' effort limits times this (10: the
+    unsaturated reference).  numbers: {name: value} the law's numbers this run sets (the
+    gains' own, or the law's defaults, otherwise); kept as sorted (name, value) pairs.  The
+    paper's controller on the HEBI arms is `Variant()`.  Checked when built, naming the
+    flag: a number the law does not read is refused.
     """
 
     allocation: str = "pinv"
     law: str = "sigma"
     effort_scale: float = 1.0
-    r_on: float | None = None
-    d_max: float | None = None
-    k_max: float | None = None
-    proj_tol: float | None = None
+    numbers: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self):
-        C.ControllerConfig(allocation=self.allocation, adaptive_law=self.law)  # refuses unknown names
+        C.ControllerConfig(allocation=self.allocation, law=self.law)  # refuses unknown names
         object.__setattr__(self, "effort_scale", check_effort_scale(self.effort_scale))
-        probe = Gn.table_i(2)
-        for f in Gn.LAW_FIELDS:
-            v = getattr(self, f)
-            if v is not None:
-                if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-                    raise ValueError(f"{f} (--{f.replace('_', '-')}) must be a number, got {v!r}")
-                Gn.validate(dataclasses.replace(probe, **{f: jnp.asarray(float(v))}))
+        given = dict(self.numbers) if isinstance(self.numbers, dict) else dict(tuple(p) for p in self.numbers)
+        object.__setattr__(self, "numbers", tuple(sorted(laws.get(self.law).check_numbers(given).items())))
 
     @property
     def overrides(self) -> dict[str, float]:
-        return {f: float(getattr(self, f)) for f in Gn.LAW_FIELDS if getattr(self, f) is not None}
+        return dict(self.numbers)
 
     def loop_config(self, config: RO.LoopConfig | None = None) -> RO.LoopConfig:
         """`config` (default `LoopConfig()`) with this allocation and law."""
         config = config or RO.LoopConfig()
         return dataclasses.replace(config, controller=dataclasses.replace(
-            config.controller, allocation=self.allocation, adaptive_law=self.law))
+            config.controller, allocation=self.allocation, law=self.law))
 
     def apply(self, gains: Gains) -> Gains:
-        """`gains` with the remedies' numbers this variant sets."""
-        dtype = gains.sigma.dtype
-        return dataclasses.replace(gains, **{f: jnp.asarray(v, dtype) for f, v in self.overrides.items()})
+        """`gains` with the numbers of this variant's law (`laws.AdaptiveLaw.complete`): this
+        variant's, else the gains' own, else the law's defaults."""
+        return laws.get(self.law).complete(gains, self.overrides)
 
     def to_json(self) -> dict:
         """What every output records: allocation, law, effort_scale (the numbers are in the

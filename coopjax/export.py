@@ -33,6 +33,7 @@ import numpy as np
 from coopjax import controller as C
 from coopjax import deploy as D
 from coopjax import gains as Gn
+from coopjax import laws as Lw
 from coopjax import outputs
 
 #: What each measurement is, for the manifest and the user who wires the arms to it
@@ -70,7 +71,17 @@ def canonical_gains(gains: Gn.Gains, n_arms: int) -> Gn.Gains:
     shapes = {"gamma1": (s,), "gamma2": (s,), "gamma3": (s,), "gamma_d": (Gn.N_HUMAN_JOINTS,),
               "gamma_k": (Gn.N_HUMAN_JOINTS,), "schedule": np.shape(gains.schedule)}
     return Gn.Gains(**{f: np.broadcast_to(np.asarray(getattr(gains, f), np.float64), shapes.get(f, ())).copy()
-                       for f in Gn.FIELDS})
+                       for f in Gn.FIELDS}, law={k: np.asarray(v, np.float64) for k, v in sorted(gains.law.items())})
+
+
+def _gain_shapes(gains: Gn.Gains) -> dict[str, tuple[int, ...]]:
+    """The gains' fields as the parameters' "gains" group lays them out: the paper's, the
+    schedule, then the law's numbers by name."""
+    return {f: tuple(np.shape(getattr(gains, f))) for f in Gn.FIELDS} | {k: () for k in gains.law}
+
+
+def _gains_from_group(values: dict) -> Gn.Gains:
+    return Gn.Gains(**{f: values[f] for f in Gn.FIELDS}, law={k: v for k, v in values.items() if k not in Gn.FIELDS})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,10 +108,10 @@ def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn
     torque_limit (N,) τ_max).  inputs: `Measurements`, `References`, `ControllerState`.
     outputs: τ (N,), the next `ControllerState`, the `Diagnostics` (flags as 0.0 / 1.0)."""
     model = C.validate_model(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), model))
-    gains = canonical_gains(Gn.validate(gains, model.n_arms, dt=config.dt), model.n_arms)
+    gains = canonical_gains(Lw.get(config.law).complete(Gn.validate(gains, model.n_arms, dt=config.dt)), model.n_arms)
     limit = np.asarray(torque_limit, np.float64).reshape(-1)
     constants = {**_shapes(model), "torque_limit": limit.shape}
-    parameters = D.make_layout({"gains": _shapes(gains), "constants": constants})
+    parameters = D.make_layout({"gains": _gain_shapes(gains), "constants": constants})
     n_joints = limit.shape[0]
     s = 6 + 3 * model.n_arms
     meas_shapes = {"gamma_dot": (n_joints,), "robot_inertia": (n_joints, n_joints), "robot_bias": (n_joints,),
@@ -108,10 +119,11 @@ def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn
                    "robot_bias_acceleration": (6 * model.n_arms,), "load_pos": (3,), "load_rpy": (3,),
                    "load_vel": (3,), "load_ang_vel": (3,), "human_delta": (Gn.N_HUMAN_JOINTS,),
                    "human_jacobian": (6, Gn.N_HUMAN_JOINTS)}
-    state = C.initial_state(model)
+    state = C.initial_state(model, config.law)
     inputs = D.make_layout({"measurements": meas_shapes, "references": {k: (s,) for k in ("x", "x_dot", "x_ddot")},
                             "state": _shapes(state)})
-    vector = np.concatenate([np.ravel(getattr(gains, f.name)) if f.group == "gains" else
+    gain_values = {f: getattr(gains, f) for f in Gn.FIELDS} | gains.law
+    vector = np.concatenate([np.ravel(gain_values[f.name]) if f.group == "gains" else
                              np.ravel(limit if f.name == "torque_limit" else getattr(model, f.name))
                              for f in parameters])
 
@@ -119,7 +131,7 @@ def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn
         pp, xx = D.unflatten(p, parameters), D.unflatten(x, inputs)
         const = dict(pp["constants"])
         lim = const.pop("torque_limit")
-        return (Gn.Gains(**pp["gains"]), C.ControllerModel(**const), lim, C.ControllerState(**xx["state"]),
+        return (_gains_from_group(pp["gains"]), C.ControllerModel(**const), lim, C.ControllerState(**xx["state"]),
                 C.Measurements(**xx["measurements"]), C.References(**xx["references"]))
 
     def library_tick(p, x):
@@ -185,7 +197,7 @@ def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = No
         "sizes": {"n_arms": n_arms, "joints": int(np.size(torque_limit)), "S": 6 + 3 * n_arms,
                   "parameters": D.layout_size(program.parameters), "inputs": D.layout_size(program.inputs),
                   "outputs": D.layout_size(program.outputs)},
-        "settings": {"allocation": config.allocation, "adaptive_law": config.adaptive_law, "adaptive": bool(adaptive),
+        "settings": {"allocation": config.allocation, "adaptive_law": config.law, "adaptive": bool(adaptive),
                      "min_cos_pitch": config.min_cos_pitch, "min_singular_value": config.min_singular_value,
                      **(settings or {})},
         "gains_sha256": D.sha256(folder / D.GAINS),

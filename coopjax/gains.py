@@ -2,20 +2,12 @@
 
 `Gains` holds the diagonals of Γ1, Γ2, Γ3 (one entry per axis of x = [s; Θ; p_1; ...; p_n],
 S = 6 + 3n), of the adaptation gains Γ_d, Γ_K (7 entries, one per human joint) and the
-σ-modification leakage σ, and the numbers of the windup remedies of the laws
-(`coopjax.saturation`): the freeze onset r_on, the projection bounds d_max, k_max and its
-tolerance ε, and the gain schedule of the adaptive laws (`schedule`: offsets of σ, Γ_d
-and Γ_K at knots of the saturation ratio, `coopjax.saturation.scheduled_gains`; none by
-default).  Gradient-based tuning works on `LogGains` (logarithms, and logits for the
-numbers that live in (0, 1)), so every gain stays valid under any step.  Pure pytrees;
-callers jit and vmap.
-
-The projection bounds come from the people the toolkit samples (`coopjax.montecarlo`):
-d̂ estimates d_H, the joint torques the person's muscles command; the largest intended hand
-force is 30 N, the arm reaches 0.66 m from the shoulder, so no joint commands more than
-30 x 0.66 = 19.8 N m and |d_H| <= sqrt(7) x 19.8 = 52 N m: d_max = 50 N m.  K̂ estimates the
-joint stiffness, at most diag(60, 60, 60, 60, 10, 10, 10) N m/rad in the training ranges
-(Frobenius norm 121 N m/rad); with a margin of 2, k_max = 250 N m/rad.
+σ-modification leakage σ, the numbers an adaptive law reads beyond those (`law`: e.g. the
+freeze onset r_on, declared by each law, `coopjax.laws`) and the gain schedule of the
+adaptive laws (`schedule`: offsets of σ, Γ_d and Γ_K at knots of the saturation ratio,
+`coopjax.laws.schedule`; none by default).  Gradient-based tuning works on `LogGains`
+(logarithms, and logits for the numbers that live in (0, 1)), so every gain stays valid
+under any step.  Pure pytrees; callers jit and vmap.
 """
 
 from __future__ import annotations
@@ -41,10 +33,6 @@ TABLE_I_LOAD = {
 TABLE_I_ARM = {"gamma1": (0.4, 0.4, 0.6), "gamma2": (9.0, 9.0, 18.0), "gamma3": (4.0, 4.0, 4.0)}
 TABLE_I_ADAPTIVE = {"gamma_d": 0.15, "gamma_k": 0.15, "sigma": 200.0}
 N_HUMAN_JOINTS = 7
-#: The numbers of the windup remedies (`coopjax.saturation`) and their defaults: the freeze
-#: onset r_on in [0, 1), the projection bounds d_max (N m) and k_max (N m/rad) and the
-#: projection tolerance ε in (0, 1) (module docstring).
-LAW_DEFAULTS = {"r_on": 0.9, "d_max": 50.0, "k_max": 250.0, "proj_tol": 0.1}
 #: Every adaptation Euler factor ρ_j = Γ_j σ dt (Γ_d and Γ_K, each joint) must stay below
 #: this: the laws (10) advance by forward Euler over dt, and their σ-leakage step
 #: d̂ ← d̂ - dt Γ_d σ (d̂ - d̂_0) overshoots beyond ρ = 1 and is unstable beyond 2.
@@ -53,23 +41,19 @@ EULER_BOUND = 1.0
 CONTROL_DT = 0.01
 #: The paper's gains (Table I, σ).
 PAPER_FIELDS = ("gamma1", "gamma2", "gamma3", "gamma_d", "gamma_k", "sigma")
-LAW_FIELDS = tuple(LAW_DEFAULTS)
-#: The gain schedule (`saturation.scheduled_gains`): its rows are the offsets of σ, then of
+#: The gain schedule (`laws.schedule.scheduled_gains`): its rows are the offsets of σ, then of
 #: Γ_d and Γ_K joint by joint, at B knots of the saturation ratio spread evenly over
 #: [0, SCHEDULE_R_MAX]; B = 0 is no schedule.
 SCHEDULE_ROWS = 1 + 2 * N_HUMAN_JOINTS
 SCHEDULE_R_MAX = 2.0
 #: The gain each row of the schedule offsets.
 SCHEDULE_ROW_FIELDS = ("sigma",) + ("gamma_d",) * N_HUMAN_JOINTS + ("gamma_k",) * N_HUMAN_JOINTS
-#: The fields that are numbers or lists of numbers (in a gains file too), and every field of
-#: `Gains`: those and the schedule.
-NUMBER_FIELDS = PAPER_FIELDS + LAW_FIELDS
-FIELDS = NUMBER_FIELDS + ("schedule",)
+#: The array fields of every gain set: the paper's and the schedule (the laws' numbers are
+#: in `Gains.law`).
+FIELDS = PAPER_FIELDS + ("schedule",)
 #: A gains file may name the controller it is for: {"allocation": ..., "law": ...}.
 CONTROLLER_KEY = "controller"
 CONTROLLER_FIELDS = ("allocation", "law")
-#: Fields that live in an open unit interval (log-odds in `LogGains`); r_on may also be 0.
-UNIT_FIELDS = ("r_on", "proj_tol")
 
 
 @pytree_dataclass
@@ -79,12 +63,11 @@ class Gains:
     gamma1, gamma2, gamma3: (S,) Γ1, Γ2, Γ3 of the backstepping errors (spec §3).
     gamma_d, gamma_k: (7,) adaptation gains Γ_d, Γ_K of d̂ and K̂ (spec §7).
     sigma: () σ-modification leakage (Ioannou form, spec §7 and slip 18).
-    r_on: () the worst joint's |τ_c| / τ_max at which the "freeze" law starts to freeze.
-    d_max: () bound of |d̂| (N m), k_max: () bound of |K̂|_F (N m/rad), proj_tol: () the
-      tolerance ε in (0, 1): the "projection" law.
+    law: {name: ()} the numbers of adaptive laws (`coopjax.laws`, each law's `Number`s, e.g.
+      "r_on" of the "freeze" law); a law takes its default for a number not here.
     schedule: (SCHEDULE_ROWS, B) the offsets of log σ and of the log-odds of the Euler
       factors Γ_d σ dt and Γ_K σ dt at the B knots `schedule_knots(B)` (rows: σ, Γ_d's 7
-      joints, Γ_K's 7); B = 0: none (`saturation.scheduled_gains`).
+      joints, Γ_K's 7); B = 0: none (`laws.schedule.scheduled_gains`).
     """
 
     gamma1: jax.Array
@@ -93,17 +76,14 @@ class Gains:
     gamma_d: jax.Array
     gamma_k: jax.Array
     sigma: jax.Array
-    r_on: jax.Array
-    d_max: jax.Array
-    k_max: jax.Array
-    proj_tol: jax.Array
+    law: dict[str, jax.Array]
     schedule: jax.Array
 
 
 @pytree_dataclass
 class LogGains:
-    """The same fields as `Gains`, unconstrained: natural logarithms, log-odds for the
-    fields of `UNIT_FIELDS`, and the schedule's offsets as they are."""
+    """The same fields as `Gains`, unconstrained: natural logarithms, each law number in its
+    declared coordinate (`laws.Number.tuner`), and the schedule's offsets as they are."""
 
     gamma1: jax.Array
     gamma2: jax.Array
@@ -111,10 +91,7 @@ class LogGains:
     gamma_d: jax.Array
     gamma_k: jax.Array
     sigma: jax.Array
-    r_on: jax.Array
-    d_max: jax.Array
-    k_max: jax.Array
-    proj_tol: jax.Array
+    law: dict[str, jax.Array]
     schedule: jax.Array
 
 
@@ -133,14 +110,8 @@ def table_i(n_arms: int = 2, dtype=None) -> Gains:
         gamma1=block("gamma1"), gamma2=block("gamma2"), gamma3=block("gamma3"),
         gamma_d=jnp.full(N_HUMAN_JOINTS, a["gamma_d"], dtype=dtype),
         gamma_k=jnp.full(N_HUMAN_JOINTS, a["gamma_k"], dtype=dtype),
-        sigma=jnp.asarray(a["sigma"], dtype=dtype), **law_defaults(dtype), schedule=no_schedule(dtype),
+        sigma=jnp.asarray(a["sigma"], dtype=dtype), law={}, schedule=no_schedule(dtype),
     )
-
-
-def law_defaults(dtype=None) -> dict[str, jax.Array]:
-    """The `LAW_DEFAULTS` as arrays of `dtype`."""
-    dtype = jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype
-    return {f: jnp.asarray(v, dtype=dtype) for f, v in LAW_DEFAULTS.items()}
 
 
 def no_schedule(dtype=None) -> jax.Array:
@@ -167,23 +138,17 @@ def schedule_knots(n_knots: int) -> np.ndarray:
 
 
 def to_log(gains: Gains) -> LogGains:
-    def one(f):
-        v = getattr(gains, f)
-        if f == "schedule":
-            return v
-        return jnp.log(v) - jnp.log1p(-v) if f in UNIT_FIELDS else jnp.log(v)
+    from coopjax import laws
 
-    return LogGains(**{f: one(f) for f in FIELDS})
+    return LogGains(**{f: jnp.log(getattr(gains, f)) for f in PAPER_FIELDS}, schedule=gains.schedule,
+                    law={k: laws.number(k).to_free(v) for k, v in gains.law.items()})
 
 
 def from_log(log_gains: LogGains) -> Gains:
-    def one(f):
-        v = getattr(log_gains, f)
-        if f == "schedule":
-            return v
-        return jax.nn.sigmoid(v) if f in UNIT_FIELDS else jnp.exp(v)
+    from coopjax import laws
 
-    return Gains(**{f: one(f) for f in FIELDS})
+    return Gains(**{f: jnp.exp(getattr(log_gains, f)) for f in PAPER_FIELDS}, schedule=log_gains.schedule,
+                 law={k: laws.number(k).from_free(v) for k, v in log_gains.law.items()})
 
 
 def shift_euler_factor(gamma, sigma, new_sigma, dt: float, offset):
@@ -215,11 +180,12 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
         raise TypeError(f"n_arms must be an integer >= 2 or None, got {n_arms!r}")
     if n_arms is not None and n_arms < 2:
         raise ValueError(f"n_arms must be >= 2 (the controller shares the load between at least 2 arms), got {n_arms}")
-    shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)} | {f: () for f in LAW_FIELDS}
+    shapes = {"sigma": (), "gamma_d": (N_HUMAN_JOINTS,), "gamma_k": (N_HUMAN_JOINTS,)}
     if n_arms is not None:
         shapes.update({f"gamma{k}": (6 + 3 * n_arms,) for k in (1, 2, 3)})
     check_schedule(gains.schedule)
-    for f in NUMBER_FIELDS:
+    check_law_numbers(gains.law)
+    for f in PAPER_FIELDS:
         value = np.asarray(getattr(gains, f), dtype=float)
         want = shapes.get(f)
         if want is not None and value.shape != want:
@@ -229,17 +195,6 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
         if f == "sigma":
             if value < 0:
                 raise ValueError(f"gains.sigma must be >= 0, got {float(value)}")
-        elif f == "r_on":
-            if not 0 <= value < 1:
-                raise ValueError(f"gains.r_on (--r-on) must be in [0, 1) (a share of the effort limit), "
-                                 f"got {float(value)}")
-        elif f == "proj_tol":
-            if not 0 < value < 1:
-                raise ValueError(f"gains.proj_tol (--proj-tol) must be in (0, 1), got {float(value)}")
-        elif f in ("d_max", "k_max"):
-            if not value > 0:
-                raise ValueError(f"gains.{f} (--{f.replace('_', '-')}) must be positive (a bound of the estimate), "
-                                 f"got {float(value)}")
         elif not np.all(value > 0):
             bad = np.flatnonzero(value <= 0).tolist()
             raise ValueError(f"gains.{f} must be positive definite (every diagonal entry > 0); entries {bad} are "
@@ -253,6 +208,20 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
     if dt is not None:
         check_euler_factors(gains, dt)
     return gains
+
+
+def check_law_numbers(numbers) -> None:
+    """Refuse a `Gains.law` that is not {name: number} of numbers the registered laws declare,
+    each inside its interval (`laws.Number.check`), naming the number."""
+    from coopjax import laws
+
+    if not isinstance(numbers, dict):
+        raise ValueError(f"gains.law must be a mapping of the laws' numbers, got {type(numbers).__name__}")
+    for name, value in numbers.items():
+        declared = laws.number(name)
+        if np.shape(value) != ():
+            raise ValueError(f"gains.{name} must be one number, got shape {np.shape(value)}")
+        declared.check(float(np.asarray(value, dtype=float)))
 
 
 def check_schedule(schedule) -> None:
@@ -283,7 +252,8 @@ def error_poles(gains: Gains) -> np.ndarray:
 def gains_to_dict(gains: Gains) -> dict:
     """The JSON form: every field as numbers; the schedule (if any) as its knots and each
     gain's offsets (`schedule_to_dict`)."""
-    out = {f: np.asarray(getattr(gains, f)).tolist() for f in NUMBER_FIELDS}
+    out = {f: np.asarray(getattr(gains, f)).tolist() for f in PAPER_FIELDS}
+    out |= {k: float(np.asarray(v)) for k, v in sorted(gains.law.items())}
     if np.shape(gains.schedule)[-1]:
         out["schedule"] = schedule_to_dict(gains.schedule)
     return out
@@ -337,23 +307,30 @@ def controller_from_dict(values: dict) -> dict[str, str]:
 
 def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gains:
     """Gains from a mapping of the fields; a missing or unknown key is an error naming it.
-    The numbers of the windup remedies (`LAW_FIELDS`) may be left out (`LAW_DEFAULTS`), and
-    so may the schedule (none) and the controller the gains are for (`controller_from_dict`)."""
+    The adaptive laws' numbers (`coopjax.laws`, e.g. "r_on") sit beside the paper's fields
+    and may be left out (each law then takes its default), and so may the schedule (none)
+    and the controller the gains are for (`controller_from_dict`)."""
+    from coopjax import laws
+
     controller_from_dict(values)
     values = {k: v for k, v in values.items() if k != CONTROLLER_KEY}
     missing = [f for f in PAPER_FIELDS if f not in values]
     if missing:
         raise ValueError(f"gains are missing key(s) {missing}; required: {list(PAPER_FIELDS)}")
-    values = {**LAW_DEFAULTS, **values}
-    unknown = sorted(set(values) - set(FIELDS))
+    numbers = laws.all_numbers()
+    unknown = sorted(set(values) - set(FIELDS) - set(numbers))
     if unknown:
-        raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS) + [CONTROLLER_KEY]}")
+        raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS) + [CONTROLLER_KEY]} and the "
+                         f"adaptive laws' numbers {sorted(numbers)}")
     arrays = {"schedule": schedule_from_dict(values["schedule"]) if "schedule" in values else no_schedule()}
-    for f in NUMBER_FIELDS:
+    for f in PAPER_FIELDS:
         if not _numbers(values[f]):
             raise ValueError(f"gains.{f} must be a number or a list of numbers, got {values[f]!r}")
         arrays[f] = np.asarray(values[f], dtype=float)
-    return validate(Gains(**{f: jnp.asarray(a, dtype=dtype) for f, a in arrays.items()}), n_arms)
+    law = {k: numbers[k].check(v) for k, v in values.items() if k in numbers}
+    gains = Gains(**{f: jnp.asarray(a, dtype=dtype) for f, a in arrays.items()},
+                  law={k: jnp.asarray(v, dtype=dtype) for k, v in law.items()})
+    return validate(gains, n_arms)
 
 
 def _numbers(value) -> bool:

@@ -251,8 +251,8 @@ def initial_loop_state(plant: P.Plant, config: LoopConfig, scenario: Scenario, n
         queue = jnp.tile(hold0, (config.delay_ticks, 1))
     else:
         queue = jnp.zeros((0, n_joints), state0.qpos.dtype)
-    return LoopState(plant=state0, controller=C.initial_state(scenario.model), follow=eta0, queue=queue,
-                     diverged=jnp.asarray(False), diverged_tick=jnp.asarray(n_ticks, dtype=jnp.int32))
+    return LoopState(plant=state0, controller=C.initial_state(scenario.model, config.controller.law), follow=eta0,
+                     queue=queue, diverged=jnp.asarray(False), diverged_tick=jnp.asarray(n_ticks, dtype=jnp.int32))
 
 
 def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario, reference: ReferenceTrajectory,

@@ -89,7 +89,7 @@ def random_references(rng, s) -> C.References:
 def random_state(rng, s, diagonal=False) -> C.ControllerState:
     k = rng.normal(size=7) if diagonal else rng.normal(size=(7, 7))
     return C.ControllerState(e_int=jnp.asarray(rng.normal(scale=0.1, size=s)),
-                             d_hat=jnp.asarray(rng.normal(size=7)), k_hat=jnp.asarray(k), eps=jnp.zeros((3, s)))
+                             d_hat=jnp.asarray(rng.normal(size=7)), k_hat=jnp.asarray(k), law_state=jnp.zeros((3, s)))
 
 
 # ------------------------------------------------------------------- virtual model (spec §8)
@@ -190,11 +190,11 @@ def virtual_setup(rng, diagonal=False, sigma=0.0):
     """Initial state and parameters of the virtual model: Table I gains with σ = 0, a true
     K (diagonal for the diagonal variant), d_H, and K̂(0) asymmetric (where the printed law
     fails most, spec slip 12)."""
-    from coopjax.gains import law_defaults, no_schedule, table_i
+    from coopjax.gains import no_schedule, table_i
 
     g = table_i(2)
     gains = Gains(gamma1=g.gamma1, gamma2=g.gamma2, gamma3=g.gamma3, gamma_d=jnp.full(7, 0.15),
-                  gamma_k=jnp.full(7, 0.15), sigma=jnp.asarray(sigma), **law_defaults(), schedule=no_schedule())
+                  gamma_k=jnp.full(7, 0.15), sigma=jnp.asarray(sigma), law={}, schedule=no_schedule())
     a = rng.normal(size=(7, 7))
     k_true = np.diag(rng.uniform(5.0, 15.0, 7)) if diagonal else a @ a.T / 7 + 5.0 * np.eye(7)
     k_hat0 = rng.uniform(0.0, 3.0, 7) if diagonal else rng.normal(size=(7, 7))

@@ -11,26 +11,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-# The suite's time goes on compiling programs and running the paper's 20 s cases
-# (docs/testing.md has the measurements side by side).  XLA's backend at optimisation level
-# 2 (its default is 3) and LLVM's expensive passes off (the main job's choice): measured
-# group by group from a cold cache, the paper study's tests took 792 s against 975 s with
-# the backend's optimisations off (level 0: faster compiles, slower runs), the tuner's 816 s
-# against 797 s.  No source locations in the lowered programs (JAX's traceback frames in
-# every instruction's metadata, which XLA carries through its passes and parses again on
-# every cache load): a notebook kernel loads the tuner's reverse-mode program from the cache
-# 7 to 10 s sooner.  The backend at level 0 for the two tuner programs that compile for
-# minutes and run a few times (`coopjax.tuning.programs.compiler_options`): the
-# forward-mode chunk (the tuner's group alone: its test 163 s against 348 s) and the
-# stability margin (204 s against 242 s); the reverse-mode chunk keeps level 2, since the
-# tuner's runs call it many times (at level 0 the group's resumed runs took twice as long).
-# Set before JAX starts (the environment is inherited by the CLI subprocesses and the
-# notebook kernels); COOPJAX_TEST_XLA_DEFAULTS=1 keeps the defaults of XLA and JAX.
-# Three of XLA's while-loop passes off for the reverse-mode chunk alone: it compiled in 346 s
-# against 394 s and ran as fast (2.7 s against 2.5 s a gradient; 2-core AMD EPYC, the two at
-# once).  Not for the other programs: the forward chunk compiled in 194 s against 51 s with
-# the loop simplifier off, the whole-rollout gradient ran 13 times slower, the forward-mode
-# chunk compiled no faster.
+# Compiles dominate the suite's time, so XLA's options trade run speed for compile speed
+# where a program runs few times (docs/testing.md has the measurements).  Every test program:
+# XLA's backend at level 2, LLVM's expensive passes off, no source locations in the lowered
+# programs (a cache load then skips parsing them).  The forward-mode chunk and the margin
+# program: backend level 0.  The reverse-mode chunk: three while-loop passes off.  Set before
+# JAX starts (CLI subprocesses and notebook kernels inherit them); COOPJAX_TEST_XLA_DEFAULTS=1
+# keeps XLA's and JAX's defaults.
 VJP_PASSES_OFF = ("simplify-while-loops", "while-loop-constant-sinking", "post_scatter_expansion_simplification")
 TEST_JAX_ENV = {"JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS": "0", "JAX_TRACEBACK_IN_LOCATIONS_LIMIT": "0",
                 "COOPJAX_XLA_OPTIONS_CHUNK_JVP": "xla_backend_optimization_level=0",
@@ -102,8 +89,7 @@ PROGRAM_FAMILIES = {
 }
 
 
-#: Measured on the 2-core CPU from a cold cache: the tuner's group about 45 minutes of one
-#: core, the paper study's 40, test_outputs 15, test_render 6, test_plant 5.
+#: The largest groups first (their cold-cache times on two cores: docs/testing.md).
 SCHEDULE = ("tuner", "paper_study", "test_outputs.py", "test_render.py", "test_plant.py", "test_controller.py",
             "test_saturation.py")
 

@@ -171,14 +171,19 @@ def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
 
 @pytest.mark.parametrize("command", ["experiments", "montecarlo", "tune", "render", "bench", "compare", "export"])
 @pytest.mark.parametrize("flags,message", [
-    (["--allocation", "weighted"], r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'\]"),
-    (["--law", "clamp"], r"adaptive_law \(--law\) must be one of \['sigma', 'freeze', 'projection', 'augmented'\]"),
+    (["--allocation", "weighted"],
+     r"--allocation: invalid choice: 'weighted' \(choose from .?pinv.?, .?torque_weighted"),
+    (["--law", "clamp"], r"--law: invalid choice: 'clamp' \(choose from .?sigma.?, .?freeze.?, .?projection.?, "
+                         r".?augmented"),
     (["--effort-scale", "0"], r"effort_scale \(--effort-scale\) must be a positive finite number"),
     (["--effort-scale", "-2"], r"effort_scale \(--effort-scale\) must be a positive finite number"),
-    (["--r-on", "1"], r"r_on \(--r-on\) must be in \[0, 1\)"),
-    (["--d-max", "0"], r"d_max \(--d-max\) must be positive"),
-    (["--k-max", "-5"], r"k_max \(--k-max\) must be positive"),
-    (["--proj-tol", "1.5"], r"proj_tol \(--proj-tol\) must be in \(0, 1\)")])
+    (["--law", "freeze", "--r-on", "1"], r"r_on \(--r-on\) must be in \[0, 1\)"),
+    (["--law", "projection", "--d-max", "0"], r"d_max \(--d-max\) must be in \(0, inf\)"),
+    (["--law", "projection", "--k-max", "-5"], r"k_max \(--k-max\) must be in \(0, inf\)"),
+    (["--law", "projection", "--proj-tol", "1.5"], r"proj_tol \(--proj-tol\) must be in \(0, 1\)"),
+    (["--r-on", "0.5"], r"--r-on: the sigma law reads no number of its own; r_on is a number of the freeze law"),
+    (["--law", "freeze", "--d-max", "5"], r"--d-max: the freeze law reads \['r_on'\]; d_max is a number of the "
+                                          r"projection law")])
 def test_every_command_refuses_a_bad_controller_variant_before_any_work(tmp_path, capsys, command, flags, message):
     import re
 

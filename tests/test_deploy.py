@@ -61,7 +61,8 @@ def assert_tick_equal(out: D.Tick, tau, new, diag):
     np.testing.assert_allclose(out.torque, np.asarray(tau), rtol=0, atol=EXPORT_RTOL * scale)
     for f in dataclasses.fields(new):
         want = np.asarray(getattr(new, f.name))
-        np.testing.assert_allclose(out.state[f.name], want, rtol=0, atol=EXPORT_RTOL * max(1.0, np.abs(want).max()))
+        scale = max(1.0, np.abs(want).max(initial=0.0))  # the law's own state may be empty
+        np.testing.assert_allclose(out.state[f.name], want, rtol=0, atol=EXPORT_RTOL * scale)
     for f in dataclasses.fields(diag):
         want = np.asarray(getattr(diag, f.name))
         if want.dtype == bool:
@@ -77,7 +78,7 @@ def assert_tick_equal(out: D.Tick, tau, new, diag):
 def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law, adaptive, scheduled):
     """Every allocation and law family, with and without adaptation, and a gain schedule, on
     random inputs over a few ticks of its own state."""
-    config = C.ControllerConfig(allocation=allocation, adaptive_law=law)
+    config = C.ControllerConfig(allocation=allocation, law=law)
     gains, model = E.gain_sets()["sigma_500"], C.paper_model()
     if scheduled:
         offsets = np.random.default_rng(9).normal(scale=0.5, size=(Gn.SCHEDULE_ROWS, 4))
@@ -85,7 +86,7 @@ def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law,
     ctl = D.load(X.export_tick(tmp_path / "x", gains, config, model, limit, adaptive=adaptive))
     assert ctl.settings["allocation"] == allocation and ctl.settings["adaptive_law"] == law
     tick = jax.jit(C.controller_tick, static_argnums=0)
-    state, lib_state = ctl.initial_state(), C.initial_state(model)
+    state, lib_state = ctl.initial_state(), C.initial_state(model, law)
     for seed in range(3):
         meas, ref = _inputs(seed)
         meas["gamma_dot"] = meas["gamma_dot"] * 20.0  # large enough to saturate some wrists
@@ -139,8 +140,8 @@ def _edit_json(path, edit):
     ("manifest.json", lambda m: m["versions"].update(jax="99.1.0"),
      r"made with jax 99\.1\.0, this is jax .*: load it with jax >= 99\.1\.0"),
     ("manifest.json", lambda m: m.update(format="coopjax-controller-tick/0"), r"format 'coopjax-controller-tick/0'"),
-    ("manifest.json", lambda m: m["inputs"][-1].update(shape=[3, 11], stop=m["inputs"][-1]["stop"] - 3),
-     r"tick\.jax takes vectors of shapes \[\(136,\), \(531,\)\]; the manifest's layout gives .* inputs \(528,\)"),
+    ("manifest.json", lambda m: m["inputs"][-1].update(shape=[1], stop=m["inputs"][-1]["stop"] + 1),
+     r"tick\.jax takes vectors of shapes \[\(132,\), \(495,\)\]; the manifest's layout gives .* inputs \(496,\)"),
 ])
 def test_a_tampered_or_mismatched_export_is_refused_naming_what_differs(tmp_path, paper_export, name, edit, message):
     folder = _copy(paper_export, tmp_path / "x")
@@ -175,8 +176,8 @@ def test_bad_measurements_are_refused_before_the_tick_naming_the_field(controlle
         controller(meas, dict(ref, x_dot=np.where(np.arange(12) == 4, np.inf, ref["x_dot"])), state)
     with pytest.raises(ValueError, match=r"measurements: missing \['human_delta'\]"):
         controller({k: v for k, v in meas.items() if k != "human_delta"}, ref, state)
-    with pytest.raises(ValueError, match=r"state: missing \['eps'\]; unknown \['z'\]"):
-        controller(meas, ref, {**{k: v for k, v in state.items() if k != "eps"}, "z": 0.0})
+    with pytest.raises(ValueError, match=r"state: missing \['law_state'\]; unknown \['z'\]"):
+        controller(meas, ref, {**{k: v for k, v in state.items() if k != "law_state"}, "z": 0.0})
     assert controller(meas, ref, state).diagnostics["ok"]
 
 

@@ -51,6 +51,29 @@ def results(study, program):
     return out
 
 
+# The committed trajectories of the six cases (`tests/reference/make.py`), relative to their
+# size: the same program gives them bit for bit on one machine; another CPU's vector units may
+# round differently (measured: equal to the bit on the 2-core AMD EPYC).
+REFERENCE_TOL = 1e-9
+
+
+def test_the_six_cases_give_the_committed_trajectories(results):
+    """The paper's six cases for Table I and σ = 500 against the trajectories committed before
+    the controller's stages became plug-ins: every 50th tick of x and τ and the final x."""
+    from pathlib import Path
+
+    ref = np.load(Path(__file__).parent / "reference" / "paper_cases.npz")
+    every = 50
+    for name in ("table_i", "sigma_500"):
+        traj, _ = results[name]
+        got = {"x": np.asarray(traj.x)[:, ::every], "tau": np.asarray(traj.tau)[:, ::every],
+               "x_final": np.asarray(traj.x)[:, -1]}
+        for key, value in got.items():
+            want = ref[f"{name}_{key}"]
+            np.testing.assert_allclose(value, want, rtol=0, atol=REFERENCE_TOL * np.abs(want).max(),
+                                       err_msg=f"{name}: {key}")
+
+
 def _case(study, behaviour, adaptive):
     return study.labels.index((behaviour, adaptive))
 

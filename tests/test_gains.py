@@ -57,7 +57,7 @@ def test_log_parametrisation_round_trips_and_stays_positive():
 ])
 def test_bad_gains_are_refused_naming_the_field(field, value, message):
     g = G.table_i(2)
-    bad = G.Gains(**{**{f: getattr(g, f) for f in G.FIELDS}, field: value(g)})
+    bad = G.Gains(**{**{f: getattr(g, f) for f in G.FIELDS}, "law": g.law, field: value(g)})
     with pytest.raises(ValueError, match=message):
         G.validate(bad, n_arms=2)
 
@@ -94,8 +94,12 @@ def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
     assert G.load_controller(path) == {"allocation": "torque_weighted", "law": "freeze"}
     ran = E.controller_for(str(path))
     assert (ran.allocation, ran.law) == ("torque_weighted", "freeze")
-    ran = E.controller_for(str(path), law="sigma", allocation=None, r_on=0.8)
-    assert (ran.allocation, ran.law, ran.r_on) == ("torque_weighted", "sigma", 0.8)
+    ran = E.controller_for(str(path), law="sigma", allocation=None)
+    assert (ran.allocation, ran.law, ran.overrides) == ("torque_weighted", "sigma", {})
+    ran = E.controller_for(str(path), numbers={"r_on": 0.8})  # the recorded law's number, set by its flag
+    assert (ran.allocation, ran.law, ran.overrides) == ("torque_weighted", "freeze", {"r_on": 0.8})
+    with pytest.raises(ValueError, match=r"--r-on: the sigma law reads no number of its own"):
+        E.controller_for(str(path), law="sigma", numbers={"r_on": 0.8})
     assert E.controller_for("table_i") == E.Variant()  # the paper's sets record no controller
     plain = tmp_path / "plain.json"
     G.save_gains(G.table_i(2), plain)
@@ -110,7 +114,7 @@ def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
         with pytest.raises(ValueError, match=message):
             G.load_gains(path)
     path.write_text(json.dumps(values | {"controller": {"law": "clamp"}}))
-    with pytest.raises(ValueError, match=r"controller: adaptive_law \(--law\) must be one of"):
+    with pytest.raises(ValueError, match=r"controller: law \(--law\) must be one of"):
         E.controller_for(str(path))
 
 
@@ -120,7 +124,7 @@ def test_the_shipped_robust_controller_is_one_file():
     from coopjax import experiments as E
 
     robust = E.named_gains("robust")
-    assert G.validate(robust, n_arms=2) is not None and 0 <= float(robust.r_on) < 1
+    assert G.validate(robust, n_arms=2) is not None and 0 <= float(robust.law["r_on"]) < 1
     ran = E.controller_for("robust")
     assert (ran.allocation, ran.law, ran.effort_scale) == ("torque_weighted", "freeze", 1.0)
     assert E.gain_names() == ["sigma_500", "table_i", "robust"] and list(E.PAPER_GAIN_SETS) == sorted(E.gain_sets())

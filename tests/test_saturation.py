@@ -1,5 +1,5 @@
-"""Actuator saturation: the torque-weighted allocation and the windup remedies of the
-adaptive laws (`coopjax.saturation`), at the level of one tick.  Pure JAX, float64; one
+"""Actuator saturation: the torque-weighted allocation (`coopjax.allocations`) and the
+windup remedies of the adaptive laws (`coopjax.laws`), at the level of one tick.  Pure JAX, float64; one
 jitted tick per controller configuration."""
 
 from __future__ import annotations
@@ -14,10 +14,15 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import _virtual as V
+from coopjax import allocations as Al
 from coopjax import baseline as NP
 from coopjax import controller as C
 from coopjax import gains as Gn
-from coopjax import saturation as S
+from coopjax import laws as Lw
+from coopjax.laws import augmented as Au
+from coopjax.laws import freeze as Fz
+from coopjax.laws import projection as Pj
+from coopjax.laws import schedule as Sch
 
 ROUND_OFF = 1e-12        # the same float64 expression evaluated two ways, relative to its size
 SAME_TICK = 1e-12        # a remedy that is inactive gives the "sigma" tick (issue's bound)
@@ -37,11 +42,17 @@ EPS_INTEGRATION_TOL = 1e-8
 HEBI_LIMITS = np.array([20.0, 38.0, 20.0, 2.5, 2.5, 2.5] * 2)   # N m, the scene's arms
 UNLIMITED = np.full(12, 1e9)                                      # nothing saturates
 
-LAWS = S.ADAPTIVE_LAWS
+LAWS = tuple(Lw.names())
+ALLOCATIONS = tuple(Al.names())
 
 
 def _cfg(allocation="pinv", law="sigma"):
-    return C.ControllerConfig(allocation=allocation, adaptive_law=law)
+    return C.ControllerConfig(allocation=allocation, law=law)
+
+
+def _with(gains, **numbers):
+    """`gains` with these numbers of the laws (`Gains.law`) set."""
+    return dataclasses.replace(gains, law={**gains.law, **{k: jnp.asarray(v) for k, v in numbers.items()}})
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +70,7 @@ def _case(seed=0, joints_per_arm=(6, 6), diagonal=False, torque_scale=1.0):
     model = C.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
     gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.2, size=a.shape)),
                                                Gn.to_log(Gn.table_i(n))))
+    gains = _with(gains, **{k: n.default for k, n in Lw.all_numbers().items()})  # each law reads its own
     state = V.random_state(rng, s, diagonal)
     ref = V.random_references(rng, s)
     ref = dataclasses.replace(ref, x_ddot=ref.x_ddot * torque_scale)
@@ -208,7 +220,7 @@ def test_numpy_baseline_gives_the_torque_weighted_tick(tick, adaptive):
 # ------------------------------------------------------------------ the laws without saturation
 
 
-@pytest.mark.parametrize("allocation", C.ALLOCATIONS)
+@pytest.mark.parametrize("allocation", ALLOCATIONS)
 @pytest.mark.parametrize("diagonal", [False, True])
 def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation, diagonal):
     """Limits far above the torque (r << r_on, Δτ = 0) and estimates inside their balls:
@@ -217,7 +229,7 @@ def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation
     for seed in range(3):
         meas, model, gains, state, ref = _case(20 + seed, diagonal=diagonal)
         # random errors make h large: bounds that the "sigma" step stays well inside of
-        gains = dataclasses.replace(gains, d_max=jnp.asarray(1e4), k_max=jnp.asarray(1e4))
+        gains = _with(gains, d_max=1e4, k_max=1e4)
         want_tau, want, _ = tick(_cfg(allocation, "sigma"), model, gains, state, meas, ref, True, limits)
         for law in LAWS[1:]:
             tau, new, diag = tick(_cfg(allocation, law), model, gains, state, meas, ref, True, limits)
@@ -226,9 +238,9 @@ def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation
             for f in ("e_int", "d_hat", "k_hat"):
                 a, b = np.asarray(getattr(new, f)), np.asarray(getattr(want, f))
                 np.testing.assert_allclose(a, b, rtol=0, atol=SAME_TICK * max(1.0, np.abs(b).max()), err_msg=law)
-            np.testing.assert_array_equal(new.eps, 0.0)
-        for est, bound in ((want.d_hat, gains.d_max), (want.k_hat, gains.k_max)):
-            assert float(jnp.sum(est ** 2)) < float(bound) ** 2 / (1 + float(gains.proj_tol))
+            np.testing.assert_array_equal(new.law_state, 0.0)
+        for est, bound in ((want.d_hat, gains.law["d_max"]), (want.k_hat, gains.law["k_max"])):
+            assert float(jnp.sum(est ** 2)) < float(bound) ** 2 / (1 + float(gains.law["proj_tol"]))
 
 
 # ------------------------------------------------------------------ A: the smooth freeze
@@ -236,9 +248,9 @@ def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation
 
 def test_freeze_factor_is_a_smooth_step_from_r_on_to_the_limit():
     r_on = jnp.asarray(0.8)
-    chi = jax.vmap(lambda r: S.freeze_factor(r, r_on))(jnp.array([0.0, 0.8, 0.9, 1.0, 1.5]))
+    chi = jax.vmap(lambda r: Fz.freeze_factor(r, r_on))(jnp.array([0.0, 0.8, 0.9, 1.0, 1.5]))
     np.testing.assert_allclose(chi, [1.0, 1.0, 0.5, 0.0, 0.0], atol=1e-15)
-    slope = jax.grad(S.freeze_factor)(jnp.asarray(0.9), r_on)
+    slope = jax.grad(Fz.freeze_factor)(jnp.asarray(0.9), r_on)
     np.testing.assert_allclose(slope, -1.5 / 0.2, rtol=1e-12)  # S'(1/2) = 3/2, over 1 - r_on
 
 
@@ -248,7 +260,7 @@ def test_freeze_stops_integration_and_adaptation_once_a_joint_saturates(tick):
     meas, model, gains, state, ref = _case(30, torque_scale=50.0)
     limits = jnp.asarray(HEBI_LIMITS)
     tau, new, diag = tick(_cfg("pinv", "freeze"), model, gains, state, meas, ref, True, limits)
-    assert float(S.saturation_ratio(tau, limits)) > 1.0
+    assert float(Sch.saturation_ratio(tau, limits)) > 1.0
     assert float(diag.adaptation_weight) == 0.0
     np.testing.assert_array_equal(new.e_int, state.e_int)
     np.testing.assert_allclose(new.d_hat, state.d_hat - CFG_DT * gains.gamma_d * gains.sigma * state.d_hat,
@@ -267,8 +279,8 @@ def test_projection_keeps_both_estimates_in_their_balls_at_every_tick(tick):
     """300 ticks of large tracking errors (huge h) from estimates on the inner ball: |d̂| <=
     d_max and |K̂|_F <= k_max after every tick, while the "sigma" law leaves them."""
     meas, model, gains, state, ref = _case(40, torque_scale=30.0)
-    gains = dataclasses.replace(gains, gamma_d=gains.gamma_d * 50, gamma_k=gains.gamma_k * 50,
-                                d_max=jnp.asarray(2.0), k_max=jnp.asarray(3.0), sigma=jnp.asarray(0.0))
+    gains = _with(dataclasses.replace(gains, gamma_d=gains.gamma_d * 50, gamma_k=gains.gamma_k * 50,
+                                      sigma=jnp.asarray(0.0)), d_max=2.0, k_max=3.0)
     state = dataclasses.replace(state, d_hat=state.d_hat / jnp.linalg.norm(state.d_hat) * 1.9,
                                 k_hat=state.k_hat / jnp.linalg.norm(state.k_hat) * 2.9)
     limits = jnp.asarray(UNLIMITED)
@@ -278,10 +290,10 @@ def test_projection_keeps_both_estimates_in_their_balls_at_every_tick(tick):
         _, proj, _ = tick(_cfg("pinv", "projection"), model, gains, proj, meas, ref, True, limits)
         _, free, _ = tick(_cfg("pinv", "sigma"), model, gains, free, meas, ref, True, limits)
         d, k = float(jnp.linalg.norm(proj.d_hat)), float(jnp.linalg.norm(proj.k_hat))
-        assert d <= float(gains.d_max) * (1 + 1e-12) and k <= float(gains.k_max) * (1 + 1e-12)
-        reached = max(reached, d / float(gains.d_max))
+        assert d <= float(gains.law["d_max"]) * (1 + 1e-12) and k <= float(gains.law["k_max"]) * (1 + 1e-12)
+        reached = max(reached, d / float(gains.law["d_max"]))
     assert reached > 0.999  # the bound was met, not avoided
-    assert float(jnp.linalg.norm(free.d_hat)) > 3 * float(gains.d_max)
+    assert float(jnp.linalg.norm(free.d_hat)) > 3 * float(gains.law["d_max"])
 
 
 def test_projection_operator_is_the_lavretsky_gibson_formula():
@@ -292,17 +304,17 @@ def test_projection_operator_is_the_lavretsky_gibson_formula():
     inner = jnp.asarray(rng.normal(size=7))
     inner = inner / jnp.linalg.norm(inner) * 0.8 / np.sqrt(1.2)
     rate = jnp.asarray(rng.normal(size=7))
-    np.testing.assert_array_equal(S.project_rate(inner, rate, gamma, tmax, tol), rate)
+    np.testing.assert_array_equal(Pj.project_rate(inner, rate, gamma, tmax, tol), rate)
     band = inner / jnp.linalg.norm(inner) * 0.97
     grad_f = 2 * 1.2 * band / (0.2 * 1.0)
     f = (1.2 * band @ band - 1.0) / 0.2
     assert 0 < float(f) < 1
     outward = rate + grad_f * (2.0 - (grad_f @ rate) / (grad_f @ grad_f))
     assert float(grad_f @ outward) > 0
-    projected = S.project_rate(band, outward, gamma, tmax, tol)
+    projected = Pj.project_rate(band, outward, gamma, tmax, tol)
     np.testing.assert_allclose(grad_f @ projected, (1 - f) * (grad_f @ outward), rtol=1e-12)
     inward = -outward
-    np.testing.assert_array_equal(S.project_rate(band, inward, gamma, tmax, tol), inward)
+    np.testing.assert_array_equal(Pj.project_rate(band, inward, gamma, tmax, tol), inward)
 
 
 # ------------------------------------------------------------------ C: the augmented error
@@ -331,7 +343,7 @@ def test_augmented_error_follows_an_independent_integration_and_a_wrong_sign_doe
     gains = Gn.table_i(2)
     dys = rng.normal(scale=2.0, size=(50, 12))
     eps = jnp.zeros((3, 12))
-    step = jax.jit(S.augmented_error_step, static_argnums=3)
+    step = jax.jit(Au.augmented_error_step, static_argnums=3)
     ours = []
     for dy in dys:
         eps = step(gains, eps, jnp.asarray(dy), CFG_DT)
@@ -347,16 +359,16 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
     """Under saturation, Λ Δy = Δτ = clip(τ_c) - τ_c (Λ of the allocation in use), ε after the
     tick is the ZOH step of that Δy, and the laws adapt on ẽ = e - ε."""
     limits = jnp.asarray(HEBI_LIMITS)
-    for allocation in C.ALLOCATIONS:
+    for allocation in ALLOCATIONS:
         meas, model, gains, state, ref = _case(50, torque_scale=50.0)
         cfg = _cfg(allocation, "augmented")
         eps0 = jnp.asarray(np.random.default_rng(2).normal(scale=1e-3, size=(3, 12)))
-        state = dataclasses.replace(state, eps=eps0)
+        state = dataclasses.replace(state, law_state=eps0)
         tau, new, diag = tick(cfg, model, gains, state, meas, ref, True, limits)
         deficit = jnp.clip(tau, -limits, limits) - tau
         assert float(jnp.abs(deficit).max()) > 1.0
         terms, maps, _, _, _ = _maps_and_u((meas, model, gains, state, ref), allocation, HEBI_LIMITS)
-        dy = C.deficit_acceleration(terms, meas, maps, deficit)
+        dy = Au.deficit_acceleration(terms, meas, maps, deficit)
         lam = C.task_inertia(terms, meas, maps)
         if allocation == "pinv":  # square and invertible: Λ Δy = Δτ
             np.testing.assert_allclose(lam @ dy, deficit, rtol=0, atol=1e-9 * float(jnp.abs(deficit).max()))
@@ -364,8 +376,8 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
             residual = lam.T @ (lam @ dy - deficit)
             assert float(jnp.abs(residual).max()) < 1e-6 * float(jnp.abs(lam.T @ deficit).max())
             assert np.linalg.matrix_rank(np.asarray(lam), tol=1e-9 * float(jnp.abs(lam).max())) == 6
-        want = S.augmented_error_step(gains, eps0, dy, CFG_DT)
-        np.testing.assert_allclose(new.eps, want, rtol=0, atol=1e-12 * float(jnp.abs(want).max()))
+        want = Au.augmented_error_step(gains, eps0, dy, CFG_DT)
+        np.testing.assert_allclose(new.law_state, want, rtol=0, atol=1e-12 * float(jnp.abs(want).max()))
         if allocation == "torque_weighted":  # the least-norm solution: Δy lies in the row space of Λ
             np.testing.assert_allclose(dy, np.linalg.pinv(np.asarray(lam), rcond=1e-10) @ np.asarray(deficit),
                                        rtol=0, atol=1e-9 * float(jnp.abs(dy).max()))
@@ -416,7 +428,7 @@ def test_augmented_deficit_is_the_least_norm_least_squares_solution(allocation, 
         sv = np.linalg.svd(lam_np, compute_uv=False)
         assert int(np.sum(sv > 1e-9 * sv[0])) == rank
         want = np.linalg.pinv(lam_np, rcond=1e-9) @ np.asarray(deficit)
-        dy = np.asarray(C.deficit_acceleration(terms, meas, maps, deficit))
+        dy = np.asarray(Au.deficit_acceleration(terms, meas, maps, deficit))
         np.testing.assert_allclose(dy, want, rtol=0, atol=DEFICIT_TOL * np.abs(want).max())
 
 
@@ -426,7 +438,7 @@ def test_augmented_deficit_in_the_allocations_fallback_uses_the_fallbacks_task_i
     paper-allocation tick's, whose torque is the same."""
     terms, meas, maps, lam, deficit = _deficit_case("torque_weighted", (6, 6), 63, singular_wrist=True)
     assert not bool(maps.ok)
-    dy = C.deficit_acceleration(terms, meas, maps, deficit)
+    dy = Au.deficit_acceleration(terms, meas, maps, deficit)
     assert float(jnp.linalg.norm(lam @ dy - deficit)) < 1e-12 * float(jnp.linalg.norm(deficit))
     meas, model, gains, state, ref = _singular_wrist(_case(63, (6, 6), torque_scale=50.0))
     limits = jnp.asarray(HEBI_LIMITS)
@@ -435,7 +447,8 @@ def test_augmented_deficit_in_the_allocations_fallback_uses_the_fallbacks_task_i
     assert not bool(diag_w.allocation_ok) and bool(diag_w.ok)
     assert float(jnp.abs(jnp.clip(tau_p, -limits, limits) - tau_p).max()) > 1.0
     np.testing.assert_allclose(tau_w, tau_p, rtol=0, atol=ROUND_OFF * float(jnp.abs(tau_p).max()))
-    np.testing.assert_allclose(new_w.eps, new_p.eps, rtol=0, atol=1e-10 * float(jnp.abs(new_p.eps).max()))
+    np.testing.assert_allclose(new_w.law_state, new_p.law_state, rtol=0,
+                               atol=1e-10 * float(jnp.abs(new_p.law_state).max()))
 
 
 def test_augmented_deficit_derivative_matches_finite_differences():
@@ -448,7 +461,7 @@ def test_augmented_deficit_derivative_matches_finite_differences():
 
     def dy_of(t):
         m = dataclasses.replace(meas, robot_inertia=meas.robot_inertia + t * direction)
-        return C.deficit_acceleration(terms, m, maps, deficit)
+        return Au.deficit_acceleration(terms, m, maps, deficit)
 
     _, tangent = jax.jvp(dy_of, (0.0,), (1.0,))
     h = 1e-6
@@ -465,7 +478,7 @@ def _scheduled_case(seed, ratio, n_knots=5, scale=0.5):
     gains with random offsets at `n_knots` knots."""
     meas, model, gains, state, ref = _case(seed, torque_scale=4.0)
     tau0, _, _ = C.controller_tick(_cfg(), model, gains, state, meas, ref, True, jnp.asarray(HEBI_LIMITS))
-    limits = HEBI_LIMITS * float(S.saturation_ratio(tau0, jnp.asarray(HEBI_LIMITS))) / ratio
+    limits = HEBI_LIMITS * float(Sch.saturation_ratio(tau0, jnp.asarray(HEBI_LIMITS))) / ratio
     offsets = np.random.default_rng(seed + 1).normal(scale=scale, size=(Gn.SCHEDULE_ROWS, n_knots))
     return (meas, model, dataclasses.replace(gains, schedule=jnp.asarray(offsets)), state, ref), limits
 
@@ -476,12 +489,12 @@ def test_schedule_offsets_take_the_knots_values_and_join_them_by_the_smooth_step
     sched = jnp.asarray(np.random.default_rng(3).normal(size=(Gn.SCHEDULE_ROWS, 5)))
     at = Gn.schedule_knots(5)
     for b, r in enumerate(at):
-        np.testing.assert_allclose(S.schedule_offsets(sched, jnp.asarray(r)), sched[:, b], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(Sch.schedule_offsets(sched, jnp.asarray(r)), sched[:, b], rtol=0, atol=1e-15)
     r, t = 0.85, 0.7  # 70% of the way from the knot r = 0.5 to r = 1.0
     want = sched[:, 1] + (sched[:, 2] - sched[:, 1]) * (3 * t**2 - 2 * t**3)
-    np.testing.assert_allclose(S.schedule_offsets(sched, jnp.asarray(r)), want, rtol=1e-14)
-    np.testing.assert_allclose(S.schedule_offsets(sched, jnp.asarray(7.0)), sched[:, -1], rtol=0, atol=1e-15)
-    slope = jax.jacfwd(S.schedule_offsets, argnums=1)
+    np.testing.assert_allclose(Sch.schedule_offsets(sched, jnp.asarray(r)), want, rtol=1e-14)
+    np.testing.assert_allclose(Sch.schedule_offsets(sched, jnp.asarray(7.0)), sched[:, -1], rtol=0, atol=1e-15)
+    slope = jax.jacfwd(Sch.schedule_offsets, argnums=1)
     for r in at[1:-1]:
         assert np.abs(np.asarray(slope(sched, jnp.asarray(r)))).max() < 1e-12
 
@@ -495,21 +508,21 @@ def test_a_schedule_keeps_every_euler_factor_inside_its_bound_and_zero_offsets_a
     for offset in (-30.0, 30.0):
         g = dataclasses.replace(gains, schedule=jnp.full((Gn.SCHEDULE_ROWS, 4), offset))
         for r in (0.0, 0.8, 1.7, 5.0):
-            s = S.scheduled_gains(g, jnp.asarray(r), dt)
+            s = Sch.scheduled_gains(g, jnp.asarray(r), dt)
             for f in ("gamma_d", "gamma_k"):
                 rho = np.asarray(getattr(s, f)) * float(s.sigma) * dt
                 assert np.all((rho > 0) & (rho < Gn.EULER_BOUND)), (offset, r, f)
-    zero = S.scheduled_gains(dataclasses.replace(gains, schedule=jnp.zeros((Gn.SCHEDULE_ROWS, 3))), 1.2, dt)
+    zero = Sch.scheduled_gains(dataclasses.replace(gains, schedule=jnp.zeros((Gn.SCHEDULE_ROWS, 3))), 1.2, dt)
     for f in ("sigma", "gamma_d", "gamma_k"):
         np.testing.assert_allclose(getattr(zero, f), getattr(gains, f), rtol=1e-13)
     c = np.random.default_rng(4).normal(size=Gn.SCHEDULE_ROWS)
-    shifted = S.scheduled_gains(dataclasses.replace(gains, schedule=jnp.asarray(np.tile(c[:, None], 3))), 0.7, dt)
+    shifted = Sch.scheduled_gains(dataclasses.replace(gains, schedule=jnp.asarray(np.tile(c[:, None], 3))), 0.7, dt)
     sigma = float(gains.sigma) * np.exp(c[0])
     rho0 = np.asarray(gains.gamma_d) * float(gains.sigma) * dt
     rho = 1.0 / (1.0 + np.exp(-(np.log(rho0 / (1 - rho0)) + c[1:8])))
     np.testing.assert_allclose(shifted.sigma, sigma, rtol=1e-14)
     np.testing.assert_allclose(shifted.gamma_d, rho / (sigma * dt), rtol=1e-12)
-    assert S.scheduled_gains(gains, 1.0, dt) is gains  # no schedule: the gains as they are
+    assert Sch.scheduled_gains(gains, 1.0, dt) is gains  # no schedule: the gains as they are
 
 
 @pytest.mark.parametrize("ratio", [0.6, 1.3, 2.4])
@@ -522,8 +535,8 @@ def test_a_scheduled_tick_adapts_with_the_gains_at_its_saturation_ratio(tick, ra
     meas, model, gains, state, ref = case
     lim = jnp.asarray(limits)
     tau, new, _ = tick(_cfg(), model, gains, state, meas, ref, True, lim)
-    assert float(S.saturation_ratio(tau, lim)) == pytest.approx(ratio, rel=1e-12)
-    at_ratio = dataclasses.replace(S.scheduled_gains(gains, jnp.asarray(ratio), CFG_DT), schedule=Gn.no_schedule())
+    assert float(Sch.saturation_ratio(tau, lim)) == pytest.approx(ratio, rel=1e-12)
+    at_ratio = dataclasses.replace(Sch.scheduled_gains(gains, jnp.asarray(ratio), CFG_DT), schedule=Gn.no_schedule())
     tau_w, want, _ = tick(_cfg(), model, at_ratio, state, meas, ref, True, lim)
     np.testing.assert_array_equal(tau, tau_w)
     for f in ("e_int", "d_hat", "k_hat"):
@@ -586,32 +599,33 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     limits = jnp.asarray(HEBI_LIMITS)
     tau0, _, _ = C.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
     ratio = 0.95 if law == "freeze" else 1.3  # freeze: inside the smooth step; else saturated, between knots
-    limits = limits * float(S.saturation_ratio(tau0, limits)) / ratio
+    limits = limits * float(Sch.saturation_ratio(tau0, limits)) / ratio
     schedule = np.random.default_rng(61).normal(scale=0.3, size=(Gn.SCHEDULE_ROWS, 3))
     gains = dataclasses.replace(gains, schedule=jnp.asarray(schedule))
+    gains = dataclasses.replace(gains, law={})  # the law's own numbers only, as a run gives them
     if law == "freeze":
-        gains = dataclasses.replace(gains, r_on=jnp.asarray(0.9))
+        gains = _with(gains, r_on=0.9)
     if law == "projection":
-        gains = dataclasses.replace(gains, d_max=jnp.linalg.norm(state.d_hat) * 1.01,
-                                    k_max=jnp.linalg.norm(state.k_hat) * 1.01)
+        gains = _with(gains, d_max=jnp.linalg.norm(state.d_hat) * 1.01, k_max=jnp.linalg.norm(state.k_hat) * 1.01,
+                      proj_tol=0.1)
     log_gains = Gn.to_log(gains)
 
     def score(lg, j):
         tau, new, diag = C.controller_tick(cfg, model, Gn.from_log(lg), state, meas, ref, True, limits)
-        return tau[j] + new.d_hat @ new.d_hat + jnp.sum(new.k_hat ** 2) + 1e3 * jnp.sum(new.eps ** 2)
+        return tau[j] + new.d_hat @ new.d_hat + jnp.sum(new.k_hat ** 2) + 1e3 * jnp.sum(new.law_state ** 2)
 
     grad = jax.jit(jax.grad(score), static_argnums=1)
     f = jax.jit(score, static_argnums=1)
     checked = 0
     for j in (0, 4):
         g = grad(log_gains, j)
-        for field in Gn.FIELDS:
-            value = getattr(log_gains, field)
+        for field in Gn.FIELDS + tuple(log_gains.law):  # the array fields, then the law's numbers
+            value = getattr(log_gains, field) if field in Gn.FIELDS else log_gains.law[field]
             for k in ([()] if value.ndim == 0 else (0, value.shape[0] - 1) if value.ndim == 1
                       else np.ndindex(value.shape)):
-                bump = lambda e: dataclasses.replace(log_gains, **{field: value.at[k].add(e)})  # noqa: E731
+                bump = lambda e: _bump_log(log_gains, field, k, e)  # noqa: E731
                 fd = (f(bump(FD_EPS_VARIANTS), j) - f(bump(-FD_EPS_VARIANTS), j)) / (2 * FD_EPS_VARIANTS)
-                got = getattr(g, field)[k]
+                got = (getattr(g, field) if field in Gn.FIELDS else g.law[field])[k]
                 assert np.isfinite(got)
                 np.testing.assert_allclose(got, fd, rtol=FD_TOL, atol=FD_TOL * max(1.0, abs(float(fd))),
                                            err_msg=f"{allocation}/{law}: d score[{j}] / d {field}[{k}]")
@@ -620,8 +634,15 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     knot = int(ratio * (schedule.shape[1] - 1) / Gn.SCHEDULE_R_MAX)  # the knots either side of r move the laws
     assert np.all(np.abs(np.asarray(grad(log_gains, 0).schedule)[:, [knot, knot + 1]]).max(axis=0) > 1e-9)
     if law in ("freeze", "projection"):
-        law_fields = S.LAW_GAINS[law]
-        assert any(abs(float(np.asarray(getattr(grad(log_gains, 0), f)))) > 1e-9 for f in law_fields)
+        law_fields = [n.name for n in Lw.get(law).numbers]
+        assert any(abs(float(np.asarray(grad(log_gains, 0).law[f]))) > 1e-9 for f in law_fields)
+
+
+def _bump_log(log_gains, field, k, e):
+    """`log_gains` with entry k of `field` (an array field or a law's number) moved by e."""
+    if field in Gn.FIELDS:
+        return dataclasses.replace(log_gains, **{field: getattr(log_gains, field).at[k].add(e)})
+    return dataclasses.replace(log_gains, law={**log_gains.law, field: log_gains.law[field] + e})
 
 
 # ------------------------------------------------------------------ settings
@@ -630,8 +651,8 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
 def test_unknown_variants_and_missing_limits_are_refused():
     with pytest.raises(ValueError, match=r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'\]"):
         C.ControllerConfig(allocation="weighted")
-    with pytest.raises(ValueError, match=r"adaptive_law \(--law\) must be one of"):
-        C.ControllerConfig(adaptive_law="clamp")
+    with pytest.raises(ValueError, match=r"law \(--law\) must be one of"):
+        C.ControllerConfig(law="clamp")
     meas, model, gains, state, ref = _case(0)
     for cfg in (_cfg("torque_weighted"), _cfg("pinv", "freeze"), _cfg("pinv", "augmented")):
         with pytest.raises(ValueError, match="needs torque_limit"):
@@ -643,7 +664,8 @@ def test_unknown_variants_and_missing_limits_are_refused():
     ("r_on", 1.0, r"r_on \(--r-on\) must be in \[0, 1\)"), ("r_on", -0.1, r"r_on \(--r-on\) must be in \[0, 1\)"),
     ("proj_tol", 0.0, r"proj_tol \(--proj-tol\) must be in \(0, 1\)"),
     ("proj_tol", 1.0, r"proj_tol \(--proj-tol\) must be in \(0, 1\)"),
-    ("d_max", 0.0, r"d_max \(--d-max\) must be positive"), ("k_max", -1.0, r"k_max \(--k-max\) must be positive")])
+    ("d_max", 0.0, r"d_max \(--d-max\) must be in \(0, inf\)"),
+    ("k_max", -1.0, r"k_max \(--k-max\) must be in \(0, inf\)")])
 def test_bad_remedy_numbers_are_refused_naming_the_field(field, value, message):
     values = Gn.gains_to_dict(Gn.table_i(2)) | {field: value}
     with pytest.raises(ValueError, match=message):
@@ -653,7 +675,10 @@ def test_bad_remedy_numbers_are_refused_naming_the_field(field, value, message):
 def test_a_gains_file_of_the_paper_fields_alone_gets_the_remedies_defaults():
     values = {f: v for f, v in Gn.gains_to_dict(Gn.table_i(2)).items() if f in Gn.PAPER_FIELDS}
     g = Gn.gains_from_dict(values)
-    assert {f: float(getattr(g, f)) for f in Gn.LAW_FIELDS} == Gn.LAW_DEFAULTS
+    assert g.law == {}
+    for name in Lw.names():  # each law then runs with its defaults
+        law = Lw.get(name)
+        assert {k: float(v) for k, v in law.complete(g).law.items()} == {n.name: n.default for n in law.numbers}
     back = Gn.from_log(Gn.to_log(g))
     for f in Gn.FIELDS:
         np.testing.assert_allclose(getattr(back, f), getattr(g, f), rtol=1e-14)
@@ -697,14 +722,15 @@ def test_the_tuner_tunes_the_numbers_of_the_law_in_use():
 
     base = Gn.table_i(2)
     base = dataclasses.replace(base, sigma=jnp.asarray(500.0))
-    assert not set(Gn.LAW_FIELDS) & set(T.GainSpace(base, CFG_DT, tie=True).fields)
+    numbers = set(Lw.all_numbers())
+    assert not numbers & set(T.GainSpace(base, CFG_DT, tie=True).fields)
     assert T.GainSpace(base, CFG_DT, tie=True, law="freeze").size == T.GainSpace(base, CFG_DT, tie=True).size + 1
     space = T.GainSpace(base, CFG_DT, tie=True, law="projection")
-    assert set(S.LAW_GAINS["projection"]) <= set(space.fields)
+    assert {n.name for n in Lw.get("projection").numbers} <= set(space.fields)
     for step in (-20.0, 20.0):  # e^20: far past any optimizer step; the logistic keeps float64's margin
         theta = {f: jnp.full_like(v, step) for f, v in space.initial().items()}
-        g = space.gains(theta)
-        assert 0 < float(g.proj_tol) < 1 and float(g.d_max) > 0 and float(g.k_max) > 0
+        g = space.gains(theta).law
+        assert 0 < float(g["proj_tol"]) < 1 and float(g["d_max"]) > 0 and float(g["k_max"]) > 0
     g0 = space.gains(space.initial())
     for f in Gn.FIELDS:
         np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -408,6 +409,9 @@ def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     assert all(np.all(np.isfinite(np.asarray(getattr(best, f)))) for f in Gn.FIELDS)
     losses = [r["loss"] for r in whole.history if r["loss"] is not None]
     assert len(losses) == config.steps and all(np.isfinite(losses))
+    # the losses committed before the controller's stages became plug-ins (`tests/reference/make.py`)
+    committed = json.loads((Path(__file__).parent / "reference" / "tune_losses.json").read_text())
+    np.testing.assert_allclose(losses, committed, rtol=1e-9, atol=0)
     with pytest.raises(ValueError, match="holds a tuning run already"):
         T.tune(config, tmp_path / "whole", progress=False)
 
@@ -494,6 +498,36 @@ def test_bad_runs_and_checkpoints_are_refused(tmp_path):
     Gn.save_gains(dataclasses.replace(Gn.table_i(2), gamma_d=jnp.full(7, 0.6)), fast)
     with pytest.raises(ValueError, match=r"gains.gamma_d x sigma x dt = 1.2 must be < 1"):
         T.tune(_config(init=str(fast)), tmp_path / "fast", progress=False)
+
+
+OLD_CONFIGS = json.loads((Path(__file__).parent / "reference" / "old_tune_configs.json").read_text())
+
+
+def test_settings_written_before_the_laws_numbers_moved_read_as_todays():
+    """A run's config of the flat form (r_on, d_max, k_max, proj_tol beside the other
+    settings, null where unset; committed, written by that version) reads as today's."""
+    for name, kw in (("sigma", {}), ("freeze", {"law": "freeze", "numbers": {"r_on": 0.85}})):
+        old = OLD_CONFIGS[name]
+        assert "r_on" in old and "numbers" not in old
+        assert T.TuneConfig.migrate_json(old) == _config(steps=2, val_every=2, **kw).to_json()
+
+
+def test_a_run_written_before_the_laws_numbers_moved_resumes(tmp_path):
+    """A checkpoint whose settings are of the flat form resumes as if written today."""
+    config = _config(steps=2, val_every=2)
+    T.tune(config, tmp_path / "run", progress=False, stop_after=1)
+    path = tmp_path / "run" / T.CHECKPOINT
+    data = dict(np.load(path))
+    meta = json.loads(bytes(data["meta"]).decode())
+    meta["config"] = OLD_CONFIGS["sigma"]
+    data["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(path, **data)
+    resumed = T.tune(config, tmp_path / "run", resume=True, progress=False)
+    assert resumed.step == 3
+    with pytest.raises(ValueError, match=r"the checkpoint is of another run: law is 'sigma' there, 'freeze' now "
+                                         r"\(and 1 more setting"):
+        T.tune(_config(steps=2, val_every=2, law="freeze", numbers={"r_on": 0.5}), tmp_path / "run", resume=True,
+               progress=False)
 
 
 def test_a_finished_run_is_extended_by_a_resume_with_more_steps(tmp_path):

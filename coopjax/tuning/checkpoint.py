@@ -65,7 +65,7 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
         meta = json.loads(bytes(data.pop("meta")).decode())
     except (KeyError, ValueError) as err:
         raise ValueError(f"--resume: {path} is corrupt or incomplete ({type(err).__name__}: {err})") from err
-    saved = meta.get("config", {})
+    saved = TuneConfig.migrate_json(meta.get("config", {}))
     now = config.to_json()
     defaults = TuneConfig().to_json()  # a setting added since the checkpoint was written ran at its default
     saved_steps = int(saved.get("steps", defaults["steps"]))

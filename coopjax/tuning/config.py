@@ -46,10 +46,10 @@ class TuneConfig:
     diverged_score: how a diverged person is scored (`Objective.diverged`): "constant"
     (ℓ_bound, no share of the gradient) or "approach" (ℓ_bound plus its barrier over the
     ticks it stayed bounded, whose gradient it then adds).
-    allocation, law, effort_scale, r_on, d_max, k_max, proj_tol: the controller variant
-    (`experiments.Variant`); the law's numbers are tuned with the paper's gains
-    (`GainSpace`).  schedule: the knots of a gain schedule of σ, Γ_d and Γ_K over the
-    saturation ratio (`saturation.scheduled_gains`), tuned with the gains from zero offsets
+    allocation, law, effort_scale, numbers: the controller variant (`experiments.Variant`;
+    numbers {name: value} sets the law's numbers to start from); the law's numbers are tuned
+    with the paper's gains (`GainSpace`).  schedule: the knots of a gain schedule of σ, Γ_d and Γ_K over the
+    saturation ratio (`laws.schedule.scheduled_gains`), tuned with the gains from zero offsets
     (0: none, or the initial gains' own schedule if they have one).
     beyond_share: the share of every step's people (and of the validation people) drawn past
     the training ranges (`montecarlo.RANGE_PRESETS["beyond"]`), the rest inside them, so that
@@ -93,10 +93,7 @@ class TuneConfig:
     allocation: str = "pinv"
     law: str = "sigma"
     effort_scale: float = 1.0
-    r_on: float | None = None
-    d_max: float | None = None
-    k_max: float | None = None
-    proj_tol: float | None = None
+    numbers: tuple[tuple[str, float], ...] = ()
     schedule: int = 0
     beyond_share: float = 0.0
     delay_ticks: int = 0
@@ -108,7 +105,7 @@ class TuneConfig:
         return E.Variant(**{f.name: getattr(self, f.name) for f in dataclasses.fields(E.Variant)})
 
     def __post_init__(self):
-        self.variant  # noqa: B018 (refuses unknown names and bad numbers, naming the flag)
+        object.__setattr__(self, "numbers", self.variant.numbers)  # refuses unknown names and bad numbers
         checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
                   ("val_every (--val-every)", self.val_every, 1), ("val_n (--val-n)", self.val_n, 1)]
         if self.group is not None:
@@ -163,7 +160,24 @@ class TuneConfig:
                          margin=self.margin_weight, diverged=self.diverged_score, windup=self.windup_weight)
 
     def to_json(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+        out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+        return out | {"numbers": dict(self.numbers)}
+
+    @staticmethod
+    def migrate_json(saved: dict) -> dict:
+        """A run's saved settings in today's form: the laws' numbers of runs written before
+        they moved under "numbers" (flat keys r_on, d_max, k_max, proj_tol, None where unset)."""
+        saved = dict(saved)
+        numbers = dict(saved.pop("numbers", {}) or {})
+        for key in OLD_NUMBER_KEYS:
+            value = saved.pop(key, None)
+            if value is not None:
+                numbers[key] = value
+        return saved | {"numbers": numbers}
+
+
+#: The laws' numbers that runs written before `TuneConfig.numbers` kept as flat settings.
+OLD_NUMBER_KEYS = ("r_on", "d_max", "k_max", "proj_tol")
 
 
 def default_optimizer(config: TuneConfig) -> optax.GradientTransformation:

@@ -15,9 +15,8 @@ import (NAME: CHUNK_FORWARD, CHUNK_VJP, CHUNK_JVP, MARGIN_PROGRAM, MARGIN_PENALT
 ``name=value`` pairs of XLA's debug options separated by commas or spaces, over
 ``XLA_FLAGS`` for that program alone.  ``xla_backend_optimization_level=0`` compiles a
 program faster and runs it slower, which pays where a run calls a program few times (the
-test suite sets it for the forward-mode chunk, which compiled in 163 s instead of 348 s
-on the 2-core CPU, and the margin).  An unknown name fails the program's first compile,
-naming it.
+test suite sets it for the forward-mode chunk and the margin, docs/testing.md).  An unknown
+name fails the program's first compile, naming it.
 """
 
 from __future__ import annotations

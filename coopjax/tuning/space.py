@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from coopjax import gains as Gn
-from coopjax import saturation as Sat
+from coopjax import laws as Lw
 
 #: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND) (`gains.EULER_BOUND`).
 EULER_BOUND = Gn.EULER_BOUND
@@ -46,7 +46,7 @@ def _groups(tie: bool, field: str, shape: tuple[int, ...]) -> np.ndarray:
         order = {"sigma": 0, "gamma_d": 1, "gamma_k": 2}
         row_group = np.array([order[f] for f in Gn.SCHEDULE_ROW_FIELDS]) if tie else np.arange(rows)
         return row_group[:, None] * n_knots + np.arange(n_knots)[None, :]
-    if field == "sigma" or field in Gn.LAW_FIELDS:
+    if field == "sigma" or field not in Gn.FIELDS:  # σ and the laws' numbers: one number each
         return np.zeros((), int)
     size = int(np.prod(shape))
     if not tie:
@@ -63,38 +63,39 @@ class SpaceSpec:
     freeze: tuple[str, ...]
 
 
+def _value(base: Gn.Gains, field: str) -> jax.Array:
+    """A field of `base` by name: a `Gains` field, or one of its law's numbers."""
+    return getattr(base, field) if field in Gn.FIELDS else base.law[field]
+
+
 def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
     """θ -> Gains around `base` (`GainSpace`); pure, traceable in θ and base."""
     def expand(field):
         if field not in theta:
-            return jnp.zeros(jnp.shape(getattr(base, field)), base.sigma.dtype)
-        return theta[field][_groups(spec.tie, field, np.shape(getattr(base, field)))]
+            return jnp.zeros(jnp.shape(_value(base, field)), base.sigma.dtype)
+        return theta[field][_groups(spec.tie, field, np.shape(_value(base, field)))]
 
     sigma = base.sigma * jnp.exp(expand("sigma"))
     out = {f: getattr(base, f) * jnp.exp(expand(f)) for f in ("gamma1", "gamma2", "gamma3")}
     for f in ADAPTIVE_FIELDS:
         out[f] = Gn.shift_euler_factor(getattr(base, f), base.sigma, sigma, spec.dt, expand(f))
-    for f in Gn.LAW_FIELDS:  # the windup remedies' numbers: logistic in (0, 1), else log-scaled
-        v0 = getattr(base, f)
-        if f not in theta:
-            out[f] = v0
-        elif f in Gn.UNIT_FIELDS:
-            out[f] = jax.nn.sigmoid(jnp.log(v0) - jnp.log1p(-v0) + expand(f))
-        else:
-            out[f] = v0 * jnp.exp(expand(f))
+    law = {}
+    for f, v0 in base.law.items():  # the law's numbers, each in its declared coordinate (log, logit)
+        number = Lw.number(f)
+        law[f] = v0 if f not in theta else number.from_free(number.to_free(v0) + expand(f))
     out["schedule"] = base.schedule + expand("schedule")
-    return Gn.Gains(**out, sigma=sigma)
+    return Gn.Gains(**out, sigma=sigma, law=law)
 
 
 @dataclasses.dataclass(frozen=True)
 class GainSpace:
     """θ -> `Gains` around an initial gain set (module docstring).
 
-    base: the initial `Gains` (θ = 0).  dt: the control period (s).  tie: one scalar per
-    block and axis group.  freeze: fields kept at their initial values.  law: the
-    controller's adaptive law; the numbers of the windup remedies are tuned only where the
-    law reads them (`saturation.LAW_GAINS`: r_on for "freeze", d_max, k_max and proj_tol for
-    "projection"), the paper's fields always (unless frozen).
+    base: the initial `Gains` (θ = 0); it is given every number of `law`
+    (`laws.AdaptiveLaw.complete`: its own or the law's defaults).  dt: the control period
+    (s).  tie: one scalar per block and axis group.  freeze: fields (or law numbers) kept at
+    their initial values.  law: the controller's adaptive law (`coopjax.laws`); its numbers
+    are tuned with the paper's fields (unless frozen).
     """
 
     base: Gn.Gains
@@ -105,11 +106,11 @@ class GainSpace:
 
     def __post_init__(self):
         Gn.validate(self.base)
-        unknown = [f for f in self.freeze if f not in Gn.FIELDS]
+        object.__setattr__(self, "base", Lw.get(self.law).complete(self.base))  # refuses an unknown law
+        allowed = list(Gn.FIELDS) + list(self.base.law)
+        unknown = [f for f in self.freeze if f not in allowed]
         if unknown:
-            raise ValueError(f"freeze (--freeze) names unknown field(s) {unknown}; allowed: {list(Gn.FIELDS)}")
-        if self.law not in Sat.LAW_GAINS:
-            raise ValueError(f"law (--law) must be one of {list(Sat.LAW_GAINS)}, got {self.law!r}")
+            raise ValueError(f"freeze (--freeze) names unknown field(s) {unknown}; allowed: {allowed}")
         if not self.fields:
             raise ValueError("freeze (--freeze) leaves nothing to tune")
         sigma = float(self.base.sigma)
@@ -119,12 +120,15 @@ class GainSpace:
 
     def groups(self, field: str) -> np.ndarray:
         """Index of the θ entry that each entry of `field` uses."""
-        return _groups(self.tie, field, np.shape(getattr(self.base, field)))
+        return _groups(self.tie, field, np.shape(_value(self.base, field)))
 
     @property
     def fields(self) -> tuple[str, ...]:
-        read = Gn.PAPER_FIELDS + Sat.LAW_GAINS[self.law] + (("schedule",) if self.base.schedule.shape[-1] else ())
-        return tuple(f for f in Gn.FIELDS if f in read and f not in self.freeze)
+        """The tuned fields: the paper's, the law's numbers, the schedule where there is one
+        (the order of θ's entries in a flat vector, `Gains`'s order before this change kept)."""
+        order = Gn.PAPER_FIELDS + tuple(n.name for n in Lw.get(self.law).numbers) + ("schedule",)
+        has = lambda f: f != "schedule" or self.base.schedule.shape[-1]  # noqa: E731
+        return tuple(f for f in order if has(f) and f not in self.freeze)
 
     def initial(self) -> dict[str, jax.Array]:
         """θ = 0: the initial gains."""

@@ -1,7 +1,7 @@
 """Gradient against CMA-ES on the robust controller at each size: one table and one figure.
 
 Reads the tuning runs of `tuning/robust/run.sh` (gradient_N/ and cmaes_N/ for each size N
-that ran, and blend_N/ where it ran) and writes race.md (per run: search time, steps, scenario-seconds, compile time,
+that ran, blend_N/ and the gradient's levers gradient_N_LEVER/ where they ran) and writes race.md (per run: search time, steps, scenario-seconds, compile time,
 the best held-out validation loss and its attitude statistics, and each gradient run's best
 loss relative to CMA-ES's at the same size) and race.png (`coopjax.plots.tuners_against_cost`: validation
 loss against scenario-seconds and against search time).
@@ -18,6 +18,9 @@ from pathlib import Path
 from coopjax import plots
 
 TUNERS = ("gradient", "blend", "cmaes")  # blend: the gradient method with --estimator blend
+#: The gradient runs with one lever changed (`run.sh lever127`): folder suffix -> what changed.
+LEVERS = {"clip": "gradient, each person's share clipped to the median's norm (--person-clip 1)",
+          "window01": "gradient, 0.1 s truncation windows (--window 0.1 --chunk 0.1)"}
 
 
 def read_history(run: Path) -> list[dict]:
@@ -43,9 +46,13 @@ def main(folder: Path) -> str:
     runs = {}
     for n in sizes(folder):
         tuners = [t for t in TUNERS if (folder / f"{t}_{n}" / "history.csv").exists()]
+        tuners[-1:-1] = [f"gradient_{n}_{lever}" for lever in LEVERS
+                         if (folder / f"gradient_{n}_{lever}" / "history.csv").exists()]
         cmaes = best_row(read_history(folder / f"cmaes_{n}"))["val_loss"]
         for tuner in tuners:
-            history = read_history(folder / f"{tuner}_{n}")
+            history = read_history(folder / (tuner if tuner.startswith("gradient_") else f"{tuner}_{n}"))
+            if tuner.startswith("gradient_"):
+                tuner = LEVERS[tuner.rsplit("_", 1)[1]]
             runs[f"{tuner}, {n} numbers"] = history
             last, b = history[-1], best_row(history)
             ratio = "" if tuner == "cmaes" else f"{100 * (b['val_loss'] / cmaes - 1):+.1f}%"

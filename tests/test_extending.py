@@ -1,0 +1,165 @@
+"""Laws and allocations as plug-ins: the registries, and docs/extending.md run as written (a
+law and an allocation from a module outside the package, through the Monte Carlo and the
+tuner, from Python and from the command line)."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import _virtual as V
+from coopjax import allocations as Al
+from coopjax import controller as C
+from coopjax import laws as Lw
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGE = ROOT / "docs" / "extending.md"
+BLOCK = re.compile(r"```(\w+)([^\n]*)\n(.*?)```", re.DOTALL)
+
+
+def _blocks():
+    """[(language, file name or '', code)] of the page's fenced blocks."""
+    return [(lang, name.strip(), code) for lang, name, code in BLOCK.findall(PAGE.read_text())]
+
+
+def test_the_tick_compares_no_law_or_allocation_names():
+    """`controller_tick` picks its law and allocation from the registries once: no comparison
+    with a string anywhere in its body (nor in `allocation_maps`)."""
+    for function in (C.controller_tick, C.allocation_maps):
+        tree = ast.parse(textwrap.dedent(inspect.getsource(function)))
+        compared = [ast.unparse(node) for node in ast.walk(tree) if isinstance(node, ast.Compare)
+                    and any(isinstance(c, ast.Constant) and isinstance(c.value, str) for c in node.comparators)]
+        assert not compared, compared
+
+
+def test_the_registries_refuse_what_would_be_ambiguous():
+    """An unknown name lists the registered ones; a second law of a taken name, a number of a
+    taken name declared otherwise, or named like a gain, is refused; re-registering the same
+    object is allowed."""
+    with pytest.raises(ValueError, match=r"law \(--law\) must be one of \['sigma', 'freeze', 'projection'"):
+        Lw.get("clamp")
+    with pytest.raises(ValueError, match=r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'"):
+        Al.get("weighted")
+
+    @dataclasses.dataclass(frozen=True)
+    class Other(Lw.AdaptiveLaw):
+        name = "freeze"
+
+    with pytest.raises(ValueError, match="an adaptive law named 'freeze' is registered already"):
+        Lw.register(Other())
+    assert Lw.register(Lw.get("freeze")) is Lw.get("freeze")
+
+    @dataclasses.dataclass(frozen=True)
+    class Clash(Lw.AdaptiveLaw):
+        name = "clash_probe"
+        numbers = (Lw.Number("r_on", 0.5, 0.0, 1.0, tuner="logit"),)
+
+    with pytest.raises(ValueError, match="the number 'r_on' is declared differently by law 'freeze'"):
+        Lw.register(Clash())
+
+    @dataclasses.dataclass(frozen=True)
+    class Gain(Lw.AdaptiveLaw):
+        name = "gain_probe"
+        numbers = (Lw.Number("sigma", 1.0, 0.0),)
+
+    with pytest.raises(ValueError, match="has the name of a field of every gain set"):
+        Lw.register(Gain())
+    assert "clash_probe" not in Lw.names() and "gain_probe" not in Lw.names()
+    with pytest.raises(ValueError, match=r"default.*must be in \(0, inf\)|nu \(--nu\) must be in"):
+        Lw.Number("nu", -1.0, 0.0)
+
+
+def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_form():
+    """The page's plug-ins at one tick: G f = u_L for the new allocation; the e-modification
+    with ν |z2| = σ gives the σ tick."""
+    namespace = {}
+    (_, _, code), = [b for b in _blocks() if b[1] == "my_controllers.py"]
+    exec(compile(code, "my_controllers.py", "exec"), namespace)  # registers e_mod and force_first (idempotent)
+    rng = np.random.default_rng(3)
+    meas = V.random_measurements(rng)
+    model = C.paper_model(grasp_points=rng.normal(scale=0.15, size=(2, 3)))
+    cfg = C.ControllerConfig(allocation="force_first")
+    terms = C.model_terms(cfg, model, meas)
+    maps = C.allocation_maps(cfg, terms, meas)
+    u_load = jnp.asarray(rng.normal(size=6))
+    np.testing.assert_allclose(terms.grasp @ (maps.load @ u_load), u_load, rtol=0, atol=1e-12)
+    assert not np.allclose(maps.load, terms.grasp_pinv)  # another split than G^+
+    state, ref = V.random_state(rng, 12), V.random_references(rng, 12)
+    from coopjax import gains as Gn
+
+    g = Gn.table_i(2)
+    _, _, diag = C.controller_tick(C.ControllerConfig(), model, g, state, meas, ref)
+    z2 = np.asarray(diag.z2)
+    nu = 200.0 / np.sqrt(z2 @ z2 + 1e-12)  # the e-modification's leakage equals σ = 200 at this tick
+    g_nu = dataclasses.replace(g, law={"nu": jnp.asarray(nu)})
+    want = C.controller_tick(C.ControllerConfig(), model, g, state, meas, ref)[1]
+    got = C.controller_tick(C.ControllerConfig(law="e_mod"), model, g_nu, state, meas, ref)[1]
+    for f in ("e_int", "d_hat", "k_hat"):
+        np.testing.assert_allclose(getattr(got, f), getattr(want, f), rtol=1e-12, atol=1e-14)
+
+
+@pytest.fixture(scope="module")
+def page_run(tmp_path_factory):
+    """The page's three blocks, as a user runs them, in one folder: the module, the Python
+    session, then the command lines."""
+    folder = tmp_path_factory.mktemp("extending")
+    blocks = _blocks()
+    (_, _, module), = [b for b in blocks if b[1] == "my_controllers.py"]
+    (folder / "my_controllers.py").write_text(module)
+    (_, _, session), = [b for b in blocks if b[0] == "python" and not b[1]]
+    (_, _, commands), = [b for b in blocks if b[0] == "bash"]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")]))
+    python = subprocess.run([sys.executable, "-c", session], cwd=folder, env=env, capture_output=True, text=True,
+                            timeout=1800)
+    assert python.returncode == 0, python.stderr[-3000:]
+    coopjax = shutil.which("coopjax")
+    prefix = [coopjax] if coopjax else [sys.executable, "-m", "coopjax.cli"]
+    cli = []
+    for line in commands.replace("\\\n", " ").strip().splitlines():
+        argv = line.split()
+        assert argv[0] == "coopjax"
+        cli.append(subprocess.run(prefix + argv[1:], cwd=folder, env=env, capture_output=True, text=True,
+                                  timeout=1800))
+        assert cli[-1].returncode == 0, cli[-1].stderr[-3000:]
+    return folder, python.stdout, cli
+
+
+def test_the_pages_python_runs_a_monte_carlo_and_tunes_the_new_laws_number(page_run):
+    folder, stdout, _ = page_run
+    diverged, losses = stdout.strip().splitlines()[-2:]
+    assert int(diverged) == 0
+    losses = json.loads(losses)
+    assert len(losses) == 2 and all(np.isfinite(losses))
+    mc = json.loads((folder / "mc_e_mod" / "manifest.json").read_text())["settings"]
+    assert (mc["allocation"], mc["law"], mc["nu"]) == ("force_first", "e_mod", 300.0)
+    tuned = json.loads((folder / "tune_e_mod" / "gains.json").read_text())
+    assert tuned["controller"] == {"allocation": "force_first", "law": "e_mod"}
+    assert tuned["nu"] != 300.0 and tuned["nu"] > 0  # ν was tuned with the paper's gains
+
+
+def test_the_pages_command_lines_run_the_same_through_the_plugin_flag(page_run):
+    """`coopjax --plugin my_controllers.py ...`: the new names are choices and --nu a flag; the
+    tuned run gives the Python run's losses (same settings, same people)."""
+    folder, stdout, cli = page_run
+    assert (folder / "mc_e_mod_cli" / "montecarlo.json").is_file()
+    history = (folder / "tune_e_mod_cli" / "history.csv").read_text()
+    python_losses = json.loads(stdout.strip().splitlines()[-1])
+    cli_tuned = json.loads((folder / "tune_e_mod_cli" / "gains.json").read_text())
+    assert cli_tuned == json.loads((folder / "tune_e_mod" / "gains.json").read_text())
+    assert history and len(python_losses) == 2
+    from coopjax import cli as command_line
+
+    assert command_line.main(["--plugin", str(folder / "nowhere.py"), "montecarlo"]) == 2
