@@ -6,6 +6,11 @@ law and a 5-knot schedule, the mean objective (so that every person has a share)
 mode over HORIZON ticks truncated to 1 s windows.  Prints each person's gradient norm.
 
     python tuning/robust/person_gradients.py [HORIZON]     (default 500 ticks = 5 s)
+
+With ``--windows W1,W2,...`` (ticks) it instead prints, for each truncation window, the loss,
+the gradient norm, the seconds it took (the first includes compiling) and every person's
+share, on chunks of 10 ticks (`person_gradients_windows.txt` holds the run of
+``--windows 10,20,50``).
 """
 
 from __future__ import annotations
@@ -42,5 +47,27 @@ def main(horizon: int) -> np.ndarray:
     return res.person_norms
 
 
+def windows(window_ticks: list[int], horizon: int = 500, chunk: int = 10) -> None:
+    """Each person's share of the same gradient at each truncation window (module docstring)."""
+    import time
+
+    dtype = devices.configure("float64")
+    config = TuneConfig(init="table_i", allocation="torque_weighted", law="freeze", beyond_share=0.5, delay_ticks=1,
+                        schedule=5, tie=False, batch=8)
+    setup = E.paper_setup(E.DURATION, dtype, variant=config.variant, config=RO.LoopConfig(delay_ticks=1))
+    space = gain_space(config, setup.config.controller.dt, dtype)
+    engine = Engine(setup, space, config.make_objective(), chunk, "reverse")
+    people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
+    print(f"machine: {devices.machine_description()}")
+    for w in window_ticks:
+        t = time.time()
+        res = engine.value_and_grad(space.initial(), people, horizon, window_ticks=w)
+        print(f"window {w} ticks: loss {res.loss:.4g} norm {res.grad_norm:.3g} ({time.time() - t:.0f} s) shares",
+              " ".join(f"{x:.3g}" for x in res.person_norms), flush=True)
+
+
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 500)
+    if len(sys.argv) > 2 and sys.argv[1] == "--windows":
+        windows([int(w) for w in sys.argv[2].split(",")])
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 500)
