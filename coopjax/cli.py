@@ -56,11 +56,13 @@ def _precision(args) -> str:
     return "float32" if args.f32 else "float64"
 
 
-def _add_variant_flags(p) -> None:
-    """The controller's answer to the effort limits: allocation, adaptive law, effort scale and
-    the laws' numbers (`experiments.Variant`), from the registries (`coopjax.allocations`,
-    `coopjax.laws`, with the plug-ins loaded)."""
-    g = p.add_argument_group("actuator saturation")
+def _variant_parent() -> argparse.ArgumentParser:
+    """The flags of the controller's answer to the effort limits, shared by every command that
+    runs the loop: allocation, adaptive law, effort scale and the laws' numbers
+    (`experiments.Variant`), from the registries (`coopjax.allocations`, `coopjax.laws`, with
+    the plug-ins loaded)."""
+    parent = argparse.ArgumentParser(add_help=False)
+    g = parent.add_argument_group("actuator saturation")
     g.add_argument("--allocation", choices=Al.names(), help="; ".join(
         f"{a}: {Al.get(a).summary}" for a in Al.names()))
     g.add_argument("--law", choices=Lw.names(), help="the adaptive law: " + "; ".join(
@@ -72,6 +74,18 @@ def _add_variant_flags(p) -> None:
                        help=f"{Lw.law_of_number(name)}: {number.doc} (default {number.default:g})")
     g.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
                    help="a .py file or module that registers allocations or laws (read before the other flags)")
+    return parent
+
+
+def _flag_parent(flag: str, help: str) -> argparse.ArgumentParser:
+    """One on/off flag that several commands share, as a parent parser."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(flag, action="store_true", help=help)
+    return parent
+
+
+#: The fields of `experiments.Variant` (the variant's flags fill them, `_variant_flags`).
+VARIANT_FIELDS = ("allocation", "law", "effort_scale", "numbers")
 
 
 def _variant_flags(args) -> dict:
@@ -174,16 +188,12 @@ def cmd_montecarlo(args) -> int:
 
 def cmd_tune(args) -> int:
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
+    # every setting of the run whose flag has the field's name; the controller from the
+    # initial gains' record and the variant's flags
+    settings = {f.name for f in dataclasses.fields(tuning.TuneConfig)} - {"freeze", "dtype", *VARIANT_FIELDS}
     config = tuning.TuneConfig(
-        init=args.init, tie=args.tie, freeze=tuple(f for f in args.freeze.split(",") if f), batch=args.batch,
-        steps=args.steps, horizon=args.horizon, window=args.window, chunk=args.chunk, mode=args.mode,
-        objective=args.objective, alpha=args.alpha, lr=args.lr, warmup=args.warmup, clip=args.clip,
-        val_every=args.val_every, val_n=args.val_n, val_horizon=args.val_horizon, val_seed=args.val_seed,
-        seed=args.seed, dtype=dtype.name, group=args.group, margin_weight=args.margin_weight,
-        val_margin=args.val_margin, person_clip=args.person_clip, method=args.method, popsize=args.popsize,
-        estimator=args.estimator, zo_pairs=args.zo_pairs, zo_scale=args.zo_scale, diverged_score=args.diverged_score,
-        windup_weight=args.windup_weight, es_sigma=args.es_sigma, schedule=args.schedule,
-        beyond_share=args.beyond_share, delay_ticks=args.delay_ticks,
+        **{k: v for k, v in vars(args).items() if k in settings}, dtype=dtype.name,
+        freeze=tuple(f for f in args.freeze.split(",") if f),
         **(experiments.recorded_controller(args.init) | _variant_flags(args)))
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
@@ -315,6 +325,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
                         help="a .py file or module that registers allocations or adaptive laws (docs/extending.md)")
     sub = parser.add_subparsers(dest="command", required=True)
+    no_cache = _flag_parent("--no-cache", "no persistent compilation cache (cold compiles)")
+    f32 = _flag_parent("--f32", "float32 instead of float64 (fast on a GPU)")
+    quiet = _flag_parent("--quiet", "no progress bar")
+    variant = _variant_parent()
 
     p = sub.add_parser("scene", help="summarise or rebuild the cooperative scene")
     p.add_argument("file", nargs="?", help="scene XML to check (default: scenes/cooperative.xml)")
@@ -323,15 +337,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the n-arm scene here")
     p.set_defaults(func=cmd_scene)
 
-    p = sub.add_parser("plant", help="compile the MJX plant and time it against MuJoCo C")
+    p = sub.add_parser("plant", help="compile the MJX plant and time it against MuJoCo C", parents=[no_cache])
     p.add_argument("--steps", type=int, default=1000, help="physics steps per timed rollout")
     p.add_argument("--repeat", type=int, default=3, help="timed rollouts")
     p.add_argument("--timestep", type=float, default=1e-3, help="physics step (s)")
     p.add_argument("--x64", action="store_true", help="float64 instead of float32")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compile)")
     p.set_defaults(func=cmd_plant)
 
-    p = sub.add_parser("experiments", help="the main job: the paper's experiments in simulation")
+    p = sub.add_parser("experiments", help="the main job: the paper's experiments in simulation",
+                       parents=[f32, quiet, no_cache, variant])
     p.add_argument("--out", default="experiments_out", help="output folder (default: experiments_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the killed job in DIR from its first gain set not written")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
@@ -340,13 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "file, each run with the allocation and law its file records unless flags set them (repeat for "
                    "several; default: table_i and sigma_500 with the paper's controller, σ = 500 with the "
                    "torque-weighted allocation, and robust)")
-    p.add_argument("--f32", action="store_true", help="float32 instead of float64")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
-    _add_variant_flags(p)
     p.set_defaults(func=cmd_experiments)
 
-    p = sub.add_parser("montecarlo", help="sampled human behaviours, with and without the adaptive laws")
+    p = sub.add_parser("montecarlo", help="sampled human behaviours, with and without the adaptive laws",
+                       parents=[f32, quiet, no_cache, variant])
     p.add_argument("--n", type=int, default=4096, help="sampled people (default 4096)")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (the same seed gives the same batch)")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
@@ -361,14 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control ticks (10 ms) between a measurement and its torque reaching the motors (default 0)")
     p.add_argument("--out", default="montecarlo_out", help="output folder (default: montecarlo_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the killed run in DIR (same settings)")
-    p.add_argument("--f32", action="store_true", help="float32 instead of float64 (fast on a GPU)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first (several hosts)")
-    _add_variant_flags(p)
     p.set_defaults(func=cmd_montecarlo)
 
-    p = sub.add_parser("bench", help="closed-loop throughput and gradient cost vs MuJoCo C + NumPy")
+    p = sub.add_parser("bench", help="closed-loop throughput and gradient cost vs MuJoCo C + NumPy",
+                       parents=[no_cache, variant])
     p.add_argument("--batch", default="1,32,1024,8192,32768", help="comma-separated batch sizes ('': no throughput rows)")
     p.add_argument("--dtypes", default="float32,float64", help="comma-separated: float32, float64")
     p.add_argument("--ticks", type=int, default=100, help="control ticks per timed chunk (default 100 = 1 s)")
@@ -387,11 +395,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baseline-ticks", type=int, default=500, help="ticks per baseline scenario")
     p.add_argument("--parallel-compiles", type=int, default=4, help="programs compiled at once (threads)")
     p.add_argument("--out", help="also write the report as JSON here")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compiles)")
-    _add_variant_flags(p)
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("render", help="render a case offscreen into a GIF or MP4 (with and without the adaptive laws)")
+    p = sub.add_parser("render", help="render a case offscreen into a GIF or MP4 (with and without the adaptive laws)",
+                       parents=[f32, no_cache, variant])
     p.add_argument("--case", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}")
     p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed)")
     p.add_argument("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0)")
@@ -404,21 +411,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="render.gif", help="a .gif or .mp4 file (default render.gif)")
     p.add_argument("--versus", metavar="ALLOCATION,LAW", help="also the same case under this controller, side by side "
                    "(e.g. torque_weighted,freeze; the other flags name the first)")
-    p.add_argument("--f32", action="store_true", help="float32 instead of float64")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
-    _add_variant_flags(p)
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("export", help="the controller tick with its gains as a jax.export program for a real-time loop")
+    p = sub.add_parser("export", help="the controller tick with its gains as a jax.export program for a real-time loop",
+                       parents=[no_cache, variant])
     p.add_argument("--gains", default="sigma_500", help=GAINS_HELP)
     p.add_argument("--adaptive", choices=("with", "without"), default="with",
                    help="with (default) or without the adaptive laws (d̂ and K̂ kept at their priors)")
     p.add_argument("--out", default="export_out", help="output folder (default: export_out)")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
-    _add_variant_flags(p)
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("sil", help="software in the loop: an exported tick on MuJoCo C, with its latency")
+    p = sub.add_parser("sil", help="software in the loop: an exported tick on MuJoCo C, with its latency",
+                       parents=[no_cache])
     p.add_argument("--export", required=True, metavar="DIR", help="a folder written by `coopjax export`")
     p.add_argument("--case", default="disturb", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}"
                    " (default disturb)")
@@ -427,21 +431,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpu", type=int, metavar="CORE", help="run on this CPU core only, as a real-time loop pinned to "
                    "a core would (default: every core)")
     p.add_argument("--out", help="also write the report as JSON here")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.set_defaults(func=cmd_sil)
 
     d = SimpleNamespace(**{f.name: f.default for f in dataclasses.fields(tuning.TuneConfig)})  # no JAX yet
-    p = sub.add_parser("compare", help="gain sets side by side on the same held-out people")
+    p = sub.add_parser("compare", help="gain sets side by side on the same held-out people",
+                       parents=[no_cache, variant])
     p.add_argument("--entry", action="append", default=[], metavar="NAME=MONTECARLO_DIR[,RUN_DIR]",
                    help="a gain set: its `coopjax montecarlo` folder and, if tuned, its `coopjax tune` run (repeat)")
     p.add_argument("--margin-n", type=int, default=0,
                    help="held-out people (the first ones) whose stability margin is computed per entry (0: none)")
     p.add_argument("--out", default="compare_out", help="output folder (default: compare_out)")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
-    _add_variant_flags(p)
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("tune", help="tune the gains by gradients (or CMA-ES) through the closed loop")
+    p = sub.add_parser("tune", help="tune the gains by gradients (or CMA-ES) through the closed loop",
+                       parents=[f32, quiet, no_cache, variant])
     p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default), robust or a gains "
                    ".json file (a file's recorded allocation and law too, unless flags set them)")
     p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
@@ -504,10 +507,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-budget", type=float, metavar="SECONDS",
                    help="stop (outputs written, resumable) once the run's time after compilation (wall time less "
                    "compiles), summed over resumes, reaches this; the θ reached is validated first")
-    p.add_argument("--f32", action="store_true", help="float32 instead of float64")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
-    _add_variant_flags(p)
     p.set_defaults(func=cmd_tune)
 
     for each in (parser, *sub.choices.values()):
