@@ -152,8 +152,8 @@ class Variant:
     def __post_init__(self):
         C.ControllerConfig(allocation=self.allocation, law=self.law)  # refuses unknown names
         object.__setattr__(self, "effort_scale", check_effort_scale(self.effort_scale))
-        given = dict(self.numbers) if isinstance(self.numbers, dict) else dict(tuple(p) for p in self.numbers)
-        object.__setattr__(self, "numbers", tuple(sorted(laws.get(self.law).check_numbers(given).items())))
+        checked = laws.get(self.law).check_numbers(dict(self.numbers))  # a dict or (name, value) pairs
+        object.__setattr__(self, "numbers", tuple(sorted(checked.items())))
 
     @property
     def overrides(self) -> dict[str, float]:

@@ -23,6 +23,7 @@ import pytest
 import _virtual as V
 from coopjax import allocations as Al
 from coopjax import controller as C
+from coopjax import gains as Gn
 from coopjax import laws as Lw
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -98,8 +99,6 @@ def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_fo
     np.testing.assert_allclose(terms.grasp @ (maps.load @ u_load), u_load, rtol=0, atol=1e-12)
     assert not np.allclose(maps.load, terms.grasp_pinv)  # another split than G^+
     state, ref = V.random_state(rng, 12), V.random_references(rng, 12)
-    from coopjax import gains as Gn
-
     g = Gn.table_i(2)
     _, _, diag = C.controller_tick(C.ControllerConfig(), model, g, state, meas, ref)
     z2 = np.asarray(diag.z2)

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from coopjax._pytree import pytree_dataclass
+from coopjax._registry import Registry
 
 if TYPE_CHECKING:  # the tick's types, for the annotations only (no import cycle)
     from coopjax.controller import ControllerConfig, Measurements, ModelTerms
@@ -74,30 +75,20 @@ class Allocation:
                               robot=jnp.where(maps.ok, maps.robot, paper.robot), ok=maps.ok)
 
 
-_ALLOCATIONS: dict[str, Allocation] = {}
+_ALLOCATIONS: Registry[Allocation] = Registry(Allocation, "allocation", "allocation")
 
 
 def register(allocation: Allocation, replace: bool = False) -> Allocation:
     """Add `allocation` to those ``--allocation`` and gains files know, under its name, and
     return it.  A name taken by another allocation is refused unless `replace`."""
-    if not isinstance(allocation, Allocation):
-        raise TypeError(f"register needs an Allocation instance, got {type(allocation).__name__}")
-    if not (isinstance(allocation.name, str) and allocation.name.isidentifier()):
-        raise ValueError(f"an allocation needs a name that is a Python identifier, got {allocation.name!r}")
-    if allocation.name in _ALLOCATIONS and not replace and _ALLOCATIONS[allocation.name] != allocation:
-        raise ValueError(f"an allocation named {allocation.name!r} is registered already (pass replace=True)")
-    _ALLOCATIONS[allocation.name] = allocation
-    return allocation
+    return _ALLOCATIONS.add(allocation, replace)
 
 
 def get(name: str) -> Allocation:
     """The registered allocation `name`, or an error naming the flag and the allocations there are."""
-    try:
-        return _ALLOCATIONS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"allocation (--allocation) must be one of {names()}, got {name!r}") from None
+    return _ALLOCATIONS.get(name)
 
 
 def names() -> list[str]:
     """The registered allocations' names, in the order they were registered."""
-    return list(_ALLOCATIONS)
+    return _ALLOCATIONS.names()

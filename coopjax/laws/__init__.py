@@ -18,7 +18,8 @@ ratio ((S1), (S2)).  Where the laws enter the tick: `coopjax.controller.controll
 """
 
 from coopjax.laws.base import AdaptiveLaw, LawInputs, Number, all_numbers, get, law_of_number, names, number, register
-from coopjax.laws import sigma, freeze, projection, augmented, schedule  # noqa: F401, I001  (registers them in this order)
+# registers the built-in laws, in this order
+from coopjax.laws import sigma, freeze, projection, augmented, schedule  # noqa: F401, I001
 
 __all__ = ["AdaptiveLaw", "LawInputs", "Number", "all_numbers", "augmented", "freeze", "get", "law_of_number", "names",
            "number", "projection", "register", "schedule", "sigma"]

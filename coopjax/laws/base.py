@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, ClassVar
 import jax
 import jax.numpy as jnp
 
+from coopjax._registry import Registry
+
 if TYPE_CHECKING:  # the tick's types, for the annotations only (no import cycle)
     from coopjax.controller import ControllerModel, ControllerState, Measurements, ModelTerms
     from coopjax.allocations import AllocationMaps
@@ -204,19 +206,17 @@ class AdaptiveLaw:
         return inputs.state.law_state
 
 
-_LAWS: dict[str, AdaptiveLaw] = {}
+_LAWS: Registry[AdaptiveLaw] = Registry(AdaptiveLaw, "adaptive law", "law")
 
 
 def register(law: AdaptiveLaw, replace: bool = False) -> AdaptiveLaw:
     """Add `law` to the laws ``--law``, gains files and the tuner know, under `law.name`, and
     return it.  A name taken by another law is refused unless `replace`; a number whose name
     another law declares differently is refused (one name, one meaning in a gains file)."""
-    if not isinstance(law, AdaptiveLaw):
-        raise TypeError(f"register needs an AdaptiveLaw instance, got {type(law).__name__}")
-    if not (isinstance(law.name, str) and law.name.isidentifier()):
-        raise ValueError(f"an adaptive law needs a name that is a Python identifier, got {law.name!r}")
-    if law.name in _LAWS and not replace and _LAWS[law.name] != law:
-        raise ValueError(f"an adaptive law named {law.name!r} is registered already (pass replace=True)")
+    return _LAWS.add(law, replace, check=_check_numbers)
+
+
+def _check_numbers(law: AdaptiveLaw) -> None:
     from coopjax.gains import PAPER_FIELDS
 
     for n in law.numbers:
@@ -225,8 +225,6 @@ def register(law: AdaptiveLaw, replace: bool = False) -> AdaptiveLaw:
         other = _declared().get(n.name)
         if other is not None and other[1] != n and other[0] != law.name:
             raise ValueError(f"law {law.name!r}: the number {n.name!r} is declared differently by law {other[0]!r}")
-    _LAWS[law.name] = law
-    return law
 
 
 def _declared() -> dict[str, tuple[str, Number]]:
@@ -235,15 +233,12 @@ def _declared() -> dict[str, tuple[str, Number]]:
 
 def get(name: str) -> AdaptiveLaw:
     """The registered law `name`, or an error naming the flag and the laws there are."""
-    try:
-        return _LAWS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"law (--law) must be one of {names()}, got {name!r}") from None
+    return _LAWS.get(name)
 
 
 def names() -> list[str]:
     """The registered laws' names, in the order they were registered."""
-    return list(_LAWS)
+    return _LAWS.names()
 
 
 def number(name: str) -> Number:
@@ -261,7 +256,7 @@ def all_numbers() -> dict[str, Number]:
 
 
 def law_of_number(name: str) -> str:
-    """The law that declares number `name` (the first registered)."""
+    """The law that declares number `name` (the last registered, where laws share it)."""
     number(name)
     return _declared()[name][0]
 

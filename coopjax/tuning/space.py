@@ -124,8 +124,8 @@ class GainSpace:
 
     @property
     def fields(self) -> tuple[str, ...]:
-        """The tuned fields: the paper's, the law's numbers, the schedule where there is one
-        (the order of θ's entries in a flat vector, `Gains`'s order before this change kept)."""
+        """The tuned fields, in this order: the paper's, the law's numbers, the schedule where
+        there is one."""
         order = Gn.PAPER_FIELDS + tuple(n.name for n in Lw.get(self.law).numbers) + ("schedule",)
         has = lambda f: f != "schedule" or self.base.schedule.shape[-1]  # noqa: E731
         return tuple(f for f in order if has(f) and f not in self.freeze)
