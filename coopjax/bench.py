@@ -361,7 +361,7 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
               **variant.to_json()}
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
-                  "lock": str(Path(tmp) / "timing.lock"), "variant": variant.to_json() | variant.overrides}
+                  "lock": str(Path(tmp) / "timing.lock"), "variant": variant.to_json() | {"numbers": variant.overrides}}
         tasks = {d: {"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks, **common}
                  for d in (dtypes if sizes else ())}
         for m in (grad_modes if grad_batch else ()):
@@ -486,7 +486,7 @@ def _main(spec_path: str, result_path: str) -> None:
     if task.get("cache"):
         jax.config.update("jax_compilation_cache_dir", task["cache"])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    variant = E.Variant(**task.get("variant", {}))
+    variant = E.Variant.from_json(task.get("variant", {}))
     if task["task"] == "forward":
         result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"),
                                 variant=variant)

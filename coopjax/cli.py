@@ -103,7 +103,7 @@ GAINS_HELP = ("sigma_500 (default), table_i, robust (the shipped robust controll
 def _variant(args) -> experiments.Variant | None:
     """The `Variant` the flags name, or None where no flag was given."""
     given = _variant_flags(args)
-    return experiments.Variant(**given) if given else None
+    return experiments.Variant.from_json(given) if given else None
 
 
 def _controller(args, gains: str) -> experiments.Variant:
@@ -186,15 +186,19 @@ def cmd_montecarlo(args) -> int:
     return 0
 
 
+def tune_config(args, dtype: str) -> tuning.TuneConfig:
+    """The run's settings from the parsed flags, each by its flag's name
+    (`TuneConfig.from_flat`); the controller from the initial gains' record and the
+    variant's flags."""
+    flat = set(tuning.FLAT) | {f.name for f in dataclasses.fields(tuning.TuneConfig) if f.name not in tuning.PARTS}
+    settings = {k: v for k, v in vars(args).items() if k in flat - {"freeze", "dtype", *VARIANT_FIELDS}}
+    return tuning.TuneConfig.from_flat(**settings, dtype=dtype, freeze=tuple(f for f in args.freeze.split(",") if f),
+                                       variant=experiments.controller_for(args.init, **_variant_flags(args)))
+
+
 def cmd_tune(args) -> int:
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
-    # every setting of the run whose flag has the field's name; the controller from the
-    # initial gains' record and the variant's flags
-    settings = {f.name for f in dataclasses.fields(tuning.TuneConfig)} - {"freeze", "dtype", *VARIANT_FIELDS}
-    config = tuning.TuneConfig(
-        **{k: v for k, v in vars(args).items() if k in settings}, dtype=dtype.name,
-        freeze=tuple(f for f in args.freeze.split(",") if f),
-        **(experiments.recorded_controller(args.init) | _variant_flags(args)))
+    config = tune_config(args, dtype.name)
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
     state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
@@ -433,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="also write the report as JSON here")
     p.set_defaults(func=cmd_sil)
 
-    d = SimpleNamespace(**{f.name: f.default for f in dataclasses.fields(tuning.TuneConfig)})  # no JAX yet
+    d = SimpleNamespace(**tuning.flat_defaults())  # the declarations' defaults, nothing built
     p = sub.add_parser("compare", help="gain sets side by side on the same held-out people",
                        parents=[no_cache, variant])
     p.add_argument("--entry", action="append", default=[], metavar="NAME=MONTECARLO_DIR[,RUN_DIR]",

@@ -115,7 +115,7 @@ def recorded_controller(value: str) -> dict[str, str]:
     path = _gains_file(value)
     record = Gn.load_controller(path)
     try:
-        Variant(**record)
+        Variant.from_json(record)
     except ValueError as err:
         raise ValueError(f"gains file {path}: {Gn.CONTROLLER_KEY}: {err}") from None
     return record
@@ -126,44 +126,59 @@ def controller_for(value: str, **given) -> Variant:
     unless `given` (the flags a user passed, None where not passed) sets them; the rest of
     `given` (effort scale, the remedies' numbers) as given."""
     given = {k: v for k, v in given.items() if v is not None}
-    return Variant(**(recorded_controller(value) | given))
+    return Variant.from_json(recorded_controller(value) | given)
 
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
-    """How the controller meets the actuators' effort limits (the ``--allocation``, ``--law``,
+    """The controller that runs: its configuration (`controller.ControllerConfig`: the
+    allocation, the adaptive law, the period and the singularity guards), the robot
+    actuators' effort limits and the law's numbers (the ``--allocation``, ``--law``,
     ``--effort-scale`` flags and the flags of the laws' numbers, e.g. ``--r-on``, of every
     command that runs the closed loop).
 
-    allocation: a registered allocation (`coopjax.allocations`; "pinv": the paper's
-    f = G^+ u_L).  law: a registered adaptive law (`coopjax.laws`; "sigma": the paper's
-    (10)).  effort_scale: the robot actuators' effort limits times this (10: the
+    controller: the tick's configuration (default `ControllerConfig()`: the paper's
+    f = G^+ u_L and (10), at 100 Hz).  effort_scale: the effort limits times this (10: the
     unsaturated reference).  numbers: {name: value} the law's numbers this run sets (the
     gains' own, or the law's defaults, otherwise); kept as sorted (name, value) pairs.  The
-    paper's controller on the HEBI arms is `Variant()`.  Checked when built, naming the
-    flag: a number the law does not read is refused.
+    paper's controller on the HEBI arms is `Variant()`; `Variant.of(allocation=...,
+    law=...)` names the two choices most runs make.  Checked when built, naming the flag: a
+    number the law does not read is refused.
     """
 
-    allocation: str = "pinv"
-    law: str = "sigma"
+    controller: C.ControllerConfig = C.ControllerConfig()
     effort_scale: float = 1.0
     numbers: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self):
-        C.ControllerConfig(allocation=self.allocation, law=self.law)  # refuses unknown names
+        if not isinstance(self.controller, C.ControllerConfig):
+            raise ValueError(f"Variant.controller must be a ControllerConfig, got {type(self.controller).__name__}")
         object.__setattr__(self, "effort_scale", check_effort_scale(self.effort_scale))
         checked = laws.get(self.law).check_numbers(dict(self.numbers))  # a dict or (name, value) pairs
         object.__setattr__(self, "numbers", tuple(sorted(checked.items())))
+
+    @classmethod
+    def of(cls, allocation: str = "pinv", law: str = "sigma", effort_scale: float = 1.0, numbers=(),
+           **controller) -> Variant:
+        """The variant of this allocation and law (the rest of `ControllerConfig` from
+        `controller`, else its defaults)."""
+        return cls(C.ControllerConfig(allocation=allocation, law=law, **controller), effort_scale, numbers)
+
+    @property
+    def allocation(self) -> str:
+        return self.controller.allocation
+
+    @property
+    def law(self) -> str:
+        return self.controller.law
 
     @property
     def overrides(self) -> dict[str, float]:
         return dict(self.numbers)
 
     def loop_config(self, config: RO.LoopConfig | None = None) -> RO.LoopConfig:
-        """`config` (default `LoopConfig()`) with this allocation and law."""
-        config = config or RO.LoopConfig()
-        return dataclasses.replace(config, controller=dataclasses.replace(
-            config.controller, allocation=self.allocation, law=self.law))
+        """`config` (default `LoopConfig()`) running this variant's controller."""
+        return dataclasses.replace(config or RO.LoopConfig(), controller=self.controller)
 
     def apply(self, gains: Gains) -> Gains:
         """`gains` with the numbers of this variant's law (`laws.AdaptiveLaw.complete`): this
@@ -171,9 +186,13 @@ class Variant:
         return laws.get(self.law).complete(gains, self.overrides)
 
     def to_json(self) -> dict:
-        """What every output records: allocation, law, effort_scale (the numbers are in the
-        gains each output records)."""
-        return {"allocation": self.allocation, "law": self.law, "effort_scale": self.effort_scale}
+        """What every output records: allocation, law, effort_scale, and the controller's
+        other settings where they are not the defaults (the numbers are in the gains each
+        output records)."""
+        default = C.ControllerConfig()
+        other = {f.name: getattr(self.controller, f.name) for f in dataclasses.fields(default)
+                 if f.name not in ("allocation", "law") and getattr(self.controller, f.name) != getattr(default, f.name)}
+        return {"allocation": self.allocation, "law": self.law, "effort_scale": self.effort_scale} | other
 
     @property
     def label(self) -> str:
@@ -184,8 +203,10 @@ class Variant:
 
     @classmethod
     def from_json(cls, record: dict) -> Variant:
-        """The variant an output recorded (an output without the record ran `Variant()`)."""
-        return cls(**{k: record[k] for k in ("allocation", "law", "effort_scale") if k in record})
+        """The variant a record names (`to_json`, or the flags' {allocation, law,
+        effort_scale, numbers}); an output without the record ran `Variant()`."""
+        known = {f.name for f in dataclasses.fields(C.ControllerConfig)} | {"effort_scale", "numbers"}
+        return cls.of(**{k: record[k] for k in known if k in record})
 
 
 def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = None,
@@ -194,11 +215,15 @@ def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = No
     settings (default `LoopConfig()`), the reference of `PAPER_WAYPOINTS` over `duration`
     seconds (checked against the scene's workspace) and the gains (default Table I), in
     precision `dtype` (`batch.float_dtype`), for the controller `variant` (default: the
-    paper's, `Variant()`; it sets the loop's allocation and law, the plant's effort limits
-    and the remedies' numbers of the gains).  The paper's study, the Monte Carlo, the bench
+    paper's, `Variant()`, or the one of `config.controller`; it sets the loop's controller,
+    the plant's effort limits and the laws' numbers of the gains).  The paper's study, the Monte Carlo, the bench
     and the tuner run their scenarios on it."""
     dtype = B.float_dtype(dtype)
-    variant = variant or Variant()
+    if variant is None:
+        variant = Variant(config.controller) if config else Variant()
+    elif config and config.controller not in (C.ControllerConfig(), variant.controller):
+        raise ValueError("paper_setup: config.controller and variant.controller differ; give the controller once, "
+                         "as variant.controller")
     config = variant.loop_config(config)
     plant = P.make_plant(effort_scale=variant.effort_scale)
     mj_model, index = load_scene()
@@ -338,7 +363,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     controllers = controllers or {}
     runs = {name: (g, controllers.get(name, variant or Variant())) for name, g in (gains or gain_sets(dtype)).items()}
     if gains is None and variant is None:
-        runs[TORQUE_AWARE_RUN] = (gain_sets(dtype)["sigma_500"], Variant(allocation="torque_weighted"))
+        runs[TORQUE_AWARE_RUN] = (gain_sets(dtype)["sigma_500"], Variant.of(allocation="torque_weighted"))
         runs[ROBUST_RUN] = (named_gains(ROBUST_RUN, dtype), controller_for(ROBUST_RUN))
     studies = {v: paper_study(duration, setup=paper_setup(duration, dtype, variant=v))
                for v in dict.fromkeys(v for _, v in runs.values())}

@@ -197,7 +197,7 @@ def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = No
         "sizes": {"n_arms": n_arms, "joints": int(np.size(torque_limit)), "S": 6 + 3 * n_arms,
                   "parameters": D.layout_size(program.parameters), "inputs": D.layout_size(program.inputs),
                   "outputs": D.layout_size(program.outputs)},
-        "settings": {"allocation": config.allocation, "adaptive_law": config.law, "adaptive": bool(adaptive),
+        "settings": {"allocation": config.allocation, "law": config.law, "adaptive": bool(adaptive),
                      "min_cos_pitch": config.min_cos_pitch, "min_singular_value": config.min_singular_value,
                      **(settings or {})},
         "gains_sha256": D.sha256(folder / D.GAINS),

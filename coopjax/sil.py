@@ -112,7 +112,9 @@ def setup_for(manifest: dict, duration: float) -> B.Setup:
     """The paper's setup (float64) for the controller an export was made with: its allocation,
     law and effort scale, so that the MuJoCo C plant has the limits the tick assumes."""
     s = manifest["settings"]
-    variant = E.Variant(allocation=s["allocation"], law=s["adaptive_law"], effort_scale=s.get("effort_scale", 1.0))
+    variant = E.Variant.of(allocation=s["allocation"], law=s.get("law", s.get("adaptive_law")),  # earlier exports
+                           effort_scale=s.get("effort_scale", 1.0), min_cos_pitch=s["min_cos_pitch"],
+                           min_singular_value=s["min_singular_value"])
     setup = E.paper_setup(duration, np.float64, variant=variant)
     if abs(setup.config.controller.dt - float(manifest["period_s"])) > 1e-12:
         raise ValueError(f"the export's period is {manifest['period_s']} s; the loop runs at "

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from coopjax import cli, scene
+from coopjax import cli, scene, tuning
 from coopjax import experiments as E
 from coopjax import gains as Gn
 
@@ -209,6 +209,27 @@ TUNE_SMALL = ["--steps", "2", "--batch", "2", "--horizon", "0.2", "--chunk", "0.
               "0.2", "--val-every", "1", "--group", "2", "--quiet"]  # the programs of tests/test_tune.py
 
 
+def test_every_tune_flag_reaches_its_part_of_the_settings():
+    """Each flag of `coopjax tune`, set away from its default, lands in the field its name maps
+    to (`tuning.FLAT`), and nothing else moves: the settings equal `TuneConfig.from_flat` of
+    the same names."""
+    given = {"init": "table_i", "schedule": 3, "steps": 7, "batch": 3, "horizon": 0.7, "chunk": 0.35, "seed": 5,
+             "beyond_share": 0.25, "delay_ticks": 2, "group": 3, "objective": "cvar", "alpha": 0.3,
+             "margin_weight": 0.5, "diverged_score": "approach", "windup_weight": 0.01, "method": "gradient",
+             "estimator": "blend", "mode": "forward", "window": 0.2, "lr": 0.2, "warmup": 2, "clip": 3.0,
+             "person_clip": 4.0, "zo_pairs": 3, "zo_scale": 0.1, "es_sigma": 0.4, "val_every": 3, "val_n": 5,
+             "val_horizon": 2.0, "val_seed": 9, "val_margin": 1, "allocation": "torque_weighted", "law": "freeze",
+             "r_on": 0.7}
+    argv = ["tune", "--no-tie", "--freeze", "gamma1,sigma", "--popsize", "6"]
+    for name, value in given.items():
+        argv += [f"--{name.replace('_', '-')}", str(value)]
+    config = cli.tune_config(cli.build_parser().parse_args(argv), "float64")
+    expected = tuning.TuneConfig.from_flat(**given, tie=False, freeze=("gamma1", "sigma"), popsize=6)
+    assert config == expected
+    assert (config.search.lr, config.validation.n, config.objective.aggregate, config.variant.overrides) == (
+        0.2, 5, "cvar", {"r_on": 0.7})
+
+
 def test_tune_runs_writes_every_output_and_resumes(tmp_path, capsys):
     out = tmp_path / "run"
     assert cli.main(["tune", *TUNE_SMALL, "--out", str(out)]) == 0
@@ -220,7 +241,7 @@ def test_tune_runs_writes_every_output_and_resumes(tmp_path, capsys):
     assert rows[0].startswith("step,loss,grad_norm") and len(rows) == 1 + 3
     assert cli.main(["tune", *TUNE_SMALL, "--resume", str(out)]) == 0  # already complete: the outputs again
     assert cli.main(["tune", *TUNE_SMALL, "--lr", "0.2", "--resume", str(out)]) == 2
-    assert "the checkpoint is of another run: lr is 0.05 there, 0.2 now" in capsys.readouterr().err
+    assert "the checkpoint is of another run: search.lr (--lr) is 0.05 there, 0.2 now" in capsys.readouterr().err
     assert cli.main(["tune", *TUNE_SMALL, "--lr", "0", "--out", str(tmp_path / "x")]) == 2
     assert "lr (--lr) must be > 0" in capsys.readouterr().err
     assert cli.main(["tune", *TUNE_SMALL, "--objective", "median", "--out", str(tmp_path / "x")]) == 2
@@ -245,7 +266,7 @@ def test_tune_runs_the_zeroth_order_estimator(tmp_path, capsys):
     out = tmp_path / "zo"
     assert cli.main(["tune", *TUNE_SMALL, "--estimator", "zeroth", "--zo-pairs", "2", "--out", str(out)]) == 0
     assert "zeroth-order, 2 antithetic pairs of scale 0.05" in capsys.readouterr().out
-    assert json.loads((out / "config.json").read_text())["estimator"] == "zeroth"
+    assert json.loads((out / "config.json").read_text())["search"]["estimator"] == "zeroth"
     assert cli.main(["tune", *TUNE_SMALL, "--zo-pairs", "1", "--out", str(tmp_path / "y")]) == 2
     assert "zo_pairs (--zo-pairs) must be an integer >= 2" in capsys.readouterr().err
 

@@ -84,7 +84,7 @@ def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law,
         offsets = np.random.default_rng(9).normal(scale=0.5, size=(Gn.SCHEDULE_ROWS, 4))
         gains = dataclasses.replace(gains, schedule=jnp.asarray(offsets))
     ctl = D.load(X.export_tick(tmp_path / "x", gains, config, model, limit, adaptive=adaptive))
-    assert ctl.settings["allocation"] == allocation and ctl.settings["adaptive_law"] == law
+    assert ctl.settings["allocation"] == allocation and ctl.settings["law"] == law
     tick = jax.jit(C.controller_tick, static_argnums=0)
     state, lib_state = ctl.initial_state(), C.initial_state(model, law)
     for seed in range(3):

@@ -262,7 +262,7 @@ def test_person_shares_are_masked_excluded_and_clipped():
     clipped, _, _ = T.combine_person_gradients(shares, diverged, person_clip=2.0)  # bound 2 x median(1, 2, 5, 500)
     np.testing.assert_allclose(clipped, [1.0 + 3.0 + 4.2, 2.0 + 4.0 + 5.6])
     with pytest.raises(ValueError, match=r"person_clip \(--person-clip\) must be a positive number"):
-        T.TuneConfig(person_clip=0.0)
+        T.Search(person_clip=0.0)
 
 
 def test_per_person_theta_rows_score_each_row_with_its_own_gains(engines, space, people):
@@ -384,7 +384,7 @@ def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
 def _config(**kw):
     base = dict(init="sigma_500", batch=GROUP, steps=4, horizon=HORIZON * 0.01, chunk=CHUNK * 0.01, val_every=2,
                 val_n=GROUP, val_horizon=HORIZON * 0.01, lr=0.05, warmup=1, group=GROUP)
-    return T.TuneConfig(**(base | kw))
+    return T.TuneConfig.from_flat(**(base | kw))
 
 
 def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
@@ -503,13 +503,40 @@ def test_bad_runs_and_checkpoints_are_refused(tmp_path):
 OLD_CONFIGS = json.loads((Path(__file__).parent / "reference" / "old_tune_configs.json").read_text())
 
 
-def test_settings_written_before_the_laws_numbers_moved_read_as_todays():
-    """A run's config of the flat form (r_on, d_max, k_max, proj_tol beside the other
-    settings, null where unset; committed, written by that version) reads as today's."""
-    for name, kw in (("sigma", {}), ("freeze", {"law": "freeze", "numbers": {"r_on": 0.85}})):
+def test_settings_of_the_earlier_flat_forms_read_as_todays():
+    """A run's config of the flat forms (committed, written by those versions): the laws'
+    numbers r_on, d_max, k_max, proj_tol beside the other settings (null where unset), and
+    the laws' numbers under "numbers" beside 38 flat settings, read as today's nested
+    settings; today's round-trips through config.json."""
+    freeze = {"law": "freeze", "numbers": {"r_on": 0.85}}
+    for name, kw in (("sigma", {}), ("freeze", freeze), ("numbers", freeze)):
         old = OLD_CONFIGS[name]
-        assert "r_on" in old and "numbers" not in old
-        assert T.TuneConfig.migrate_json(old) == _config(steps=2, val_every=2, **kw).to_json()
+        assert ("r_on" in old) == (name != "numbers") and "search" not in old and "lr" in old
+        today = _config(steps=2, val_every=2, **kw)
+        assert T.TuneConfig.migrate_json(old) == today.to_json()
+        assert T.TuneConfig.from_json(old) == today
+    config = _config(method="cmaes", popsize=3, val_margin=1, objective="cvar", alpha=0.25, weights=(1, 2, 3, 4),
+                     law="freeze", allocation="torque_weighted", numbers={"r_on": 0.7}, beyond_share=0.5)
+    saved = json.loads(json.dumps(config.to_json()))
+    assert T.TuneConfig.from_json(saved) == config
+    assert saved["search"]["popsize"] == 3 and saved["validation"]["margin"] == 1
+    assert saved["objective"]["aggregate"] == "cvar" and saved["objective"]["attitude"] == 2
+    assert saved["variant"] == {"allocation": "torque_weighted", "law": "freeze", "effort_scale": 1.0,
+                                "numbers": {"r_on": 0.7}}
+
+
+def test_the_tuning_page_builds_the_parts_as_the_flags_name_them():
+    """docs/tuning.md's Python block (run as written) builds the same settings as the flags'
+    names do (`TuneConfig.from_flat`); a name that is no setting is refused, listing them."""
+    page = (Path(__file__).parent.parent / "docs" / "tuning.md").read_text()
+    (block,) = [b for b in page.split("```python\n")[1:] if "tuning.TuneConfig(" in b]
+    scope = {}
+    exec(block.split("```")[0], scope)
+    assert scope["config"] == T.TuneConfig.from_flat(init="table_i", steps=20, batch=8, horizon=5.0,
+                                                     allocation="torque_weighted", law="freeze", lr=0.05, warmup=1,
+                                                     window=1.0, val_every=5, val_n=16)
+    with pytest.raises(ValueError, match=r"unknown tuning setting\(s\) \['learning_rate'\]; the settings are"):
+        T.TuneConfig.from_flat(learning_rate=0.1)
 
 
 def test_a_run_written_before_the_laws_numbers_moved_resumes(tmp_path):
@@ -524,8 +551,8 @@ def test_a_run_written_before_the_laws_numbers_moved_resumes(tmp_path):
     np.savez(path, **data)
     resumed = T.tune(config, tmp_path / "run", resume=True, progress=False)
     assert resumed.step == 3
-    with pytest.raises(ValueError, match=r"the checkpoint is of another run: law is 'sigma' there, 'freeze' now "
-                                         r"\(and 1 more setting"):
+    with pytest.raises(ValueError, match=r"the checkpoint is of another run: variant.law \(--law\) is 'sigma' there, "
+                                         r"'freeze' now \(and 1 more setting"):
         T.tune(_config(steps=2, val_every=2, law="freeze", numbers={"r_on": 0.5}), tmp_path / "run", resume=True,
                progress=False)
 
@@ -560,7 +587,7 @@ def test_a_blended_run_records_its_estimates_its_cost_and_its_size(tmp_path):
     per_step = (1 + 2 * 2) * GROUP * HORIZON * 0.01
     assert steps[1]["scenario_seconds"] - steps[0]["scenario_seconds"] == pytest.approx(per_step)
     saved = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert saved["n_params"] == 12 and saved["method"] == "gradient" and saved["estimator"] == "blend"
+    assert saved["n_params"] == 12 and saved["search"]["method"] == "gradient" and saved["search"]["estimator"] == "blend"
     assert "blended with zeroth-order, 2 pairs" in (tmp_path / "run" / "summary.md").read_text()
     with pytest.raises(ValueError, match=r"estimator \(--estimator\) 'zeroth' is a setting of the gradient method"):
         _config(method="cmaes", estimator="zeroth")
@@ -569,8 +596,8 @@ def test_a_blended_run_records_its_estimates_its_cost_and_its_size(tmp_path):
 def test_a_checkpoint_of_another_run_is_refused(tmp_path):
     config = _config(steps=1, val_every=1)
     T.tune(config, tmp_path / "a", progress=False, stop_after=1)
-    with pytest.raises(ValueError, match=r"the checkpoint is of another run: lr is 0.05 there, 0.1 now"):
-        T.tune(dataclasses.replace(config, lr=0.1), tmp_path / "a", resume=True, progress=False)
+    with pytest.raises(ValueError, match=r"the checkpoint is of another run: search.lr \(--lr\) is 0.05 there, 0.1 now"):
+        T.tune(dataclasses.replace(config, search=dataclasses.replace(config.search, lr=0.1)), tmp_path / "a", resume=True, progress=False)
 
 
 @pytest.mark.slow
@@ -602,13 +629,14 @@ def test_the_cmaes_baseline_scores_its_candidates_on_the_step_people_and_resumes
     drop = lambda h: [{k: v for k, v in r.items() if k not in ("wall_s", "compile_s")} for r in h]  # noqa: E731
     assert drop(resumed.history) == drop(whole.history)
 
-    es = T.ES.CMAES(space.initial(), config.es_sigma, config.popsize, config.seed)
+    es = T.ES.CMAES(space.initial(), config.search.es_sigma, config.search.popsize, config.seed)
     people = MC.sample_scenarios(T.training_seed(config.seed, 0), config.batch)
     alone = [engines["reverse"].value_and_grad(es.theta(x), people, HORIZON, grad=False).loss for x in es.ask(0)]
     first = whole.history[0]
     assert first["es_best"] == pytest.approx(min(alone), rel=1e-12)
     assert first["loss"] == pytest.approx(np.mean(alone), rel=1e-12)
-    per_generation = config.popsize * config.batch * config.horizon + config.val_n * config.val_horizon
+    per_generation = (config.search.popsize * config.batch * config.horizon
+                      + config.validation.n * config.validation.horizon)
     assert first["scenario_seconds"] == pytest.approx(per_generation)
     assert first["grad_norm"] is None and first["es_step_size"] > 0
     assert "CMA-ES (pycma, λ = 3" in (tmp_path / "whole" / "summary.md").read_text()

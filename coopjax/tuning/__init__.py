@@ -20,7 +20,8 @@
 from coopjax.tuning import es as ES
 from coopjax.tuning import estimators as Est
 from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
-from coopjax.tuning.config import METHODS, TuneConfig, default_optimizer, initial_gains, training_seed
+from coopjax.tuning.config import (FLAT, METHODS, PARTS, Search, TuneConfig, Validation, default_optimizer, flat_defaults,
+                                   initial_gains, training_seed)
 from coopjax.tuning.engine import (CPU_GRAD_GROUP, CPU_JVP_GROUP, MODES, Engine, Result, check_person_clip,
                                    combine_person_gradients, person_shares)
 from coopjax.tuning.estimators import ESTIMATORS, Estimate, estimate
@@ -30,7 +31,7 @@ from coopjax.tuning.run import HISTORY_KEYS, es_generation, gain_space, summary_
 from coopjax.tuning.space import ADAPTIVE_FIELDS, EULER_BOUND, GainSpace, SpaceSpec, gains_of
 
 __all__ = ["ADAPTIVE_FIELDS", "CHECKPOINT", "CPU_GRAD_GROUP", "CPU_JVP_GROUP", "ES", "ESTIMATORS", "EULER_BOUND", "Est",
-           "Estimate", "HISTORY_KEYS", "METHODS", "MODES",
+           "Estimate", "FLAT", "HISTORY_KEYS", "METHODS", "MODES", "PARTS", "Search", "Validation", "flat_defaults",
            "Engine", "GainSpace", "Result", "RunState", "SpaceSpec", "TuneConfig", "check_person_clip", "chunk_forward",
            "chunk_jvp", "chunk_vjp", "combine_person_gradients", "default_optimizer", "es_generation", "estimate", "gain_space", "gains_of",
            "initial_gains", "initial_loops", "load_checkpoint", "margin_penalty_program", "margin_program", "margins", "person_shares",

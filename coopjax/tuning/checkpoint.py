@@ -15,7 +15,7 @@ import numpy as np
 
 from coopjax import outputs
 from coopjax.tuning import es as ES
-from coopjax.tuning.config import TuneConfig
+from coopjax.tuning.config import FLAT, TuneConfig
 
 
 
@@ -65,18 +65,18 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
         meta = json.loads(bytes(data.pop("meta")).decode())
     except (KeyError, ValueError) as err:
         raise ValueError(f"--resume: {path} is corrupt or incomplete ({type(err).__name__}: {err})") from err
-    saved = TuneConfig.migrate_json(meta.get("config", {}))
-    now = config.to_json()
-    defaults = TuneConfig().to_json()  # a setting added since the checkpoint was written ran at its default
+    saved = _flatten(TuneConfig.migrate_json(meta.get("config", {})))
+    now = _flatten(config.to_json())
+    defaults = _flatten(TuneConfig().to_json())  # a setting added since the checkpoint was written ran at its default
     saved_steps = int(saved.get("steps", defaults["steps"]))
     if now["steps"] < saved_steps:
         raise ValueError(f"--resume {folder}: the run has steps {saved_steps}; a resume may keep or extend it "
                          f"(--steps >= {saved_steps}), got {now['steps']}")
-    diff = [k for k in now if k != "steps" and saved.get(k, defaults[k]) != now[k]]
+    diff = [k for k in now if k != "steps" and saved.get(k, defaults.get(k)) != now[k]]
     if diff:
         k = diff[0]
-        raise ValueError(f"--resume {folder}: the checkpoint is of another run: {k} is {saved.get(k)!r} there, "
-                         f"{now[k]!r} now" + (f" (and {len(diff) - 1} more setting(s))" if len(diff) > 1 else ""))
+        raise ValueError(f"--resume {folder}: the checkpoint is of another run: {_setting(k)} is {saved.get(k)!r} "
+                         f"there, {now[k]!r} now" + (f" (and {len(diff) - 1} more setting(s))" if len(diff) > 1 else ""))
     if isinstance(opt_state0, ES.CMAES):
         if "cmaes" not in data:
             raise ValueError(f"--resume {folder}: {CHECKPOINT} holds no CMA-ES state")
@@ -100,3 +100,23 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
     return RunState(theta=theta, opt_state=opt_state, step=step, best_theta=best,
                     best_score=float("inf") if meta["best_score"] is None else float(meta["best_score"]),
                     best_step=int(meta["best_step"]), history=meta["history"])
+
+
+def _flatten(settings: dict) -> dict:
+    """config.json's settings as {"part.field": value} (the laws' numbers as variant.numbers.NAME)."""
+    flat = {}
+    for key, value in settings.items():
+        if isinstance(value, dict):
+            flat |= {f"{key}.{k}": v for k, v in _flatten(value).items()}
+        else:
+            flat[key] = value
+    return flat
+
+
+def _setting(path: str) -> str:
+    """A setting's path with the flag that sets it ("search.lr (--lr)")."""
+    flags = {f"{part}.{field}": flat for flat, (part, field) in FLAT.items()} | {"dtype": "f32"}
+    flag = flags.get(path, path if "." not in path else None)
+    if path.startswith("variant.numbers."):
+        flag = path.rsplit(".", 1)[1]
+    return f"{path} (--{flag.replace('_', '-')})" if flag else path

@@ -10,6 +10,7 @@ import optax
 
 from coopjax import experiments as E
 from coopjax import gains as Gn
+from coopjax import laws as Lw
 from coopjax._checks import is_integer, is_real
 from coopjax.objective import Objective
 from coopjax.tuning import es as ES
@@ -19,173 +20,254 @@ from coopjax.tuning.engine import MODES, check_person_clip
 #: How a run searches: Adam on the gradient, or CMA-ES (`coopjax.tuning.es`) on the values alone.
 METHODS = ("gradient", "cmaes")
 
-@dataclasses.dataclass(frozen=True)
-class TuneConfig:
-    """The settings of a tuning run (saved with it; a resumed run must match them).
 
-    init: "table_i", "sigma_500" or a gains JSON file.  tie, freeze: `GainSpace`.
-    batch: people per step.  steps: optimizer steps.  horizon, window, chunk (s): the
-    rollout of a step, the truncation window (None: the whole horizon) and the compiled
-    chunk.  mode: "reverse" | "forward".  objective, alpha, weights (position, attitude,
-    saturation, divergence), margin_weight: `Objective`.
-    lr, warmup, clip: Adam with a linear warmup over `warmup` steps, cosine decay to lr/10,
-    and `clip_by_global_norm(clip)`.  val_every, val_n, val_horizon (s), val_seed: the
-    held-out validation.  seed: the training people's seed stream.  dtype: "float64" or
-    "float32".  group: scenarios per program (None: the engine's default).  val_margin: how
-    many of the validation people get their stability margin (`coopjax.margin`) at each
-    validation (0: none; one Jacobian of the tick per person).  person_clip: each person's
-    share of a step's gradient is clipped to this many times the median share's norm
-    (`combine_person_gradients`; None: off).  method: "gradient" (Adam on the gradient) or
-    "cmaes" (`coopjax.tuning.es`: every generation scores `popsize` candidates, None: pycma's
-    default, on the step's `batch` people; es_sigma: its initial step size in θ).
-    estimator: the gradient method's estimate (`coopjax.tuning.estimators`): "first"
-    (through the rollouts), "zeroth" (zo_pairs antithetic θ perturbations of scale
-    zo_scale through the forward program) or "blend" (both, weighted per step).
-    windup_weight: the weight (1/N) of the divergence precursor, the RMS error of the
-    human-wrench estimate (`Objective.windup`; 0: off).
-    diverged_score: how a diverged person is scored (`Objective.diverged`): "constant"
-    (ℓ_bound, no share of the gradient) or "approach" (ℓ_bound plus its barrier over the
-    ticks it stayed bounded, whose gradient it then adds).
-    allocation, law, effort_scale, numbers: the controller variant (`experiments.Variant`;
-    numbers {name: value} sets the law's numbers to start from); the law's numbers are tuned
-    with the paper's gains (`GainSpace`).  schedule: the knots of a gain schedule of σ, Γ_d and Γ_K over the
-    saturation ratio (`laws.schedule.scheduled_gains`), tuned with the gains from zero offsets
-    (0: none, or the initial gains' own schedule if they have one).
-    beyond_share: the share of every step's people (and of the validation people) drawn past
-    the training ranges (`montecarlo.RANGE_PRESETS["beyond"]`), the rest inside them, so that
-    the tuned gains must hold on both.  delay_ticks: control ticks between a measurement and
-    its torque for every person of the run (`LoopConfig.delay_ticks`).
+@dataclasses.dataclass(frozen=True)
+class Search:
+    """How a run moves θ.
+
+    method: "gradient" (Adam on a gradient estimate) or "cmaes" (`coopjax.tuning.es`, on the
+    values alone).  The gradient method: estimator (`coopjax.tuning.estimators`): "first"
+    (through the rollouts, in `mode` "reverse" | "forward", truncated to windows of `window`
+    s, None: the whole horizon), "zeroth" (zo_pairs antithetic θ perturbations of scale
+    zo_scale through the forward program) or "blend" (both, weighted per step); lr, warmup,
+    clip: Adam with a linear warmup over `warmup` steps, cosine decay to lr/10, and
+    `clip_by_global_norm(clip)`; person_clip: each person's share of a step's gradient is
+    clipped to this many times the median share's norm (`combine_person_gradients`; None:
+    off).  CMA-ES: popsize candidates per generation (None: pycma's default), scored on the
+    step's people; es_sigma: its initial step size in θ.
     """
 
-    init: str = "sigma_500"
-    tie: bool = True
-    freeze: tuple[str, ...] = ()
-    batch: int = 256
-    steps: int = 100
-    horizon: float = 5.0
-    window: float | None = None
-    chunk: float = 1.0
+    method: str = "gradient"
+    estimator: str = "first"
     mode: str = "reverse"
-    objective: str = "mean"
-    alpha: float = 0.1
-    weights: tuple[float, float, float, float] = (100.0, 10.0, 1.0, 10.0)
-    margin_weight: float = 0.0
+    window: float | None = None
     lr: float = 0.05
     warmup: int = 5
     clip: float = 1.0
-    val_every: int = 10
-    val_n: int = 512
-    val_horizon: float = E.DURATION
-    val_seed: int = 1_000_003
-    seed: int = 0
-    dtype: str = "float64"
-    group: int | None = None
-    val_margin: int = 0
     person_clip: float | None = None
-    method: str = "gradient"
-    estimator: str = "first"
-    diverged_score: str = "constant"
-    windup_weight: float = 0.0
     zo_pairs: int = 8
     zo_scale: float = 0.05
     popsize: int | None = None
     es_sigma: float = ES.SIGMA0
-    allocation: str = "pinv"
-    law: str = "sigma"
-    effort_scale: float = 1.0
-    numbers: tuple[tuple[str, float], ...] = ()
-    schedule: int = 0
-    beyond_share: float = 0.0
-    delay_ticks: int = 0
-
-    @property
-    def variant(self) -> E.Variant:
-        """The controller variant of the run (its fields are flat here, so that config.json and a
-        refused resume name each one)."""
-        return E.Variant(**{f.name: getattr(self, f.name) for f in dataclasses.fields(E.Variant)})
 
     def __post_init__(self):
-        object.__setattr__(self, "numbers", self.variant.numbers)  # refuses unknown names and bad numbers
-        checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
-                  ("val_every (--val-every)", self.val_every, 1), ("val_n (--val-n)", self.val_n, 1)]
-        if self.group is not None:
-            checks.append(("group (--group)", self.group, 1))
-        if not (is_integer(self.schedule) and (self.schedule == 0 or self.schedule >= 2)):
-            raise ValueError(f"schedule (--schedule) must be 0 (no schedule) or an integer >= 2 (its knots), "
-                             f"got {self.schedule!r}")
-        if not (is_real(self.beyond_share) and 0.0 <= self.beyond_share <= 1.0):
-            raise ValueError(f"beyond_share (--beyond-share) must be a number in [0, 1], got {self.beyond_share!r}")
-        checks.append(("delay_ticks (--delay-ticks)", self.delay_ticks, 0))
-        for name, value, low in checks:
-            if not (is_integer(value) and value >= low):
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-        for name in ("horizon", "chunk", "val_horizon"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} (--{name.replace('_', '-')}) must be a positive number of seconds, got {v}")
-        if self.window is not None and not (math.isfinite(self.window) and self.window > 0):
-            raise ValueError(f"window (--window) must be a positive number of seconds, got {self.window}")
-        if not (math.isfinite(self.lr) and self.lr > 0):
-            raise ValueError(f"lr (--lr) must be > 0, got {self.lr}")
-        if not self.clip > 0:
-            raise ValueError(f"clip (--clip) must be > 0, got {self.clip}")
-        check_person_clip(self.person_clip)
-        if self.warmup < 0:
-            raise ValueError(f"warmup (--warmup) must be >= 0, got {self.warmup}")
-        if self.mode not in MODES:
-            raise ValueError(f"mode (--mode) must be one of {MODES}, got {self.mode!r}")
         if self.method not in METHODS:
             raise ValueError(f"method (--method) must be one of {METHODS}, got {self.method!r}")
-        if self.method == "cmaes" and self.margin_weight:
-            raise ValueError("margin_weight (--margin-weight) is a term of the gradient method; "
-                             "it is not offered with --method cmaes")
+        if self.mode not in MODES:
+            raise ValueError(f"mode (--mode) must be one of {MODES}, got {self.mode!r}")
+        if self.window is not None and not (is_real(self.window) and math.isfinite(self.window) and self.window > 0):
+            raise ValueError(f"window (--window) must be a positive number of seconds, got {self.window}")
+        if not (is_real(self.lr) and math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr (--lr) must be > 0, got {self.lr}")
+        if not (is_integer(self.warmup) and self.warmup >= 0):
+            raise ValueError(f"warmup (--warmup) must be an integer >= 0, got {self.warmup!r}")
+        if not (is_real(self.clip) and self.clip > 0):
+            raise ValueError(f"clip (--clip) must be > 0, got {self.clip}")
+        check_person_clip(self.person_clip)
         ES.check_settings(self.es_sigma, self.popsize)
         Est.check_settings(self.estimator, self.zo_pairs, self.zo_scale)
         if self.method == "cmaes" and self.estimator != "first":
             raise ValueError(f"estimator (--estimator) {self.estimator!r} is a setting of the gradient method; "
                              "it is not offered with --method cmaes")
+
+
+@dataclasses.dataclass(frozen=True)
+class Validation:
+    """The held-out validation of a run: every `every` steps (and at the last), `n` people of
+    `seed` (the training mix of the run) over `horizon` s; `margin` of them (the first) get
+    their stability margin (`coopjax.margin`, one Jacobian of the tick per person; 0: none)."""
+
+    every: int = 10
+    n: int = 512
+    horizon: float = E.DURATION
+    seed: int = 1_000_003
+    margin: int = 0
+
+    def __post_init__(self):
+        for name, low in (("every", 1), ("n", 1)):
+            if not (is_integer(getattr(self, name)) and getattr(self, name) >= low):
+                raise ValueError(f"val_{name} (--val-{name}) must be an integer >= {low}, got {getattr(self, name)!r}")
+        if not (is_real(self.horizon) and math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"val_horizon (--val-horizon) must be a positive number of seconds, got {self.horizon}")
+        if not (is_integer(self.seed) and 0 <= self.seed < 2**32):
+            raise ValueError(f"val_seed (--val-seed) must be in [0, 2^32), got {self.seed}")
+        if not (is_integer(self.margin) and 0 <= self.margin <= self.n):
+            raise ValueError(f"val_margin (--val-margin) must be an integer in [0, val_n = {self.n}], "
+                             f"got {self.margin!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """The settings of a tuning run (saved with it as config.json; a resumed run must match them).
+
+    What is tuned: init ("table_i", "sigma_500", "robust" or a gains JSON file), tie, freeze
+    (`GainSpace`; the law's numbers are tuned with the paper's gains), schedule (the knots of
+    a gain schedule of σ, Γ_d and Γ_K over the saturation ratio,
+    `laws.schedule.scheduled_gains`, tuned from zero offsets; 0: none, or the initial gains'
+    own schedule if they have one).  The training: steps; each step `batch` fresh people of
+    the stream `seed` over `horizon` s, compiled in chunks of `chunk` s, `beyond_share` of
+    them (and of the validation people) drawn past the training ranges
+    (`montecarlo.RANGE_PRESETS["beyond"]`), every person with `delay_ticks` control ticks
+    between a measurement and its torque (`LoopConfig.delay_ticks`); dtype "float64" or
+    "float32"; group: scenarios per program (None: the engine's default).
+    variant: the controller (`experiments.Variant`; its numbers are the law's to start
+    from).  objective: the loss (`Objective`).  search: how θ moves (`Search`).
+    validation: `Validation`.
+
+    Built from the flags (or an earlier version's flat config.json) by `from_flat`, whose
+    names are the flags' (`FLAT`).
+    """
+
+    init: str = "sigma_500"
+    tie: bool = True
+    freeze: tuple[str, ...] = ()
+    schedule: int = 0
+    steps: int = 100
+    batch: int = 256
+    horizon: float = 5.0
+    chunk: float = 1.0
+    seed: int = 0
+    beyond_share: float = 0.0
+    delay_ticks: int = 0
+    dtype: str = "float64"
+    group: int | None = None
+    variant: E.Variant = E.Variant()
+    objective: Objective = Objective()
+    search: Search = Search()
+    validation: Validation = Validation()
+
+    def __post_init__(self):
+        for name, kind in zip(PARTS, (E.Variant, Objective, Search, Validation)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"TuneConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
+        checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
+                  ("delay_ticks (--delay-ticks)", self.delay_ticks, 0)]
+        if self.group is not None:
+            checks.append(("group (--group)", self.group, 1))
+        for name, value, low in checks:
+            if not (is_integer(value) and value >= low):
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if not (is_integer(self.schedule) and (self.schedule == 0 or self.schedule >= 2)):
+            raise ValueError(f"schedule (--schedule) must be 0 (no schedule) or an integer >= 2 (its knots), "
+                             f"got {self.schedule!r}")
+        if not (is_real(self.beyond_share) and 0.0 <= self.beyond_share <= 1.0):
+            raise ValueError(f"beyond_share (--beyond-share) must be a number in [0, 1], got {self.beyond_share!r}")
+        for name in ("horizon", "chunk"):
+            v = getattr(self, name)
+            if not (is_real(v) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} (--{name}) must be a positive number of seconds, got {v}")
+        if not (is_integer(self.seed) and 0 <= self.seed < 2**32):
+            raise ValueError(f"seed (--seed) must be in [0, 2^32), got {self.seed}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
-        if not (isinstance(self.val_margin, (int, np.integer)) and 0 <= self.val_margin <= self.val_n):
-            raise ValueError(f"val_margin (--val-margin) must be an integer in [0, val_n = {self.val_n}], "
-                             f"got {self.val_margin!r}")
-        for name in ("seed", "val_seed"):
-            if not 0 <= getattr(self, name) < 2**32:
-                raise ValueError(f"{name} (--{name.replace('_', '-')}) must be in [0, 2^32), got {getattr(self, name)}")
-        self.make_objective()  # validates objective and alpha
-
-    def make_objective(self) -> Objective:
-        p, a, s, d = self.weights
-        return Objective(position=p, attitude=a, saturation=s, divergence=d, aggregate=self.objective, alpha=self.alpha,
-                         margin=self.margin_weight, diverged=self.diverged_score, windup=self.windup_weight)
+        if self.search.method == "cmaes" and self.objective.margin:
+            raise ValueError("margin_weight (--margin-weight) is a term of the gradient method; "
+                             "it is not offered with --method cmaes")
 
     def to_json(self) -> dict:
-        out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
-        return out | {"numbers": dict(self.numbers)}
+        """The settings as config.json holds them: the run's own, then one object per part."""
+        top = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name not in PARTS}
+        return ({k: list(v) if isinstance(v, tuple) else v for k, v in top.items()}
+                | {"variant": self.variant.to_json() | {"numbers": self.variant.overrides},
+                   "objective": dataclasses.asdict(self.objective), "search": dataclasses.asdict(self.search),
+                   "validation": dataclasses.asdict(self.validation)})
+
+    @classmethod
+    def from_json(cls, saved: dict) -> TuneConfig:
+        """The settings config.json holds (`to_json`; an earlier version's, `migrate_json`)."""
+        saved = cls.migrate_json(saved)
+        top = {k: (tuple(v) if k == "freeze" else v) for k, v in saved.items()
+               if k not in PARTS and k != "n_params"}  # config.json adds the count of tuned numbers
+        return cls(**top, variant=E.Variant.from_json(saved.get("variant", {})),
+                   objective=Objective(**saved.get("objective", {})), search=Search(**saved.get("search", {})),
+                   validation=Validation(**saved.get("validation", {})))
+
+    @classmethod
+    def from_flat(cls, **flat) -> TuneConfig:
+        """The settings named as the flags name them (`FLAT`: lr, val_every, objective for the
+        aggregate, margin_weight, ...; allocation, law, effort_scale and numbers for the
+        variant, or variant= a `Variant`; weights= the four objective weights)."""
+        top, parts = _split_flat(flat)
+        unknown = sorted(set(top) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown tuning setting(s) {unknown}; the settings are "
+                             f"{sorted(set(flat_defaults()) - set(PARTS))}, weights and the laws' numbers")
+        if "variant" not in top:
+            top["variant"] = E.Variant.from_json(parts["variant"])
+        elif parts["variant"]:
+            raise ValueError(f"from_flat: give variant= or its fields {sorted(parts['variant'])}, not both")
+        return cls(**top, objective=Objective(**parts["objective"]), search=Search(**parts["search"]),
+                   validation=Validation(**parts["validation"]))
 
     @staticmethod
     def migrate_json(saved: dict) -> dict:
-        """A run's saved settings in today's form: the laws' numbers of runs written before
-        they moved under "numbers" (flat keys r_on, d_max, k_max, proj_tol, None where unset)."""
-        saved = dict(saved)
-        numbers = dict(saved.pop("numbers", {}) or {})
+        """A run's saved settings in today's form (`to_json`) from an earlier version's: the
+        flat form, with the laws' numbers under "numbers" or, before that, as flat keys
+        (r_on, d_max, k_max, proj_tol; None where unset)."""
+        if any(k in saved for k in ("search", "validation")):
+            return dict(saved)
+        flat = dict(saved)
+        numbers = dict(flat.pop("numbers", {}) or {})
         for key in OLD_NUMBER_KEYS:
-            value = saved.pop(key, None)
+            value = flat.pop(key, None)
             if value is not None:
                 numbers[key] = value
-        return saved | {"numbers": numbers}
+        top, parts = _split_flat(flat | {"numbers": numbers})
+        default = TuneConfig().to_json()
+        return top | {part: default[part] | values for part, values in parts.items()}
 
 
-#: The laws' numbers that runs written before `TuneConfig.numbers` kept as flat settings.
+#: The flat names of the settings that live in a part of `TuneConfig` (the flags' names, and
+#: the keys of config.json before the settings nested): flat name -> (part, field).
+FLAT = ({name: ("variant", name) for name in ("allocation", "law", "effort_scale", "numbers")}
+        | {"objective": ("objective", "aggregate"), "alpha": ("objective", "alpha"),
+           "margin_weight": ("objective", "margin"), "diverged_score": ("objective", "diverged"),
+           "windup_weight": ("objective", "windup")}
+        | {f.name: ("search", f.name) for f in dataclasses.fields(Search)}
+        | {f"val_{f.name}": ("validation", f.name) for f in dataclasses.fields(Validation)})
+
+#: The parts of `TuneConfig`, each a settings object of its own.
+PARTS = ("variant", "objective", "search", "validation")
+
+
+def flat_defaults() -> dict:
+    """Every setting's default by its flat name (`FLAT`; the flags' defaults), read from the
+    fields' declarations."""
+    kinds = dict(zip(PARTS, (E.Variant, Objective, Search, Validation)))
+    fields = {part: {f.name: f.default for f in dataclasses.fields(kind)} for part, kind in kinds.items()}
+    top = {f.name: f.default for f in dataclasses.fields(TuneConfig) if f.name not in PARTS}
+    return top | {flat: fields[part].get(field) for flat, (part, field) in FLAT.items()}
+
+
+def _split_flat(flat: dict) -> tuple[dict, dict]:
+    """Flat settings (`FLAT`'s names, weights= the objective's four weights) as the run's own
+    and {part: {field: value}}."""
+    top, parts = {}, {part: {} for part in PARTS}
+    for key, value in flat.items():
+        if key in FLAT:
+            part, field = FLAT[key]
+            parts[part][field] = value
+        elif key == "weights":
+            parts["objective"] |= dict(zip(("position", "attitude", "saturation", "divergence"), value))
+        elif key in Lw.all_numbers():
+            parts["variant"]["numbers"] = dict(parts["variant"].get("numbers", {})) | {key: value}
+        else:
+            top[key] = value
+    return top, parts
+
+
+#: The laws' numbers that runs written before `Variant.numbers` kept as flat settings.
 OLD_NUMBER_KEYS = ("r_on", "d_max", "k_max", "proj_tol")
 
 
 def default_optimizer(config: TuneConfig) -> optax.GradientTransformation:
     """Adam with warmup and cosine decay, after clipping the gradient's global norm."""
-    warmup = min(max(config.warmup, 1), config.steps)
-    schedule = optax.warmup_cosine_decay_schedule(0.0, config.lr, warmup, max(config.steps, warmup + 1),
-                                                  end_value=config.lr / 10)
-    return optax.chain(optax.clip_by_global_norm(config.clip), optax.adam(schedule))
+    search = config.search
+    warmup = min(max(search.warmup, 1), config.steps)
+    schedule = optax.warmup_cosine_decay_schedule(0.0, search.lr, warmup, max(config.steps, warmup + 1),
+                                                  end_value=search.lr / 10)
+    return optax.chain(optax.clip_by_global_norm(search.clip), optax.adam(schedule))
 
 
 def training_seed(seed: int, step: int) -> int:

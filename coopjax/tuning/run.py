@@ -96,17 +96,18 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                                    config=RO.LoopConfig(delay_ticks=config.delay_ticks))
     dt = setup.config.controller.dt
     space = gain_space(config, dt, dtype)
-    objective = config.make_objective()
-    engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.mode, config.group,
-                    person_clip=config.person_clip)
+    objective = config.objective
+    engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.search.mode, config.group,
+                    person_clip=config.search.person_clip)
     margin_term = margin_penalty_program(setup, space, objective) if objective.margin > 0 else None
-    horizon, val_horizon = _ticks(config.horizon, dt), _ticks(config.val_horizon, dt)
-    window = _ticks(config.window, dt) if config.window else None
+    horizon, val_horizon = _ticks(config.horizon, dt), _ticks(config.validation.horizon, dt)
+    search, val = config.search, config.validation
+    window = _ticks(search.window, dt) if search.window else None
     engine.check(horizon, window)  # bad settings are refused before any work
     engine.check(val_horizon)
     theta0 = space.initial()
-    if config.method == "cmaes":
-        opt0 = ES.CMAES(theta0, config.es_sigma, config.popsize, config.seed)
+    if search.method == "cmaes":
+        opt0 = ES.CMAES(theta0, search.es_sigma, search.popsize, config.seed)
     else:
         optimizer = optimizer or default_optimizer(config)
         opt0 = optimizer.init(theta0)
@@ -122,7 +123,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         state = RunState(theta0, opt0, 0, theta0, float("inf"), -1, [])
     outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=False)
     outputs.write_json(out / "config.json", config.to_json() | {"n_params": space.size})
-    val_people = population(config, config.val_seed, config.val_n, ranges, dtype)
+    val_people = population(config, val.seed, val.n, ranges, dtype)
     scenario_s = state.history[-1]["scenario_seconds"] if state.history else 0.0
     wall0 = time.perf_counter() - (state.history[-1]["wall_s"] if state.history else 0.0)
     compile0 = compile_seconds() - ((state.history[-1].get("compile_s") or 0.0) if state.history else 0.0)
@@ -140,25 +141,25 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
             row = state.history.pop()  # θ_k was validated by a run stopped for time: go on from there
         else:
             row = {key: None for key in HISTORY_KEYS} | {"step": k}
-        if (k % config.val_every == 0 or k == config.steps or stopping) and row.get("val_loss") is None:
+        if (k % val.every == 0 or k == config.steps or stopping) and row.get("val_loss") is None:
             v = validate(engine, state.theta, val_people, val_horizon)
-            if config.val_margin:
-                radius = margins(setup, space.gains(state.theta), B.take(val_people, range(config.val_margin)))
+            if val.margin:
+                radius = margins(setup, space.gains(state.theta), B.take(val_people, range(val.margin)))
                 v |= {"val_margin_p50": float(np.median(radius)), "val_margin_max": float(np.max(radius))}
-            scenario_s += config.val_n * val_horizon * dt
+            scenario_s += val.n * val_horizon * dt
             row |= v
             if v["val_loss"] < state.best_score:
                 state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
         if k < config.steps and not stopping:
             people = population(config, training_seed(config.seed, k), config.batch, ranges, dtype)
-            if config.method == "cmaes":
+            if search.method == "cmaes":
                 es = state.opt_state
                 row |= es_generation(engine, es, k, people, horizon)
                 state.theta = jax.tree_util.tree_map(jnp.asarray, es.theta(es.mean()))
                 scenario_s += es.popsize * config.batch * horizon * dt
             else:
-                est = Est.estimate(engine, state.theta, people, horizon, config.estimator, config.zo_pairs,
-                                   config.zo_scale, seed=directions_seed(config.seed, k), window_ticks=window)
+                est = Est.estimate(engine, state.theta, people, horizon, search.estimator, search.zo_pairs,
+                                   search.zo_scale, seed=directions_seed(config.seed, k), window_ticks=window)
                 res = dataclasses.replace(est.first, grad=est.grad, loss=est.loss)
                 if margin_term is not None:
                     value, g = margin_term(state.theta, people)
@@ -219,7 +220,7 @@ def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:
 def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace) -> list[Path]:
     """gains.json (best on validation), history.csv, learning_curve.png, summary.md."""
     best = space.gains(state.best_theta)
-    Gn.save_gains(best, out / "gains.json", controller={"allocation": config.allocation, "law": config.law})
+    Gn.save_gains(best, out / "gains.json", controller={"allocation": config.variant.allocation, "law": config.variant.law})
 
     def write_csv(f):
         w = csv.DictWriter(f, fieldnames=HISTORY_KEYS)
@@ -236,25 +237,26 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
     """What the run did and what its best gains give on the held-out people."""
     vals = [r for r in state.history if r.get("val_loss") is not None]
     first, best = vals[0], next(r for r in vals if r["step"] == state.best_step)
+    s, val, obj = config.search, config.validation, config.objective
     cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
-            "val_pos_p95", "val_pos_cvar10") + (("val_margin_p50", "val_margin_max") if config.val_margin else ())
+            "val_pos_p95", "val_pos_cvar10") + (("val_margin_p50", "val_margin_max") if val.margin else ())
     done, last = min(state.step, config.steps), state.history[-1]
-    if config.method == "cmaes":
-        search = (f"CMA-ES (pycma, λ = {state.opt_state.popsize}, initial step {config.es_sigma:g} in θ), every "
+    if s.method == "cmaes":
+        search = (f"CMA-ES (pycma, λ = {state.opt_state.popsize}, initial step {s.es_sigma:g} in θ), every "
                   f"candidate scored on the step's {config.batch} people over {config.horizon:g} s")
     else:
-        estimate = {"first": f"{config.mode} mode", "zeroth": f"zeroth-order, {config.zo_pairs} antithetic pairs of "
-                    f"scale {config.zo_scale:g}", "blend": f"{config.mode} mode blended with zeroth-order, "
-                    f"{config.zo_pairs} pairs of scale {config.zo_scale:g}"}[config.estimator]
+        estimate = {"first": f"{s.mode} mode", "zeroth": f"zeroth-order, {s.zo_pairs} antithetic pairs of "
+                    f"scale {s.zo_scale:g}", "blend": f"{s.mode} mode blended with zeroth-order, "
+                    f"{s.zo_pairs} pairs of scale {s.zo_scale:g}"}[s.estimator]
         search = (f"{config.batch} people per step over {config.horizon:g} s ({estimate}"
-                  f"{f', windows of {config.window:g} s' if config.window else ''}"
-                  f"{f', person clip {config.person_clip:g}' if config.person_clip else ''}), lr {config.lr:g}")
-    lines = [f"# Tuning run ({config.method}): {done} {'' if done == config.steps else f'of {config.steps} '}steps "
+                  f"{f', windows of {s.window:g} s' if s.window else ''}"
+                  f"{f', person clip {s.person_clip:g}' if s.person_clip else ''}), lr {s.lr:g}")
+    lines = [f"# Tuning run ({s.method}): {done} {'' if done == config.steps else f'of {config.steps} '}steps "
              f"from {config.init}", "",
              f"{space.describe()}; {search}, objective "
-             f"{config.objective}{f' (alpha {config.alpha:g})' if config.objective == 'cvar' else ''}, "
-             f"{config.dtype}; validation: {config.val_n} held-out people (seed {config.val_seed}) over "
-             f"{config.val_horizon:g} s every {config.val_every} steps.", "",
+             f"{obj.aggregate}{f' (alpha {obj.alpha:g})' if obj.aggregate == 'cvar' else ''}, "
+             f"{config.dtype}; validation: {val.n} held-out people (seed {val.seed}) over "
+             f"{val.horizon:g} s every {val.every} steps.", "",
              "| gains | " + " | ".join(cols) + " |", "|" + " --- |" * (len(cols) + 1),
              "| initial (step 0) | " + " | ".join(f"{first[c]:.4g}" for c in cols) + " |",
              f"| best (step {state.best_step}) | " + " | ".join(f"{best[c]:.4g}" for c in cols) + " |", "",

@@ -31,11 +31,11 @@ from coopjax.tuning.run import gain_space, population
 
 def main(horizon: int) -> np.ndarray:
     dtype = devices.configure("float64")
-    config = TuneConfig(init="table_i", allocation="torque_weighted", law="freeze", beyond_share=0.5, delay_ticks=1,
-                        schedule=5, tie=False, batch=8)
+    config = TuneConfig(init="table_i", variant=E.Variant.of(allocation="torque_weighted", law="freeze"),
+                        beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
     setup = E.paper_setup(E.DURATION, dtype, variant=config.variant, config=RO.LoopConfig(delay_ticks=1))
     space = gain_space(config, setup.config.controller.dt, dtype)
-    engine = Engine(setup, space, config.make_objective(), 100, "reverse")
+    engine = Engine(setup, space, config.objective, 100, "reverse")
     people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
     res = engine.value_and_grad(space.initial(), people, horizon, window_ticks=100 if horizon > 100 else None)
     print(f"machine: {devices.machine_description()}")
@@ -52,11 +52,11 @@ def windows(window_ticks: list[int], horizon: int = 500, chunk: int = 10) -> Non
     import time
 
     dtype = devices.configure("float64")
-    config = TuneConfig(init="table_i", allocation="torque_weighted", law="freeze", beyond_share=0.5, delay_ticks=1,
-                        schedule=5, tie=False, batch=8)
+    config = TuneConfig(init="table_i", variant=E.Variant.of(allocation="torque_weighted", law="freeze"),
+                        beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
     setup = E.paper_setup(E.DURATION, dtype, variant=config.variant, config=RO.LoopConfig(delay_ticks=1))
     space = gain_space(config, setup.config.controller.dt, dtype)
-    engine = Engine(setup, space, config.make_objective(), chunk, "reverse")
+    engine = Engine(setup, space, config.objective, chunk, "reverse")
     people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
     print(f"machine: {devices.machine_description()}")
     for w in window_ticks:

@@ -12,6 +12,8 @@
 #   lever127  the gradient at 127 numbers with one lever changed, side by side: each person's
 #             share clipped to the median's (core 0, gradient_127_clip/) and 0.1 s truncation
 #             windows (core 1, gradient_127_window01/), the budget of cmaes_127 (1035 s)
+#   inside127 the race of tune127 on people inside the training ranges only (no delay), where
+#             every person's gradient stays bounded: gradient_127_inside/, cmaes_127_inside/
 #   heldout   each tuned set of tune127 on 64 people in the training ranges (seed 77) and
 #             32 past them with one tick of delay (seed 78), 20 s, with and without the laws
 #   table     the held-out comparison and the tuners' curves (`coopjax compare`)
@@ -41,7 +43,7 @@ heldout() {  # heldout RUN: both populations of the held-out report
   [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond"
 }
-case "${1:?phase: tune127, blend127, lever127, tune13, tune652, heldout or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, tune13, tune652, heldout or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -50,6 +52,12 @@ case "${1:?phase: tune127, blend127, lever127, tune13, tune652, heldout or table
             run gradient_127_window01 1 "${BUDGET:-1035}" --warmup 1 --window 0.1 --chunk 0.1 --schedule 5 --no-tie \
               > $D/gradient_127_window01.log 2>&1 &
             wait ;;
+  inside127) common=(--init table_i --allocation torque_weighted --law freeze --objective cvar --alpha 0.25
+                     --batch 8 --horizon 5 --steps 100 --val-n 16 --val-every 5 --quiet)
+             run gradient_127_inside 0 "${BUDGET:-600}" --warmup 1 --window 1 --schedule 5 --no-tie \
+               > $D/gradient_127_inside.log 2>&1 &
+             run cmaes_127_inside 1 "${BUDGET:-600}" --method cmaes --schedule 5 --no-tie > $D/cmaes_127_inside.log 2>&1 &
+             wait ;;
   tune13) pair 13 "${BUDGET:-600}" --tie ;;
   tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
