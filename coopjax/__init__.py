@@ -5,7 +5,7 @@ The stages, one module each, in the order data flows through them:
 
 * the world: :mod:`coopjax.scene` (MJCF scenes and their index), :mod:`coopjax.plant` (the
   MJX world step and the quantities the controller measures);
-* the controller (``docs/controller.md``, cited as "spec §N"): :mod:`coopjax.load` (the load's
+* the controller (``docs/controller.md``, cited as "spec §N"): :mod:`coopjax.load_model` (the load's
   kinematics and dynamics in RPY, spec §1-2), :mod:`coopjax.gains` (the gain pytree,
   Table I, files), :mod:`coopjax.controller` (one control tick, eqs. (1)-(14)),
   :mod:`coopjax.allocations` (the control allocations (12), one file each) and

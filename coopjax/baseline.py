@@ -26,7 +26,7 @@ import numpy as np
 
 from coopjax import gains as Gn
 from coopjax.controller import ControllerState, Measurements, References, initial_state
-from coopjax.load import G0
+from coopjax.load_model import G0
 from coopjax.rollout import LoopConfig
 from coopjax.scene import DEFAULT_TIMESTEP, load_scene, scale_effort_limits
 

@@ -34,9 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from coopjax import devices as D
-from coopjax import plant as P
-from coopjax import references as R
+from coopjax import devices
+from coopjax.plant import Plant
+from coopjax import references
 from coopjax import rollout as RO
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import Gains
@@ -82,7 +82,7 @@ class Setup:
     gains: `Gains`.  dtype: the float precision of every array above (`float_dtype`).
     """
 
-    plant: P.Plant
+    plant: Plant
     config: RO.LoopConfig
     reference: ReferenceTrajectory
     gains: Gains
@@ -98,7 +98,7 @@ class Study:
     (e.g. (behaviour, adaptive) or (person, adaptive)).
     """
 
-    plant: P.Plant
+    plant: Plant
     config: RO.LoopConfig
     reference: ReferenceTrajectory
     gains: Gains
@@ -146,7 +146,7 @@ class ChunkProgram:
     batch is split over."""
 
     step: Callable
-    plant: P.Plant
+    plant: Plant
     mesh: Mesh
 
     def __call__(self, gains, scenarios, reference, loops, ticks) -> tuple[RO.LoopState, RO.TickRecord]:
@@ -167,7 +167,7 @@ def _chunk_step(config: RO.LoopConfig, mesh: Mesh, donate: bool) -> Callable:
     """The jitted step of one loop config and mesh, shared by every `chunk_program` of those
     settings: the plant, gains, scenarios, reference, loops and ticks are its arguments, so a
     second study of the same shapes reuses the program without tracing it again."""
-    batch, whole = D.batch_sharding(mesh), D.replicated(mesh)
+    batch, whole = devices.batch_sharding(mesh), devices.replicated(mesh)
 
     def run(plant, gains, scenarios, reference, loops, ticks):
         return jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
@@ -183,14 +183,14 @@ def chunk_program(setup: Setup | Study, mesh: Mesh | None = None, donate: bool =
     (the plant is an argument, not a constant), so studies of the same shapes trace and
     compile once per process.  With `donate` the loop states' buffers passed in are given to
     the program for its output (the caller must not read them again)."""
-    mesh = D.batch_mesh() if mesh is None else mesh
-    return ChunkProgram(_chunk_step(setup.config, mesh, donate), D.replicate(setup.plant, mesh), mesh)
+    mesh = devices.batch_mesh() if mesh is None else mesh
+    return ChunkProgram(_chunk_step(setup.config, mesh, donate), devices.replicate(setup.plant, mesh), mesh)
 
 
 def program_reference(reference: ReferenceTrajectory) -> ReferenceTrajectory:
     """The reference as chunk programs take it: held at its last sample to a whole number
     of `REFERENCE_BLOCK` ticks (`coopjax.references.held`; the same closed loop)."""
-    return R.held(reference, -(-reference.n_ticks // REFERENCE_BLOCK) * REFERENCE_BLOCK)
+    return references.held(reference, -(-reference.n_ticks // REFERENCE_BLOCK) * REFERENCE_BLOCK)
 
 
 def initial_loops(study: Study) -> RO.LoopState:
@@ -212,7 +212,7 @@ def batch_groups(size: int, mesh: Mesh, cpu_group: int = CPU_GROUP) -> tuple[lis
     of scenarios of each group's program: the whole batch, or `cpu_group` per CPU device."""
     if cpu_group < 1:
         raise ValueError(f"cpu_group must be >= 1, got {cpu_group}")
-    per = D.padded_size(size, mesh)
+    per = devices.padded_size(size, mesh)
     if mesh.devices.reshape(-1)[0].platform == "cpu":
         per = min(per, cpu_group * mesh.devices.size)
     return [range(a, min(a + per, size)) for a in range(0, size, per)], per
@@ -224,10 +224,10 @@ def placed_batch(study: Study, mesh: Mesh, rows: range | None = None, per: int |
     `per` (default: the next multiple of the device count) and split over `mesh`.
     `loops`: the study's `initial_loops`, if already computed."""
     rows = range(study.size) if rows is None else rows
-    per = D.padded_size(len(rows), mesh) if per is None else per
+    per = devices.padded_size(len(rows), mesh) if per is None else per
     loops = initial_loops(study) if loops is None else loops
-    return (D.shard_batch(D.pad(take(study.scenarios, rows), per), mesh),
-            D.shard_batch(D.pad(take(loops, rows), per), mesh))
+    return (devices.shard_batch(devices.pad(take(study.scenarios, rows), per), mesh),
+            devices.shard_batch(devices.pad(take(loops, rows), per), mesh))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -256,7 +256,7 @@ def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = T
     mesh = program.mesh
     groups, per = batch_groups(study.size, mesh, cpu_group)
     loops_all = initial_loops(study)
-    gains, reference = D.replicate(study.gains, mesh), D.replicate(program_reference(study.reference), mesh)
+    gains, reference = devices.replicate(study.gains, mesh), devices.replicate(program_reference(study.reference), mesh)
     done = 0 if start is None else start.group * n_ticks + start.first
     bar = tqdm(total=n_ticks * len(groups), initial=done, unit="tick", desc=f"{desc} (the first chunk compiles)",
                disable=not progress)
@@ -266,14 +266,14 @@ def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = T
         scenarios, loops = placed_batch(study, mesh, rows, per, loops_all)
         first = 0
         if start is not None and g == start.group and start.loops is not None:
-            loops, first = D.shard_batch(start.loops, mesh), start.first
+            loops, first = devices.shard_batch(start.loops, mesh), start.first
         for a, b in chunks(n_ticks):  # a shorter last chunk compiles once more
             if a < first:
                 continue
-            ticks = D.replicate(np.arange(a, b, dtype=np.int32), mesh)
+            ticks = devices.replicate(np.arange(a, b, dtype=np.int32), mesh)
             loops, records = program(gains, scenarios, reference, loops, ticks)
             yield Chunk(rows, a, b, records, loops)
-            bar.set_description(f"{desc}, {study.size} scenarios on {D.describe(mesh)}"
+            bar.set_description(f"{desc}, {study.size} scenarios on {devices.describe(mesh)}"
                                 + (f", {len(groups)} groups of {per}" if len(groups) > 1 else ""))
             bar.update(b - a)
     bar.close()
@@ -345,15 +345,15 @@ def collect(study: Study, program: ChunkProgram | None = None, reduce: Callable 
     state.parts, state.finals = list(state.parts), list(state.finals)
     for c in stream(study, program, n, progress, desc, cpu_group, start):
         part = c.records if reduce is None else reduce(c.records, jnp.asarray(t_all[c.first:c.end]))
-        state.acc = combine(None if c.first == 0 else state.acc, D.unpad(D.gather(part), len(c.rows)))
+        state.acc = combine(None if c.first == 0 else state.acc, devices.unpad(devices.gather(part), len(c.rows)))
         if c.end == n:
             state.parts.append(state.acc)
-            state.finals.append(D.unpad(D.gather(c.loops), len(c.rows)))
+            state.finals.append(devices.unpad(devices.gather(c.loops), len(c.rows)))
             state.group, state.first, state.acc, state.loops = state.group + 1, 0, None, None
         else:
             state.first = c.end
             if on_chunk is not None:
-                state.loops = D.gather(c.loops)
+                state.loops = devices.gather(c.loops)
         if on_chunk is not None:
             on_chunk(state)
     stacked = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *state.parts)

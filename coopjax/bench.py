@@ -43,13 +43,13 @@ import numpy as np
 
 from coopjax import baseline as BL
 from coopjax import batch as B
-from coopjax import devices as D
-from coopjax import experiments as E
+from coopjax import devices
+from coopjax import experiments
 from coopjax import montecarlo as MC
 from coopjax import outputs
-from coopjax import plant as P
+from coopjax import plant
 from coopjax import scene
-from coopjax import tuning as T
+from coopjax import tuning
 from coopjax._checks import is_integer
 from coopjax.objective import Objective
 
@@ -58,7 +58,7 @@ TIMED_CHUNKS = 3
 
 def _device_info() -> dict:
     dev = jax.devices()[0]
-    return {"machine": D.machine_description(), "platform": dev.platform, "device_kind": dev.device_kind,
+    return {"machine": devices.machine_description(), "platform": dev.platform, "device_kind": dev.device_kind,
             "device_count": jax.device_count(), "jax": jax.__version__}
 
 
@@ -101,28 +101,29 @@ def _compile_all(lowered: dict, parallel: int) -> dict:
         return dict(pool.map(one, lowered.items()))
 
 
-def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: E.Variant | None = None,
+def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: experiments.Variant | None = None,
                   donate: bool = False):
     """The forward chunk program of n sampled people (adaptive laws on, σ = 500, the
     remedies' numbers of `variant`; the loop states donated with `donate`), its placed
     arguments (gains, scenarios, reference, loop states) and the first chunk's ticks, and
     the mesh."""
     study = B.Study.of(setup, MC.sample_scenarios(seed, n, dtype=setup.dtype), (("sampled", True),) * n)
-    mesh = D.batch_mesh()
+    mesh = devices.batch_mesh()
     scenarios, loops = B.placed_batch(study, mesh)
-    gains = (variant or E.Variant()).apply(E.gain_sets(setup.dtype)["sigma_500"])
-    args = (D.replicate(gains, mesh), scenarios, D.replicate(B.program_reference(study.reference), mesh), loops)
-    ticks0 = D.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
+    gains = (variant or experiments.Variant()).apply(experiments.gain_sets(setup.dtype)["sigma_500"])
+    args = (devices.replicate(gains, mesh), scenarios, devices.replicate(B.program_reference(study.reference), mesh),
+            loops)
+    ticks0 = devices.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
     return B.chunk_program(study, mesh, donate=donate), args, ticks0, mesh
 
 
 def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None,
-                   variant: E.Variant | None = None) -> list[dict]:
+                   variant: experiments.Variant | None = None) -> list[dict]:
     """Throughput rows of one precision (run inside a process of that precision)."""
-    setup = E.paper_setup(E.DURATION, dtype, variant=variant)
+    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=variant)
     n_ticks = setup.reference.n_ticks
     if (TIMED_CHUNKS + 1) * ticks > n_ticks:
-        raise ValueError(f"ticks must be <= {n_ticks // (TIMED_CHUNKS + 1)} for a {E.DURATION:g} s reference")
+        raise ValueError(f"ticks must be <= {n_ticks // (TIMED_CHUNKS + 1)} for a {experiments.DURATION:g} s reference")
     inputs, lowered = {}, {}
     for n in sizes:
         program, args, ticks0, mesh = _chunk_inputs(setup, n, ticks, variant=variant)
@@ -134,7 +135,8 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
         mesh, (pl, g, sc, ref, loops) = inputs[n]
         run, t_compile = compiled[n]
         def chunk(k, lp, run=run, pl=pl, g=g, sc=sc, ref=ref, mesh=mesh):
-            return run(pl, g, sc, ref, lp, D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
+            return run(pl, g, sc, ref, lp,
+                       devices.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh))
 
         with _timing_lock(lock):
             loops, out = chunk(0, loops)  # warm-up
@@ -152,14 +154,14 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
                      "scenario_seconds_per_s": n * ticks * setup.config.controller.dt / t,
                      "scenarios_per_s": n / (t * n_ticks / ticks),
                      "compile_s": t_compile, "program_bytes": _memory(run), "peak_bytes": _peak_bytes(),
-                     "diverged_share": float(np.mean(np.asarray(D.gather(loops.diverged))[:n]))})
+                     "diverged_share": float(np.mean(np.asarray(devices.gather(loops.diverged))[:n]))})
         print(f"  {dtype} batch {n}: {steps / t:,.0f} steps/s (compile {t_compile:.0f} s)", file=sys.stderr,
               flush=True)
     return rows
 
 
 def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = None,
-                    variant: E.Variant | None = None) -> dict:
+                    variant: experiments.Variant | None = None) -> dict:
     """The tuner's gradient (`coopjax.tuning.Engine`: the objective over `batch` sampled
     people and `grad_ticks` ticks w.r.t. the 12 tied gain coordinates at σ = 500, in
     `mode`) against the forward value of the same rollout (float32 process).
@@ -168,11 +170,12 @@ def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = N
     ``compile_s`` = that call minus a chunk's share of the timed call), then timed once
     over the whole horizon.  The process's allocator peak after each timed call is that
     mode's device memory (each mode runs in its own process)."""
-    variant = variant or E.Variant()
-    setup = E.paper_setup(E.DURATION, "float32", variant=variant)
+    variant = variant or experiments.Variant()
+    setup = experiments.paper_setup(experiments.DURATION, "float32", variant=variant)
     dt = setup.config.controller.dt
-    space = T.GainSpace(variant.apply(E.gain_sets(setup.dtype)["sigma_500"]), dt, tie=True, law=variant.law)
-    engine = T.Engine(setup, space, Objective(), mode=mode)
+    space = tuning.GainSpace(variant.apply(experiments.gain_sets(setup.dtype)["sigma_500"]), dt, tie=True,
+                             law=variant.law)
+    engine = tuning.Engine(setup, space, Objective(), mode=mode)
     ticks = min(grad_ticks, setup.reference.n_ticks)
     chunk = min(engine.chunk_ticks, ticks)
     people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
@@ -198,12 +201,12 @@ def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = N
     return out
 
 
-def compile_profile(batch: int, ticks: int, dtype: str, variant: E.Variant | None = None) -> dict:
+def compile_profile(batch: int, ticks: int, dtype: str, variant: experiments.Variant | None = None) -> dict:
     """The forward chunk program (`batch.chunk_program`) of `batch` people and `ticks`
     ticks: its StableHLO size, its lowering and compile times (run with the persistent
     cache off, so the compile is cold) and one timed chunk, under this process's
     ``XLA_FLAGS``."""
-    setup = E.paper_setup(E.DURATION, dtype, variant=variant)
+    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=variant)
     program, args, span, _ = _chunk_inputs(setup, batch, ticks, variant=variant)
     t0 = time.perf_counter()
     lowered = program.lower(*args, span)
@@ -222,19 +225,20 @@ def compile_profile(batch: int, ticks: int, dtype: str, variant: E.Variant | Non
             "physics_steps_per_s": batch * ticks * setup.config.substeps / seconds}
 
 
-def baseline_rate(scenarios: int, ticks: int, seed: int = 0, variant: E.Variant | None = None) -> dict:
+def baseline_rate(scenarios: int, ticks: int, seed: int = 0, variant: experiments.Variant | None = None) -> dict:
     """Physics steps per second of the MuJoCo C + NumPy loop (`coopjax.baseline`) on one
     CPU core, over `scenarios` sampled people (the bench's first ones) for `ticks` ticks
     each.  The NumPy controller has the paper's law (10) only: a `variant` with another law
     is refused (pass baseline scenarios 0)."""
     if scenarios < 1 or ticks < 1:
         raise ValueError(f"baseline scenarios and ticks must be >= 1, got {scenarios} and {ticks}")
-    variant = variant or E.Variant()
+    variant = variant or experiments.Variant()
     if variant.law != "sigma":
         raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {variant.law!r}: "
                          "pass --baseline-scenarios 0 with --law")
-    setup = E.paper_setup(E.DURATION, variant=variant)  # the process's precision; NumPy computes in float64
-    gains = variant.apply(E.gain_sets(setup.dtype)["sigma_500"])
+    # the process's precision; NumPy computes in float64
+    setup = experiments.paper_setup(experiments.DURATION, variant=variant)
+    gains = variant.apply(experiments.gain_sets(setup.dtype)["sigma_500"])
     people = MC.sample_scenarios(seed, scenarios, dtype=setup.dtype)
     loop = BL.CLoop(setup.config, effort_scale=variant.effort_scale)
     pinned = hasattr(os, "sched_setaffinity")
@@ -266,11 +270,11 @@ def plant_speed(steps: int = 1000, repeat: int = 3, timestep: float = scene.DEFA
     if not (np.isfinite(timestep) and timestep > 0):
         raise ValueError(f"timestep (--timestep) must be a positive number of seconds, got {timestep}")
     dtype = B.float_dtype(dtype)
-    pl = P.make_plant(timestep=timestep)
-    s0 = P.initial_state(pl)
-    cmd = P.initial_human_command(pl)
+    pl = plant.make_plant(timestep=timestep)
+    s0 = plant.initial_state(pl)
+    cmd = plant.initial_human_command(pl)
     tau = jnp.zeros(len(pl.robot_dofs), dtype=dtype)
-    run = jax.jit(lambda pl, s: P.simulate(pl, s, tau, cmd, True, steps))
+    run = jax.jit(lambda pl, s: plant.simulate(pl, s, tau, cmd, True, steps))
     t0 = time.perf_counter()
     compiled = run.lower(pl, s0).compile()
     t_compile = time.perf_counter() - t0
@@ -289,7 +293,7 @@ def plant_speed(steps: int = 1000, repeat: int = 3, timestep: float = scene.DEFA
     for _ in range(steps * repeat):
         mujoco.mj_step(model, data)
     c_rate = steps * repeat / (time.perf_counter() - t0)
-    return {"machine": D.machine_description(), "n_arms": idx.n_arms, "nq": model.nq, "nv": model.nv,
+    return {"machine": devices.machine_description(), "n_arms": idx.n_arms, "nq": model.nq, "nv": model.nv,
             "timestep": timestep, "dtype": dtype.name, "steps": steps, "repeat": repeat, "compile_s": t_compile,
             "mjx_steps_per_s": mjx_rate, "c_steps_per_s": c_rate}
 
@@ -319,9 +323,10 @@ def _worker_process(task: dict, env: dict) -> dict:
 
 
 def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: int = 100, grad_batch: int = 4096,
-        grad_ticks: int = E.DURATION_TICKS, grad_modes=("reverse", "forward"), forward_mode_ticks: int | None = None,
-        baseline_scenarios: int = 4, baseline_ticks: int = 500, parallel_compiles: int = 4,
-        compile_flags=(), compile_batch: int = 4096, out: Path | None = None, variant: E.Variant | None = None) -> dict:
+        grad_ticks: int = experiments.DURATION_TICKS, grad_modes=("reverse", "forward"),
+        forward_mode_ticks: int | None = None, baseline_scenarios: int = 4, baseline_ticks: int = 500,
+        parallel_compiles: int = 4, compile_flags=(), compile_batch: int = 4096, out: Path | None = None,
+        variant: experiments.Variant | None = None) -> dict:
     """The whole benchmark (see the module docstring); returns the report.  The report
     is saved to `out` as each worker finishes; a failed worker is named after the others
     have finished and been saved.
@@ -333,7 +338,7 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     entry (an ``XLA_FLAGS`` string, "" for the defaults) one cold-compile profile
     (`compile_profile`) of the float32 chunk program at `compile_batch`, run after the
     rest, two at a time."""
-    variant = variant or E.Variant()
+    variant = variant or experiments.Variant()
     if baseline_scenarios and variant.law != "sigma":
         raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {variant.law!r}: "
                          "pass --baseline-scenarios 0 with --law")
@@ -342,9 +347,9 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
     if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
-    unknown = [m for m in grad_modes if m not in T.MODES]
+    unknown = [m for m in grad_modes if m not in tuning.MODES]
     if unknown:
-        raise ValueError(f"grad_modes (--grad-modes) must be among {T.MODES}, got {unknown}")
+        raise ValueError(f"grad_modes (--grad-modes) must be among {tuning.MODES}, got {unknown}")
     if grad_batch < 0 or grad_ticks < 1 or (forward_mode_ticks is not None and forward_mode_ticks < 1):
         raise ValueError(f"grad_batch must be >= 0 and the gradient ticks >= 1, got {grad_batch}, {grad_ticks}, "
                          f"{forward_mode_ticks}")
@@ -437,7 +442,7 @@ def format_report(report: dict) -> str:
     controller = (f"controller: allocation {report['allocation']}, law {report['law']}, effort limits "
                   f"x{report['effort_scale']:g}" if "allocation" in report else "controller: the paper's")
     lines = [f"device: {dev['machine']} ({dev['device_count']} device(s) in the batch mesh)", controller, "",
-             f"| dtype | batch | physics steps/s | scenario-seconds/s | {E.DURATION:g} s scenarios/s | "
+             f"| dtype | batch | physics steps/s | scenario-seconds/s | {experiments.DURATION:g} s scenarios/s | "
              "x MuJoCo C + NumPy | compile (s) | program memory (MiB) | peak device memory (MiB) |",
              "|" + " --- |" * 9]
     for r in report["throughput"]:
@@ -486,7 +491,7 @@ def _main(spec_path: str, result_path: str) -> None:
     if task.get("cache"):
         jax.config.update("jax_compilation_cache_dir", task["cache"])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    variant = E.Variant.from_json(task.get("variant", {}))
+    variant = experiments.Variant.from_json(task.get("variant", {}))
     if task["task"] == "forward":
         result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"),
                                 variant=variant)

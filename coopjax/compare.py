@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from coopjax import batch as B
-from coopjax import experiments as E
+from coopjax import batch
+from coopjax import experiments
 from coopjax import gains as Gn
 from coopjax import montecarlo as MC
 from coopjax import outputs
 from coopjax import plots
 from coopjax import rollout as RO
-from coopjax import tuning as T
+from coopjax import tuning
 
 #: Fields of montecarlo.json that say which people a folder holds, with the values of
 #: folders written before a field existed.
@@ -78,17 +78,17 @@ def _read_history(run: Path) -> list[dict]:
         return [{k: (float(v) if v not in ("", None) else None) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def entry_variant(report: dict, default: E.Variant | None = None) -> E.Variant:
+def entry_variant(report: dict, default: experiments.Variant | None = None) -> experiments.Variant:
     """The controller an entry's Monte Carlo ran: the one its montecarlo.json records, else
     `default` (the --allocation/--law/--effort-scale flags of `coopjax compare`, for
     folders written before the record existed), else the paper's."""
     if "allocation" in report:
-        return E.Variant.from_json(report)
-    return default or E.Variant()
+        return experiments.Variant.from_json(report)
+    return default or experiments.Variant()
 
 
 def row(name: str, report: dict, history: list[dict] | None = None, radius: np.ndarray | None = None,
-        variant: E.Variant | None = None) -> dict:
+        variant: experiments.Variant | None = None) -> dict:
     """The table's numbers for one entry (see the module docstring): its Monte Carlo
     report, the history of the run that made it (if tuned), its people's stability
     margins (if computed) and its controller (`entry_variant`)."""
@@ -123,15 +123,15 @@ def row(name: str, report: dict, history: list[dict] | None = None, radius: np.n
 TABLE_DTYPE = np.dtype(np.float64)
 
 
-def margin_people(report: dict, n: int, variant: E.Variant | None = None) -> tuple[B.Setup, object]:
+def margin_people(report: dict, n: int, variant: experiments.Variant | None = None) -> tuple[batch.Setup, object]:
     """The setup and the first n people of a report's Monte Carlo (its seed, ranges and
     delay) with the controller `variant`, for their stability margins, in `TABLE_DTYPE`."""
     dtype = TABLE_DTYPE
     config = RO.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
-    setup = E.paper_setup(E.DURATION, dtype, config=config, variant=variant)
+    setup = experiments.paper_setup(experiments.DURATION, dtype, config=config, variant=variant)
     ranges = MC.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
     people = MC.sample_scenarios(report["seed"], report["n_people"], ranges, dtype=dtype)
-    return setup, B.take(people, range(min(n, report["n_people"])))
+    return setup, batch.take(people, range(min(n, report["n_people"])))
 
 
 def check_same_people(reports: dict[str, dict]) -> None:
@@ -233,13 +233,13 @@ def report_gains(name: str, report: dict) -> Gn.Gains:
     if "gain_values" in report:
         return Gn.gains_from_dict(report["gain_values"], n_arms=2, dtype=TABLE_DTYPE)
     try:
-        return E.named_gains(report["gains"], TABLE_DTYPE)
+        return experiments.named_gains(report["gains"], TABLE_DTYPE)
     except ValueError as err:  # `load_gains` names a missing or unreadable file in a ValueError
         raise ValueError(f"--entry {name}: its montecarlo.json records no gain_values and its gains "
                          f"{report['gains']!r} cannot be read: {err}") from None
 
 
-def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: E.Variant | None = None) -> dict:
+def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: experiments.Variant | None = None) -> dict:
     """Write compare.json, compare.md, tradeoff.png (`plots.divergence_tradeoff`) and
     (where tuning runs are named) tuners.png into out.  Each entry's controller is the one
     its Monte Carlo recorded (`entry_variant`; `variant` for folders without the record).
@@ -266,7 +266,7 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: E.Vari
     radii = {}
     if margin_n:  # every entry holds the same people (checked above)
         setups = {v: margin_people(people, margin_n, v) for v in dict.fromkeys(variants.values())}
-        radii = {name: T.margins(setups[variants[name]][0], gains, setups[variants[name]][1])
+        radii = {name: tuning.margins(setups[variants[name]][0], gains, setups[variants[name]][1])
                  for name, gains in gain_sets.items()}
     rows = [row(name, rep, histories.get(name), radii.get(name), variants[name]) for name, rep in reports.items()]
     report = {"entries": [{"name": e.name, "montecarlo": str(e.montecarlo), "run": str(e.run) if e.run else None}

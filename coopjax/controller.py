@@ -40,7 +40,7 @@ import numpy as np
 
 from coopjax import allocations as Al
 from coopjax import laws as Lw
-from coopjax import load as L
+from coopjax import load_model
 from coopjax.allocations import AllocationMaps
 from coopjax.laws.schedule import saturation_ratio, scheduled_gains
 from coopjax.laws.sigma import adaptation_rates  # noqa: F401  (the paper's (10), as C.adaptation_rates)
@@ -339,14 +339,14 @@ def model_terms(config: ControllerConfig, model: ControllerModel, meas: Measurem
     """
     n = model.n_arms
     theta = meas.load_rpy
-    rot = L.rpy_rotation(theta)
+    rot = load_model.rpy_rotation(theta)
     cos_pitch = jnp.cos(theta[1])
     attitude_ok = jnp.abs(cos_pitch) > config.min_cos_pitch
     if reference_rpy is not None:
         attitude_ok &= jnp.abs(jnp.cos(reference_rpy[1])) > config.min_cos_pitch
     safe_cos = jnp.where(attitude_ok, cos_pitch, 1.0)
-    t_inv = L.rate_matrix_inverse(theta, safe_cos)
-    rate = L.rate_matrix(theta)
+    t_inv = load_model.rate_matrix_inverse(theta, safe_cos)
+    rate = load_model.rate_matrix(theta)
 
     rows = _linear_rows(n)
     jac_p = meas.robot_jacobian[rows]
@@ -357,20 +357,20 @@ def model_terms(config: ControllerConfig, model: ControllerModel, meas: Measurem
     human_ok = _smallest_eigenvalue(jac_h @ jac_h.T) > min_sv2
 
     theta_dot = t_inv @ meas.load_ang_vel
-    rate_dot = L.rate_matrix_dot(theta, theta_dot)
+    rate_dot = load_model.rate_matrix_dot(theta, theta_dot)
     x_dot = jnp.concatenate([meas.load_vel, theta_dot, jac_p @ meas.gamma_dot])
     w_dot_v = jnp.concatenate([jnp.zeros(3, theta.dtype), -t_inv @ (rate_dot @ theta_dot),
                                meas.robot_bias_acceleration[rows]])
 
     r = meas.ee_pos - meas.load_pos
-    grasp = L.grasp_matrix(r)
+    grasp = load_model.grasp_matrix(r)
     return ModelTerms(
         x=state_vector(meas), x_dot=x_dot, w_dot_v=w_dot_v, rotation=rot, rate=rate, rate_inverse=t_inv,
         jacobian_p=jac_p, jacobian_p_pinv=right_pinv(jac_p, arm_ok),
-        load_inertia=L.load_mass_matrix(model.mass, rot, model.inertia),
-        load_bias=L.load_bias(model.mass, rot, model.inertia, meas.load_ang_vel),
+        load_inertia=load_model.load_mass_matrix(model.mass, rot, model.inertia),
+        load_bias=load_model.load_bias(model.mass, rot, model.inertia, meas.load_ang_vel),
         grasp=grasp, grasp_pinv=right_pinv(grasp),
-        human_grasp=L.grasp_block(rot @ model.human_grasp_point),
+        human_grasp=load_model.grasp_block(rot @ model.human_grasp_point),
         attitude_ok=attitude_ok, arm_ok=arm_ok, human_ok=human_ok,
     )
 

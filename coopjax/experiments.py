@@ -24,16 +24,16 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import batch as B
+from coopjax import batch
 from coopjax import controller as C
 from coopjax import gains as Gn
-from coopjax import human as H
+from coopjax import human
 from coopjax import laws
 from coopjax import metrics as Mt
 from coopjax import outputs
-from coopjax import plant as P
+from coopjax.plant import make_plant
 from coopjax import plots
-from coopjax import references as R
+from coopjax import references
 from coopjax import rollout as RO
 from coopjax.gains import Gains, load_gains, table_i
 from coopjax.scene import DEFAULT_LOAD_POS, check_effort_scale, load_scene
@@ -44,7 +44,7 @@ DURATION = 20.0
 DURATION_TICKS = round(DURATION / C.ControllerConfig.dt)
 
 _S0 = np.asarray(DEFAULT_LOAD_POS)
-PAPER_WAYPOINTS = R.Waypoints(
+PAPER_WAYPOINTS = references.Waypoints(
     times=(0.0, 1.0, 4.0, 7.0, 13.0, 16.0),
     positions=tuple(tuple(float(v) for v in _S0 + np.asarray(d)) for d in (
         (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.04, 0.0, 0.15), (0.02, 0.15, 0.15), (0.05, -0.17, 0.05), (0.0, 0.0, 0.0))),
@@ -55,9 +55,9 @@ PAPER_WAYPOINTS = R.Waypoints(
 BEHAVIOURS = ("assist", "no interaction", "disturb")
 
 
-def paper_behaviours(dtype=None) -> dict[str, H.HumanParams]:
-    return {"assist": H.assist(dtype=dtype), "no interaction": H.no_interaction(dtype=dtype),
-            "disturb": H.disturb(dtype=dtype)}
+def paper_behaviours(dtype=None) -> dict[str, human.HumanParams]:
+    return {"assist": human.assist(dtype=dtype), "no interaction": human.no_interaction(dtype=dtype),
+            "disturb": human.disturb(dtype=dtype)}
 
 
 def gain_sets(dtype=None) -> dict[str, Gains]:
@@ -210,7 +210,7 @@ class Variant:
 
 
 def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = None,
-                config: RO.LoopConfig | None = None, variant: Variant | None = None) -> B.Setup:
+                config: RO.LoopConfig | None = None, variant: Variant | None = None) -> batch.Setup:
     """The paper's setup (Section IV): the two-arm scene as the MJX plant, the loop
     settings (default `LoopConfig()`), the reference of `PAPER_WAYPOINTS` over `duration`
     seconds (checked against the scene's workspace) and the gains (default Table I), in
@@ -218,23 +218,24 @@ def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = No
     paper's, `Variant()`, or the one of `config.controller`; it sets the loop's controller,
     the plant's effort limits and the laws' numbers of the gains).  The paper's study, the Monte Carlo, the bench
     and the tuner run their scenarios on it."""
-    dtype = B.float_dtype(dtype)
+    dtype = batch.float_dtype(dtype)
     if variant is None:
         variant = Variant(config.controller) if config else Variant()
     elif config and config.controller not in (C.ControllerConfig(), variant.controller):
         raise ValueError("paper_setup: config.controller and variant.controller differ; give the controller once, "
                          "as variant.controller")
     config = variant.loop_config(config)
-    plant = P.make_plant(effort_scale=variant.effort_scale)
+    plant = make_plant(effort_scale=variant.effort_scale)
     mj_model, index = load_scene()
-    reference = R.sample(PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, duration,
-                         config.controller.dt, workspace=R.workspace_of_scene(mj_model, index), dtype=dtype)
+    reference = references.sample(PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, duration,
+                                  config.controller.dt, workspace=references.workspace_of_scene(mj_model, index),
+                                  dtype=dtype)
     gains = variant.apply(table_i(2, dtype=dtype) if gains is None else gains)
-    return B.Setup(plant=plant, config=config, reference=reference, gains=gains, dtype=dtype)
+    return batch.Setup(plant=plant, config=config, reference=reference, gains=gains, dtype=dtype)
 
 
 def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviours=BEHAVIOURS,
-                config: RO.LoopConfig | None = None, dtype=None, setup: B.Setup | None = None) -> B.Study:
+                config: RO.LoopConfig | None = None, dtype=None, setup: batch.Setup | None = None) -> batch.Study:
     """The paper's behaviours x {without, with} adaptive laws as one batch on the paper's
     setup (`paper_setup(duration, dtype, gains, config)`, or `setup`); labels are
     (behaviour, adaptive)."""
@@ -245,19 +246,20 @@ def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviou
         raise ValueError(f"unknown behaviour(s) {unknown}; allowed: {list(people)}")
     model = C.paper_model(dtype=setup.dtype)
     labels = [(b, adaptive) for b in behaviours for adaptive in (False, True)]
-    scenarios = B.stack([RO.make_scenario(people[b], adaptive=a, model=model) for b, a in labels])
-    return B.Study.of(setup, scenarios, labels)
+    scenarios = batch.stack([RO.make_scenario(people[b], adaptive=a, model=model) for b, a in labels])
+    return batch.Study.of(setup, scenarios, labels)
 
 
-def summarize(study: B.Study, traj: RO.Trajectory) -> dict:
+def summarize(study: batch.Study, traj: RO.Trajectory) -> dict:
     """Table II pooled over the behaviours, a Table II per behaviour, and safety numbers."""
     without = [i for i, (_, a) in enumerate(study.labels) if not a]
     with_ = [i for i, (_, a) in enumerate(study.labels) if a]
-    result = {"table_ii": Mt.table_ii(B.take(traj, without), B.take(traj, with_)), "per_behaviour": {}, "cases": []}
+    result = {"table_ii": Mt.table_ii(batch.take(traj, without), batch.take(traj, with_)), "per_behaviour": {},
+              "cases": []}
     for b in dict.fromkeys(lbl[0] for lbl in study.labels):
         rows = [i for i, (bb, _) in enumerate(study.labels) if bb == b]
         off, on = [i for i in rows if not study.labels[i][1]], [i for i in rows if study.labels[i][1]]
-        result["per_behaviour"][b] = Mt.table_ii(B.take(traj, off), B.take(traj, on))
+        result["per_behaviour"][b] = Mt.table_ii(batch.take(traj, off), batch.take(traj, on))
     limit = np.asarray(study.plant.torque_limit)
     for i, (b, a) in enumerate(study.labels):
         result["cases"].append({
@@ -279,7 +281,7 @@ def summarize(study: B.Study, traj: RO.Trajectory) -> dict:
 OUTPUT_FILES = ("table_ii.md", "results.json", "table_ii.csv", "trajectories.npz", "fig4.png")
 
 
-def write_outputs(study: B.Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
+def write_outputs(study: batch.Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
     """table_ii.md, results.json, table_ii.csv, trajectories.npz and fig4.png in out_dir."""
     out_dir = outputs.output_dir(out_dir)
     paths = []
@@ -359,7 +361,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     ``resume`` continues a killed job from the first gain set not written, and says
     complete once all are."""
     t0 = time.perf_counter()
-    dtype = B.float_dtype(dtype)
+    dtype = batch.float_dtype(dtype)
     controllers = controllers or {}
     runs = {name: (g, controllers.get(name, variant or Variant())) for name, g in (gains or gain_sets(dtype)).items()}
     if gains is None and variant is None:
@@ -383,8 +385,8 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
             continue
         t1 = time.perf_counter()
         s = dataclasses.replace(studies[v], gains=v.apply(g))
-        program = programs.setdefault(v, B.chunk_program(studies[v]))
-        traj = B.run_study(s, progress=progress, program=program)
+        program = programs.setdefault(v, batch.chunk_program(studies[v]))
+        traj = batch.run_study(s, progress=progress, program=program)
         summary = summarize(s, traj)
         summary |= {"gains": name, "sigma": float(g.sigma), "wall_time_s": time.perf_counter() - t1,
                     "duration_s": duration, "dtype": dtype.name, **v.to_json()}

@@ -30,8 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import controller as C
-from coopjax import deploy as D
+from coopjax import controller
+from coopjax import deploy
 from coopjax import gains as Gn
 from coopjax import laws as Lw
 from coopjax import outputs
@@ -89,29 +89,29 @@ class TickProgram:
     """The flat program of one tick and its layout (what `export_tick` serialises)."""
 
     function: object
-    parameters: tuple[D.Field, ...]
-    inputs: tuple[D.Field, ...]
-    outputs: tuple[D.Field, ...]
+    parameters: tuple[deploy.Field, ...]
+    inputs: tuple[deploy.Field, ...]
+    outputs: tuple[deploy.Field, ...]
     parameter_vector: np.ndarray
 
     def arguments(self) -> tuple[jax.ShapeDtypeStruct, jax.ShapeDtypeStruct]:
         """The program's two arguments, (parameters (P,), inputs (I,)), as float64 shapes."""
-        return (jax.ShapeDtypeStruct((D.layout_size(self.parameters),), jnp.float64),
-                jax.ShapeDtypeStruct((D.layout_size(self.inputs),), jnp.float64))
+        return (jax.ShapeDtypeStruct((deploy.layout_size(self.parameters),), jnp.float64),
+                jax.ShapeDtypeStruct((deploy.layout_size(self.inputs),), jnp.float64))
 
 
-def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn.Gains, torque_limit,
+def tick_program(config: controller.ControllerConfig, model: controller.ControllerModel, gains: Gn.Gains, torque_limit,
                  adaptive: bool = True) -> TickProgram:
     """The tick as f(parameters (P,), inputs (I,)) -> outputs (O,) on flat float64 vectors.
 
     parameters: the gains (`Gains` fields) and the constants (`ControllerModel` fields and
     torque_limit (N,) τ_max).  inputs: `Measurements`, `References`, `ControllerState`.
     outputs: τ (N,), the next `ControllerState`, the `Diagnostics` (flags as 0.0 / 1.0)."""
-    model = C.validate_model(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), model))
+    model = controller.validate_model(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), model))
     gains = canonical_gains(Lw.get(config.law).complete(Gn.validate(gains, model.n_arms, dt=config.dt)), model.n_arms)
     limit = np.asarray(torque_limit, np.float64).reshape(-1)
     constants = {**_shapes(model), "torque_limit": limit.shape}
-    parameters = D.make_layout({"gains": _gain_shapes(gains), "constants": constants})
+    parameters = deploy.make_layout({"gains": _gain_shapes(gains), "constants": constants})
     n_joints = limit.shape[0]
     s = 6 + 3 * model.n_arms
     meas_shapes = {"gamma_dot": (n_joints,), "robot_inertia": (n_joints, n_joints), "robot_bias": (n_joints,),
@@ -119,24 +119,25 @@ def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn
                    "robot_bias_acceleration": (6 * model.n_arms,), "load_pos": (3,), "load_rpy": (3,),
                    "load_vel": (3,), "load_ang_vel": (3,), "human_delta": (Gn.N_HUMAN_JOINTS,),
                    "human_jacobian": (6, Gn.N_HUMAN_JOINTS)}
-    state = C.initial_state(model, config.law)
-    inputs = D.make_layout({"measurements": meas_shapes, "references": {k: (s,) for k in ("x", "x_dot", "x_ddot")},
-                            "state": _shapes(state)})
+    state = controller.initial_state(model, config.law)
+    inputs = deploy.make_layout({"measurements": meas_shapes, "references": {k: (s,) for k in ("x", "x_dot", "x_ddot")},
+                                 "state": _shapes(state)})
     gain_values = {f: getattr(gains, f) for f in Gn.FIELDS} | gains.law
     vector = np.concatenate([np.ravel(gain_values[f.name]) if f.group == "gains" else
                              np.ravel(limit if f.name == "torque_limit" else getattr(model, f.name))
                              for f in parameters])
 
     def unpack(p, x):
-        pp, xx = D.unflatten(p, parameters), D.unflatten(x, inputs)
+        pp, xx = deploy.unflatten(p, parameters), deploy.unflatten(x, inputs)
         const = dict(pp["constants"])
         lim = const.pop("torque_limit")
-        return (_gains_from_group(pp["gains"]), C.ControllerModel(**const), lim, C.ControllerState(**xx["state"]),
-                C.Measurements(**xx["measurements"]), C.References(**xx["references"]))
+        return (_gains_from_group(pp["gains"]), controller.ControllerModel(**const), lim,
+                controller.ControllerState(**xx["state"]), controller.Measurements(**xx["measurements"]),
+                controller.References(**xx["references"]))
 
     def library_tick(p, x):
         g, md, lim, st, meas, ref = unpack(p, x)
-        return C.controller_tick(config, md, g, st, meas, ref, adaptive, torque_limit=lim)
+        return controller.controller_tick(config, md, g, st, meas, ref, adaptive, torque_limit=lim)
 
     def tick(p, x):
         tau, new, diag = library_tick(p, x)
@@ -144,19 +145,19 @@ def tick_program(config: C.ControllerConfig, model: C.ControllerModel, gains: Gn
         parts += [jnp.asarray(getattr(diag, f.name), tau.dtype).reshape(-1) for f in dataclasses.fields(diag)]
         return jnp.concatenate(parts)
 
-    x0 = jax.ShapeDtypeStruct((D.layout_size(inputs),), jnp.float64)
-    p0 = jax.ShapeDtypeStruct((D.layout_size(parameters),), jnp.float64)
+    x0 = jax.ShapeDtypeStruct((deploy.layout_size(inputs),), jnp.float64)
+    p0 = jax.ShapeDtypeStruct((deploy.layout_size(parameters),), jnp.float64)
     _, new_s, diag_s = jax.eval_shape(library_tick, p0, x0)
     diag_shapes = {f.name: getattr(diag_s, f.name).shape for f in dataclasses.fields(diag_s)}
     flags = frozenset(("diagnostics", f.name) for f in dataclasses.fields(diag_s)
                       if getattr(diag_s, f.name).dtype == jnp.bool_)
-    outs = D.make_layout({"torque": {"torque": (n_joints,)}, "state": _shapes(new_s), "diagnostics": diag_shapes},
-                         flags)
+    outs = deploy.make_layout({"torque": {"torque": (n_joints,)}, "state": _shapes(new_s), "diagnostics": diag_shapes},
+                              flags)
     return TickProgram(function=tick, parameters=parameters, inputs=inputs, outputs=outs, parameter_vector=vector)
 
 
-def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = None,
-                model: C.ControllerModel | None = None, torque_limit=None, adaptive: bool = True,
+def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | None = None,
+                model: controller.ControllerModel | None = None, torque_limit=None, adaptive: bool = True,
                 settings: dict | None = None) -> Path:
     """Write the export folder of one tick (module docstring) into `out_dir` and return it.
 
@@ -167,8 +168,8 @@ def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = No
     more entries for the manifest's settings (e.g. the effort scale)."""
     if jax.dtypes.canonicalize_dtype(np.float64) != np.float64:
         raise RuntimeError("exporting the tick needs float64: call coopjax.configure('float64') first")
-    config = config or C.ControllerConfig()
-    model = model or C.paper_model()
+    config = config or controller.ControllerConfig()
+    model = model or controller.paper_model()
     if torque_limit is None:
         from coopjax import scene
 
@@ -179,14 +180,14 @@ def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = No
     exported = export.export(jax.jit(program.function), platforms=("cpu",))(*program.arguments())
 
     folder = outputs.output_dir(out_dir)
-    (folder / D.MANIFEST).unlink(missing_ok=True)  # a folder without its manifest is no export until done
-    pars = D.unflatten(program.parameter_vector, program.parameters)
-    outputs.atomic_write(folder / D.PROGRAM, lambda f: f.write(exported.serialize()))
-    outputs.write_json(folder / D.GAINS, {k: np.asarray(v).tolist() for k, v in pars["gains"].items()})
-    outputs.write_json(folder / D.CONSTANTS, {k: np.asarray(v).tolist() for k, v in pars["constants"].items()})
+    (folder / deploy.MANIFEST).unlink(missing_ok=True)  # a folder without its manifest is no export until done
+    pars = deploy.unflatten(program.parameter_vector, program.parameters)
+    outputs.atomic_write(folder / deploy.PROGRAM, lambda f: f.write(exported.serialize()))
+    outputs.write_json(folder / deploy.GAINS, {k: np.asarray(v).tolist() for k, v in pars["gains"].items()})
+    outputs.write_json(folder / deploy.CONSTANTS, {k: np.asarray(v).tolist() for k, v in pars["constants"].items()})
     n_arms = int(np.shape(model.grasp_points)[0])
     manifest = {
-        "format": D.FORMAT,
+        "format": deploy.FORMAT,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "versions": {**outputs.versions(), "python": platform.python_version()},
         "platforms": list(exported.platforms),
@@ -195,18 +196,18 @@ def export_tick(out_dir, gains: Gn.Gains, config: C.ControllerConfig | None = No
         "batch": 1,
         "period_s": config.dt,
         "sizes": {"n_arms": n_arms, "joints": int(np.size(torque_limit)), "S": 6 + 3 * n_arms,
-                  "parameters": D.layout_size(program.parameters), "inputs": D.layout_size(program.inputs),
-                  "outputs": D.layout_size(program.outputs)},
+                  "parameters": deploy.layout_size(program.parameters), "inputs": deploy.layout_size(program.inputs),
+                  "outputs": deploy.layout_size(program.outputs)},
         "settings": {"allocation": config.allocation, "law": config.law, "adaptive": bool(adaptive),
                      "min_cos_pitch": config.min_cos_pitch, "min_singular_value": config.min_singular_value,
                      **(settings or {})},
-        "gains_sha256": D.sha256(folder / D.GAINS),
-        "files": {name: D.sha256(folder / name) for name in (D.PROGRAM, D.GAINS, D.CONSTANTS)},
-        "parameters": D.layout_to_json(program.parameters),
-        "inputs": D.layout_to_json(program.inputs),
-        "outputs": D.layout_to_json(program.outputs),
+        "gains_sha256": deploy.sha256(folder / deploy.GAINS),
+        "files": {name: deploy.sha256(folder / name) for name in (deploy.PROGRAM, deploy.GAINS, deploy.CONSTANTS)},
+        "parameters": deploy.layout_to_json(program.parameters),
+        "inputs": deploy.layout_to_json(program.inputs),
+        "outputs": deploy.layout_to_json(program.outputs),
         "measurements": MEASUREMENT_DOCS,
         "references": REFERENCE_DOCS,
     }
-    outputs.write_json(folder / D.MANIFEST, manifest)
+    outputs.write_json(folder / deploy.MANIFEST, manifest)
     return folder

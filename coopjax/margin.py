@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from coopjax import plant as P
+from coopjax.plant import Plant
 from coopjax import rollout as RO
 from coopjax._pytree import split_floats
 from coopjax.gains import Gains
@@ -59,7 +59,7 @@ def held_reference(reference: ReferenceTrajectory) -> ReferenceTrajectory:
     return jax.tree_util.tree_map(lambda a: a[:1], reference)
 
 
-def tick_jacobian(plant: P.Plant, config: RO.LoopConfig, gains: Gains, scenario: RO.Scenario,
+def tick_jacobian(plant: Plant, config: RO.LoopConfig, gains: Gains, scenario: RO.Scenario,
                   reference: ReferenceTrajectory, settle_ticks: int = SETTLE_TICKS) -> tuple[jax.Array, jax.Array]:
     """(A, diverged): A = ∂Φ/∂z (n_z, n_z) of one tick at the settled grasp equilibrium,
     z the floating leaves of `LoopState` flattened (qpos, qvel, warm start, e_I, d̂, K̂, μ_f,
@@ -87,7 +87,7 @@ def spectral_radius(a: jax.Array, neutral_tol: float = NEUTRAL_TOL) -> jax.Array
     return jnp.max(jnp.where(counted, mag, 0.0))
 
 
-def stability_margin(plant: P.Plant, config: RO.LoopConfig, gains: Gains, scenario: RO.Scenario,
+def stability_margin(plant: Plant, config: RO.LoopConfig, gains: Gains, scenario: RO.Scenario,
                      reference: ReferenceTrajectory, settle_ticks: int = SETTLE_TICKS) -> jax.Array:
     """The spectral radius of the linearised tick map at the grasp equilibrium (<1: locally
     stable); +inf where the settling run diverged."""

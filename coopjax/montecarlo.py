@@ -22,10 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import batch as B
-from coopjax import controller as C
-from coopjax import devices as D
-from coopjax import experiments as E
+from coopjax import batch
+from coopjax import controller
+from coopjax import devices
+from coopjax import experiments
 from coopjax import gains as Gn
 from coopjax import human as H
 from coopjax import metrics as Mt
@@ -125,7 +125,7 @@ def _unit(key, shape):
 
 
 def sample_scenarios(seed: int, n: int, ranges: SamplerRanges = SamplerRanges(), adaptive: bool = True,
-                     base_model: C.ControllerModel | None = None, dtype=None) -> Scenario:
+                     base_model: controller.ControllerModel | None = None, dtype=None) -> Scenario:
     """n scenarios as one stacked `Scenario` (every leaf has leading axis n), from `seed`."""
     if not (isinstance(n, (int, np.integer)) and n >= 1):
         raise ValueError(f"n (--n) must be an integer >= 1, got {n!r}")
@@ -151,14 +151,14 @@ def sample_scenarios(seed: int, n: int, ranges: SamplerRanges = SamplerRanges(),
         shake_force=jnp.where(assists, 0.0, u(r.shake_force)), shake_frequency=u(r.shake_frequency),
         shake_direction=_unit(next(keys), (n,)).astype(dtype), force_noise=jnp.zeros(n, dtype),
     )
-    model = C.paper_model(dtype=dtype) if base_model is None else base_model
+    model = controller.paper_model(dtype=dtype) if base_model is None else base_model
     mass = model.mass * (1.0 + u(r.mass_error))
     inertia = model.inertia * (1.0 + u(r.inertia_error, (3,)))
     tile = lambda a: jnp.broadcast_to(a, (n,) + a.shape)  # noqa: E731
-    models = C.ControllerModel(mass=mass, inertia=inertia, grasp_points=tile(model.grasp_points),
-                               human_grasp_point=tile(model.human_grasp_point),
-                               disturbance_prior=tile(model.disturbance_prior),
-                               stiffness_prior=tile(model.stiffness_prior))
+    models = controller.ControllerModel(mass=mass, inertia=inertia, grasp_points=tile(model.grasp_points),
+                                        human_grasp_point=tile(model.human_grasp_point),
+                                        disturbance_prior=tile(model.disturbance_prior),
+                                        stiffness_prior=tile(model.stiffness_prior))
     scale = u(r.noise_scale)
     noise = SensorNoise(**{k: scale * v for k, v in NOMINAL_NOISE.items()})
     scenario_keys = jax.vmap(jax.random.key_data)(jax.random.split(next(keys), n))
@@ -197,8 +197,9 @@ CASES = ("without", "with")
 PROGRESS = "progress.npz"
 
 
-def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRanges(), duration: float = E.DURATION,
-                     gains=None, cases=CASES, dtype=None, setup: B.Setup | None = None) -> B.Study:
+def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRanges(),
+                     duration: float = experiments.DURATION, gains=None, cases=CASES, dtype=None,
+                     setup: batch.Setup | None = None) -> batch.Study:
     """A `Study` of n sampled people on the paper's setup (`experiments.paper_setup`, or
     `setup`), each run once per case of `cases` ("without" / "with" the adaptive laws): 2n
     scenarios for both, people first without then with.  Labels are (person index,
@@ -206,18 +207,18 @@ def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRange
     unknown = [c for c in cases if c not in CASES]
     if unknown or not cases:
         raise ValueError(f"cases must be a non-empty subset of {CASES}, got {cases}")
-    setup = setup or E.paper_setup(duration, dtype, gains)
+    setup = setup or experiments.paper_setup(duration, dtype, gains)
     people = sample_scenarios(seed, n, ranges, dtype=setup.dtype)
     parts, labels = [], []
     for case in cases:
         on = case == "with"
         parts.append(dataclasses.replace(people, adaptive=jnp.full(n, on)))
         labels += [(i, on) for i in range(n)]
-    return B.Study.of(setup, B.concatenate(parts), labels)
+    return batch.Study.of(setup, batch.concatenate(parts), labels)
 
 
 @jax.jit
-def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> B.RunningSums:
+def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> batch.RunningSums:
     """Per-scenario sums over one chunk of ticks: squared errors per component and of the
     norms in each regime, counts, and running maxima.  records: (B, T, ...); t: (T,)."""
     e = Mt.tracking_error(records.x, records.x_ref)
@@ -232,11 +233,11 @@ def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> B.Runnin
               "max_abs_torque": jnp.max(jnp.abs(records.tau), (1, 2)),
               "max_arm_weld": jnp.max(records.weld[:, :, :-1, 0], (1, 2)),
               "max_f_h": jnp.max(jnp.linalg.norm(records.f_h[..., :3], axis=-1), 1)}
-    return B.RunningSums(sums=sums, maxima=maxima)
+    return batch.RunningSums(sums=sums, maxima=maxima)
 
 
-def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgram | None = None,
-                   transient_end: float | None = None, cpu_group: int = B.CPU_GROUP,
+def run_montecarlo(study: batch.Study, progress: bool = True, program: batch.ChunkProgram | None = None,
+                   transient_end: float | None = None, cpu_group: int = batch.CPU_GROUP,
                    checkpoint: Path | None = None) -> dict:
     """Roll a Monte Carlo study out chunk by chunk (`batch.collect`, spread over all
     devices) and reduce every chunk on the devices to per-scenario running sums, so that
@@ -253,11 +254,11 @@ def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgra
     n = study.reference.n_ticks
     start = save = None
     if checkpoint is not None:
-        start = load_progress(checkpoint, B.initial_loops(study)) if Path(checkpoint).exists() else None
+        start = load_progress(checkpoint, batch.initial_loops(study)) if Path(checkpoint).exists() else None
         save = functools.partial(save_progress, checkpoint)
-    acc, final = B.collect(study, program, reduce=lambda rec, t: _chunk_sums(rec, t, transient_end),
-                           combine=B.RunningSums.combine, progress=progress, desc="Monte Carlo", cpu_group=cpu_group,
-                           start=start, on_chunk=save)
+    acc, final = batch.collect(study, program, reduce=lambda rec, t: _chunk_sums(rec, t, transient_end),
+                               combine=batch.RunningSums.combine, progress=progress, desc="Monte Carlo",
+                               cpu_group=cpu_group, start=start, on_chunk=save)
     sums, maxima = acc.sums, acc.maxima
     n_steady = max(int(np.sum(t_all >= transient_end)), 1)
     n_transient = max(int(np.sum(t_all < transient_end)), 1)
@@ -275,7 +276,7 @@ def run_montecarlo(study: B.Study, progress: bool = True, program: B.ChunkProgra
     }
 
 
-def save_progress(path: Path, progress: B.Progress) -> None:
+def save_progress(path: Path, progress: batch.Progress) -> None:
     """A `batch.Progress` of `run_montecarlo` (running sums and loop states) as one npz,
     written atomically."""
     arrays = {"group": np.asarray(progress.group), "first": np.asarray(progress.first),
@@ -293,7 +294,7 @@ def save_progress(path: Path, progress: B.Progress) -> None:
     outputs.write_npz(path, **arrays)
 
 
-def load_progress(path: Path, loops_template: RO.LoopState) -> B.Progress:
+def load_progress(path: Path, loops_template: RO.LoopState) -> batch.Progress:
     """The `batch.Progress` saved by `save_progress`; `loops_template` gives the LoopState
     structure (any batch size)."""
     data = outputs.load_npz(path)
@@ -302,17 +303,17 @@ def load_progress(path: Path, loops_template: RO.LoopState) -> B.Progress:
     def sums(prefix):
         pick = lambda kind: {k.split("/", 2)[2]: v for k, v in data.items()  # noqa: E731
                              if k.startswith(f"{prefix}/{kind}/")}
-        return B.RunningSums(sums=pick("sums"), maxima=pick("maxima"))
+        return batch.RunningSums(sums=pick("sums"), maxima=pick("maxima"))
 
     def loops(prefix):
         leaves = [data[f"{prefix}/{i}"] for i in range(treedef.num_leaves)]
         return jax.tree_util.tree_unflatten(treedef, leaves)
     n_parts = int(data["n_parts"])
     has_acc = any(k.startswith("acc/") for k in data)
-    return B.Progress(group=int(data["group"]), first=int(data["first"]),
-                      parts=[sums(f"part{g}") for g in range(n_parts)],
-                      finals=[loops(f"final{g}") for g in range(n_parts)],
-                      acc=sums("acc") if has_acc else None, loops=loops("loops") if has_acc else None)
+    return batch.Progress(group=int(data["group"]), first=int(data["first"]),
+                          parts=[sums(f"part{g}") for g in range(n_parts)],
+                          finals=[loops(f"final{g}") for g in range(n_parts)],
+                          acc=sums("acc") if has_acc else None, loops=loops("loops") if has_acc else None)
 
 
 def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
@@ -416,7 +417,7 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list[Path]:
+def write_outputs(study: batch.Study, metrics: dict, summary: dict, out_dir) -> list[Path]:
     """montecarlo.json (statistics), montecarlo.md (table), per_scenario.npz (the sampled
     people and their metrics) and distribution.png in out_dir."""
     out_dir = outputs.output_dir(out_dir)
@@ -431,9 +432,9 @@ def write_outputs(study: B.Study, metrics: dict, summary: dict, out_dir) -> list
     return [out_dir / n for n in ("montecarlo.json", "montecarlo.md", "per_scenario.npz")] + [fig]
 
 
-def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: str = "sigma_500", cases=CASES,
-             dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False,
-             ranges: str = "training", delay_ticks: int = 0, variant: E.Variant | None = None) -> dict:
+def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATION, gains: str = "sigma_500",
+             cases=CASES, dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False,
+             ranges: str = "training", delay_ticks: int = 0, variant: experiments.Variant | None = None) -> dict:
     """`coopjax montecarlo`: n sampled people (seed, from the `RANGE_PRESETS` entry
     `ranges`) x `cases` on the paper's setup with the gain set or gains file `gains`
     (`experiments.named_gains`) and `delay_ticks` control ticks of measurement-to-torque
@@ -451,19 +452,19 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     if not (isinstance(delay_ticks, (int, np.integer)) and delay_ticks >= 0):
         raise ValueError(f"--delay-ticks must be an integer >= 0, got {delay_ticks!r}")
     t0 = time.perf_counter()
-    dtype = B.float_dtype(dtype)
-    variant = variant or E.Variant()
+    dtype = batch.float_dtype(dtype)
+    variant = variant or experiments.Variant()
     settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name,
                 "ranges": ranges, "delay_ticks": delay_ticks} | variant.to_json() | variant.overrides
     first_host = jax.process_index() == 0
     out_dir = Path(out_dir)
     # Every input is checked in building the study (no compile yet), then the folder is claimed.
-    setup = E.paper_setup(duration, dtype, E.named_gains(gains, dtype), config=RO.LoopConfig(delay_ticks=delay_ticks),
-                          variant=variant)
+    setup = experiments.paper_setup(duration, dtype, experiments.named_gains(gains, dtype),
+                                    config=RO.LoopConfig(delay_ticks=delay_ticks), variant=variant)
     study = montecarlo_study(n, seed, named_ranges(ranges), cases=cases, setup=setup)
     if first_host:  # refused now, not after the run
         outputs.claim_run_folder(out_dir, "coopjax montecarlo", settings, resume)
-    mesh = D.batch_mesh()
+    mesh = devices.batch_mesh()
     checkpoint = out_dir / PROGRESS if first_host and jax.process_count() == 1 else None
     metrics = run_montecarlo(study, progress=progress, checkpoint=checkpoint)
     wall = time.perf_counter() - t0
@@ -472,7 +473,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = E.DURATION, gains: 
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
                 "gain_values": Gn.gains_to_dict(setup.gains), "dtype": dtype.name,
                 "ranges": ranges, "delay_ticks": delay_ticks, **variant.to_json(),
-                "machine": D.machine_description(), "devices": D.describe(mesh), "wall_time_s": wall,
+                "machine": devices.machine_description(), "devices": devices.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}
     if first_host:  # several hosts: each holds every row after the gather; one writes
         files = write_outputs(study, metrics, summary, out_dir)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from coopjax import load as L
+from coopjax import load_model
 from coopjax.controller import References, validate_references
 
 
@@ -85,10 +85,10 @@ def consistent_references(s_r, s_dot, s_ddot, theta_r, theta_dot, theta_ddot, gr
 
     grasp_points: (n, 3) r_i^B.  Returns `References` with (S,) fields.
     """
-    rot = L.rpy_rotation(theta_r)
-    rate = L.rate_matrix(theta_r)
+    rot = load_model.rpy_rotation(theta_r)
+    rate = load_model.rate_matrix(theta_r)
     omega = rate @ theta_dot
-    omega_dot = rate @ theta_ddot + L.rate_matrix_dot(theta_r, theta_dot) @ theta_dot
+    omega_dot = rate @ theta_ddot + load_model.rate_matrix_dot(theta_r, theta_dot) @ theta_dot
     rho = grasp_points @ rot.T
     p = s_r + rho
     p_dot = s_dot + jnp.cross(omega, rho)
@@ -102,7 +102,7 @@ def consistent_references(s_r, s_dot, s_ddot, theta_r, theta_dot, theta_ddot, gr
 
 def human_point_reference(s_r, theta_r, human_grasp_point):
     """(3,) q_r = s_r + R(Θ_r) r_H^B, where the hand is when the load is on its reference."""
-    return s_r + L.rpy_rotation(theta_r) @ human_grasp_point
+    return s_r + load_model.rpy_rotation(theta_r) @ human_grasp_point
 
 
 @jax.tree_util.register_dataclass
@@ -251,7 +251,7 @@ def arm_conditioning(mj_model, index, load_pose, every: int = 1) -> np.ndarray:
     quat, err_quat = np.zeros(4), np.zeros(4)
     for k, (s, theta) in enumerate(zip(rows[:, :3], rows[:, 3:6])):
         d.qpos[load_q[:3]] = s
-        mujoco.mju_mat2Quat(quat, np.asarray(L.rpy_rotation(jnp.asarray(theta))).reshape(-1))
+        mujoco.mju_mat2Quat(quat, np.asarray(load_model.rpy_rotation(jnp.asarray(theta))).reshape(-1))
         d.qpos[load_q[3:7]] = quat
         for i in range(index.n_arms):
             qadr, dofs = list(index.arm_qpos[i]), list(index.arm_dofs[i])

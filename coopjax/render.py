@@ -29,9 +29,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from coopjax import batch as B
-from coopjax import experiments as E
-from coopjax import load as L
+from coopjax import batch
+from coopjax import experiments
+from coopjax import load_model
 from coopjax import montecarlo as MC
 from coopjax import outputs
 from coopjax import rollout as RO
@@ -75,7 +75,7 @@ def _frames(config, n_frames, ticks_per_frame, plant, gains, scenarios, referenc
     return jax.vmap(one)(scenarios)
 
 
-def frame_states(study: B.Study, n_frames: int, ticks_per_frame: int) -> Frames:
+def frame_states(study: batch.Study, n_frames: int, ticks_per_frame: int) -> Frames:
     """Run every scenario of `study` for n_frames x ticks_per_frame ticks and keep one
     state per frame (the state at the frame's first tick)."""
     if n_frames < 1 or ticks_per_frame < 1:
@@ -142,7 +142,7 @@ def draw(frames: Frames, width: int = 320, height: int = 240, model=None,
                 mujoco.mj_forward(model, data)
                 renderer.update_scene(data, camera=cam)
                 scn = renderer.scene
-                rot = np.asarray(L.rpy_rotation(jnp.asarray(frames.x_ref[b, f, 3:6])))
+                rot = np.asarray(load_model.rpy_rotation(jnp.asarray(frames.x_ref[b, f, 3:6])))
                 _add_geom(scn, mujoco.mjtGeom.mjGEOM_BOX, box, frames.x_ref[b, f, :3], rot, GHOST_RGBA)
                 force = frames.f_h[b, f, :3]
                 if np.linalg.norm(force) * FORCE_SCALE > 1e-3:
@@ -189,7 +189,7 @@ def _has(module: str) -> bool:
 
 
 def case_study(case: str | None = None, person: int | None = None, seed: int = 0, gains: str = "sigma_500",
-               adaptive=(False, True), duration: float = 10.0, dtype=None, variant=None) -> B.Study:
+               adaptive=(False, True), duration: float = 10.0, dtype=None, variant=None) -> batch.Study:
     """The scenarios to render: one of the paper's behaviours (`case`), or person `person`
     of the Monte Carlo's sample with `seed`, once per entry of `adaptive` (without / with
     the adaptive laws), on the paper's setup over `duration` seconds, with the controller
@@ -198,18 +198,18 @@ def case_study(case: str | None = None, person: int | None = None, seed: int = 0
         raise ValueError("give either --case (one of the paper's behaviours) or --person (a Monte Carlo index)")
     if not adaptive:
         raise ValueError("adaptive must name at least one case (with and/or without the adaptive laws)")
-    setup = E.paper_setup(duration, dtype, E.named_gains(gains, dtype), variant=variant)
+    setup = experiments.paper_setup(duration, dtype, experiments.named_gains(gains, dtype), variant=variant)
     if case is not None:
-        if case not in E.BEHAVIOURS:
-            raise ValueError(f"--case must be one of {list(E.BEHAVIOURS)}, got {case!r}")
-        paper = E.paper_study(setup=setup, behaviours=(case,))
+        if case not in experiments.BEHAVIOURS:
+            raise ValueError(f"--case must be one of {list(experiments.BEHAVIOURS)}, got {case!r}")
+        paper = experiments.paper_study(setup=setup, behaviours=(case,))
         rows = [paper.labels.index((case, a)) for a in adaptive]
-        return B.Study.of(setup, B.take(paper.scenarios, rows), [paper.labels[r] for r in rows])
+        return batch.Study.of(setup, batch.take(paper.scenarios, rows), [paper.labels[r] for r in rows])
     if person < 0:
         raise ValueError(f"--person must be >= 0, got {person}")
-    one = B.take(MC.sample_scenarios(seed, person + 1, dtype=setup.dtype), [person] * len(adaptive))
+    one = batch.take(MC.sample_scenarios(seed, person + 1, dtype=setup.dtype), [person] * len(adaptive))
     one = dataclasses.replace(one, adaptive=np.asarray(adaptive))
-    return B.Study.of(setup, one, [(person, a) for a in adaptive])
+    return batch.Study.of(setup, one, [(person, a) for a in adaptive])
 
 
 def join_frames(parts: list[Frames]) -> Frames:
@@ -221,8 +221,8 @@ def join_frames(parts: list[Frames]) -> Frames:
                   t=parts[0].t)
 
 
-def render(study: B.Study, out, fps: float = 20.0, width: int = 320, height: int = 240,
-           others: tuple[B.Study, ...] = ()) -> Path:
+def render(study: batch.Study, out, fps: float = 20.0, width: int = 320, height: int = 240,
+           others: tuple[batch.Study, ...] = ()) -> Path:
     """Run `study` (and the studies `others`, e.g. the same case under another controller),
     draw their scenarios side by side at `fps` frames per second of simulated time (over
     the reference's whole duration) and write them to `out`."""

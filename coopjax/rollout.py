@@ -28,7 +28,7 @@ import numpy as np
 
 from coopjax import controller as C
 from coopjax import human as H
-from coopjax import load as L
+from coopjax import load_model
 from coopjax import plant as P
 from coopjax._checks import is_integer, is_real
 from coopjax._pytree import pytree_dataclass
@@ -218,13 +218,13 @@ def measure(plant: P.Plant, state: P.PlantState, noise: SensorNoise, key: jax.Ar
         robot_inertia=robot.inertia, robot_bias=robot.bias, ee_pos=robot.ee_pos,
         robot_jacobian=robot.jacobian, robot_bias_acceleration=robot.jacobian_dot_qdot,
         load_pos=load.pos + noise.load_pos * nrm(1, (3,)),
-        load_rpy=L.rotation_to_rpy(load.rotation) + noise.load_rpy * nrm(2, (3,)),
+        load_rpy=load_model.rotation_to_rpy(load.rotation) + noise.load_rpy * nrm(2, (3,)),
         load_vel=load.vel + noise.load_vel * nrm(3, (3,)),
         load_ang_vel=load.ang_vel + noise.load_ang_vel * nrm(4, (3,)),
         human_delta=human.delta + noise.deflection * nrm(5, (7,)),
         human_jacobian=human.jacobian,
     )
-    x = jnp.concatenate([load.pos, L.rotation_to_rpy(load.rotation), robot.ee_pos.reshape(-1)])
+    x = jnp.concatenate([load.pos, load_model.rotation_to_rpy(load.rotation), robot.ee_pos.reshape(-1)])
     return meas, human, x
 
 

@@ -21,10 +21,10 @@ import jax
 import numpy as np
 
 from coopjax import baseline as BL
-from coopjax import batch as B
-from coopjax import deploy as D
+from coopjax import batch
+from coopjax import deploy
 from coopjax import devices
-from coopjax import experiments as E
+from coopjax import experiments
 from coopjax import metrics as Mt
 
 #: The latency percentiles a report gives.
@@ -42,11 +42,11 @@ class TimedTick:
     record_every: keep every k-th tick's (measurements, references, state, outputs) in
     `records` (0: none), to check the tick against the library's afterwards."""
 
-    def __init__(self, controller: D.Controller, record_every: int = 0):
+    def __init__(self, controller: deploy.Controller, record_every: int = 0):
         self.controller = controller
         self.record_every = record_every
         self.latency_ns: list[int] = []
-        self.records: list[tuple[dict, dict, dict, D.Tick]] = []
+        self.records: list[tuple[dict, dict, dict, deploy.Tick]] = []
 
     def initial_state(self) -> dict:
         return self.controller.initial_state()
@@ -103,27 +103,28 @@ class Report:
 def case_name(text: str) -> str:
     """A case of `experiments.BEHAVIOURS`, also written with - or _ for the space."""
     name = text.replace("_", " ").replace("-", " ")
-    if name not in E.BEHAVIOURS:
-        raise ValueError(f"--case must be one of {list(E.BEHAVIOURS)}, got {text!r}")
+    if name not in experiments.BEHAVIOURS:
+        raise ValueError(f"--case must be one of {list(experiments.BEHAVIOURS)}, got {text!r}")
     return name
 
 
-def setup_for(manifest: dict, duration: float) -> B.Setup:
+def setup_for(manifest: dict, duration: float) -> batch.Setup:
     """The paper's setup (float64) for the controller an export was made with: its allocation,
     law and effort scale, so that the MuJoCo C plant has the limits the tick assumes."""
     s = manifest["settings"]
-    variant = E.Variant.of(allocation=s["allocation"], law=s.get("law", s.get("adaptive_law")),  # earlier exports
-                           effort_scale=s.get("effort_scale", 1.0), min_cos_pitch=s["min_cos_pitch"],
-                           min_singular_value=s["min_singular_value"])
-    setup = E.paper_setup(duration, np.float64, variant=variant)
+    variant = experiments.Variant.of(allocation=s["allocation"],
+                                     law=s.get("law", s.get("adaptive_law")),  # earlier exports said adaptive_law
+                                     effort_scale=s.get("effort_scale", 1.0), min_cos_pitch=s["min_cos_pitch"],
+                                     min_singular_value=s["min_singular_value"])
+    setup = experiments.paper_setup(duration, np.float64, variant=variant)
     if abs(setup.config.controller.dt - float(manifest["period_s"])) > 1e-12:
         raise ValueError(f"the export's period is {manifest['period_s']} s; the loop runs at "
                          f"{setup.config.controller.dt} s")
     return setup
 
 
-def run(export_dir, case: str = "disturb", duration: float = E.DURATION, record_every: int = 0,
-        controller: D.Controller | None = None) -> tuple[Report, TimedTick]:
+def run(export_dir, case: str = "disturb", duration: float = experiments.DURATION, record_every: int = 0,
+        controller: deploy.Controller | None = None) -> tuple[Report, TimedTick]:
     """The exported tick in `export_dir` (or an already loaded `controller`) driving `case`
     on MuJoCo C for `duration` seconds.  Returns the `Report` and the `TimedTick` (its
     records, where `record_every` > 0)."""
@@ -131,11 +132,11 @@ def run(export_dir, case: str = "disturb", duration: float = E.DURATION, record_
     if not duration > 0:
         raise ValueError(f"--duration must be > 0 s, got {duration}")
     start = time.perf_counter()
-    controller = controller or D.load(export_dir)
+    controller = controller or deploy.load(export_dir)
     load_s = time.perf_counter() - start
     setup = setup_for(controller.manifest, duration)
     adaptive = bool(controller.settings["adaptive"])
-    study = E.paper_study(setup=setup, behaviours=(case,))
+    study = experiments.paper_study(setup=setup, behaviours=(case,))
     row = study.labels.index((case, adaptive))
     scenario = jax.tree_util.tree_map(lambda a: np.asarray(a[row]), study.scenarios)
     loop = BL.CLoop(setup.config, effort_scale=float(controller.settings.get("effort_scale", 1.0)))

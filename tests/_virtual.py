@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import block_diag
 
-from coopjax import controller as C
-from coopjax import load as L
+from coopjax import controller
+from coopjax import load_model
 from coopjax.gains import Gains
 
 # An analytic 6-joint arm (not the HEBI arm: any smooth chain serves the identities).
@@ -19,7 +19,7 @@ TOOL = np.array([0.06, 0.0, 0.0])
 
 
 def _axis_rotation(axis, angle):
-    k = L.hat(jnp.asarray(axis, dtype=angle.dtype))
+    k = load_model.hat(jnp.asarray(axis, dtype=angle.dtype))
     return jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * k + (1 - jnp.cos(angle)) * k @ k
 
 
@@ -57,13 +57,13 @@ def robot_measurements(gamma, gamma_dot, bases):
                 robot_jacobian=block_diag(*jacs), robot_bias_acceleration=bias_acc)
 
 
-def random_measurements(rng, joints_per_arm=(6, 6), pitch_max=1.2) -> C.Measurements:
+def random_measurements(rng, joints_per_arm=(6, 6), pitch_max=1.2) -> controller.Measurements:
     """Measurements with random, well-conditioned blocks; arm i has N_i = joints_per_arm[i]."""
     n = len(joints_per_arm)
     jac = block_diag(*[jnp.asarray(rng.normal(size=(6, k))) for k in joints_per_arm])
     nj = sum(joints_per_arm)
     a = rng.normal(size=(nj, nj))
-    return C.Measurements(
+    return controller.Measurements(
         gamma_dot=jnp.asarray(rng.normal(size=nj)),
         robot_inertia=jnp.asarray(a @ a.T / nj + np.eye(nj)),
         robot_bias=jnp.asarray(rng.normal(size=nj)),
@@ -79,22 +79,23 @@ def random_measurements(rng, joints_per_arm=(6, 6), pitch_max=1.2) -> C.Measurem
     )
 
 
-def random_references(rng, s) -> C.References:
+def random_references(rng, s) -> controller.References:
     x = rng.normal(size=s)
     x[3:6] = rng.uniform(-1.0, 1.0, 3)
-    return C.References(x=jnp.asarray(x), x_dot=jnp.asarray(rng.normal(size=s)),
-                        x_ddot=jnp.asarray(rng.normal(size=s)))
+    return controller.References(x=jnp.asarray(x), x_dot=jnp.asarray(rng.normal(size=s)),
+                                 x_ddot=jnp.asarray(rng.normal(size=s)))
 
 
-def random_state(rng, s, diagonal=False) -> C.ControllerState:
+def random_state(rng, s, diagonal=False) -> controller.ControllerState:
     k = rng.normal(size=7) if diagonal else rng.normal(size=(7, 7))
-    return C.ControllerState(e_int=jnp.asarray(rng.normal(scale=0.1, size=s)),
-                             d_hat=jnp.asarray(rng.normal(size=7)), k_hat=jnp.asarray(k), law_state=jnp.zeros((3, s)))
+    return controller.ControllerState(e_int=jnp.asarray(rng.normal(scale=0.1, size=s)),
+                                      d_hat=jnp.asarray(rng.normal(size=7)), k_hat=jnp.asarray(k),
+                                      law_state=jnp.zeros((3, s)))
 
 
 # ------------------------------------------------------------------- virtual model (spec §8)
 
-CFG = C.ControllerConfig()
+CFG = controller.ControllerConfig()
 BASES = (np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.987, 0.0]))
 
 
@@ -110,20 +111,20 @@ def reference(t, x0):
     s = x0.shape[0]
     k = jnp.arange(s, dtype=x0.dtype)
     amp, w = 0.02 + 0.002 * k, 0.5 + 0.1 * k
-    return C.References(x=x0 + 0.03 + amp * jnp.sin(w * t), x_dot=amp * w * jnp.cos(w * t),
-                        x_ddot=-amp * w * w * jnp.sin(w * t))
+    return controller.References(x=x0 + 0.03 + amp * jnp.sin(w * t), x_dot=amp * w * jnp.cos(w * t),
+                                 x_ddot=-amp * w * w * jnp.sin(w * t))
 
 
 def _errors(t, X, p):
     """Measurements, references, model terms and e_P, e_D of the virtual state X at t."""
     v = X["v"]
     jac_h, delta = human_signals(t, p["human"])
-    meas = C.Measurements(load_pos=X["s"], load_rpy=X["theta"], load_vel=v[:3], load_ang_vel=v[3:6],
-                          human_delta=delta, human_jacobian=jac_h,
-                          **robot_measurements(X["gamma"], v[6:], BASES))
+    meas = controller.Measurements(load_pos=X["s"], load_rpy=X["theta"], load_vel=v[:3], load_ang_vel=v[3:6],
+                                   human_delta=delta, human_jacobian=jac_h,
+                                   **robot_measurements(X["gamma"], v[6:], BASES))
     ref = reference(t, p["x0"])
-    terms = C.model_terms(CFG, p["model"], meas, ref.x[3:6])
-    return (meas, ref, terms) + C.tracking_errors(ref, terms.x, terms.x_dot)
+    terms = controller.model_terms(CFG, p["model"], meas, ref.x[3:6])
+    return (meas, ref, terms) + controller.tracking_errors(ref, terms.x, terms.x_dot)
 
 
 def virtual_rates(t, X, p):
@@ -137,19 +138,19 @@ def virtual_rates(t, X, p):
     v = X["v"]
     meas, ref, terms, e_p, e_d = _errors(t, X, p)
     jac_h, delta = meas.human_jacobian, meas.human_delta
-    f_hat = C.human_wrench_estimate(jac_h, delta, X["d_hat"], X["k_hat"])
-    y = C.virtual_control(gains, ref, terms.w_dot_v, X["e_int"], e_p, e_d)
-    u = C.virtual_input(terms, meas, y, f_hat)
+    f_hat = controller.human_wrench_estimate(jac_h, delta, X["d_hat"], X["k_hat"])
+    y = controller.virtual_control(gains, ref, terms.w_dot_v, X["e_int"], e_p, e_d)
+    u = controller.virtual_input(terms, meas, y, f_hat)
     # The true human wrench, consistent with K δ = d_H - J_H^T f_H (spec §8 assumptions).
-    f_h = C.human_wrench_estimate(jac_h, delta, p["human"]["d_H"], p["human"]["K"])
+    f_h = controller.human_wrench_estimate(jac_h, delta, p["human"]["d_H"], p["human"]["K"])
     u_h = jnp.concatenate([terms.human_grasp @ f_h, jnp.zeros_like(v[6:])])
     b = jnp.concatenate([terms.load_bias, meas.robot_bias])
     big_b = block_diag(terms.load_inertia, meas.robot_inertia)
     v_dot = jnp.linalg.solve(big_b, u + u_h - b)
 
-    z1, z2 = C.backstepping_errors(gains, X["e_int"], e_p, e_d)
-    h = C.regressor(terms, model, jac_h, z2)
-    d_dot, k_dot = C.adaptation_rates(gains, model, h, delta, X["d_hat"], X["k_hat"])
+    z1, z2 = controller.backstepping_errors(gains, X["e_int"], e_p, e_d)
+    h = controller.regressor(terms, model, jac_h, z2)
+    d_dot, k_dot = controller.adaptation_rates(gains, model, h, delta, X["d_hat"], X["k_hat"])
     a, bw = p["law_weights"]
     if X["k_hat"].ndim == 2:
         k_dot = a * k_dot + bw * (-gains.gamma_k[:, None] * jnp.outer(delta, h))
@@ -162,7 +163,7 @@ def lyapunov(t, X, p):
     """V_A of spec §8 with d̃ = d_H - d̂ and K̃ = K - K̂ (slip 11)."""
     gains = p["gains"]
     _, _, _, e_p, e_d = _errors(t, X, p)
-    z1, z2 = C.backstepping_errors(gains, X["e_int"], e_p, e_d)
+    z1, z2 = controller.backstepping_errors(gains, X["e_int"], e_p, e_d)
     d_t = p["human"]["d_H"] - X["d_hat"]
     k_t = p["human"]["K"] - X["k_hat"]
     k_term = jnp.sum(k_t ** 2 / (gains.gamma_k if k_t.ndim == 1 else gains.gamma_k[:, None]))
@@ -198,7 +199,7 @@ def virtual_setup(rng, diagonal=False, sigma=0.0):
     a = rng.normal(size=(7, 7))
     k_true = np.diag(rng.uniform(5.0, 15.0, 7)) if diagonal else a @ a.T / 7 + 5.0 * np.eye(7)
     k_hat0 = rng.uniform(0.0, 3.0, 7) if diagonal else rng.normal(size=(7, 7))
-    model = C.paper_model(diagonal_stiffness=diagonal)
+    model = controller.paper_model(diagonal_stiffness=diagonal)
     human = dict(K=jnp.asarray(np.diag(k_true) if diagonal else k_true), d_H=jnp.asarray(rng.normal(size=7)),
                  J0=jnp.asarray(rng.normal(size=(6, 7))), J1=jnp.asarray(rng.normal(size=(6, 7))),
                  delta0=jnp.asarray(rng.normal(scale=0.2, size=7)), phase=jnp.asarray(rng.uniform(0, 6, 7)))
@@ -206,7 +207,7 @@ def virtual_setup(rng, diagonal=False, sigma=0.0):
     X0 = dict(s=jnp.asarray([0.4, 0.49, 0.2]), theta=jnp.asarray([0.1, -0.2, 0.3]), gamma=gamma0,
               v=jnp.asarray(rng.normal(scale=0.1, size=18)), e_int=jnp.zeros(12), d_hat=jnp.zeros(7),
               k_hat=jnp.asarray(k_hat0), claimed=jnp.zeros(()))
-    meas = C.Measurements(load_pos=X0["s"], load_rpy=X0["theta"], load_vel=X0["v"][:3],
-                          load_ang_vel=X0["v"][3:6], human_delta=jnp.zeros(7), human_jacobian=human["J0"],
-                          **robot_measurements(gamma0, X0["v"][6:], BASES))
-    return X0, dict(model=model, gains=gains, human=human, x0=C.state_vector(meas))
+    meas = controller.Measurements(load_pos=X0["s"], load_rpy=X0["theta"], load_vel=X0["v"][:3],
+                                   load_ang_vel=X0["v"][3:6], human_delta=jnp.zeros(7), human_jacobian=human["J0"],
+                                   **robot_measurements(gamma0, X0["v"][6:], BASES))
+    return X0, dict(model=model, gains=gains, human=human, x0=controller.state_vector(meas))

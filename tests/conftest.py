@@ -53,9 +53,9 @@ def pytest_configure(config):
 
 @pytest.fixture(scope="session")
 def plant():
-    from coopjax import plant as P
+    from coopjax.plant import make_plant
 
-    return P.make_plant()
+    return make_plant()
 
 
 @pytest.fixture(scope="session")

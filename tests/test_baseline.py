@@ -13,21 +13,21 @@ import numpy as np
 import pytest
 
 import _virtual as V
-from coopjax import controller as C
+from coopjax import controller
 from coopjax import gains as Gn
 from coopjax import baseline as NP
 
 # The same float64 control law written two ways (closed-form vs numerical inverses, (14)
 # vs allocation): agreement to round-off, relative to the size of the torque.
 TORQUE_RTOL = 1e-9
-CFG = C.ControllerConfig()
+CFG = controller.ControllerConfig()
 
 
 def _case(rng, joints_per_arm, diagonal):
     n = len(joints_per_arm)
     s = 6 + 3 * n
     meas = V.random_measurements(rng, joints_per_arm)
-    model = C.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
+    model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
     model = dataclasses.replace(model, disturbance_prior=jnp.asarray(rng.normal(size=7)),
                                 stiffness_prior=jnp.asarray(rng.normal(size=model.stiffness_prior.shape)))
     gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.3, size=a.shape)),
@@ -37,7 +37,7 @@ def _case(rng, joints_per_arm, diagonal):
 
 @pytest.fixture(scope="module")
 def tick():
-    return jax.jit(C.controller_tick, static_argnums=0)
+    return jax.jit(controller.controller_tick, static_argnums=0)
 
 
 @pytest.mark.parametrize("joints_per_arm,diagonal", [((6, 6), False), ((6, 6), True), ((3, 6, 4), False)])
@@ -71,12 +71,12 @@ def test_numpy_controller_holds_statically_at_pitch_90_like_the_jax_tick(tick):
 
 
 def test_hand_derived_rate_derivative_matches_the_jvp():
-    from coopjax import load as L
+    from coopjax import load_model
 
     rng = np.random.default_rng(0)
     for _ in range(10):
         th, thd = rng.normal(size=3), rng.normal(size=3)
-        np.testing.assert_allclose(NP.rate_matrix_dot(th, thd), np.asarray(L.rate_matrix_dot(jnp.asarray(th),
-                                                                                               jnp.asarray(thd))),
+        rate_dot = load_model.rate_matrix_dot(jnp.asarray(th), jnp.asarray(thd))
+        np.testing.assert_allclose(NP.rate_matrix_dot(th, thd), np.asarray(rate_dot), atol=1e-12)
+        np.testing.assert_allclose(NP.rpy_rotation(th), np.asarray(load_model.rpy_rotation(jnp.asarray(th))),
                                    atol=1e-12)
-        np.testing.assert_allclose(NP.rpy_rotation(th), np.asarray(L.rpy_rotation(jnp.asarray(th))), atol=1e-12)

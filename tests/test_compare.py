@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from coopjax import compare as C
+from coopjax import compare
 from coopjax import gains as Gn
 from coopjax.cli import main
 from coopjax.plots import coincident_points
@@ -26,9 +26,9 @@ def _in_the_repository(monkeypatch):
 
 
 def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):
-    entries = [C.Entry.parse(f"σ = 500={RUN / 'heldout_sigma_500'}"),
-               C.Entry.parse(f"tuned={RUN / 'heldout_tuned'},{RUN}")]
-    report = C.main_job(entries, tmp_path / "out")
+    entries = [compare.Entry.parse(f"σ = 500={RUN / 'heldout_sigma_500'}"),
+               compare.Entry.parse(f"tuned={RUN / 'heldout_tuned'},{RUN}")]
+    report = compare.main_job(entries, tmp_path / "out")
     rows = {r["name"]: r for r in report["rows"]}
     for name, folder in (("σ = 500", "heldout_sigma_500"), ("tuned", "heldout_tuned")):
         mc = json.loads((RUN / folder / "montecarlo.json").read_text())
@@ -44,13 +44,13 @@ def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):
     assert "| tuned | 0.0% | 32.1 / 59.0 / 59.1 |" in md and "| σ = 500 | 43.8% |" in md
     assert (tmp_path / "out" / "tuners.png").stat().st_size > 0
     assert str(tmp_path / "out" / "tradeoff.png") in report["files"]
-    points = {name: (x, y) for name, x, y in C.tradeoff_points(report["rows"])}
+    points = {name: (x, y) for name, x, y in compare.tradeoff_points(report["rows"])}
     assert points["tuned"] == (0.0, rows["tuned"]["paired_attitude_change_median_pct"])
     assert points["σ = 500"][0] == pytest.approx(43.75)  # 7 of 16
     assert coincident_points([("a", 59.4, -60.4), ("b", 0.1, -12.8), ("a again", 59.45, -60.46)]) == [
         ("a ≈ a again", 59.4, -60.4), ("b", 0.1, -12.8)]
-    assert C.tradeoff_points([{"name": "all diverged", "diverged_share": 1.0,
-                               "paired_attitude_change_median_pct": None}]) == []
+    assert compare.tradeoff_points([{"name": "all diverged", "diverged_share": 1.0,
+                                     "paired_attitude_change_median_pct": None}]) == []
     # the gains table: σ = 500 keeps Table I's Γ1..Γ3, so spec §9's position poles; its Euler factor 0.15·500·0.01
     assert "| σ = 500 | -29.9, -6.04, -0.534 | -120, -6.01, -1.51 | -160, -0.806, -0.606 |" in md
     assert "| 500 | 0.750 | 0.750 |" in md
@@ -62,15 +62,16 @@ def test_entries_of_other_people_and_bad_entries_are_refused(tmp_path):
     mc = json.loads((other / "montecarlo.json").read_text())
     (other / "montecarlo.json").write_text(json.dumps(mc | {"seed": 78}))
     with pytest.raises(ValueError, match=r"--entry b holds other people than a: seed is 78 there, 77 in a"):
-        C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'}"), C.Entry.parse(f"b={other}")], tmp_path / "o")
+        compare.main_job([compare.Entry.parse(f"a={RUN / 'heldout_tuned'}"), compare.Entry.parse(f"b={other}")],
+                         tmp_path / "o")
     with pytest.raises(ValueError, match=r"--entry names must differ"):
-        C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'}")] * 2, tmp_path / "o")
+        compare.main_job([compare.Entry.parse(f"a={RUN / 'heldout_tuned'}")] * 2, tmp_path / "o")
     with pytest.raises(ValueError, match=r"--entry must be NAME=MONTECARLO_DIR\[,RUN_DIR\]"):
-        C.Entry.parse("just-a-folder")
+        compare.Entry.parse("just-a-folder")
     with pytest.raises(ValueError, match="no montecarlo.json there"):
-        C.main_job([C.Entry.parse(f"a={tmp_path}")], tmp_path / "o")
+        compare.main_job([compare.Entry.parse(f"a={tmp_path}")], tmp_path / "o")
     with pytest.raises(ValueError, match="no history.csv there"):
-        C.main_job([C.Entry.parse(f"a={RUN / 'heldout_tuned'},{tmp_path}")], tmp_path / "o")
+        compare.main_job([compare.Entry.parse(f"a={RUN / 'heldout_tuned'},{tmp_path}")], tmp_path / "o")
 
 
 def test_a_moved_folder_is_read_with_the_gains_it_recorded(tmp_path):
@@ -82,15 +83,15 @@ def test_a_moved_folder_is_read_with_the_gains_it_recorded(tmp_path):
     tuned = Gn.load_gains(mc["gains"], n_arms=2)
     gone = {"gains": "/elsewhere/gains.json"}
     (moved / "montecarlo.json").write_text(json.dumps(mc | gone | {"gain_values": Gn.gains_to_dict(tuned)}))
-    here = C.main_job([C.Entry.parse(f"tuned={RUN / 'heldout_tuned'}")], tmp_path / "here")
-    there = C.main_job([C.Entry.parse(f"tuned={moved}")], tmp_path / "there")
+    here = compare.main_job([compare.Entry.parse(f"tuned={RUN / 'heldout_tuned'}")], tmp_path / "here")
+    there = compare.main_job([compare.Entry.parse(f"tuned={moved}")], tmp_path / "there")
     assert [r | {"gains": None} for r in there["rows"]] == [r | {"gains": None} for r in here["rows"]]
     poles = [line for line in (tmp_path / "here" / "compare.md").read_text().splitlines() if line.startswith("| tuned | -")]
     assert poles and poles[0] in (tmp_path / "there" / "compare.md").read_text()
     (moved / "montecarlo.json").write_text(json.dumps(mc | gone))
     with pytest.raises(ValueError, match=r"--entry tuned: its montecarlo.json records no gain_values and its gains "
                                          r"'/elsewhere/gains.json' cannot be read: gains file /elsewhere/gains.json"):
-        C.main_job([C.Entry.parse(f"tuned={moved}")], tmp_path / "o")
+        compare.main_job([compare.Entry.parse(f"tuned={moved}")], tmp_path / "o")
 
 
 def test_the_command_prints_the_table(tmp_path, capsys):

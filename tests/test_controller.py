@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import _virtual as V
-from coopjax import controller as C
+from coopjax import controller
 from coopjax import gains as Gn
 
 ROUND_OFF = 1e-10       # the same float64 linear algebra evaluated two ways
@@ -29,7 +29,7 @@ VIRTUAL_DT, VIRTUAL_STEPS = 5e-4, 4000
 # Central differences, eps 1e-6, of a smooth function in float64.
 FD_EPS, FD_TOL = 1e-6, 1e-6
 
-CFG = C.ControllerConfig()
+CFG = controller.ControllerConfig()
 
 
 @pytest.fixture
@@ -41,7 +41,7 @@ def _case(rng, joints_per_arm=(6, 6), diagonal=False):
     n = len(joints_per_arm)
     s = 6 + 3 * n
     meas = V.random_measurements(rng, joints_per_arm)
-    model = C.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
+    model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
     base = Gn.table_i(n)
     gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.3, size=a.shape)),
                                                Gn.to_log(base)))
@@ -50,7 +50,7 @@ def _case(rng, joints_per_arm=(6, 6), diagonal=False):
 
 @pytest.fixture(scope="module")
 def tick():
-    return jax.jit(C.controller_tick, static_argnums=0)
+    return jax.jit(controller.controller_tick, static_argnums=0)
 
 
 # ------------------------------------------------------------------ (12)-(14)
@@ -61,17 +61,17 @@ def test_allocation_equals_closed_form_14(rng, joints_per_arm):
     for n = 2 and n = 3 arms with N_i = 3, 6, 4 joints."""
     for _ in range(5):
         meas, model, gains, state, ref = _case(rng, joints_per_arm)
-        terms = C.model_terms(CFG, model, meas, ref.x[3:6])
-        e_p, e_d = C.tracking_errors(ref, terms.x, terms.x_dot)
-        f_hat = C.human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat)
-        y = C.virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
-        wrench, tau = C.allocate(terms, meas, C.virtual_input(terms, meas, y, f_hat))
-        np.testing.assert_allclose(tau, C.joint_torque_closed_form(terms, meas, y, f_hat),
+        terms = controller.model_terms(CFG, model, meas, ref.x[3:6])
+        e_p, e_d = controller.tracking_errors(ref, terms.x, terms.x_dot)
+        f_hat = controller.human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat)
+        y = controller.virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
+        wrench, tau = controller.allocate(terms, meas, controller.virtual_input(terms, meas, y, f_hat))
+        np.testing.assert_allclose(tau, controller.joint_torque_closed_form(terms, meas, y, f_hat),
                                    atol=ROUND_OFF * np.abs(tau).max())
         # The allocated wrenches deliver u_L on the load: G f = u_L (G has full row rank).
-        u = C.virtual_input(terms, meas, y, f_hat)
+        u = controller.virtual_input(terms, meas, y, f_hat)
         np.testing.assert_allclose(terms.grasp @ wrench, u[:6], atol=ROUND_OFF * np.abs(u).max())
-        tau_tick, _, diag = C.controller_tick(CFG, model, gains, state, meas, ref)
+        tau_tick, _, diag = controller.controller_tick(CFG, model, gains, state, meas, ref)
         assert bool(diag.ok)
         np.testing.assert_allclose(tau_tick, tau, atol=ROUND_OFF * np.abs(tau).max())
 
@@ -79,24 +79,24 @@ def test_allocation_equals_closed_form_14(rng, joints_per_arm):
 def test_model_terms_match_their_definitions(rng):
     """W v = [ṡ; T_L^-1 ω; J^p γ̇], Ẇv = d/dt(W) v along the motion, W W^+ = I (spec §1, §5)."""
     meas, model, *_ = _case(rng)
-    terms = C.model_terms(CFG, model, meas)
+    terms = controller.model_terms(CFG, model, meas)
     np.testing.assert_allclose(terms.rate @ terms.rate_inverse, np.eye(3), atol=ROUND_OFF)
     np.testing.assert_allclose(terms.jacobian_p @ terms.jacobian_p_pinv, np.eye(6), atol=ROUND_OFF)
     np.testing.assert_allclose(terms.grasp @ terms.grasp_pinv, np.eye(6), atol=ROUND_OFF)
     # The attitude part of Ẇv: d/dt [T_L^-1(Θ(t)) ω] at fixed ω, with Θ̇ = T_L^-1 ω.
     theta, omega = meas.load_rpy, meas.load_ang_vel
     theta_dot = terms.rate_inverse @ omega
-    from coopjax import load as L
-    d = jax.jvp(lambda th: L.rate_matrix_inverse(th) @ omega, (theta,), (theta_dot,))[1]
+    from coopjax import load_model
+    d = jax.jvp(lambda th: load_model.rate_matrix_inverse(th) @ omega, (theta,), (theta_dot,))[1]
     np.testing.assert_allclose(terms.w_dot_v[3:6], d, atol=ROUND_OFF)
     np.testing.assert_allclose(terms.w_dot_v[6:], meas.robot_bias_acceleration[np.r_[0:3, 6:9]], atol=0)
 
 
 def test_attitude_error_is_wrapped():
-    ref = C.References(x=jnp.zeros(12).at[5].set(3.1), x_dot=jnp.zeros(12), x_ddot=jnp.zeros(12))
-    e_p, _ = C.tracking_errors(ref, jnp.zeros(12).at[5].set(-3.1), jnp.zeros(12))
+    ref = controller.References(x=jnp.zeros(12).at[5].set(3.1), x_dot=jnp.zeros(12), x_ddot=jnp.zeros(12))
+    e_p, _ = controller.tracking_errors(ref, jnp.zeros(12).at[5].set(-3.1), jnp.zeros(12))
     assert float(e_p[5]) == pytest.approx(6.2 - 2 * np.pi)
-    np.testing.assert_allclose(C.wrap_angle(jnp.array([np.pi, -np.pi, 3 * np.pi])), [np.pi, np.pi, np.pi])
+    np.testing.assert_allclose(controller.wrap_angle(jnp.array([np.pi, -np.pi, 3 * np.pi])), [np.pi, np.pi, np.pi])
 
 
 # ------------------------------------------------------------------ (5)
@@ -111,9 +111,11 @@ def test_human_wrench_estimate_recovers_the_human_wrench(rng, diagonal):
         d_h, f_h, jac = rng.normal(size=7), rng.normal(scale=10, size=6), rng.normal(size=(6, 7))
         delta = np.linalg.solve(k, d_h - jac.T @ f_h)
         k_hat = np.diag(k) if diagonal else k
-        f_hat = C.human_wrench_estimate(jnp.asarray(jac), jnp.asarray(delta), jnp.asarray(d_h), jnp.asarray(k_hat))
+        f_hat = controller.human_wrench_estimate(jnp.asarray(jac), jnp.asarray(delta), jnp.asarray(d_h),
+                                                 jnp.asarray(k_hat))
         np.testing.assert_allclose(f_hat, f_h, atol=ROUND_OFF * np.abs(f_h).max())
-        zero = C.human_wrench_estimate(jnp.asarray(jac), jnp.asarray(delta), jnp.zeros(7), jnp.zeros_like(k_hat))
+        zero = controller.human_wrench_estimate(jnp.asarray(jac), jnp.asarray(delta), jnp.zeros(7),
+                                                jnp.zeros_like(k_hat))
         np.testing.assert_allclose(zero, 0.0, atol=0)
 
 
@@ -173,18 +175,18 @@ def test_adaptation_rates_and_switch(rng, tick):
     law, and `adaptive=False` keeps d̂, K̂ (the paper's "without adaptive")."""
     meas, model, gains, state, ref = _case(rng)
     h, delta = jnp.asarray(rng.normal(size=7)), meas.human_delta
-    d_dot, k_dot = C.adaptation_rates(gains, model, h, delta, state.d_hat, state.k_hat)
+    d_dot, k_dot = controller.adaptation_rates(gains, model, h, delta, state.d_hat, state.k_hat)
     np.testing.assert_allclose(d_dot, -gains.gamma_d * (h + gains.sigma * state.d_hat), atol=ROUND_OFF)
     np.testing.assert_allclose(k_dot, np.diag(gains.gamma_k) @ (np.outer(h, delta) - gains.sigma * state.k_hat),
                                atol=ROUND_OFF * 1e3)
-    diag_model = C.paper_model(grasp_points=model.grasp_points, diagonal_stiffness=True)
-    _, k_dot_diag = C.adaptation_rates(gains, diag_model, h, delta, state.d_hat, jnp.diag(state.k_hat))
-    diag_of_full = C.adaptation_rates(gains, model, h, delta, state.d_hat, jnp.diag(jnp.diag(state.k_hat)))[1]
+    diag_model = controller.paper_model(grasp_points=model.grasp_points, diagonal_stiffness=True)
+    _, k_dot_diag = controller.adaptation_rates(gains, diag_model, h, delta, state.d_hat, jnp.diag(state.k_hat))
+    diag_of_full = controller.adaptation_rates(gains, model, h, delta, state.d_hat, jnp.diag(jnp.diag(state.k_hat)))[1]
     np.testing.assert_allclose(k_dot_diag, jnp.diag(diag_of_full), atol=ROUND_OFF * 1e3)
 
     _, on, diag = tick(CFG, model, gains, state, meas, ref, True)
     np.testing.assert_allclose(on.e_int, state.e_int + CFG.dt * diag.e_p, atol=ROUND_OFF)
-    d_dot, k_dot = C.adaptation_rates(gains, model, diag.h, meas.human_delta, state.d_hat, state.k_hat)
+    d_dot, k_dot = controller.adaptation_rates(gains, model, diag.h, meas.human_delta, state.d_hat, state.k_hat)
     np.testing.assert_allclose(on.d_hat, state.d_hat + CFG.dt * d_dot, atol=ROUND_OFF)
     np.testing.assert_allclose(on.k_hat, state.k_hat + CFG.dt * k_dot, atol=ROUND_OFF)
     _, off, _ = tick(CFG, model, gains, state, meas, ref, False)
@@ -197,11 +199,11 @@ def test_regressor_is_the_gradient_of_the_human_term(rng):
     """h is defined so that z2^T W B^-1 [G_H f̃_H; 0] = h^T (d̃ - K̃ δ) (spec §8): check the
     identity on random inputs, which pins h = J_H^+ G_H^T M^-1 𝕋_L^-T z2[0:6] (slip 14)."""
     meas, model, gains, state, ref = _case(rng)
-    terms = C.model_terms(CFG, model, meas)
+    terms = controller.model_terms(CFG, model, meas)
     z2 = jnp.asarray(rng.normal(size=12))
-    h = C.regressor(terms, model, meas.human_jacobian, z2)
+    h = controller.regressor(terms, model, meas.human_jacobian, z2)
     d_t, k_t = jnp.asarray(rng.normal(size=7)), jnp.asarray(rng.normal(size=(7, 7)))
-    f_t = C.human_wrench_estimate(meas.human_jacobian, meas.human_delta, d_t, k_t)
+    f_t = controller.human_wrench_estimate(meas.human_jacobian, meas.human_delta, d_t, k_t)
     w_binv = jnp.linalg.solve(terms.load_inertia, terms.human_grasp @ f_t)
     lhs = z2[:6] @ jnp.concatenate([w_binv[:3], terms.rate_inverse @ w_binv[3:]])
     np.testing.assert_allclose(lhs, h @ (d_t - k_t @ meas.human_delta), rtol=1e-9)
@@ -214,7 +216,7 @@ def test_tick_vmaps_over_a_batch(rng, tick):
     model, gains = cases[0][1], cases[0][2]
     stack = lambda items: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *items)  # noqa: E731
     states, meas, refs = (stack([c[i] for c in cases]) for i in (3, 0, 4))
-    batched = jax.jit(jax.vmap(C.controller_tick, in_axes=(None, None, None, 0, 0, 0)), static_argnums=0)
+    batched = jax.jit(jax.vmap(controller.controller_tick, in_axes=(None, None, None, 0, 0, 0)), static_argnums=0)
     tau_b, state_b, diag_b = batched(CFG, model, gains, states, meas, refs)
     for k, c in enumerate(cases):
         tau, state, _ = tick(CFG, model, gains, c[3], c[0], c[4])
@@ -229,7 +231,7 @@ def test_gradient_of_torque_wrt_gains_matches_finite_differences(rng):
     log_gains = Gn.to_log(gains)
 
     def torque(lg, j):
-        tau, new, _ = C.controller_tick(CFG, model, Gn.from_log(lg), state, meas, ref)
+        tau, new, _ = controller.controller_tick(CFG, model, Gn.from_log(lg), state, meas, ref)
         return tau[j] + new.d_hat @ new.d_hat  # the state update depends on Γ_d, Γ_K, σ too
 
     grad = jax.jit(jax.grad(torque), static_argnums=1)
@@ -258,7 +260,7 @@ def test_singular_attitude_and_jacobians_are_flagged_not_nan(rng, tick):
         "human arm singular": (dataclasses.replace(meas, human_jacobian=meas.human_jacobian.at[2].set(0.0)), ref,
                                "human_ok"),
     }
-    grad = jax.jit(jax.grad(lambda g, m, r: C.controller_tick(CFG, model, g, state, m, r)[0].sum()))
+    grad = jax.jit(jax.grad(lambda g, m, r: controller.controller_tick(CFG, model, g, state, m, r)[0].sum()))
     for name, (m, r, flag) in cases.items():
         tau, new, diag = tick(CFG, model, gains, state, m, r)
         assert not bool(getattr(diag, flag)), name
@@ -271,7 +273,7 @@ def test_singular_attitude_and_jacobians_are_flagged_not_nan(rng, tick):
             np.testing.assert_array_equal(diag.h, 0.0)
         else:  # the static hold J_R^T G^+ b_L + b_R, state kept
             assert not bool(diag.ok)
-            terms = C.model_terms(CFG, model, m)
+            terms = controller.model_terms(CFG, model, m)
             hold = m.robot_jacobian.T @ (terms.grasp_pinv @ terms.load_bias) + m.robot_bias
             np.testing.assert_allclose(tau, hold, atol=ROUND_OFF)
             np.testing.assert_array_equal(new.k_hat, state.k_hat)
@@ -301,24 +303,24 @@ def test_waypoints_past_pitch_90_are_refused_even_between_samples():
 def test_references_through_pitch_90_are_refused():
     x = np.zeros((50, 12))
     x[:, 4] = np.linspace(0.0, np.pi / 2, 50)
-    ref = C.References(x=jnp.asarray(x), x_dot=jnp.zeros((50, 12)), x_ddot=jnp.zeros((50, 12)))
+    ref = controller.References(x=jnp.asarray(x), x_dot=jnp.zeros((50, 12)), x_ddot=jnp.zeros((50, 12)))
     with pytest.raises(ValueError, match=r"references.x pitch \(entry 4\) reaches ±90° at sample 49"):
-        C.validate_references(ref)
+        controller.validate_references(ref)
     with pytest.raises(ValueError, match="references.x_dot must be finite"):
-        C.validate_references(dataclasses.replace(ref, x=ref.x[:10], x_dot=ref.x_dot.at[2, 3].set(np.inf)))
-    assert C.validate_references(dataclasses.replace(ref, x=ref.x[:40])) is not None
+        controller.validate_references(dataclasses.replace(ref, x=ref.x[:10], x_dot=ref.x_dot.at[2, 3].set(np.inf)))
+    assert controller.validate_references(dataclasses.replace(ref, x=ref.x[:40])) is not None
 
 
 def test_bad_configuration_and_model_are_refused():
     with pytest.raises(ValueError, match="ControllerConfig.dt must be a positive"):
-        C.ControllerConfig(dt=0.0)
+        controller.ControllerConfig(dt=0.0)
     with pytest.raises(ValueError, match=r"grasp_points must have shape \(n, 3\) with n >= 2"):
-        C.paper_model(grasp_points=[[0.0, 0.1, 0.0]])
+        controller.paper_model(grasp_points=[[0.0, 0.1, 0.0]])
     with pytest.raises(ValueError, match=r"stiffness_prior must have shape \(7,\)"):
-        C.paper_model(diagonal_stiffness=True, stiffness_prior=np.eye(7))
-    model = C.paper_model()
-    assert C.validate_model(model) is model
+        controller.paper_model(diagonal_stiffness=True, stiffness_prior=np.eye(7))
+    model = controller.paper_model()
+    assert controller.validate_model(model) is model
     with pytest.raises(ValueError, match="model.mass must be one positive number"):
-        C.validate_model(dataclasses.replace(model, mass=jnp.asarray(-1.0)))
+        controller.validate_model(dataclasses.replace(model, mass=jnp.asarray(-1.0)))
     with pytest.raises(ValueError, match="model.inertia must be 3 positive"):
-        C.validate_model(dataclasses.replace(model, inertia=jnp.asarray([0.1, 0.0, 0.1])))
+        controller.validate_model(dataclasses.replace(model, inertia=jnp.asarray([0.1, 0.0, 0.1])))

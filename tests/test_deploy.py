@@ -21,9 +21,9 @@ import pytest
 
 from coopjax import cli
 from coopjax import controller as C
-from coopjax import deploy as D
-from coopjax import experiments as E
-from coopjax import export as X
+from coopjax import deploy
+from coopjax import experiments
+from coopjax import export
 from coopjax import gains as Gn
 
 # The exported program is the library's tick traced again on the same backend: agreement to
@@ -43,12 +43,13 @@ def limit(mj_scene):
 @pytest.fixture(scope="module")
 def paper_export(tmp_path_factory, limit):
     """The paper's controller with σ = 500, exported once."""
-    return X.export_tick(tmp_path_factory.mktemp("export") / "paper", E.gain_sets()["sigma_500"], torque_limit=limit)
+    return export.export_tick(tmp_path_factory.mktemp("export") / "paper", experiments.gain_sets()["sigma_500"],
+                              torque_limit=limit)
 
 
 @pytest.fixture(scope="module")
 def controller(paper_export):
-    return D.load(paper_export)
+    return deploy.load(paper_export)
 
 
 def _inputs(seed=0):
@@ -56,7 +57,7 @@ def _inputs(seed=0):
     return _fields(V.random_measurements(rng, (6, 6))), _fields(V.random_references(rng, 12))
 
 
-def assert_tick_equal(out: D.Tick, tau, new, diag):
+def assert_tick_equal(out: deploy.Tick, tau, new, diag):
     scale = max(1.0, float(np.abs(np.asarray(tau)).max()))
     np.testing.assert_allclose(out.torque, np.asarray(tau), rtol=0, atol=EXPORT_RTOL * scale)
     for f in dataclasses.fields(new):
@@ -79,11 +80,11 @@ def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law,
     """Every allocation and law family, with and without adaptation, and a gain schedule, on
     random inputs over a few ticks of its own state."""
     config = C.ControllerConfig(allocation=allocation, law=law)
-    gains, model = E.gain_sets()["sigma_500"], C.paper_model()
+    gains, model = experiments.gain_sets()["sigma_500"], C.paper_model()
     if scheduled:
         offsets = np.random.default_rng(9).normal(scale=0.5, size=(Gn.SCHEDULE_ROWS, 4))
         gains = dataclasses.replace(gains, schedule=jnp.asarray(offsets))
-    ctl = D.load(X.export_tick(tmp_path / "x", gains, config, model, limit, adaptive=adaptive))
+    ctl = deploy.load(export.export_tick(tmp_path / "x", gains, config, model, limit, adaptive=adaptive))
     assert ctl.settings["allocation"] == allocation and ctl.settings["law"] == law
     tick = jax.jit(C.controller_tick, static_argnums=0)
     state, lib_state = ctl.initial_state(), C.initial_state(model, law)
@@ -119,7 +120,7 @@ def test_deploy_loads_and_runs_with_mujoco_and_mjx_blocked(paper_export):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "LOADED []" in proc.stdout
     tau = json.loads(proc.stdout.split("TAU", 1)[1])
-    here = D.load(paper_export)
+    here = deploy.load(paper_export)
     np.testing.assert_array_equal(tau, here(meas, ref, here.initial_state()).torque)
 
 
@@ -146,21 +147,21 @@ def _edit_json(path, edit):
 def test_a_tampered_or_mismatched_export_is_refused_naming_what_differs(tmp_path, paper_export, name, edit, message):
     folder = _copy(paper_export, tmp_path / "x")
     _edit_json(folder / name, edit)
-    with pytest.raises(D.ExportError, match=message):
-        D.load(folder)
+    with pytest.raises(deploy.ExportError, match=message):
+        deploy.load(folder)
 
 
 def test_a_changed_program_and_a_missing_folder_are_refused(tmp_path, paper_export):
     folder = _copy(paper_export, tmp_path / "x")
     with open(folder / "tick.jax", "ab") as f:
         f.write(b"\0")
-    with pytest.raises(D.ExportError, match=r"tick\.jax: the program hash differs"):
-        D.load(folder)
-    with pytest.raises(D.ExportError, match="does not exist"):
-        D.load(tmp_path / "nowhere")
+    with pytest.raises(deploy.ExportError, match=r"tick\.jax: the program hash differs"):
+        deploy.load(folder)
+    with pytest.raises(deploy.ExportError, match="does not exist"):
+        deploy.load(tmp_path / "nowhere")
     (folder / "manifest.json").unlink()
-    with pytest.raises(D.ExportError, match="manifest.json is missing"):
-        D.load(folder)
+    with pytest.raises(deploy.ExportError, match="manifest.json is missing"):
+        deploy.load(folder)
 
 
 def test_bad_measurements_are_refused_before_the_tick_naming_the_field(controller):
@@ -222,6 +223,6 @@ def test_sil_pins_itself_to_a_core_before_jax_starts(paper_export, tmp_path):
     rep = json.loads(report.read_text())
     assert rep["cores"] == [0] and rep["ticks"] == 50 and not rep["diverged"]
     with pytest.raises(ValueError, match=r"--cpu must be one of this process's CPU cores"):
-        D.pin_to_core(10_000)
+        deploy.pin_to_core(10_000)
     with pytest.raises(RuntimeError, match="before JAX starts its backends"):
-        D.pin_to_core(min(os.sched_getaffinity(0)))
+        deploy.pin_to_core(min(os.sched_getaffinity(0)))

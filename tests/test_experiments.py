@@ -10,10 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from coopjax import batch as B
-from coopjax import experiments as E
+from coopjax import batch
+from coopjax import experiments
 from coopjax import gains as Gn
-from coopjax import human as H
+from coopjax import human
 from coopjax import metrics as Mt
 from coopjax import rollout as RO
 
@@ -30,22 +30,22 @@ ARM_WELD_POS, ARM_WELD_ROT, HAND_WELD_POS = 2e-3, 2e-2, 5e-3
 
 @pytest.fixture(scope="module")
 def study():
-    return E.paper_study()
+    return experiments.paper_study()
 
 
 @pytest.fixture(scope="module")
 def program(study):  # noqa: D103 (one compiled chunk program for the whole module)
-    return B.chunk_program(study)
+    return batch.chunk_program(study)
 
 
 @pytest.fixture(scope="module")
 def results(study, program):
     """{gain set: (trajectory, summary)} for Table I and Table I with σ = 500."""
     out, sizes = {}, []
-    for name, gains in E.gain_sets().items():
+    for name, gains in experiments.gain_sets().items():
         s = dataclasses.replace(study, gains=gains)
-        traj = B.run_study(s, progress=False, program=program)
-        out[name] = (traj, E.summarize(s, traj))
+        traj = batch.run_study(s, progress=False, program=program)
+        out[name] = (traj, experiments.summarize(s, traj))
         sizes.append(program.compiled_count())
     assert sizes[0] == sizes[-1]  # new gain values reuse the compiled program
     return out
@@ -179,7 +179,7 @@ def test_sensor_noise_is_seeded_per_scenario(study, program, results):
                                deflection=full(1e-3))
         keys = jnp.stack([jax.random.key_data(jax.random.PRNGKey(seed + i)) for i in range(n)])
         sc = dataclasses.replace(study.scenarios, noise=noise, key=keys)
-        return B.run_study(dataclasses.replace(study, scenarios=sc), progress=False, max_ticks=200, program=program)
+        return batch.run_study(dataclasses.replace(study, scenarios=sc), progress=False, max_ticks=200, program=program)
 
     before = program.compiled_count()
     a, b, c = noisy(0), noisy(0), noisy(100)
@@ -199,10 +199,10 @@ def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
 
     sampled = MC.sample_scenarios(11, len(study.labels))
     before = program.compiled_count()
-    fresh = B.chunk_program(study)  # a second program of the same settings shares the jitted step
+    fresh = batch.chunk_program(study)  # a second program of the same settings shares the jitted step
     assert fresh.step is program.step
-    traj = B.run_study(dataclasses.replace(study, scenarios=sampled), progress=False, max_ticks=200,
-                       program=fresh)
+    traj = batch.run_study(dataclasses.replace(study, scenarios=sampled), progress=False, max_ticks=200,
+                           program=fresh)
     assert program.compiled_count() == before
     assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
     stats = MC.batch_statistics(np.asarray(Mt.norm_rmse(traj, "all"))[:, 1], traj.diverged)
@@ -212,14 +212,14 @@ def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
 
 def test_bad_behaviour_and_loop_settings_are_refused(study):
     with pytest.raises(ValueError, match="human.follow_time must be > 0 s"):
-        RO.make_scenario(H.assist(follow_time=-1.0))
+        RO.make_scenario(human.assist(follow_time=-1.0))
     with pytest.raises(ValueError, match="LoopConfig.substeps must be an integer >= 1"):
         RO.LoopConfig(substeps=0)
     with pytest.raises(ValueError, match=r"substeps x plant timestep = 5 x 0.001 s must equal the control period"):
         RO.advance(study.plant, RO.LoopConfig(substeps=5), study.gains,
                    jax.tree_util.tree_map(lambda a: a[0], study.scenarios), study.reference, None, jnp.arange(1))
     with pytest.raises(ValueError, match="unknown behaviour"):
-        E.paper_study(duration=1.0, behaviours=("dance",))
+        experiments.paper_study(duration=1.0, behaviours=("dance",))
 
 
 # ------------------------------------------------------------------ gradients
@@ -263,11 +263,11 @@ def test_a_one_tick_measurement_delay_keeps_the_loop_stable():
     """`delay_ticks`: the torque of tick k acts during tick k + 1 (a static setting: its own
     compiled program, hence slow).  The no-interaction case still tracks, and differs from
     the undelayed run."""
-    st = E.paper_study(duration=6.0, behaviours=("no interaction",), config=RO.LoopConfig(delay_ticks=1))
-    st = dataclasses.replace(st, gains=E.gain_sets()["sigma_500"])
-    traj = B.run_study(st, progress=False)
+    st = experiments.paper_study(duration=6.0, behaviours=("no interaction",), config=RO.LoopConfig(delay_ticks=1))
+    st = dataclasses.replace(st, gains=experiments.gain_sets()["sigma_500"])
+    traj = batch.run_study(st, progress=False)
     ref = dataclasses.replace(st, config=RO.LoopConfig())
-    undelayed = B.run_study(ref, progress=False)
+    undelayed = batch.run_study(ref, progress=False)
     assert not traj.diverged.any()
     pos, att = _errors(traj, 0)
     assert pos.max() < 0.01 and att.max() < 0.05
@@ -337,7 +337,7 @@ def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
 
     traj = results["sigma_500"][0]
     loop = NP.CLoop(study.config)
-    gains = E.gain_sets()["sigma_500"]
+    gains = experiments.gain_sets()["sigma_500"]
     for i, label in enumerate(study.labels):
         sc = jax.tree_util.tree_map(lambda a: a[i], study.scenarios)
         out = loop.rollout(gains, sc, study.reference)
@@ -357,11 +357,11 @@ def test_a_shorter_run_goes_through_the_same_program_and_is_the_start_of_the_lon
     look-ahead, clipped to the last tick, reads."""
     from coopjax import baseline as NP
 
-    gains = E.gain_sets()["sigma_500"]
-    short = dataclasses.replace(E.paper_study(duration=1.0), gains=gains)
+    gains = experiments.gain_sets()["sigma_500"]
+    short = dataclasses.replace(experiments.paper_study(duration=1.0), gains=gains)
     n = short.reference.n_ticks
     compiled = program.compiled_count()
-    traj = B.run_study(short, progress=False, program=program)
+    traj = batch.run_study(short, progress=False, program=program)
     assert program.compiled_count() == compiled
     longer = results["sigma_500"][0]
     loop = NP.CLoop(short.config)
@@ -385,36 +385,36 @@ def test_exported_tick_drives_mujoco_c_like_the_mjx_loop_and_equals_the_library_
     equal `controller_tick` to 1e-12."""
     from test_deploy import assert_tick_equal
 
-    from coopjax import controller as C
-    from coopjax import export as X
+    from coopjax import controller
+    from coopjax import export
     from coopjax import sil
 
-    gains = E.gain_sets()["sigma_500"]
-    folder = X.export_tick(tmp_path / "export", gains, torque_limit=study.plant.torque_limit)
+    gains = experiments.gain_sets()["sigma_500"]
+    folder = export.export_tick(tmp_path / "export", gains, torque_limit=study.plant.torque_limit)
     report, timed = sil.run(folder, "disturb", record_every=10)
     traj = results["sigma_500"][0]
     row = study.labels.index(("disturb", True))
     out = report.trajectory
-    assert not report.diverged and out["ok"].all() and len(out["x"]) == E.DURATION_TICKS
+    assert not report.diverged and out["ok"].all() and len(out["x"]) == experiments.DURATION_TICKS
     dx, dtau = np.abs(out["x"] - traj.x[row]).max(), np.abs(out["tau"] - traj.tau[row]).max()
     print(f"\nexported tick on MuJoCo C: max |x - x_MJX| {dx:.2e}, max |τ - τ_MJX| {dtau:.2e} N m; "
           f"latency p50 {report.percentiles()['p50']:.0f} µs")
     assert dx < C_LOOP_X_TOL and dtau < C_LOOP_TAU_TOL
 
-    tick = jax.jit(C.controller_tick, static_argnums=0)
-    model, limit = C.paper_model(), jnp.asarray(study.plant.torque_limit)
-    assert len(timed.records) == E.DURATION_TICKS // 10
+    tick = jax.jit(controller.controller_tick, static_argnums=0)
+    model, limit = controller.paper_model(), jnp.asarray(study.plant.torque_limit)
+    assert len(timed.records) == experiments.DURATION_TICKS // 10
     for meas, ref, state, got in timed.records:
-        want = tick(C.ControllerConfig(), model, gains, C.ControllerState(**state), C.Measurements(**meas),
-                    C.References(**ref), True, limit)
+        want = tick(controller.ControllerConfig(), model, gains, controller.ControllerState(**state),
+                    controller.Measurements(**meas), controller.References(**ref), True, limit)
         assert_tick_equal(got, *want)
 
 
 def test_cpu_batches_run_in_groups_of_cpu_group_per_device():
-    from coopjax import devices as D
+    from coopjax import devices
 
-    mesh = D.batch_mesh()
-    groups, per = B.batch_groups(40, mesh)
-    assert per == B.CPU_GROUP * mesh.devices.size == 16
+    mesh = devices.batch_mesh()
+    groups, per = batch.batch_groups(40, mesh)
+    assert per == batch.CPU_GROUP * mesh.devices.size == 16
     assert [(g.start, g.stop) for g in groups] == [(0, 16), (16, 32), (32, 40)]
-    assert B.batch_groups(6, mesh) == ([range(0, 6)], 6)
+    assert batch.batch_groups(6, mesh) == ([range(0, 6)], 6)

@@ -22,7 +22,7 @@ import pytest
 
 import _virtual as V
 from coopjax import allocations as Al
-from coopjax import controller as C
+from coopjax import controller
 from coopjax import gains as Gn
 from coopjax import laws as Lw
 
@@ -39,7 +39,7 @@ def _blocks():
 def test_the_tick_compares_no_law_or_allocation_names():
     """`controller_tick` picks its law and allocation from the registries once: no comparison
     with a string anywhere in its body (nor in `allocation_maps`)."""
-    for function in (C.controller_tick, C.allocation_maps):
+    for function in (controller.controller_tick, controller.allocation_maps):
         tree = ast.parse(textwrap.dedent(inspect.getsource(function)))
         compared = [ast.unparse(node) for node in ast.walk(tree) if isinstance(node, ast.Compare)
                     and any(isinstance(c, ast.Constant) and isinstance(c.value, str) for c in node.comparators)]
@@ -91,21 +91,21 @@ def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_fo
     exec(compile(code, "my_controllers.py", "exec"), namespace)  # registers e_mod and force_first (idempotent)
     rng = np.random.default_rng(3)
     meas = V.random_measurements(rng)
-    model = C.paper_model(grasp_points=rng.normal(scale=0.15, size=(2, 3)))
-    cfg = C.ControllerConfig(allocation="force_first")
-    terms = C.model_terms(cfg, model, meas)
-    maps = C.allocation_maps(cfg, terms, meas)
+    model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(2, 3)))
+    cfg = controller.ControllerConfig(allocation="force_first")
+    terms = controller.model_terms(cfg, model, meas)
+    maps = controller.allocation_maps(cfg, terms, meas)
     u_load = jnp.asarray(rng.normal(size=6))
     np.testing.assert_allclose(terms.grasp @ (maps.load @ u_load), u_load, rtol=0, atol=1e-12)
     assert not np.allclose(maps.load, terms.grasp_pinv)  # another split than G^+
     state, ref = V.random_state(rng, 12), V.random_references(rng, 12)
     g = Gn.table_i(2)
-    _, _, diag = C.controller_tick(C.ControllerConfig(), model, g, state, meas, ref)
+    _, _, diag = controller.controller_tick(controller.ControllerConfig(), model, g, state, meas, ref)
     z2 = np.asarray(diag.z2)
     nu = 200.0 / np.sqrt(z2 @ z2 + 1e-12)  # the e-modification's leakage equals σ = 200 at this tick
     g_nu = dataclasses.replace(g, law={"nu": jnp.asarray(nu)})
-    want = C.controller_tick(C.ControllerConfig(), model, g, state, meas, ref)[1]
-    got = C.controller_tick(C.ControllerConfig(law="e_mod"), model, g_nu, state, meas, ref)[1]
+    want = controller.controller_tick(controller.ControllerConfig(), model, g, state, meas, ref)[1]
+    got = controller.controller_tick(controller.ControllerConfig(law="e_mod"), model, g_nu, state, meas, ref)[1]
     for f in ("e_int", "d_hat", "k_hat"):
         np.testing.assert_allclose(getattr(got, f), getattr(want, f), rtol=1e-12, atol=1e-14)
 

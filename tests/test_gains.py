@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from coopjax import gains as G
+from coopjax import gains
 
 
 
@@ -21,7 +21,7 @@ def _half_unit(printed: str) -> float:
 
 def test_table_i_gives_the_poles_of_spec_section_9():
     """Each axis's poles equal spec §9's to the digits printed there."""
-    poles = G.error_poles(G.table_i(2))
+    poles = gains.error_poles(gains.table_i(2))
     printed = {0: "-29.9 -6.0 -0.53", 3: "-120 -6.0 -1.5", 5: "-160 -0.81 -0.61",
                6: "-8.7 -4.2 -0.51", 8: "-17.9 -4.1 -0.66", 11: "-17.9 -4.1 -0.66"}
     for axis, text in printed.items():
@@ -33,19 +33,19 @@ def test_table_i_gives_the_poles_of_spec_section_9():
 
 def test_table_i_sizes_follow_the_number_of_arms():
     for n in (2, 3, 5):
-        g = G.validate(G.table_i(n), n_arms=n)
+        g = gains.validate(gains.table_i(n), n_arms=n)
         assert g.gamma1.shape == (6 + 3 * n,)
     with pytest.raises(ValueError, match="n_arms must be >= 2"):
-        G.table_i(1)
+        gains.table_i(1)
 
 
 def test_log_parametrisation_round_trips_and_stays_positive():
-    g = G.table_i(2)
-    back = G.from_log(G.to_log(g))
-    for f in G.FIELDS:
+    g = gains.table_i(2)
+    back = gains.from_log(gains.to_log(g))
+    for f in gains.FIELDS:
         np.testing.assert_allclose(getattr(back, f), getattr(g, f), rtol=1e-12)
-    stepped = jax.tree_util.tree_map(lambda x: x - 50.0, G.to_log(g))  # a huge descent step
-    G.validate(G.from_log(stepped), n_arms=2)
+    stepped = jax.tree_util.tree_map(lambda x: x - 50.0, gains.to_log(g))  # a huge descent step
+    gains.validate(gains.from_log(stepped), n_arms=2)
 
 
 @pytest.mark.parametrize("field, value, message", [
@@ -56,29 +56,29 @@ def test_log_parametrisation_round_trips_and_stays_positive():
     ("gamma3", lambda g: g.gamma3[:10], "gains.gamma3 must have shape"),
 ])
 def test_bad_gains_are_refused_naming_the_field(field, value, message):
-    g = G.table_i(2)
-    bad = G.Gains(**{**{f: getattr(g, f) for f in G.FIELDS}, "law": g.law, field: value(g)})
+    g = gains.table_i(2)
+    bad = gains.Gains(**{**{f: getattr(g, f) for f in gains.FIELDS}, "law": g.law, field: value(g)})
     with pytest.raises(ValueError, match=message):
-        G.validate(bad, n_arms=2)
+        gains.validate(bad, n_arms=2)
 
 
 def test_gains_file_round_trip_and_errors(tmp_path):
     path = tmp_path / "gains.json"
-    G.save_gains(G.table_i(2), path)
-    loaded = G.load_gains(path, n_arms=2)
-    np.testing.assert_allclose(loaded.gamma2, G.table_i(2).gamma2)
+    gains.save_gains(gains.table_i(2), path)
+    loaded = gains.load_gains(path, n_arms=2)
+    np.testing.assert_allclose(loaded.gamma2, gains.table_i(2).gamma2)
     values = json.loads(path.read_text())
     del values["gamma_d"]
     path.write_text(json.dumps(values))
     with pytest.raises(ValueError, match=r"missing key\(s\) \['gamma_d'\]"):
-        G.load_gains(path)
+        gains.load_gains(path)
     values["gamma_d"], values["gamma4"] = [0.1] * 7, [1.0]
     path.write_text(json.dumps(values))
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['gamma4'\]"):
-        G.load_gains(path)
+        gains.load_gains(path)
     path.write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
-        G.load_gains(path)
+        gains.load_gains(path)
 
 
 def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
@@ -86,47 +86,48 @@ def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
     gains read back unchanged, the record reads back as written, a malformed record or an
     unknown name is refused naming the file and the field, and flags override the record
     (`experiments.controller_for`)."""
-    from coopjax import experiments as E
+    from coopjax import experiments
 
     path = tmp_path / "tuned.json"
-    G.save_gains(G.table_i(2), path, controller={"allocation": "torque_weighted", "law": "freeze"})
-    assert G.gains_to_dict(G.load_gains(path, n_arms=2)) == G.gains_to_dict(G.table_i(2))
-    assert G.load_controller(path) == {"allocation": "torque_weighted", "law": "freeze"}
-    ran = E.controller_for(str(path))
+    gains.save_gains(gains.table_i(2), path, controller={"allocation": "torque_weighted", "law": "freeze"})
+    assert gains.gains_to_dict(gains.load_gains(path, n_arms=2)) == gains.gains_to_dict(gains.table_i(2))
+    assert gains.load_controller(path) == {"allocation": "torque_weighted", "law": "freeze"}
+    ran = experiments.controller_for(str(path))
     assert (ran.allocation, ran.law) == ("torque_weighted", "freeze")
-    ran = E.controller_for(str(path), law="sigma", allocation=None)
+    ran = experiments.controller_for(str(path), law="sigma", allocation=None)
     assert (ran.allocation, ran.law, ran.overrides) == ("torque_weighted", "sigma", {})
-    ran = E.controller_for(str(path), numbers={"r_on": 0.8})  # the recorded law's number, set by its flag
+    ran = experiments.controller_for(str(path), numbers={"r_on": 0.8})  # the recorded law's number, set by its flag
     assert (ran.allocation, ran.law, ran.overrides) == ("torque_weighted", "freeze", {"r_on": 0.8})
     with pytest.raises(ValueError, match=r"--r-on: the sigma law reads no number of its own"):
-        E.controller_for(str(path), law="sigma", numbers={"r_on": 0.8})
-    assert E.controller_for("table_i") == E.Variant()  # the paper's sets record no controller
+        experiments.controller_for(str(path), law="sigma", numbers={"r_on": 0.8})
+    assert experiments.controller_for("table_i") == experiments.Variant()  # the paper's sets record no controller
     plain = tmp_path / "plain.json"
-    G.save_gains(G.table_i(2), plain)
-    assert G.load_controller(plain) == {} and "controller" not in json.loads(plain.read_text())
+    gains.save_gains(gains.table_i(2), plain)
+    assert gains.load_controller(plain) == {} and "controller" not in json.loads(plain.read_text())
     values = json.loads(path.read_text())
     for record, message in (("torque_weighted", r"gains.controller must be an object"),
                             ({"allocation": "torque_weighted", "gain": "x"}, r"gains.controller must be an object"),
                             ({"law": 3}, r"gains.controller must be an object")):
         path.write_text(json.dumps(values | {"controller": record}))
         with pytest.raises(ValueError, match=f"gains file {path}: {message}"):
-            G.load_controller(path)
+            gains.load_controller(path)
         with pytest.raises(ValueError, match=message):
-            G.load_gains(path)
+            gains.load_gains(path)
     path.write_text(json.dumps(values | {"controller": {"law": "clamp"}}))
     with pytest.raises(ValueError, match=r"controller: law \(--law\) must be one of"):
-        E.controller_for(str(path))
+        experiments.controller_for(str(path))
 
 
 def test_the_shipped_robust_controller_is_one_file():
     """`--gains robust`: the torque-weighted allocation with the freeze law and its tuned
     numbers, valid gains for two arms; every name --gains takes is listed in its errors."""
-    from coopjax import experiments as E
+    from coopjax import experiments
 
-    robust = E.named_gains("robust")
-    assert G.validate(robust, n_arms=2) is not None and 0 <= float(robust.law["r_on"]) < 1
-    ran = E.controller_for("robust")
+    robust = experiments.named_gains("robust")
+    assert gains.validate(robust, n_arms=2) is not None and 0 <= float(robust.law["r_on"]) < 1
+    ran = experiments.controller_for("robust")
     assert (ran.allocation, ran.law, ran.effort_scale) == ("torque_weighted", "freeze", 1.0)
-    assert E.gain_names() == ["sigma_500", "table_i", "robust"] and list(E.PAPER_GAIN_SETS) == sorted(E.gain_sets())
+    assert experiments.gain_names() == ["sigma_500", "table_i", "robust"]
+    assert list(experiments.PAPER_GAIN_SETS) == sorted(experiments.gain_sets())
     with pytest.raises(ValueError, match=r"--gains must be one of \['sigma_500', 'table_i', 'robust'\]"):
-        E.named_gains("robustt")
+        experiments.named_gains("robustt")

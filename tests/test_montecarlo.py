@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from coopjax import human as H
+from coopjax import human
 from coopjax import montecarlo as MC
 
 
@@ -21,7 +21,7 @@ def test_samples_stay_in_their_documented_ranges():
     r = MC.SamplerRanges()
     s = MC.sample_scenarios(0, 4000, r)
     assert all(leaf.shape[0] == 4000 for leaf in jax.tree_util.tree_leaves(s))
-    H.validate(s.human)
+    human.validate(s.human)
     k = np.asarray(s.human.stiffness)
     assert r.stiffness_shoulder_elbow[0] <= k[:, :4].min() and k[:, :4].max() <= r.stiffness_shoulder_elbow[1]
     assert r.stiffness_wrist[0] <= k[:, 4:].min() and k[:, 4:].max() <= r.stiffness_wrist[1]

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import _sim
-from coopjax import controller as C
+from coopjax import controller
 from coopjax import plant as P
-from coopjax import _quaternions as Q
+from coopjax import _quaternions as quaternions
 
 # Kinematics and dynamics are the same computations in MJX and C: round-off only.
 DYNAMICS_TOL = 1e-9
@@ -194,7 +194,7 @@ def test_human_springs_transmit_the_predicted_wrench(plant, mj_scene, rollout, g
     assert np.linalg.norm(f_H[:3]) > 2.0  # the person really pushes (N)
     np.testing.assert_allclose(lhs, rhs, atol=SPRING_REL_TOL * np.abs(lhs).max())
     # The controller's estimate (5) with the true K and d_H = 0 recovers the same wrench.
-    f_hat = C.human_wrench_estimate(human.jacobian, human.delta, jnp.zeros(7), jnp.asarray(K))
+    f_hat = controller.human_wrench_estimate(human.jacobian, human.delta, jnp.zeros(7), jnp.asarray(K))
     np.testing.assert_allclose(f_hat, f_H, atol=SPRING_REL_TOL * np.abs(f_H).max())
 
 
@@ -268,7 +268,7 @@ def test_compact_quaternion_helpers_equal_mjxs_own(dtype, tol):
         cases = {"quat_mul": (u, v), "quat_to_mat": (u / jnp.linalg.norm(u),), "rotate": (x, u),
                  "axis_angle_to_quat": (x / jnp.linalg.norm(x), angle)}
         for name, args in cases.items():
-            ours, theirs = Q.COMPACT[name](*args), Q.MJX_OWN[name](*args)
+            ours, theirs = quaternions.COMPACT[name](*args), quaternions.MJX_OWN[name](*args)
             assert ours.dtype == theirs.dtype == dtype and ours.shape == theirs.shape, name
             np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=0, atol=tol * 10, err_msg=name)
 
@@ -296,12 +296,12 @@ def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant
     compact, own = n_ops(lambda pl, s: P.step(pl, s, tau, cmd, True)), n_ops(theirs)
     print(f"\none physics step traces to {compact} operations with the compact helpers, {own} with MJX's own")
     assert compact <= 0.7 * own
-    assert all(getattr(mjx_math, name) is fn for name, fn in Q.MJX_OWN.items())
-    with Q.compact_quaternions():
-        with Q.compact_quaternions():
-            assert mjx_math.quat_mul is Q.quat_mul
-        assert mjx_math.quat_mul is Q.quat_mul  # until the outermost use ends
-    assert mjx_math.quat_mul is Q.MJX_OWN["quat_mul"]
+    assert all(getattr(mjx_math, name) is fn for name, fn in quaternions.MJX_OWN.items())
+    with quaternions.compact_quaternions():
+        with quaternions.compact_quaternions():
+            assert mjx_math.quat_mul is quaternions.quat_mul
+        assert mjx_math.quat_mul is quaternions.quat_mul  # until the outermost use ends
+    assert mjx_math.quat_mul is quaternions.MJX_OWN["quat_mul"]
     monkeypatch.setenv("COOPJAX_MJX_QUATERNIONS", "mjx")  # MJX's own, for a side-by-side measurement
     assert n_ops(lambda pl, s: P.step(pl, s, tau, cmd, True)) > compact / 0.7
     monkeypatch.setenv("COOPJAX_MJX_QUATERNIONS", "fast")

@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 import _virtual as V
 from coopjax import allocations as Al
 from coopjax import baseline as NP
-from coopjax import controller as C
+from coopjax import controller
 from coopjax import gains as Gn
 from coopjax import laws as Lw
 from coopjax.laws import augmented as Au
@@ -47,7 +47,7 @@ ALLOCATIONS = tuple(Al.names())
 
 
 def _cfg(allocation="pinv", law="sigma"):
-    return C.ControllerConfig(allocation=allocation, law=law)
+    return controller.ControllerConfig(allocation=allocation, law=law)
 
 
 def _with(gains, **numbers):
@@ -57,7 +57,7 @@ def _with(gains, **numbers):
 
 @pytest.fixture(scope="module")
 def tick():
-    return jax.jit(C.controller_tick, static_argnums=0)
+    return jax.jit(controller.controller_tick, static_argnums=0)
 
 
 def _case(seed=0, joints_per_arm=(6, 6), diagonal=False, torque_scale=1.0):
@@ -67,7 +67,7 @@ def _case(seed=0, joints_per_arm=(6, 6), diagonal=False, torque_scale=1.0):
     n = len(joints_per_arm)
     s = 6 + 3 * n
     meas = V.random_measurements(rng, joints_per_arm)
-    model = C.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
+    model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
     gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.2, size=a.shape)),
                                                Gn.to_log(Gn.table_i(n))))
     gains = _with(gains, **{k: n.default for k, n in Lw.all_numbers().items()})  # each law reads its own
@@ -88,12 +88,12 @@ def _allocation_round_off(meas, limits=HEBI_LIMITS):
 def _maps_and_u(case, allocation, limits):
     meas, model, gains, state, ref = case
     cfg = _cfg(allocation)
-    terms = C.model_terms(cfg, model, meas)
-    e_p, e_d = C.tracking_errors(ref, terms.x, terms.x_dot)
-    f_hat = C.human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat)
-    y = C.virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
-    u = C.virtual_input(terms, meas, y, f_hat)
-    return terms, C.allocation_maps(cfg, terms, meas, jnp.asarray(limits)), u, y, f_hat
+    terms = controller.model_terms(cfg, model, meas)
+    e_p, e_d = controller.tracking_errors(ref, terms.x, terms.x_dot)
+    f_hat = controller.human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat)
+    y = controller.virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
+    u = controller.virtual_input(terms, meas, y, f_hat)
+    return terms, controller.allocation_maps(cfg, terms, meas, jnp.asarray(limits)), u, y, f_hat
 
 
 # ------------------------------------------------------------------ the torque-weighted allocation
@@ -108,10 +108,10 @@ def test_torque_weighted_allocation_keeps_the_load_wrench_and_minimises_the_weig
     meas = case[0]
     terms, maps, u, y, f_hat = _maps_and_u(case, "torque_weighted", HEBI_LIMITS)
     assert bool(maps.ok)
-    wrench, tau = C.allocate(terms, meas, u, maps)
+    wrench, tau = controller.allocate(terms, meas, u, maps)
     scale = np.abs(np.asarray(u[:6])).max()
     np.testing.assert_allclose(terms.grasp @ wrench, u[:6], rtol=0, atol=ROUND_OFF * scale * 10)
-    _, tau_pinv = C.allocate(terms, meas, u)
+    _, tau_pinv = controller.allocate(terms, meas, u)
     cost = lambda t: 0.5 * np.sum((np.asarray(t) / HEBI_LIMITS) ** 2)  # noqa: E731
     assert cost(tau) <= cost(tau_pinv) * (1 + 1e-12)
     null = np.eye(12) - np.asarray(terms.grasp_pinv @ terms.grasp)
@@ -119,10 +119,11 @@ def test_torque_weighted_allocation_keeps_the_load_wrench_and_minimises_the_weig
     for _ in range(20):
         moved = np.asarray(wrench) + null @ rng.normal(scale=1.0, size=12)
         assert cost(np.asarray(meas.robot_jacobian).T @ moved + np.asarray(u[6:])) >= cost(tau) * (1 - 1e-12)
-    closed = C.joint_torque_closed_form(terms, meas, y, f_hat, maps)
+    closed = controller.joint_torque_closed_form(terms, meas, y, f_hat, maps)
     np.testing.assert_allclose(closed, tau, rtol=0, atol=_allocation_round_off(meas) * np.abs(np.asarray(tau)).max())
-    np.testing.assert_allclose(C.task_inertia(terms, meas, maps),
-                               jax.jacfwd(lambda yy: C.joint_torque_closed_form(terms, meas, yy, f_hat, maps))(y),
+    np.testing.assert_allclose(controller.task_inertia(terms, meas, maps),
+                               jax.jacfwd(lambda yy: controller.joint_torque_closed_form(
+                                   terms, meas, yy, f_hat, maps))(y),
                                atol=1e-9)
 
 
@@ -132,7 +133,7 @@ def test_torque_weighted_with_unit_limits_and_no_robot_input_is_the_jacobian_wei
     meas = case[0]
     terms, maps, u, _, _ = _maps_and_u(case, "torque_weighted", np.ones(12))
     u = u.at[6:].set(0.0)
-    wrench, _ = C.allocate(terms, meas, u, maps)
+    wrench, _ = controller.allocate(terms, meas, u, maps)
     jac, g = np.asarray(meas.robot_jacobian), np.asarray(terms.grasp)
     a_inv = np.linalg.inv(jac @ jac.T)
     want = a_inv @ g.T @ np.linalg.solve(g @ a_inv @ g.T, np.asarray(u[:6]))
@@ -144,7 +145,7 @@ def test_torque_weighted_allocation_falls_back_to_the_pseudo_inverse_for_an_arm_
     case = _case(1, joints_per_arm=(3, 6, 4))
     terms, maps, u, _, _ = _maps_and_u(case, "torque_weighted", np.ones(13))
     assert not bool(maps.ok)
-    fallback, paper = C.allocate(terms, case[0], u, maps)[0], C.allocate(terms, case[0], u)[0]
+    fallback, paper = controller.allocate(terms, case[0], u, maps)[0], controller.allocate(terms, case[0], u)[0]
     np.testing.assert_allclose(fallback, paper, rtol=0, atol=ROUND_OFF * np.abs(np.asarray(paper)).max())
 
 
@@ -185,14 +186,14 @@ def test_torque_weighted_allocation_tests_the_smallest_singular_value_of_each_ar
     agree on the flag)."""
     rng = np.random.default_rng(40)
     u, _, vt = np.linalg.svd(rng.normal(size=(6, 6)))
-    threshold = C.ControllerConfig().min_singular_value
+    threshold = controller.ControllerConfig().min_singular_value
     jac_0 = u @ np.diag([1.2, 0.9, 0.7, 0.5, 0.3, factor * threshold]) @ vt
     meas, model, gains, state, ref = _with_arm_jacobian(_case(4), jac_0)
     assert np.linalg.svd(jac_0[:3], compute_uv=False)[-1] > 10 * threshold  # the arm check passes
     cfg = _cfg("torque_weighted")
-    terms = C.model_terms(cfg, model, meas)
+    terms = controller.model_terms(cfg, model, meas)
     for limits in (HEBI_LIMITS, 100 * HEBI_LIMITS):
-        maps = C.allocation_maps(cfg, terms, meas, jnp.asarray(limits))
+        maps = controller.allocation_maps(cfg, terms, meas, jnp.asarray(limits))
         assert bool(maps.ok) == (factor > 1)
         _, _, diag = tick(cfg, model, gains, state, meas, ref, True, jnp.asarray(limits))
         _, _, diag_np = NP.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
@@ -269,7 +270,7 @@ def test_freeze_stops_integration_and_adaptation_once_a_joint_saturates(tick):
     np.testing.assert_allclose(tau, want_tau, rtol=1e-14, atol=1e-12)
 
 
-CFG_DT = C.ControllerConfig().dt
+CFG_DT = controller.ControllerConfig().dt
 
 
 # ------------------------------------------------------------------ B: projection
@@ -369,7 +370,7 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
         assert float(jnp.abs(deficit).max()) > 1.0
         terms, maps, _, _, _ = _maps_and_u((meas, model, gains, state, ref), allocation, HEBI_LIMITS)
         dy = Au.deficit_acceleration(terms, meas, maps, deficit)
-        lam = C.task_inertia(terms, meas, maps)
+        lam = controller.task_inertia(terms, meas, maps)
         if allocation == "pinv":  # square and invertible: Λ Δy = Δτ
             np.testing.assert_allclose(lam @ dy, deficit, rtol=0, atol=1e-9 * float(jnp.abs(deficit).max()))
         else:  # rank 6: Δy is the least-squares solution (normal equations, relative to their size)
@@ -382,8 +383,8 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
             np.testing.assert_allclose(dy, np.linalg.pinv(np.asarray(lam), rcond=1e-10) @ np.asarray(deficit),
                                        rtol=0, atol=1e-9 * float(jnp.abs(dy).max()))
         e_p, e_d = diag.e_p, diag.e_d
-        _, z2t = C.backstepping_errors(gains, state.e_int - eps0[0], e_p - eps0[1], e_d - eps0[2])
-        np.testing.assert_allclose(diag.h, C.regressor(terms, model, meas.human_jacobian, z2t), atol=1e-12)
+        _, z2t = controller.backstepping_errors(gains, state.e_int - eps0[0], e_p - eps0[1], e_d - eps0[2])
+        np.testing.assert_allclose(diag.h, controller.regressor(terms, model, meas.human_jacobian, z2t), atol=1e-12)
 
 
 # Δy against NumPy's SVD pseudo-inverse of the same Λ, relative to |Δy| (the issue's bound).
@@ -407,7 +408,7 @@ def _deficit_case(allocation, joints_per_arm, seed, singular_wrist=False):
     limits = np.random.default_rng(seed).uniform(2.0, 40.0, n_joints)
     terms, maps, _, _, _ = _maps_and_u(case, allocation, limits)
     assert bool(terms.arm_ok) and bool(terms.attitude_ok)
-    lam = C.task_inertia(terms, case[0], maps)
+    lam = controller.task_inertia(terms, case[0], maps)
     deficit = jnp.asarray(np.random.default_rng(seed + 100).normal(scale=5.0, size=n_joints))
     return terms, case[0], maps, lam, deficit
 
@@ -477,7 +478,7 @@ def _scheduled_case(seed, ratio, n_knots=5, scale=0.5):
     """A tick, the limits that put its saturation ratio at `ratio` (pinv allocation), and its
     gains with random offsets at `n_knots` knots."""
     meas, model, gains, state, ref = _case(seed, torque_scale=4.0)
-    tau0, _, _ = C.controller_tick(_cfg(), model, gains, state, meas, ref, True, jnp.asarray(HEBI_LIMITS))
+    tau0, _, _ = controller.controller_tick(_cfg(), model, gains, state, meas, ref, True, jnp.asarray(HEBI_LIMITS))
     limits = HEBI_LIMITS * float(Sch.saturation_ratio(tau0, jnp.asarray(HEBI_LIMITS))) / ratio
     offsets = np.random.default_rng(seed + 1).normal(scale=scale, size=(Gn.SCHEDULE_ROWS, n_knots))
     return (meas, model, dataclasses.replace(gains, schedule=jnp.asarray(offsets)), state, ref), limits
@@ -552,7 +553,7 @@ def test_a_scheduled_tick_adapts_with_the_gains_at_its_saturation_ratio(tick, ra
     for f in ("d_hat", "k_hat"):
         np.testing.assert_allclose(getattr(same, f), getattr(unscheduled, f), rtol=1e-12, atol=1e-14)
     with pytest.raises(ValueError, match="gains with a schedule need torque_limit"):
-        C.controller_tick(_cfg(), model, gains, state, meas, ref, True)
+        controller.controller_tick(_cfg(), model, gains, state, meas, ref, True)
 
 
 def test_a_scheduled_gain_set_round_trips_through_its_json_and_bad_ones_are_refused(tmp_path):
@@ -597,7 +598,7 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     meas, model, gains, state, ref = _case(60, torque_scale=4.0)
     cfg = _cfg(allocation, law)
     limits = jnp.asarray(HEBI_LIMITS)
-    tau0, _, _ = C.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
+    tau0, _, _ = controller.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
     ratio = 0.95 if law == "freeze" else 1.3  # freeze: inside the smooth step; else saturated, between knots
     limits = limits * float(Sch.saturation_ratio(tau0, limits)) / ratio
     schedule = np.random.default_rng(61).normal(scale=0.3, size=(Gn.SCHEDULE_ROWS, 3))
@@ -611,7 +612,7 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     log_gains = Gn.to_log(gains)
 
     def score(lg, j):
-        tau, new, diag = C.controller_tick(cfg, model, Gn.from_log(lg), state, meas, ref, True, limits)
+        tau, new, diag = controller.controller_tick(cfg, model, Gn.from_log(lg), state, meas, ref, True, limits)
         return tau[j] + new.d_hat @ new.d_hat + jnp.sum(new.k_hat ** 2) + 1e3 * jnp.sum(new.law_state ** 2)
 
     grad = jax.jit(jax.grad(score), static_argnums=1)
@@ -650,14 +651,14 @@ def _bump_log(log_gains, field, k, e):
 
 def test_unknown_variants_and_missing_limits_are_refused():
     with pytest.raises(ValueError, match=r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'\]"):
-        C.ControllerConfig(allocation="weighted")
+        controller.ControllerConfig(allocation="weighted")
     with pytest.raises(ValueError, match=r"law \(--law\) must be one of"):
-        C.ControllerConfig(law="clamp")
+        controller.ControllerConfig(law="clamp")
     meas, model, gains, state, ref = _case(0)
     for cfg in (_cfg("torque_weighted"), _cfg("pinv", "freeze"), _cfg("pinv", "augmented")):
         with pytest.raises(ValueError, match="needs torque_limit"):
-            C.controller_tick(cfg, model, gains, state, meas, ref)
-    C.controller_tick(_cfg("pinv", "projection"), model, gains, state, meas, ref)  # reads no limit
+            controller.controller_tick(cfg, model, gains, state, meas, ref)
+    controller.controller_tick(_cfg("pinv", "projection"), model, gains, state, meas, ref)  # reads no limit
 
 
 @pytest.mark.parametrize("field,value,message", [
@@ -718,14 +719,15 @@ def test_effort_scale_raises_the_limits_the_plant_clips_to():
 def test_the_tuner_tunes_the_numbers_of_the_law_in_use():
     """`GainSpace(law=...)`: the remedies' numbers are coordinates only where the law reads
     them; r_on and ε stay in (0, 1) and the bounds positive under any step."""
-    from coopjax import tuning as T
+    from coopjax import tuning
 
     base = Gn.table_i(2)
     base = dataclasses.replace(base, sigma=jnp.asarray(500.0))
     numbers = set(Lw.all_numbers())
-    assert not numbers & set(T.GainSpace(base, CFG_DT, tie=True).fields)
-    assert T.GainSpace(base, CFG_DT, tie=True, law="freeze").size == T.GainSpace(base, CFG_DT, tie=True).size + 1
-    space = T.GainSpace(base, CFG_DT, tie=True, law="projection")
+    assert not numbers & set(tuning.GainSpace(base, CFG_DT, tie=True).fields)
+    tied = tuning.GainSpace(base, CFG_DT, tie=True)
+    assert tuning.GainSpace(base, CFG_DT, tie=True, law="freeze").size == tied.size + 1
+    space = tuning.GainSpace(base, CFG_DT, tie=True, law="projection")
     assert {n.name for n in Lw.get("projection").numbers} <= set(space.fields)
     for step in (-20.0, 20.0):  # e^20: far past any optimizer step; the logistic keeps float64's margin
         theta = {f: jnp.full_like(v, step) for f, v in space.initial().items()}
@@ -734,21 +736,21 @@ def test_the_tuner_tunes_the_numbers_of_the_law_in_use():
     g0 = space.gains(space.initial())
     for f in Gn.FIELDS:
         np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)
-    freeze = T.GainSpace(base, CFG_DT, tie=True, law="freeze", freeze=Gn.PAPER_FIELDS)
+    freeze = tuning.GainSpace(base, CFG_DT, tie=True, law="freeze", freeze=Gn.PAPER_FIELDS)
     assert freeze.fields == ("r_on",)
     with pytest.raises(ValueError, match=r"law \(--law\) must be one of"):
-        T.GainSpace(base, CFG_DT, law="clamp")
+        tuning.GainSpace(base, CFG_DT, law="clamp")
 
 
 def test_the_tuner_tunes_a_schedule_from_zero_offsets():
     """`coopjax tune --schedule B`: B knots of zero offsets added to the initial gains (the
     same gains at θ = 0), 3B tuned numbers tied (σ, Γ_d, Γ_K per knot), 15B untied (126 with
     the 51 at B = 5); a tied step moves every joint of a gain alike; config.json's n_params."""
-    from coopjax import tuning as T
+    from coopjax import tuning
 
-    space = T.gain_space(T.TuneConfig(schedule=5, tie=False), CFG_DT, jnp.float64)
+    space = tuning.gain_space(tuning.TuneConfig(schedule=5, tie=False), CFG_DT, jnp.float64)
     assert space.size == 126 and "a gain schedule of 5 knots" in space.describe()
-    tied = T.gain_space(T.TuneConfig(schedule=5), CFG_DT, jnp.float64)
+    tied = tuning.gain_space(tuning.TuneConfig(schedule=5), CFG_DT, jnp.float64)
     assert tied.size == 12 + 15 and tied.initial()["schedule"].shape == (15,)
     np.testing.assert_array_equal(tied.gains(tied.initial()).schedule, np.zeros((Gn.SCHEDULE_ROWS, 5)))
     theta = tied.initial() | {"schedule": jnp.arange(15.0)}
@@ -756,8 +758,8 @@ def test_the_tuner_tunes_a_schedule_from_zero_offsets():
     np.testing.assert_array_equal(sched[0], np.arange(5.0))
     np.testing.assert_array_equal(sched[1:8], np.tile(np.arange(5.0, 10.0), (7, 1)))
     np.testing.assert_array_equal(sched[8:], np.tile(np.arange(10.0, 15.0), (7, 1)))
-    assert T.gain_space(T.TuneConfig(schedule=5, freeze=("schedule",)), CFG_DT, jnp.float64).size == 12
+    assert tuning.gain_space(tuning.TuneConfig(schedule=5, freeze=("schedule",)), CFG_DT, jnp.float64).size == 12
     with pytest.raises(ValueError, match=r"schedule \(--schedule\) must be 0 \(no schedule\) or an integer >= 2"):
-        T.TuneConfig(schedule=1)
+        tuning.TuneConfig(schedule=1)
     with pytest.raises(ValueError, match="the initial gains have a schedule of 5 knots; --schedule 3 asks for 3"):
         Gn.with_schedule(space.base, 3)

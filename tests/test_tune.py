@@ -13,10 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from coopjax import experiments as E
+from coopjax import experiments
 from coopjax import gains as Gn
 from coopjax import montecarlo as MC
-from coopjax import tuning as T
+from coopjax import tuning
 from coopjax.objective import Objective
 
 GROUP = 2         # people per compiled program (reverse mode; forward mode: `tuning.CPU_JVP_GROUP`)
@@ -28,12 +28,12 @@ FD_RTOL = 1e-4    # the loss is smooth at these θ; measured agreement ~1e-7
 
 @pytest.fixture(scope="module")
 def setup():
-    return E.paper_setup()
+    return experiments.paper_setup()
 
 
 @pytest.fixture(scope="module")
 def space():
-    return T.GainSpace(E.gain_sets()["sigma_500"], 0.01, tie=True)
+    return tuning.GainSpace(experiments.gain_sets()["sigma_500"], 0.01, tie=True)
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +48,9 @@ def people():
 
 @pytest.fixture(scope="module")
 def engines(setup, space):
-    return {m: T.Engine(setup, space, Objective(), chunk_ticks=CHUNK, mode=m, group=GROUP if m == "reverse" else None)
-            for m in T.MODES}
+    return {m: tuning.Engine(setup, space, Objective(), chunk_ticks=CHUNK, mode=m,
+                             group=GROUP if m == "reverse" else None)
+            for m in tuning.MODES}
 
 
 def _bump(theta, field, i, eps):
@@ -60,25 +61,25 @@ def _bump(theta, field, i, eps):
 
 
 def test_gain_space_starts_at_the_initial_gains_and_keeps_every_euler_factor_bounded(space):
-    base = E.gain_sets()["sigma_500"]
+    base = experiments.gain_sets()["sigma_500"]
     g0 = space.gains(space.initial())
     for f in Gn.FIELDS:
         np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)
-    assert space.size == 12 and T.GainSpace(base, 0.01).size == 51
-    frozen = T.GainSpace(base, 0.01, freeze=("gamma1", "sigma"))
+    assert space.size == 12 and tuning.GainSpace(base, 0.01).size == 51
+    frozen = tuning.GainSpace(base, 0.01, freeze=("gamma1", "sigma"))
     assert set(frozen.initial()) == {"gamma2", "gamma3", "gamma_d", "gamma_k"} and frozen.size == 51 - 13
     rng = np.random.default_rng(0)
     for scale in (1.0, 10.0, 60.0):  # any θ, however far: positive gains, factors inside the bound
         theta = {k: jnp.asarray(rng.normal(scale=scale, size=v.shape)) for k, v in space.initial().items()}
         g = space.gains(theta)
         assert all(np.all(np.asarray(getattr(g, f)) > 0) for f in Gn.FIELDS)
-        for f in T.ADAPTIVE_FIELDS:
+        for f in tuning.ADAPTIVE_FIELDS:
             rho = np.asarray(getattr(g, f)) * float(g.sigma) * 0.01
-            assert np.all(rho < T.EULER_BOUND), (scale, f, rho)
+            assert np.all(rho < tuning.EULER_BOUND), (scale, f, rho)
     with pytest.raises(ValueError, match=r"gains.gamma_d x sigma x dt = 3 must be < 1"):
-        T.GainSpace(dataclasses.replace(base, gamma_d=jnp.full(7, 0.6)), 0.01)
+        tuning.GainSpace(dataclasses.replace(base, gamma_d=jnp.full(7, 0.6)), 0.01)
     with pytest.raises(ValueError, match=r"freeze \(--freeze\) names unknown field"):
-        T.GainSpace(base, 0.01, freeze=("gamma9",))
+        tuning.GainSpace(base, 0.01, freeze=("gamma9",))
 
 
 # ------------------------------------------------------------------ the objective
@@ -139,7 +140,7 @@ def test_reverse_gradient_matches_central_differences(engines, space, people, re
 
 def test_forward_mode_equals_reverse_mode_and_windows_truncate_both_alike(engines, space, people, reverse):
     theta = space.initial()
-    assert engines["forward"].group == T.CPU_JVP_GROUP == 1  # one person per JVP program on the CPU
+    assert engines["forward"].group == tuning.CPU_JVP_GROUP == 1  # one person per JVP program on the CPU
     fwd = engines["forward"].value_and_grad(theta, people, HORIZON)
     assert fwd.loss == pytest.approx(reverse.loss, rel=1e-12)  # another program: round-off apart
     for k in theta:
@@ -193,7 +194,7 @@ def test_a_diverged_person_scored_by_its_approach_adds_the_gradient_of_its_bound
                             pulse_width=jnp.full(GROUP, 0.3), pulse_forces=jnp.stack([forces, forces], 1),
                             assist_gain=jnp.zeros(GROUP), shake_force=jnp.zeros(GROUP))
     pushed = dataclasses.replace(one, human=h)
-    approach = T.Engine(setup, space, Objective(diverged="approach"), chunk_ticks=CHUNK, group=GROUP)
+    approach = tuning.Engine(setup, space, Objective(diverged="approach"), chunk_ticks=CHUNK, group=GROUP)
     theta = space.initial()
     old = engines["reverse"].value_and_grad(theta, pushed, HORIZON)
     new = approach.value_and_grad(theta, pushed, HORIZON)
@@ -236,7 +237,7 @@ def test_the_windup_precursor_adds_the_wrench_estimates_rms_error_and_its_gradie
     terms = Objective().chunk_terms(records, jnp.arange(4) * 0.01, 0.0, 1.0)
     np.testing.assert_allclose(terms["wrench_error_sq"], np.sum((f_hat - f) ** 2, (1, 2)), rtol=1e-14)
     w = 0.05
-    engine = T.Engine(setup, space, Objective(windup=w), chunk_ticks=CHUNK, group=GROUP)
+    engine = tuning.Engine(setup, space, Objective(windup=w), chunk_ticks=CHUNK, group=GROUP)
     theta = space.initial()
     res = engine.value_and_grad(theta, people, HORIZON)
     rms = np.sqrt(res.terms["wrench_error_sq"] / HORIZON)
@@ -255,14 +256,14 @@ def test_the_windup_precursor_adds_the_wrench_estimates_rms_error_and_its_gradie
 def test_person_shares_are_masked_excluded_and_clipped():
     shares = np.array([[1.0, 0.0], [0.0, 2.0], [np.nan, 1.0], [3.0, 4.0], [np.inf, 0.0], [300.0, 400.0]])
     diverged = np.array([False, False, False, False, True, False])
-    total, norms, nonfinite = T.combine_person_gradients(shares, diverged)
+    total, norms, nonfinite = tuning.combine_person_gradients(shares, diverged)
     assert nonfinite.tolist() == [False, False, True, False, False, False]  # the diverged one is not counted
     np.testing.assert_allclose(norms, [1.0, 2.0, 0.0, 5.0, 0.0, 500.0])
     np.testing.assert_allclose(total, [304.0, 406.0])
-    clipped, _, _ = T.combine_person_gradients(shares, diverged, person_clip=2.0)  # bound 2 x median(1, 2, 5, 500)
+    clipped, _, _ = tuning.combine_person_gradients(shares, diverged, person_clip=2.0)  # bound 2 x median(1, 2, 5, 500)
     np.testing.assert_allclose(clipped, [1.0 + 3.0 + 4.2, 2.0 + 4.0 + 5.6])
     with pytest.raises(ValueError, match=r"person_clip \(--person-clip\) must be a positive number"):
-        T.Search(person_clip=0.0)
+        tuning.Search(person_clip=0.0)
 
 
 def test_per_person_theta_rows_score_each_row_with_its_own_gains(engines, space, people):
@@ -294,8 +295,8 @@ def test_the_zeroth_order_estimate_of_a_smooth_function_matches_its_gradient_wit
     x0 = rng.normal(size=5)
     true = a * np.tanh(x0) + quad @ x0
     scale, pairs = 1e-3, 4000
-    u = T.Est.directions(11, pairs, 5)
-    g0, v0 = T.Est.zeroth_order(f(x0 + scale * u), f(x0 - scale * u), u, scale)
+    u = tuning.Est.directions(11, pairs, 5)
+    g0, v0 = tuning.Est.zeroth_order(f(x0 + scale * u), f(x0 - scale * u), u, scale)
     samples = ((f(x0 + scale * u) - f(x0 - scale * u)) / (2 * scale))[:, None] * u
     se = samples.std(0, ddof=1) / np.sqrt(pairs)
     print(f"\nzeroth-order {np.round(g0, 3)}, true {np.round(true, 3)}, standard error {np.round(se, 3)}")
@@ -306,27 +307,27 @@ def test_the_zeroth_order_estimate_of_a_smooth_function_matches_its_gradient_wit
 def test_the_blend_weight_trusts_agreeing_estimates_by_their_variances_and_cuts_a_disagreeing_one():
     g0 = np.array([1.0, 0.0])
     near = np.array([1.1, 0.0])  # |ĝ1 - ĝ0| = 0.1 < 3 σ0
-    assert T.Est.blend_weight(near, 0.04, g0, 0.01) == pytest.approx(0.01 / 0.05)
+    assert tuning.Est.blend_weight(near, 0.04, g0, 0.01) == pytest.approx(0.01 / 0.05)
     far = np.array([21.0, 0.0])  # 20 apart: α = 3 · 0.1 / 20
-    assert T.Est.blend_weight(far, 0.04, g0, 0.01) == pytest.approx(3 * 0.1 / 20)
-    np.testing.assert_allclose(T.Est.blend(far, g0, 0.25), 0.25 * far + 0.75 * g0)
+    assert tuning.Est.blend_weight(far, 0.04, g0, 0.01) == pytest.approx(3 * 0.1 / 20)
+    np.testing.assert_allclose(tuning.Est.blend(far, g0, 0.25), 0.25 * far + 0.75 * g0)
     with pytest.raises(ValueError, match=r"estimator \(--estimator\) must be one of"):
-        T.Est.check_settings("second", 8, 0.05)
+        tuning.Est.check_settings("second", 8, 0.05)
     with pytest.raises(ValueError, match=r"zo_pairs \(--zo-pairs\) must be an integer >= 2"):
-        T.Est.check_settings("zeroth", 1, 0.05)
+        tuning.Est.check_settings("zeroth", 1, 0.05)
     with pytest.raises(ValueError, match=r"zo_scale \(--zo-scale\) must be a positive number"):
-        T.Est.check_settings("blend", 8, 0.0)
+        tuning.Est.check_settings("blend", 8, 0.0)
 
 
 def test_the_blend_is_the_first_order_gradient_at_alpha_1_and_the_zeroth_order_one_at_alpha_0(engines, space,
                                                                                               people, reverse):
     theta = space.initial()
     engine = engines["reverse"]
-    one = T.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4, alpha=1.0)
-    zero = T.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4, alpha=0.0)
-    zeroth = T.estimate(engine, theta, people, HORIZON, "zeroth", pairs=2, scale=0.05, seed=4)
-    first = T.estimate(engine, theta, people, HORIZON, "first")
-    free = T.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4)
+    one = tuning.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4, alpha=1.0)
+    zero = tuning.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4, alpha=0.0)
+    zeroth = tuning.estimate(engine, theta, people, HORIZON, "zeroth", pairs=2, scale=0.05, seed=4)
+    first = tuning.estimate(engine, theta, people, HORIZON, "first")
+    free = tuning.estimate(engine, theta, people, HORIZON, "blend", pairs=2, scale=0.05, seed=4)
     print(f"\nblend α {free.alpha:.3f} (V1 {free.first_var:.3g}, V0 {free.zeroth_var:.3g}, gap {free.gap:.3g})")
     for k in theta:
         np.testing.assert_allclose(one.grad[k], reverse.grad[k], rtol=1e-12, atol=0)
@@ -370,9 +371,9 @@ def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
     """σ = 500 (Euler factors Γσ dt = 0.75) is locally stable at the grasp equilibrium;
     Γ_d σ dt = 3 makes the Euler step of the d̂ leakage unstable (factor 1 - 3 = -2)."""
     person = MC.sample_scenarios(5, 1)
-    stable = E.gain_sets()["sigma_500"]
+    stable = experiments.gain_sets()["sigma_500"]
     unstable = dataclasses.replace(stable, gamma_d=jnp.full(7, 0.6))
-    (rho_stable,), (rho_unstable,) = (T.margins(setup, g, person) for g in (stable, unstable))
+    (rho_stable,), (rho_unstable,) = (tuning.margins(setup, g, person) for g in (stable, unstable))
     print(f"\nstability margin: sigma_500 {rho_stable:.5f}, Γ_d σ dt = 3: {rho_unstable:.5f}")
     assert rho_stable < 1.0 < rho_unstable
     assert Objective(margin=1.0).margin_penalty(jnp.asarray(rho_stable)) == 0.0
@@ -384,16 +385,16 @@ def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
 def _config(**kw):
     base = dict(init="sigma_500", batch=GROUP, steps=4, horizon=HORIZON * 0.01, chunk=CHUNK * 0.01, val_every=2,
                 val_n=GROUP, val_horizon=HORIZON * 0.01, lr=0.05, warmup=1, group=GROUP)
-    return T.TuneConfig.from_flat(**(base | kw))
+    return tuning.TuneConfig.from_flat(**(base | kw))
 
 
 def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     config = _config()
-    whole = T.tune(config, tmp_path / "whole", progress=False)
-    T.tune(config, tmp_path / "split", progress=False, stop_after=2)  # as if killed after two steps
-    half = json.loads(bytes(np.load(tmp_path / "split" / T.CHECKPOINT)["meta"]).decode())
+    whole = tuning.tune(config, tmp_path / "whole", progress=False)
+    tuning.tune(config, tmp_path / "split", progress=False, stop_after=2)  # as if killed after two steps
+    half = json.loads(bytes(np.load(tmp_path / "split" / tuning.CHECKPOINT)["meta"]).decode())
     assert half["step"] == 2 and not (tmp_path / "split" / "gains.json").exists()
-    resumed = T.tune(config, tmp_path / "split", resume=True, progress=False)
+    resumed = tuning.tune(config, tmp_path / "split", resume=True, progress=False)
     assert resumed.step == whole.step == config.steps + 1
     for k in whole.theta:
         np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
@@ -413,7 +414,7 @@ def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     committed = json.loads((Path(__file__).parent / "reference" / "tune_losses.json").read_text())
     np.testing.assert_allclose(losses, committed, rtol=1e-9, atol=0)
     with pytest.raises(ValueError, match="holds a tuning run already"):
-        T.tune(config, tmp_path / "whole", progress=False)
+        tuning.tune(config, tmp_path / "whole", progress=False)
 
 
 def test_a_run_out_of_time_budget_validates_where_it_stops_and_resumes(tmp_path):
@@ -423,7 +424,7 @@ def test_a_run_out_of_time_budget_validates_where_it_stops_and_resumes(tmp_path)
     left and ends as an uninterrupted run ends, history included.  The validation reports
     the stability margin of one held-out person (below 1 at σ = 500)."""
     config = _config(steps=3, val_every=3, val_margin=1)
-    stopped = T.tune(config, tmp_path / "run", progress=False, time_budget_s=0.0)
+    stopped = tuning.tune(config, tmp_path / "run", progress=False, time_budget_s=0.0)
     assert stopped.step == 1
     last = stopped.history[-1]
     assert [r["step"] for r in stopped.history] == [0, 1]
@@ -433,8 +434,8 @@ def test_a_run_out_of_time_budget_validates_where_it_stops_and_resumes(tmp_path)
     assert "# Tuning run (gradient): 1 of 3 steps" in (tmp_path / "run" / "summary.md").read_text()
     assert 0.9 < stopped.history[0]["val_margin_max"] < 1.0
     assert "val_margin_max" in (tmp_path / "run" / "summary.md").read_text()
-    resumed = T.tune(config, tmp_path / "run", resume=True, progress=False)
-    whole = T.tune(config, tmp_path / "whole", progress=False)
+    resumed = tuning.tune(config, tmp_path / "run", resume=True, progress=False)
+    whole = tuning.tune(config, tmp_path / "whole", progress=False)
     assert resumed.step == whole.step == 4
     for k in whole.theta:
         np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
@@ -479,25 +480,25 @@ def test_bad_runs_and_checkpoints_are_refused(tmp_path):
     with pytest.raises(ValueError, match=r"alpha \(--alpha\) must be in \(0, 1\]"):
         _config(alpha=0.0)
     with pytest.raises(ValueError, match=r"--init must be one of"):
-        T.initial_gains("fastest", np.float64)
+        tuning.initial_gains("fastest", np.float64)
     with pytest.raises(ValueError, match=r"window \(--window\) must be a positive multiple"):
-        T.tune(_config(window=0.07), tmp_path / "window", progress=False)  # 7 ticks, chunks of 10
-    assert not (tmp_path / "window" / T.CHECKPOINT).exists()  # refused before any work
+        tuning.tune(_config(window=0.07), tmp_path / "window", progress=False)  # 7 ticks, chunks of 10
+    assert not (tmp_path / "window" / tuning.CHECKPOINT).exists()  # refused before any work
     run = tmp_path / "run"
     run.mkdir()
-    (run / T.CHECKPOINT).write_bytes(b"not a zip file")
+    (run / tuning.CHECKPOINT).write_bytes(b"not a zip file")
     with pytest.raises(ValueError, match="is corrupt or incomplete"):
-        T.tune(_config(), run, resume=True, progress=False)
+        tuning.tune(_config(), run, resume=True, progress=False)
     with pytest.raises(ValueError, match=r"no checkpoint.npz there"):
-        T.tune(_config(), tmp_path / "nothing", resume=True, progress=False)
+        tuning.tune(_config(), tmp_path / "nothing", resume=True, progress=False)
     three = tmp_path / "three_arms.json"
     Gn.save_gains(Gn.table_i(3), three)
     with pytest.raises(ValueError, match=r"gains.gamma1 must have shape \(12,\)"):
-        T.initial_gains(str(three), np.float64)
+        tuning.initial_gains(str(three), np.float64)
     fast = tmp_path / "fast.json"
     Gn.save_gains(dataclasses.replace(Gn.table_i(2), gamma_d=jnp.full(7, 0.6)), fast)
     with pytest.raises(ValueError, match=r"gains.gamma_d x sigma x dt = 1.2 must be < 1"):
-        T.tune(_config(init=str(fast)), tmp_path / "fast", progress=False)
+        tuning.tune(_config(init=str(fast)), tmp_path / "fast", progress=False)
 
 
 OLD_CONFIGS = json.loads((Path(__file__).parent / "reference" / "old_tune_configs.json").read_text())
@@ -513,12 +514,12 @@ def test_settings_of_the_earlier_flat_forms_read_as_todays():
         old = OLD_CONFIGS[name]
         assert ("r_on" in old) == (name != "numbers") and "search" not in old and "lr" in old
         today = _config(steps=2, val_every=2, **kw)
-        assert T.TuneConfig.migrate_json(old) == today.to_json()
-        assert T.TuneConfig.from_json(old) == today
+        assert tuning.TuneConfig.migrate_json(old) == today.to_json()
+        assert tuning.TuneConfig.from_json(old) == today
     config = _config(method="cmaes", popsize=3, val_margin=1, objective="cvar", alpha=0.25, weights=(1, 2, 3, 4),
                      law="freeze", allocation="torque_weighted", numbers={"r_on": 0.7}, beyond_share=0.5)
     saved = json.loads(json.dumps(config.to_json()))
-    assert T.TuneConfig.from_json(saved) == config
+    assert tuning.TuneConfig.from_json(saved) == config
     assert saved["search"]["popsize"] == 3 and saved["validation"]["margin"] == 1
     assert saved["objective"]["aggregate"] == "cvar" and saved["objective"]["attitude"] == 2
     assert saved["variant"] == {"allocation": "torque_weighted", "law": "freeze", "effort_scale": 1.0,
@@ -532,29 +533,29 @@ def test_the_tuning_page_builds_the_parts_as_the_flags_name_them():
     (block,) = [b for b in page.split("```python\n")[1:] if "tuning.TuneConfig(" in b]
     scope = {}
     exec(block.split("```")[0], scope)
-    assert scope["config"] == T.TuneConfig.from_flat(init="table_i", steps=20, batch=8, horizon=5.0,
-                                                     allocation="torque_weighted", law="freeze", lr=0.05, warmup=1,
-                                                     window=1.0, val_every=5, val_n=16)
+    assert scope["config"] == tuning.TuneConfig.from_flat(init="table_i", steps=20, batch=8, horizon=5.0,
+                                                          allocation="torque_weighted", law="freeze", lr=0.05, warmup=1,
+                                                          window=1.0, val_every=5, val_n=16)
     with pytest.raises(ValueError, match=r"unknown tuning setting\(s\) \['learning_rate'\]; the settings are"):
-        T.TuneConfig.from_flat(learning_rate=0.1)
+        tuning.TuneConfig.from_flat(learning_rate=0.1)
 
 
 def test_a_run_written_before_the_laws_numbers_moved_resumes(tmp_path):
     """A checkpoint whose settings are of the flat form resumes as if written today."""
     config = _config(steps=2, val_every=2)
-    T.tune(config, tmp_path / "run", progress=False, stop_after=1)
-    path = tmp_path / "run" / T.CHECKPOINT
+    tuning.tune(config, tmp_path / "run", progress=False, stop_after=1)
+    path = tmp_path / "run" / tuning.CHECKPOINT
     data = dict(np.load(path))
     meta = json.loads(bytes(data["meta"]).decode())
     meta["config"] = OLD_CONFIGS["sigma"]
     data["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     np.savez(path, **data)
-    resumed = T.tune(config, tmp_path / "run", resume=True, progress=False)
+    resumed = tuning.tune(config, tmp_path / "run", resume=True, progress=False)
     assert resumed.step == 3
     with pytest.raises(ValueError, match=r"the checkpoint is of another run: variant.law \(--law\) is 'sigma' there, "
                                          r"'freeze' now \(and 1 more setting"):
-        T.tune(_config(steps=2, val_every=2, law="freeze", numbers={"r_on": 0.5}), tmp_path / "run", resume=True,
-               progress=False)
+        tuning.tune(_config(steps=2, val_every=2, law="freeze", numbers={"r_on": 0.5}), tmp_path / "run", resume=True,
+                    progress=False)
 
 
 def test_a_finished_run_is_extended_by_a_resume_with_more_steps(tmp_path):
@@ -562,10 +563,10 @@ def test_a_finished_run_is_extended_by_a_resume_with_more_steps(tmp_path):
     only validated is made, the run ends validated at the new last step and its outputs are
     rewritten; fewer steps are refused naming the setting."""
     config = _config(steps=2, val_every=2, lr=0.05)
-    first = T.tune(config, tmp_path / "run", progress=False)
+    first = tuning.tune(config, tmp_path / "run", progress=False)
     assert first.step == 3 and first.history[-1]["loss"] is None  # step 2 validated, not trained
     longer = dataclasses.replace(config, steps=4)
-    extended = T.tune(longer, tmp_path / "run", resume=True, progress=False)
+    extended = tuning.tune(longer, tmp_path / "run", resume=True, progress=False)
     assert [r["step"] for r in extended.history] == [0, 1, 2, 3, 4]
     assert all(r["loss"] is not None for r in extended.history[:4]) and extended.history[4]["loss"] is None
     assert extended.history[2]["val_loss"] == first.history[2]["val_loss"]  # the end's validation is kept
@@ -573,7 +574,7 @@ def test_a_finished_run_is_extended_by_a_resume_with_more_steps(tmp_path):
     assert "# Tuning run (gradient): 4 steps" in (tmp_path / "run" / "summary.md").read_text()
     with pytest.raises(ValueError, match=r"the run has steps 4; a resume may keep or extend it "
                                          r"\(--steps >= 4\), got 3"):
-        T.tune(dataclasses.replace(config, steps=3), tmp_path / "run", resume=True, progress=False)
+        tuning.tune(dataclasses.replace(config, steps=3), tmp_path / "run", resume=True, progress=False)
 
 
 def test_a_blended_run_records_its_estimates_its_cost_and_its_size(tmp_path):
@@ -581,7 +582,7 @@ def test_a_blended_run_records_its_estimates_its_cost_and_its_size(tmp_path):
     counts the zeroth-order candidates' scenario-seconds, and config.json names the number
     of tuned numbers and the method; the baseline refuses the setting."""
     config = _config(steps=2, val_every=2, estimator="blend", zo_pairs=2)
-    state = T.tune(config, tmp_path / "run", progress=False)
+    state = tuning.tune(config, tmp_path / "run", progress=False)
     steps = [r for r in state.history if r["loss"] is not None]
     assert len(steps) == 2 and all(0.0 <= r["alpha"] <= 1.0 and r["zeroth_var"] >= 0 for r in steps)
     per_step = (1 + 2 * 2) * GROUP * HORIZON * 0.01
@@ -595,9 +596,10 @@ def test_a_blended_run_records_its_estimates_its_cost_and_its_size(tmp_path):
 
 def test_a_checkpoint_of_another_run_is_refused(tmp_path):
     config = _config(steps=1, val_every=1)
-    T.tune(config, tmp_path / "a", progress=False, stop_after=1)
+    tuning.tune(config, tmp_path / "a", progress=False, stop_after=1)
     with pytest.raises(ValueError, match=r"the checkpoint is of another run: search.lr \(--lr\) is 0.05 there, 0.1 now"):
-        T.tune(dataclasses.replace(config, search=dataclasses.replace(config.search, lr=0.1)), tmp_path / "a", resume=True, progress=False)
+        tuning.tune(dataclasses.replace(config, search=dataclasses.replace(config.search, lr=0.1)), tmp_path / "a",
+                    resume=True, progress=False)
 
 
 @pytest.mark.slow
@@ -606,12 +608,13 @@ def test_the_margin_penalty_adds_its_value_and_gradient(setup, space, people):
     and positive with a Γ_d σ dt = 3 start, with a finite gradient (a Jacobian per person and
     its eigenvalues, differentiated: slow to compile)."""
     objective = Objective(margin=1.0)
-    term = T.margin_penalty_program(setup, space, objective, settle_ticks=20)
+    term = tuning.margin_penalty_program(setup, space, objective, settle_ticks=20)
     value, grad = term(space.initial(), people)
     assert float(value) == 0.0
-    rough = T.GainSpace(dataclasses.replace(E.gain_sets()["sigma_500"], gamma_d=jnp.full(7, 0.19)), 0.01, tie=True)
+    rough = tuning.GainSpace(dataclasses.replace(experiments.gain_sets()["sigma_500"], gamma_d=jnp.full(7, 0.19)),
+                             0.01, tie=True)
     theta = rough.initial() | {"gamma_d": jnp.asarray([30.0])}  # Γ_d σ dt -> the bound 1 (Euler factor -> 0)
-    value, grad = T.margin_penalty_program(setup, rough, objective, settle_ticks=20)(theta, people)
+    value, grad = tuning.margin_penalty_program(setup, rough, objective, settle_ticks=20)(theta, people)
     assert np.isfinite(float(value)) and all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(grad))
 
 
@@ -621,16 +624,16 @@ def test_the_cmaes_baseline_scores_its_candidates_on_the_step_people_and_resumes
     scenario-seconds count every candidate, and a killed and resumed run draws the same
     candidates as the uninterrupted one."""
     config = _config(method="cmaes", popsize=3, steps=3, val_every=1)
-    whole = T.tune(config, tmp_path / "whole", progress=False)
-    T.tune(config, tmp_path / "split", progress=False, stop_after=2)
-    resumed = T.tune(config, tmp_path / "split", resume=True, progress=False)
+    whole = tuning.tune(config, tmp_path / "whole", progress=False)
+    tuning.tune(config, tmp_path / "split", progress=False, stop_after=2)
+    resumed = tuning.tune(config, tmp_path / "split", resume=True, progress=False)
     for k in whole.theta:
         np.testing.assert_array_equal(resumed.theta[k], whole.theta[k])
     drop = lambda h: [{k: v for k, v in r.items() if k not in ("wall_s", "compile_s")} for r in h]  # noqa: E731
     assert drop(resumed.history) == drop(whole.history)
 
-    es = T.ES.CMAES(space.initial(), config.search.es_sigma, config.search.popsize, config.seed)
-    people = MC.sample_scenarios(T.training_seed(config.seed, 0), config.batch)
+    es = tuning.ES.CMAES(space.initial(), config.search.es_sigma, config.search.popsize, config.seed)
+    people = MC.sample_scenarios(tuning.training_seed(config.seed, 0), config.batch)
     alone = [engines["reverse"].value_and_grad(es.theta(x), people, HORIZON, grad=False).loss for x in es.ask(0)]
     first = whole.history[0]
     assert first["es_best"] == pytest.approx(min(alone), rel=1e-12)
@@ -663,7 +666,7 @@ def test_compile_seconds_counts_a_new_program_and_the_budget_leaves_it_out(tmp_p
     import time
     from coopjax.tuning import run as tuning_run
     monkeypatch.setattr(tuning_run, "compile_seconds", time.perf_counter)
-    state = T.tune(_config(steps=3, val_every=3), tmp_path / "run", progress=False, time_budget_s=1e-3,
-                   stop_after=2)
+    state = tuning.tune(_config(steps=3, val_every=3), tmp_path / "run", progress=False, time_budget_s=1e-3,
+                        stop_after=2)
     assert state.step == 2
     assert all(r["wall_s"] - r["compile_s"] < 0.1 for r in state.history)

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import expm
 
-from coopjax import controller as C
+from coopjax import controller
 from coopjax.gains import Gains, compositions
 from coopjax.laws.base import AdaptiveLaw, LawInputs, register
 
@@ -51,7 +51,8 @@ def least_norm_solve(a: jax.Array, b: jax.Array, rtol: float = DEFICIT_RTOL) -> 
     return v.T @ jnp.linalg.solve(v @ v.T + fill, c)
 
 
-def deficit_acceleration(terms: C.ModelTerms, meas: C.Measurements, maps, deficit: jax.Array) -> jax.Array:
+def deficit_acceleration(terms: controller.ModelTerms, meas: controller.Measurements, maps,
+                         deficit: jax.Array) -> jax.Array:
     """(S,) Δy = Λ^+ Δτ, the task acceleration the torque deficit Δτ = τ - τ_c (N,) took
     away, with Λ = `controller.task_inertia` of the allocation in use (`maps`, its
     fallback's where it fell back): the least-squares Δy of least norm (`least_norm_solve`).
@@ -60,7 +61,7 @@ def deficit_acceleration(terms: C.ModelTerms, meas: C.Measurements, maps, defici
     the internal forces, so Λ has rank 6 + N - 6n and the part of Δτ that only moves
     internal forces takes no acceleration away.  0 where the tick's singularity guard trips
     (T_L or J_R^p singular)."""
-    lam = C.task_inertia(terms, meas, maps)
+    lam = controller.task_inertia(terms, meas, maps)
     guard = terms.attitude_ok & terms.arm_ok
     dy = least_norm_solve(jnp.where(guard, lam, jnp.eye(*lam.shape, dtype=lam.dtype)), deficit)
     return jnp.where(guard, dy, 0.0)
@@ -103,7 +104,7 @@ class Augmented(AdaptiveLaw):
 
     def adaptation_error(self, inputs: LawInputs) -> jax.Array:
         eps, s = inputs.state.law_state, inputs.state
-        _, z2 = C.backstepping_errors(inputs.gains, s.e_int - eps[0], inputs.e_p - eps[1], inputs.e_d - eps[2])
+        _, z2 = controller.backstepping_errors(inputs.gains, s.e_int - eps[0], inputs.e_p - eps[1], inputs.e_d - eps[2])
         return z2
 
     def next_state(self, inputs: LawInputs) -> jax.Array:

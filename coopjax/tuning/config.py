@@ -8,7 +8,7 @@ import math
 import numpy as np
 import optax
 
-from coopjax import experiments as E
+from coopjax import experiments
 from coopjax import gains as Gn
 from coopjax import laws as Lw
 from coopjax._checks import is_integer, is_real
@@ -79,7 +79,7 @@ class Validation:
 
     every: int = 10
     n: int = 512
-    horizon: float = E.DURATION
+    horizon: float = experiments.DURATION
     seed: int = 1_000_003
     margin: int = 0
 
@@ -131,13 +131,13 @@ class TuneConfig:
     delay_ticks: int = 0
     dtype: str = "float64"
     group: int | None = None
-    variant: E.Variant = E.Variant()
+    variant: experiments.Variant = experiments.Variant()
     objective: Objective = Objective()
     search: Search = Search()
     validation: Validation = Validation()
 
     def __post_init__(self):
-        for name, kind in zip(PARTS, (E.Variant, Objective, Search, Validation)):
+        for name, kind in zip(PARTS, (experiments.Variant, Objective, Search, Validation)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"TuneConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
@@ -179,7 +179,7 @@ class TuneConfig:
         saved = cls.migrate_json(saved)
         top = {k: (tuple(v) if k == "freeze" else v) for k, v in saved.items()
                if k not in PARTS and k != "n_params"}  # config.json adds the count of tuned numbers
-        return cls(**top, variant=E.Variant.from_json(saved.get("variant", {})),
+        return cls(**top, variant=experiments.Variant.from_json(saved.get("variant", {})),
                    objective=Objective(**saved.get("objective", {})), search=Search(**saved.get("search", {})),
                    validation=Validation(**saved.get("validation", {})))
 
@@ -194,7 +194,7 @@ class TuneConfig:
             raise ValueError(f"unknown tuning setting(s) {unknown}; the settings are "
                              f"{sorted(set(flat_defaults()) - set(PARTS))}, weights and the laws' numbers")
         if "variant" not in top:
-            top["variant"] = E.Variant.from_json(parts["variant"])
+            top["variant"] = experiments.Variant.from_json(parts["variant"])
         elif parts["variant"]:
             raise ValueError(f"from_flat: give variant= or its fields {sorted(parts['variant'])}, not both")
         return cls(**top, objective=Objective(**parts["objective"]), search=Search(**parts["search"]),
@@ -234,7 +234,7 @@ PARTS = ("variant", "objective", "search", "validation")
 def flat_defaults() -> dict:
     """Every setting's default by its flat name (`FLAT`; the flags' defaults), read from the
     fields' declarations."""
-    kinds = dict(zip(PARTS, (E.Variant, Objective, Search, Validation)))
+    kinds = dict(zip(PARTS, (experiments.Variant, Objective, Search, Validation)))
     fields = {part: {f.name: f.default for f in dataclasses.fields(kind)} for part, kind in kinds.items()}
     top = {f.name: f.default for f in dataclasses.fields(TuneConfig) if f.name not in PARTS}
     return top | {flat: fields[part].get(field) for flat, (part, field) in FLAT.items()}
@@ -292,9 +292,9 @@ def _ticks(seconds: float, dt: float) -> int:
 def initial_gains(init: str, dtype) -> Gn.Gains:
     """--init: a gain set by name (`experiments.gain_names`) or a gains JSON file (two arms)."""
     try:
-        return E.named_gains(init, dtype)
+        return experiments.named_gains(init, dtype)
     except ValueError as err:
         if "--gains must be one of" in str(err):
-            raise ValueError(f"--init must be one of {E.gain_names()} or a gains .json file, "
+            raise ValueError(f"--init must be one of {experiments.gain_names()} or a gains .json file, "
                              f"got {init!r}") from None
         raise

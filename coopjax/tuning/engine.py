@@ -23,8 +23,8 @@ import optax
 from jax.flatten_util import ravel_pytree
 from jax.sharding import NamedSharding, PartitionSpec
 
-from coopjax import batch as B
-from coopjax import devices as D
+from coopjax import batch
+from coopjax import devices
 from coopjax import metrics as Mt
 from coopjax import rollout as RO
 from coopjax._pytree import split_floats
@@ -123,7 +123,7 @@ class Engine:
     use and serve every batch of the same group size, every horizon and every window.
     """
 
-    def __init__(self, setup: B.Setup, space: GainSpace, objective: Objective, chunk_ticks: int = B.CHUNK_TICKS,
+    def __init__(self, setup: batch.Setup, space: GainSpace, objective: Objective, chunk_ticks: int = batch.CHUNK_TICKS,
                  mode: str = "reverse", group: int | None = None, mesh=None, person_clip: float | None = None):
         if mode not in MODES:
             raise ValueError(f"mode (--mode) must be one of {MODES}, got {mode!r}")
@@ -133,7 +133,7 @@ class Engine:
             raise ValueError(f"chunk_ticks must be >= 1, got {chunk_ticks}")
         self.setup, self.space, self.objective, self.mode = setup, space, objective, mode
         self.chunk_ticks = chunk_ticks
-        self.mesh = D.batch_mesh() if mesh is None else mesh
+        self.mesh = devices.batch_mesh() if mesh is None else mesh
         cpu = self.mesh.devices.reshape(-1)[0].platform == "cpu"
         per_device = CPU_JVP_GROUP if mode == "forward" else CPU_GRAD_GROUP
         self.group = group if group is not None else (per_device * self.mesh.devices.size if cpu else None)
@@ -165,8 +165,8 @@ class Engine:
 
     # --- a whole batch
     def _groups(self, size):
-        return B.batch_groups(size, self.mesh, cpu_group=self.group) if self.group else \
-            ([range(size)], D.padded_size(size, self.mesh))
+        return batch.batch_groups(size, self.mesh, cpu_group=self.group) if self.group else \
+            ([range(size)], devices.padded_size(size, self.mesh))
 
     def value_and_grad(self, theta: dict, scenarios: RO.Scenario, horizon_ticks: int, window_ticks: int | None = None,
                        grad: bool = True, per_person: bool = False) -> Result:
@@ -187,13 +187,13 @@ class Engine:
         size = int(np.shape(scenarios.adaptive)[0])
         thetas = theta if per_person else jax.tree_util.tree_map(
             lambda a: np.broadcast_to(np.asarray(a), (size,) + np.shape(a)), theta)
-        study = B.Study.of(setup, scenarios, range(size))
+        study = batch.Study.of(setup, scenarios, range(size))
         loops_all = jax.tree_util.tree_map(np.asarray, initial_loops(setup.config, n_all, setup.plant, scenarios))
         groups, per = self._groups(size)
-        whole = lambda tree: D.replicate(tree, self.mesh)  # noqa: E731
+        whole = lambda tree: devices.replicate(tree, self.mesh)  # noqa: E731
         ref_d, te = whole(ref), whole(np.asarray(transient_end, t_all.dtype))
         fixed = (whole(setup.plant), whole(self.space.base))
-        spans = B.chunks(horizon_ticks, self.chunk_ticks)
+        spans = batch.chunks(horizon_ticks, self.chunk_ticks)
         spans_d = [(a, b, whole(np.arange(a, b, dtype=np.int32)), whole(t_all[a:b])) for a, b in spans]
         cut = (lambda a: a > 0 and a % window_ticks == 0) if window_ticks else (lambda a: False)
         common = dict(**self._static, plant=fixed[0], base=fixed[1], reference=ref_d, transient_end=te)
@@ -202,11 +202,11 @@ class Engine:
         flat, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: a[0], thetas))
         if forward_mode:
             basis = whole(jax.vmap(unravel)(jnp.eye(flat.size, dtype=flat.dtype)))
-            tangents = NamedSharding(self.mesh, PartitionSpec(None, D.BATCH_AXIS))  # (P, batch, ...)
+            tangents = NamedSharding(self.mesh, PartitionSpec(None, devices.BATCH_AXIS))  # (P, batch, ...)
         runs = []  # per group: (rows, θ rows, scenarios, chunk-start states, terms, tangents of the terms, final)
         for rows in groups:
-            sc, lp = B.placed_batch(study, self.mesh, rows, per, loops_all)
-            th = D.shard_batch(D.pad(B.take(thetas, rows), per), self.mesh)
+            sc, lp = batch.placed_batch(study, self.mesh, rows, per, loops_all)
+            th = devices.shard_batch(devices.pad(batch.take(thetas, rows), per), self.mesh)
             starts, terms, d_terms = [], None, None
             if forward_mode:  # (P, per, ...) placed as chunk_jvp returns them, so one program serves every chunk
                 d_floats = jax.tree_util.tree_map(
@@ -226,7 +226,7 @@ class Engine:
             runs.append((rows, th, sc, starts, terms, d_terms, lp))
 
         def host(tree, n):
-            return D.unpad(D.gather(tree), n)
+            return devices.unpad(devices.gather(tree), n)
         all_terms = {k: np.concatenate([host(r[4][k], len(r[0])) for r in runs]) for k in TERMS}
         diverged = np.concatenate([host(r[6].diverged, len(r[0])) for r in runs])
 
@@ -241,14 +241,14 @@ class Engine:
         shares, offset = [], 0  # per group: (rows, P) each person's share of the gradient
         for rows, th, sc, starts, terms, d_terms, final in runs:
             n = len(rows)
-            g_group = {k: D.pad(np.asarray(g_terms[k])[offset:offset + n], per) for k in TERMS}
+            g_group = {k: devices.pad(np.asarray(g_terms[k])[offset:offset + n], per) for k in TERMS}
             g_group = {k: np.where(np.arange(per) < n, v, 0.0).astype(v.dtype) for k, v in g_group.items()}
             offset += n
             if forward_mode:  # (P, per) tangents of the terms, weighted per person
-                share = sum(np.asarray(D.gather(d_terms[k])).T * g_group[k][:, None] for k in TERMS)
+                share = sum(np.asarray(devices.gather(d_terms[k])).T * g_group[k][:, None] for k in TERMS)
                 shares.append(share[:n])
                 continue
-            g_terms_d = D.shard_batch(g_group, self.mesh)
+            g_terms_d = devices.shard_batch(g_group, self.mesh)
             g_floats = jax.tree_util.tree_map(jnp.zeros_like, split_floats(final)[0])
             total = jax.tree_util.tree_map(jnp.zeros_like, th)
             for (a, _b, ticks, t), lp in zip(reversed(spans_d), reversed(starts)):

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import batch as B
+from coopjax import batch
 from coopjax import gains as Gn
 from coopjax import margin as Mg
 from coopjax import rollout as RO
@@ -136,7 +136,8 @@ def margin_program(config, settle_ticks, plant, gains, scenario, held):
     return Mg.stability_margin(plant, config, gains, scenario, held, settle_ticks)
 
 
-def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: int = Mg.SETTLE_TICKS) -> np.ndarray:
+def margins(setup: batch.Setup, gains: Gn.Gains, people: RO.Scenario,
+            settle_ticks: int = Mg.SETTLE_TICKS) -> np.ndarray:
     """(B,) stability margins (`coopjax.margin`) of the people at these gains, one person
     per call of one compiled program (`margin_program`; a vmapped batch of Jacobians hangs
     jaxlib 0.10.2's CPU runtime at 32 people)."""
@@ -149,7 +150,8 @@ def margins(setup: B.Setup, gains: Gn.Gains, people: RO.Scenario, settle_ticks: 
                      for i in range(n)])
 
 
-def margin_penalty_program(setup: B.Setup, space: GainSpace, objective: Objective, settle_ticks: int = Mg.SETTLE_TICKS):
+def margin_penalty_program(setup: batch.Setup, space: GainSpace, objective: Objective,
+                           settle_ticks: int = Mg.SETTLE_TICKS):
     """jit(θ, people) -> (w_margin · mean_i penalty(ρ_i), its gradient w.r.t. θ): the
     optional stability-margin term of the tuning loss (`Objective.margin`), per person at
     the grasp equilibrium (`coopjax.margin`)."""

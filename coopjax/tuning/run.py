@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from coopjax import batch as B
-from coopjax import experiments as E
+from coopjax import batch
+from coopjax import experiments
 from coopjax import gains as Gn
 from coopjax import montecarlo as MC
 from coopjax import outputs, plots
@@ -69,7 +69,7 @@ def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scen
 
 
 def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.GradientTransformation | None = None,
-         progress: bool = True, setup: B.Setup | None = None, ranges: MC.SamplerRanges | None = None,
+         progress: bool = True, setup: batch.Setup | None = None, ranges: MC.SamplerRanges | None = None,
          stop_after: int | None = None, time_budget_s: float | None = None) -> RunState:
     """Run (or, with `resume`, continue) a tuning run into `out_dir` (see the module
     docstring): after every step the checkpoint is saved; at the end `write_outputs`.
@@ -90,10 +90,10 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                          f"got {time_budget_s!r}")
     out = Path(out_dir)
     ranges = MC.SamplerRanges() if ranges is None else ranges
-    dtype = B.float_dtype(config.dtype)
+    dtype = batch.float_dtype(config.dtype)
     variant = config.variant
-    setup = setup or E.paper_setup(E.DURATION, dtype, variant=variant,
-                                   config=RO.LoopConfig(delay_ticks=config.delay_ticks))
+    setup = setup or experiments.paper_setup(experiments.DURATION, dtype, variant=variant,
+                                             config=RO.LoopConfig(delay_ticks=config.delay_ticks))
     dt = setup.config.controller.dt
     space = gain_space(config, dt, dtype)
     objective = config.objective
@@ -144,7 +144,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         if (k % val.every == 0 or k == config.steps or stopping) and row.get("val_loss") is None:
             v = validate(engine, state.theta, val_people, val_horizon)
             if val.margin:
-                radius = margins(setup, space.gains(state.theta), B.take(val_people, range(val.margin)))
+                radius = margins(setup, space.gains(state.theta), batch.take(val_people, range(val.margin)))
                 v |= {"val_margin_p50": float(np.median(radius)), "val_margin_max": float(np.max(radius))}
             scenario_s += val.n * val_horizon * dt
             row |= v
@@ -205,7 +205,7 @@ def population(config: TuneConfig, seed: int, n: int, ranges: MC.SamplerRanges, 
     parts = [MC.sample_scenarios(seed, n - n_beyond, ranges, dtype=dtype)] if n > n_beyond else []
     if n_beyond:
         parts.append(MC.sample_scenarios(beyond_seed(seed), n_beyond, MC.RANGE_PRESETS["beyond"], dtype=dtype))
-    return parts[0] if len(parts) == 1 else B.concatenate(parts)
+    return parts[0] if len(parts) == 1 else batch.concatenate(parts)
 
 
 def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:

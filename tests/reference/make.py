@@ -19,20 +19,20 @@ from pathlib import Path
 import numpy as np
 
 import coopjax  # noqa: F401  (sets the XLA CPU flag before JAX starts)
-from coopjax import batch as B
-from coopjax import experiments as E
-from coopjax import tuning as T
+from coopjax import batch
+from coopjax import experiments
+from coopjax import tuning
 
 HERE = Path(__file__).parent
 EVERY = 50
 
 
 def paper_cases() -> dict[str, np.ndarray]:
-    study = E.paper_study()
-    program = B.chunk_program(study)
+    study = experiments.paper_study()
+    program = batch.chunk_program(study)
     out = {}
-    for name, gains in E.gain_sets().items():
-        traj = B.run_study(dataclasses.replace(study, gains=gains), progress=False, program=program)
+    for name, gains in experiments.gain_sets().items():
+        traj = batch.run_study(dataclasses.replace(study, gains=gains), progress=False, program=program)
         out[f"{name}_x"] = np.asarray(traj.x)[:, ::EVERY]
         out[f"{name}_tau"] = np.asarray(traj.tau)[:, ::EVERY]
         out[f"{name}_x_final"] = np.asarray(traj.x)[:, -1]
@@ -44,7 +44,7 @@ def tune_losses() -> list[float]:
     from test_tune import _config
 
     with tempfile.TemporaryDirectory() as tmp:
-        state = T.tune(_config(), Path(tmp) / "run", progress=False)
+        state = tuning.tune(_config(), Path(tmp) / "run", progress=False)
     return [r["loss"] for r in state.history if r["loss"] is not None]
 
 

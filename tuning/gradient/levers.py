@@ -66,11 +66,11 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     import numpy as np
 
     from coopjax import bench, devices, scene
-    from coopjax import experiments as E
+    from coopjax import experiments
     from coopjax import montecarlo as MC
-    from coopjax import plant as P
+    from coopjax import plant
     from coopjax import rollout as RO
-    from coopjax import tuning as T
+    from coopjax import tuning
     from coopjax.objective import Objective
 
     c = settings_of(name, f32)
@@ -81,16 +81,16 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     devices.configure("float64")
     drawn = jax.tree_util.tree_map(np.asarray, MC.sample_scenarios(0, batch, dtype=np.float64))
     dtype = devices.configure(c["dtype"])
-    setup = E.paper_setup(E.DURATION, dtype)
+    setup = experiments.paper_setup(experiments.DURATION, dtype)
     model, _ = scene.load_scene()
     model.opt.ls_iterations = ls
-    setup = dataclasses.replace(setup, plant=P.make_plant(model),
+    setup = dataclasses.replace(setup, plant=plant.make_plant(model),
                                 config=dataclasses.replace(setup.config, checkpoint=checkpoint,
                                                            checkpoint_policy=c["policy"]))
     dt = setup.config.controller.dt
-    space = T.GainSpace(E.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
+    space = tuning.GainSpace(experiments.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
     chunk = min(chunk, ticks)
-    engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
+    engine = tuning.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
     people = jax.tree_util.tree_map(
         lambda a: jnp.asarray(a, setup.dtype) if np.issubdtype(a.dtype, np.floating) else jnp.asarray(a), drawn)
     theta = space.initial()
@@ -116,7 +116,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
             "gradient_finite": bool(all(np.all(np.isfinite(np.asarray(v))) for v in res.grad.values())),
             "diverged_share": float(res.diverged.mean())}
     # the load pose over the horizon, for the trajectory difference of a physics lever
-    study = E.paper_study(E.DURATION, setup=setup)
+    study = experiments.paper_study(experiments.DURATION, setup=setup)
     few = jax.tree_util.tree_map(lambda a: a[:ticks], study.reference)
     traj = jax.jit(jax.vmap(lambda sc: RO.rollout(setup.plant, setup.config, study.gains, sc, few)))(study.scenarios)
     out["x"] = np.asarray(traj.x).tolist()

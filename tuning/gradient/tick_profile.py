@@ -108,11 +108,11 @@ def _forward_and_vjp(f, x, repeat: int) -> dict:
 def _tuner(setup, gains, people, ticks: int, chunk: int, repeat: int) -> dict:
     """The tuner's forward value and reverse-mode gradient over `ticks` (`tuning.Engine`,
     chunks of `chunk`), each the fastest of `repeat` calls after one that compiles it."""
-    from coopjax import tuning as T
+    from coopjax import tuning
     from coopjax.objective import Objective
 
-    space = T.GainSpace(gains, setup.config.controller.dt, tie=True)
-    engine = T.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
+    space = tuning.GainSpace(gains, setup.config.controller.dt, tie=True)
+    engine = tuning.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
     theta = space.initial()
     seconds = {}
     for key, grad in (("forward", False), ("reverse", True)):
@@ -137,17 +137,17 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
 
     from coopjax import bench, devices
     from coopjax._quaternions import compact_quaternions
-    from coopjax import controller as C
-    from coopjax import experiments as E
+    from coopjax import controller
+    from coopjax import experiments
     from coopjax import montecarlo as MC
     from coopjax import plant as P
     from coopjax import rollout as RO
 
     dtype = devices.configure("float32" if f32 else "float64")
-    setup = E.paper_setup(E.DURATION, dtype)
+    setup = experiments.paper_setup(experiments.DURATION, dtype)
     plant, config, ref = setup.plant, setup.config, setup.reference
     people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
-    gains = E.gain_sets(setup.dtype)["sigma_500"]
+    gains = experiments.gain_sets(setup.dtype)["sigma_500"]
 
     # the closed loop `warm` ticks in: the states every part starts from
     def warm_up(sc):
@@ -202,7 +202,7 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
 
     def tick(a):
         state, m, model_c, adaptive = a
-        return C.controller_tick(ccfg, model_c, gains, state, m, refs, adaptive, torque_limit=limit)[:2]
+        return controller.controller_tick(ccfg, model_c, gains, state, m, refs, adaptive, torque_limit=limit)[:2]
     part("controller tick", tick, (loops.controller, meas, people.model, people.adaptive))
 
     # the tuner's chunk programs

@@ -41,15 +41,15 @@ def main(argv=None) -> int:
     jax.config.update("jax_compilation_cache_dir",
                       os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax")))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from coopjax import devices as D
-    from coopjax import experiments as E
+    from coopjax import devices
+    from coopjax import experiments
     from coopjax import montecarlo as MC
-    from coopjax import tuning as T
+    from coopjax import tuning
     from coopjax.objective import Objective
 
-    setup = E.paper_setup()
-    space = T.GainSpace(E.gain_sets(setup.dtype)["sigma_500"], setup.config.controller.dt, tie=True)
-    engine = T.Engine(setup, space, Objective(), mode="reverse", group=args.batch)
+    setup = experiments.paper_setup()
+    space = tuning.GainSpace(experiments.gain_sets(setup.dtype)["sigma_500"], setup.config.controller.dt, tie=True)
+    engine = tuning.Engine(setup, space, Objective(), mode="reverse", group=args.batch)
     theta = space.initial()
     rows = []
     for h in (float(v) for v in args.horizons.split(",")):
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
         print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"machine": D.machine_description(), "batch": args.batch, "batches": args.batches, "seed": args.seed,
+    report = {"machine": devices.machine_description(), "batch": args.batch, "batches": args.batches, "seed": args.seed,
               "dtype": setup.dtype.name, "gains": "sigma_500", "tie": True, "rows": rows}
     same = ("batch", "batches", "seed", "dtype", "gains", "tie")
     if (out / "horizon_table.json").exists():

@@ -32,23 +32,23 @@ def main(argv=None) -> int:
     jax.config.update("jax_compilation_cache_dir",
                       os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax")))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from coopjax import devices as D
-    from coopjax import experiments as E
+    from coopjax import devices
+    from coopjax import experiments
     from coopjax import montecarlo as MC
-    from coopjax import tuning as T
+    from coopjax import tuning
 
     t0 = time.perf_counter()
-    study = MC.montecarlo_study(args.n, args.seed, gains=E.named_gains(args.gains), cases=("with",))
+    study = MC.montecarlo_study(args.n, args.seed, gains=experiments.named_gains(args.gains), cases=("with",))
     metrics = MC.run_montecarlo(study, progress=False)
     diverged = np.asarray(metrics["diverged"])
-    radius = T.margins(study, study.gains, study.scenarios, settle_ticks=50)
+    radius = tuning.margins(study, study.gains, study.scenarios, settle_ticks=50)
     holds = np.asarray(study.scenarios.human.holds)
     unstable = radius > 1.0
     table = {"unstable_diverged": int(np.sum(unstable & diverged)), "unstable_bounded": int(np.sum(unstable & ~diverged)),
              "stable_diverged": int(np.sum(~unstable & diverged)), "stable_bounded": int(np.sum(~unstable & ~diverged))}
     order = np.argsort(radius)
     corr = float(np.corrcoef(radius, diverged.astype(float))[0, 1]) if radius.std() > 0 else float("nan")
-    report = {"machine": D.machine_description(), "n": args.n, "seed": args.seed, "gains": args.gains,
+    report = {"machine": devices.machine_description(), "n": args.n, "seed": args.seed, "gains": args.gains,
               "confusion": table, "radius": radius.tolist(), "diverged": diverged.tolist(), "holds": holds.tolist(),
               "radius_min": float(radius.min()), "radius_max": float(radius.max()),
               "radius_median_diverged": float(np.median(radius[diverged])) if diverged.any() else None,

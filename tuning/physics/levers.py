@@ -62,8 +62,8 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
 
     from coopjax import batch as B
     from coopjax import bench, devices, scene
-    from coopjax import experiments as E
-    from coopjax import plant as P
+    from coopjax import experiments
+    from coopjax import plant
 
     dtype_name, timestep, ls, solver, program_kind = CONFIGS[name]
     os.environ["COOPJAX_MJX_QUATERNIONS"] = "mjx" if program_kind == "mjx_quaternions" else "compact"
@@ -72,9 +72,9 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     if ls is not None:
         model.opt.ls_iterations = ls
     model.opt.solver = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}[solver]
-    setup = E.paper_setup(E.DURATION, dtype, gains=E.gain_sets(dtype)["sigma_500"])
+    setup = experiments.paper_setup(experiments.DURATION, dtype, gains=experiments.gain_sets(dtype)["sigma_500"])
     period = setup.config.controller.dt
-    setup = dataclasses.replace(setup, plant=P.make_plant(model, timestep=timestep),
+    setup = dataclasses.replace(setup, plant=plant.make_plant(model, timestep=timestep),
                                 config=dataclasses.replace(setup.config, substeps=round(period / timestep),
                                                            fuse_substeps=program_kind == "fused"))
     out = {"config": name, "dtype": dtype_name, "timestep": timestep, "substeps": setup.config.substeps,
@@ -82,7 +82,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
            "batch": batch, "ticks": ticks,
            "device": bench._device_info()}
 
-    study = E.paper_study(setup=setup)
+    study = experiments.paper_study(setup=setup)
     t0 = time.perf_counter()
     traj = B.run_study(study, progress=False)
     out["paper_cases_first_s"] = time.perf_counter() - t0

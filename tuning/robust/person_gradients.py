@@ -21,7 +21,7 @@ import numpy as np
 
 import coopjax  # noqa: F401  (sets the XLA CPU flag before JAX starts)
 from coopjax import devices
-from coopjax import experiments as E
+from coopjax import experiments
 from coopjax import montecarlo as MC
 from coopjax import rollout as RO
 from coopjax.tuning.config import TuneConfig, training_seed
@@ -31,9 +31,10 @@ from coopjax.tuning.run import gain_space, population
 
 def main(horizon: int) -> np.ndarray:
     dtype = devices.configure("float64")
-    config = TuneConfig(init="table_i", variant=E.Variant.of(allocation="torque_weighted", law="freeze"),
+    config = TuneConfig(init="table_i", variant=experiments.Variant.of(allocation="torque_weighted", law="freeze"),
                         beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
-    setup = E.paper_setup(E.DURATION, dtype, variant=config.variant, config=RO.LoopConfig(delay_ticks=1))
+    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
+                                    config=RO.LoopConfig(delay_ticks=1))
     space = gain_space(config, setup.config.controller.dt, dtype)
     engine = Engine(setup, space, config.objective, 100, "reverse")
     people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
@@ -52,9 +53,10 @@ def windows(window_ticks: list[int], horizon: int = 500, chunk: int = 10) -> Non
     import time
 
     dtype = devices.configure("float64")
-    config = TuneConfig(init="table_i", variant=E.Variant.of(allocation="torque_weighted", law="freeze"),
+    config = TuneConfig(init="table_i", variant=experiments.Variant.of(allocation="torque_weighted", law="freeze"),
                         beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
-    setup = E.paper_setup(E.DURATION, dtype, variant=config.variant, config=RO.LoopConfig(delay_ticks=1))
+    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
+                                    config=RO.LoopConfig(delay_ticks=1))
     space = gain_space(config, setup.config.controller.dt, dtype)
     engine = Engine(setup, space, config.objective, chunk, "reverse")
     people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
