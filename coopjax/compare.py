@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +63,13 @@ def _read_montecarlo(folder: Path) -> dict:
     path = folder / "montecarlo.json"
     if not path.is_file():
         raise ValueError(f"--entry {folder}: no montecarlo.json there (run `coopjax montecarlo --out {folder}`)")
-    report = json.loads(path.read_text())
+    manifest = folder / outputs.MANIFEST
+    if manifest.is_file():
+        record = outputs.read_json(manifest, "the Monte Carlo's manifest")
+        if not record.get("complete"):
+            raise ValueError(f"--entry {folder}: the Monte Carlo there is incomplete ({manifest} says complete: "
+                             f"false); finish it with `coopjax montecarlo ... --resume {folder}` first")
+    report = outputs.read_json(path, "the Monte Carlo's report")
     if "with" not in report.get("cases", {}) or "without" not in report["cases"]:
         raise ValueError(f"--entry {folder}: the Monte Carlo needs both cases, with and without the adaptive laws")
     return report

@@ -13,7 +13,6 @@ under any step.  Pure pytrees; callers jit and vmap.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import jax
@@ -191,7 +190,7 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
         if want is not None and value.shape != want:
             raise ValueError(f"gains.{f} must have shape {want}, got {value.shape}")
         if not np.all(np.isfinite(value)):
-            raise ValueError(f"gains.{f} must be finite, got {value.tolist()}")
+            raise ValueError(f"gains.{f} must be finite (a number beyond 1.8e308 reads as inf), got {value.tolist()}")
         if f == "sigma":
             if value < 0:
                 raise ValueError(f"gains.sigma must be >= 0, got {float(value)}")
@@ -207,7 +206,25 @@ def validate(gains: Gains, n_arms: int | None = None, dt: float | None = CONTROL
         raise ValueError(f"gains.gamma1 has {s} entries; allowed: S = 6 + 3n with n >= 2 arms")
     if dt is not None:
         check_euler_factors(gains, dt)
+        check_error_poles(gains, dt)
     return gains
+
+
+def check_error_poles(gains: Gains, dt: float = CONTROL_DT) -> None:
+    """Refuse feedback gains Γ1, Γ2, Γ3 whose fastest error pole (the largest |root| of
+    `error_poles`' polynomials, rad/s) is
+    not below the Nyquist rate π/dt of the control loop (314 rad/s at 100 Hz): a sampled
+    controller cannot realise a faster mode (it aliases).  The paper's Table I has 160 rad/s,
+    the tuned sets of this toolkit up to about 240."""
+    gi, gp, gd = (np.asarray(x, dtype=float) for x in compositions(gains))
+    speed = np.array([np.abs(np.roots([1.0, d, p, i])).max() if np.isfinite([i, p, d]).all() else np.inf
+                      for i, p, d in zip(gi, gp, gd)])
+    fastest = float(speed.max())
+    if not fastest < np.pi / dt:
+        axis = int(np.argmax(speed))
+        raise ValueError(f"gains: the error dynamics' fastest pole is {fastest:.4g} rad/s (axis {axis} of gamma1, "
+                         f"gamma2, gamma3), not below the control loop's Nyquist rate pi/dt = {np.pi / dt:.4g} rad/s; "
+                         "lower gamma1, gamma2 or gamma3 there")
 
 
 def check_law_numbers(numbers) -> None:
@@ -350,16 +367,9 @@ def save_gains(gains: Gains, path: str | Path, controller: dict[str, str] | None
 def read_gains_file(path: str | Path) -> dict:
     """The JSON object of a gains file, or an error naming the file and what is wrong."""
     try:
-        values = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ValueError(f"gains file {path} does not exist") from None
-    except OSError as err:
-        raise ValueError(f"gains file {path} cannot be read: {err.strerror or err}") from None
-    except json.JSONDecodeError as err:
-        raise ValueError(f"gains file {path} is not valid JSON: {err}") from err
-    if not isinstance(values, dict):
-        raise ValueError(f"gains file {path} must hold a JSON object with keys {list(FIELDS)}")
-    return values
+        return outputs.read_json(path, f"a gains file: a JSON object with keys {list(FIELDS)}")
+    except ValueError as err:
+        raise ValueError(f"gains file {err}") from None
 
 
 def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains:
@@ -373,7 +383,8 @@ def load_gains(path: str | Path, n_arms: int | None = None, dtype=None) -> Gains
 
 def load_controller(path: str | Path) -> dict[str, str]:
     """The controller a gains file records (`controller_from_dict`; {} where none)."""
+    values = read_gains_file(path)
     try:
-        return controller_from_dict(read_gains_file(path))
+        return controller_from_dict(values)
     except (TypeError, ValueError) as err:
         raise ValueError(f"gains file {path}: {err}") from None

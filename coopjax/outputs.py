@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -116,6 +117,48 @@ def strict_json(value):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
         return None
+    return value
+
+
+#: Integers of more digits than this are read as floats (a huge one becomes inf, which the
+#: fields' finiteness checks then name); Python's int parser refuses over 4300 digits anyway.
+JSON_INT_DIGITS = 18
+
+
+def _json_int(text: str):
+    return int(text) if len(text.lstrip("-")) <= JSON_INT_DIGITS else float(text)
+
+
+def parse_json(text: str, name: str):
+    """`text` as JSON, or a ValueError naming `name` (a file) and what is wrong: not JSON
+    (with the parser's line and column), or nested too deeply to parse (naming the key whose
+    value nests, where one does).  Integers too long for a float's precision read as floats
+    (`JSON_INT_DIGITS`)."""
+    try:
+        return json.loads(text, parse_int=_json_int)
+    except RecursionError:
+        key = re.search(r'"([^"\\]{1,80})"\s*:\s*[\[{](\s*[\[{]){50}', text)
+        where = f" (the value of {key.group(1)!r})" if key else ""
+        raise ValueError(f"{name} nests arrays or objects too deeply to read{where}") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{name} is not valid JSON: {err}") from None
+
+
+def read_json(path, what: str = "") -> dict:
+    """The JSON object of file `path` (`parse_json`), or a ValueError naming the file: missing,
+    unreadable, not JSON, truncated, or not an object.  `what`: what the file is for, added
+    to the message."""
+    path = Path(path)
+    suffix = f" ({what})" if what else ""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ValueError(f"{path} does not exist{suffix}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path} cannot be read: {getattr(err, 'strerror', None) or err}{suffix}") from None
+    value = parse_json(text, str(path))
+    if not isinstance(value, dict):
+        raise ValueError(f"{path} must hold a JSON object, got {type(value).__name__}{suffix}")
     return value
 
 

@@ -502,11 +502,17 @@ def load_scene(source: str | Path | mujoco.MjModel | None = None) -> tuple[mujoc
     return model, index_scene(model)
 
 
+#: The largest effort scale: 10 already leaves every torque of the paper's task unsaturated
+#: (the unsaturated reference), and limits 100 times an actuator's rating model no actuator.
+MAX_EFFORT_SCALE = 100.0
+
+
 def check_effort_scale(scale) -> float:
-    """Refuse an effort scale that is not a positive finite number (--effort-scale)."""
+    """Refuse an effort scale that is not a number in (0, `MAX_EFFORT_SCALE`] (--effort-scale)."""
     if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(scale) and scale > 0):
-        raise ValueError(f"effort_scale (--effort-scale) must be a positive finite number, got {scale!r}")
+            or not (math.isfinite(scale) and 0 < scale <= MAX_EFFORT_SCALE):
+        raise ValueError(f"effort_scale (--effort-scale) must be a number in (0, {MAX_EFFORT_SCALE:g}] (10: the "
+                         f"unsaturated reference), got {scale!r}")
     return float(scale)
 
 

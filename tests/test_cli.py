@@ -175,8 +175,9 @@ def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
      r"--allocation: invalid choice: 'weighted' \(choose from .?pinv.?, .?torque_weighted"),
     (["--law", "clamp"], r"--law: invalid choice: 'clamp' \(choose from .?sigma.?, .?freeze.?, .?projection.?, "
                          r".?augmented"),
-    (["--effort-scale", "0"], r"effort_scale \(--effort-scale\) must be a positive finite number"),
-    (["--effort-scale", "-2"], r"effort_scale \(--effort-scale\) must be a positive finite number"),
+    (["--effort-scale", "0"], r"effort_scale \(--effort-scale\) must be a number in \(0, 100\]"),
+    (["--effort-scale", "-2"], r"effort_scale \(--effort-scale\) must be a number in \(0, 100\]"),
+    (["--effort-scale", "1e308"], r"effort_scale \(--effort-scale\) must be a number in \(0, 100\]"),
     (["--law", "freeze", "--r-on", "1"], r"r_on \(--r-on\) must be in \[0, 1\)"),
     (["--law", "projection", "--d-max", "0"], r"d_max \(--d-max\) must be in \(0, inf\)"),
     (["--law", "projection", "--k-max", "-5"], r"k_max \(--k-max\) must be in \(0, inf\)"),

@@ -74,6 +74,28 @@ def test_entries_of_other_people_and_bad_entries_are_refused(tmp_path):
         compare.main_job([compare.Entry.parse(f"a={RUN / 'heldout_tuned'},{tmp_path}")], tmp_path / "o")
 
 
+def test_an_incomplete_or_truncated_monte_carlo_is_refused_naming_the_file(tmp_path, capsys):
+    """An entry whose manifest says complete: false (a killed run) is refused, pointing at
+    --resume; a truncated montecarlo.json is refused naming the file, the parser's line and
+    column, and what the file is; no traceback, nothing written."""
+    killed = tmp_path / "killed"
+    shutil.copytree(RUN / "heldout_tuned", killed)
+    manifest = json.loads((killed / "manifest.json").read_text())
+    (killed / "manifest.json").write_text(json.dumps(manifest | {"complete": False}))
+    out = tmp_path / "o"
+    assert main(["compare", "--entry", f"a={killed}", "--out", str(out)]) == 2
+    assert (f"--entry {killed}: the Monte Carlo there is incomplete ({killed / 'manifest.json'} says complete: false); "
+            f"finish it with `coopjax montecarlo ... --resume {killed}` first") in capsys.readouterr().err
+    cut = tmp_path / "cut"
+    shutil.copytree(RUN / "heldout_tuned", cut)
+    text = (cut / "montecarlo.json").read_text()
+    (cut / "montecarlo.json").write_text(text[:len(text) // 2])
+    assert main(["compare", "--entry", f"a={cut}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{cut / 'montecarlo.json'} is not valid JSON: " in err and "Traceback" not in err
+    assert not out.exists()
+
+
 def test_a_moved_folder_is_read_with_the_gains_it_recorded(tmp_path):
     """A folder that came from another machine names a gains file that is not here: its
     recorded gain_values give the gain set; without them the entry is refused by name."""

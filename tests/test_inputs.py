@@ -24,6 +24,53 @@ def test_gains_files_that_are_missing_or_not_numbers_are_refused(tmp_path):
         gains.load_gains(bad)
 
 
+def _hostile_gains_files(folder):
+    """Gains files a careless or hostile hand writes: σ as a 401-digit and a 5,000-digit
+    integer, σ nested 100,000 arrays deep, Γ2 = 1e300, a file cut short."""
+    text = json.dumps(gains.gains_to_dict(gains.table_i(2)) | {"sigma": "SIGMA"})
+    files = {}
+    for name, sigma, message in (
+            ("digits401", "9" * 401, r"gains file .*digits401.json: gains.sigma must be finite \(a number beyond "
+                                     r"1.8e308 reads as inf\)"),
+            ("digits5000", "9" * 5000, r"gains file .*digits5000.json: gains.sigma must be finite"),
+            ("deep", "[" * 100_000 + "]" * 100_000, r"gains file .*deep.json nests arrays or objects too deeply to "
+                                                    r"read \(the value of 'sigma'\)"),
+            ("cut", "500", r"gains file .*cut.json is not valid JSON: .*line 1 column 49")):
+        path = folder / f"{name}.json"
+        path.write_text(text.replace('"SIGMA"', sigma)[:49] if name == "cut" else text.replace('"SIGMA"', sigma))
+        files[path] = message
+    fast = folder / "gamma2_1e300.json"
+    fast.write_text(json.dumps(gains.gains_to_dict(gains.table_i(2)) | {"gamma2": [1e300] * 12}))
+    files[fast] = (r"gains file .*gamma2_1e300.json: gains: the error dynamics' fastest pole is [0-9.]+e\+300 rad/s "
+                   r"\(axis [0-9]+ of gamma1, gamma2, gamma3\), not below the control loop's Nyquist rate pi/dt = 314.2")
+    return files
+
+
+@pytest.mark.parametrize("command", [["montecarlo", "--n", "2", "--gains"], ["export", "--gains"], ["tune", "--init"]])
+def test_hostile_gains_files_are_refused_naming_the_file_and_the_field(tmp_path, capsys, command):
+    import re
+
+    for path, message in _hostile_gains_files(tmp_path).items():
+        out = tmp_path / "out"
+        assert cli.main([*command, str(path), "--out", str(out)]) == 2, path.name
+        err = capsys.readouterr().err
+        assert re.search(message, err), (path.name, err)
+        assert "Traceback" not in err and not out.exists()
+
+
+def test_every_committed_gain_set_is_inside_the_physical_bounds():
+    """The fastest error pole of every shipped and every tuned set here is below the Nyquist
+    rate of the 100 Hz loop (the bound `gains.check_error_poles` applies), so the bound
+    refuses no set that ran."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    files = sorted(root.glob("coopjax/gainsets/*.json")) + sorted(root.glob("tuning/**/gains.json"))
+    assert len(files) > 20
+    for path in files:
+        gains.load_gains(path, n_arms=2)
+
+
 def test_loop_counts_accept_numpy_integers_and_refuse_the_rest():
     assert RO.LoopConfig(substeps=np.int64(10)) == RO.LoopConfig()
     assert hash(RO.LoopConfig(substeps=np.int64(10))) == hash(RO.LoopConfig())

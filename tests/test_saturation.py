@@ -711,8 +711,9 @@ def test_effort_scale_raises_the_limits_the_plant_clips_to():
     np.testing.assert_allclose(np.concatenate(scaled_index.torque_limit), 10 * np.concatenate(index.torque_limit))
     assert float(model.actuator_ctrlrange[wrist, 1]) == 2.5
     assert scene.scale_effort_limits(model, index, 1.0) == (model, index)
-    for bad in (0.0, -1.0, float("inf"), float("nan"), True):
-        with pytest.raises(ValueError, match=r"effort_scale \(--effort-scale\) must be a positive finite number"):
+    assert scene.check_effort_scale(scene.MAX_EFFORT_SCALE) == 100.0
+    for bad in (0.0, -1.0, float("inf"), float("nan"), True, 100.5, 1e308):
+        with pytest.raises(ValueError, match=r"effort_scale \(--effort-scale\) must be a number in \(0, 100\]"):
             scene.check_effort_scale(bad)
 
 
