@@ -51,6 +51,7 @@ from coopjax import plant
 from coopjax import scene
 from coopjax import tuning
 from coopjax._checks import is_integer
+from coopjax._workers import watch_parent
 from coopjax.objective import Objective
 
 TIMED_CHUNKS = 3
@@ -315,7 +316,8 @@ def _worker_process(task: dict, env: dict) -> dict:
         spec.write_text(json.dumps(task))
         if task.get("xla_flags"):
             env = env | {"XLA_FLAGS": f"{env.get('XLA_FLAGS', '')} {task['xla_flags']}".strip()}
-        proc = subprocess.run([sys.executable, "-m", "coopjax.bench", str(spec), str(result)], env=env)
+        proc = subprocess.run([sys.executable, "-m", "coopjax.bench", str(spec), str(result), str(os.getpid())],
+                              env=env)
         if proc.returncode != 0 or not result.exists():
             raise RuntimeError(f"bench worker {task['task']} ({task.get('dtype')}) failed with exit code "
                                f"{proc.returncode}")
@@ -485,7 +487,8 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _main(spec_path: str, result_path: str) -> None:
+def _main(spec_path: str, result_path: str, parent_pid: str) -> None:
+    watch_parent(int(parent_pid))  # a killed bench leaves no worker computing
     task = json.loads(Path(spec_path).read_text())
     jax.config.update("jax_enable_x64", task.get("dtype") == "float64")
     if task.get("cache"):
@@ -505,4 +508,4 @@ def _main(spec_path: str, result_path: str) -> None:
 
 
 if __name__ == "__main__":
-    _main(sys.argv[1], sys.argv[2])
+    _main(sys.argv[1], sys.argv[2], sys.argv[3])

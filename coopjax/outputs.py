@@ -50,6 +50,23 @@ def output_file(path, flag: str = "--out", suffixes: tuple[str, ...] = ()) -> Pa
     return path
 
 
+#: What marks a temporary file of `atomic_path` (.NAME.tmp-XXXXXXXX.ext).
+TEMPORARY = ".tmp-"
+#: The temporaries of `atomic_path`, and those of earlier versions (.NAME.XXXXXXXX.ext).
+_TEMPORARY_NAME = re.compile(r"^\.[^.].*?(\.tmp-[A-Za-z0-9_]{8}|\.[a-z0-9_]{8})(\.[A-Za-z0-9]+)?$")
+
+
+def remove_temporaries(folder) -> list[Path]:
+    """Remove the temporary files a killed write left in `folder` and below (`atomic_path`'s
+    .NAME.tmp-XXXXXXXX.ext); called where a command claims or resumes its folder, before it
+    writes, so no write of this run is in flight.  Returns what it removed."""
+    folder = Path(folder)
+    gone = [p for p in folder.rglob(".*") if p.is_file() and _TEMPORARY_NAME.match(p.name)] if folder.is_dir() else []
+    for p in gone:
+        p.unlink(missing_ok=True)
+    return gone
+
+
 @contextlib.contextmanager
 def atomic_path(path) -> Iterator[Path]:
     """A temporary file of `path`'s folder, with its suffix (writers that pick the format by
@@ -57,7 +74,7 @@ def atomic_path(path) -> Iterator[Path]:
     removed if it raises (a kill leaves the old file or the new one, never half of one).
     The file gets the usual permissions (0666 less the umask), not mkstemp's private 0600."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}{TEMPORARY}", suffix=path.suffix)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -218,6 +235,7 @@ def claim_folder(folder, command: str, flag: str = "--out") -> Path:
     created then.  The caller writes the manifest (`write_manifest`)."""
     path = Path(folder)
     _refuse_foreign(path, _read_manifest(path), command, flag)
+    remove_temporaries(path)
     return output_dir(path, flag)
 
 
@@ -234,6 +252,7 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
         raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
     _refuse_foreign(path, old, command, flag, settings)
     folder = output_dir(path, "--resume" if resume else flag)
+    remove_temporaries(folder)
     if old is not None and not resume and not old.get("complete"):
         raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "
                          "to continue it, or clear it")

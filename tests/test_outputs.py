@@ -69,6 +69,43 @@ def test_a_kill_during_a_write_leaves_the_old_file(tmp_path, kind):
     assert path.read_bytes() != old
 
 
+def test_a_sigkill_during_a_write_leaves_a_temporary_that_the_next_claim_removes(tmp_path):
+    """SIGKILL (nothing of Python runs) in the middle of an atomic write: the old file is whole
+    and a .NAME.tmp-XXXXXXXX.ext temporary is left; claiming the folder again (a resume, a new
+    run of the same command) removes it, and the files of the run are untouched.  An earlier
+    version's .NAME.XXXXXXXX.ext goes too; other dot-files stay."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    outputs.write_json(folder / "montecarlo.json", {"n": 1})
+    outputs.write_manifest(folder, "coopjax montecarlo", {"n": 1}, complete=False)
+    writer = ("import sys, time\nfrom coopjax import outputs\n"
+              "def write(f):\n    f.write(b'{\"n\": 2')\n    f.flush()\n    time.sleep(60)\n"
+              "outputs.atomic_write(sys.argv[1], write)\n")
+    child = subprocess.Popen([sys.executable, "-c", writer, str(folder / "montecarlo.json")])
+    try:
+        for _ in range(600):
+            left = [p for p in folder.iterdir() if p.name.startswith(".montecarlo.tmp-")]
+            if left and left[0].stat().st_size:
+                break
+            time.sleep(0.05)
+        child.send_signal(signal.SIGKILL)
+        child.wait(10)
+    finally:
+        child.kill()
+    assert len(left) == 1 and left[0].exists() and re.fullmatch(r"\.montecarlo\.tmp-\w{8}\.json", left[0].name)
+    assert json.loads((folder / "montecarlo.json").read_text()) == {"n": 1}
+    (folder / ".checkpoint.k3j2h1g0.npz").write_bytes(b"")  # an earlier version's temporary
+    (folder / ".keep").write_text("mine")
+    outputs.claim_run_folder(folder, "coopjax montecarlo", {"n": 1}, resume=True)
+    assert sorted(p.name for p in folder.iterdir()) == [".keep", "manifest.json", "montecarlo.json"]
+    assert json.loads((folder / "montecarlo.json").read_text()) == {"n": 1}
+
+
 def test_no_command_writes_a_result_file_in_place():
     """Every file a command leaves is written through `outputs` (atomic): no direct savefig,
     np.savez, imwrite or write_text elsewhere in the package."""

@@ -114,6 +114,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     if resume:
         if out.is_dir():  # a missing --resume folder is refused by load_checkpoint, and not created
             outputs.output_dir(out, "--resume")
+            outputs.remove_temporaries(out)
         state = load_checkpoint(out, config, theta0, opt0)
     else:
         if (out / CHECKPOINT).exists():
