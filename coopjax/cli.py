@@ -168,7 +168,9 @@ def cmd_experiments(args) -> int:
 
 def cmd_montecarlo(args) -> int:
     variant = _controller(args, args.gains)
-    dtype = devices.configure(_precision(args), cache=not args.no_cache, distributed=args.distributed)
+    dtype = devices.configure(_precision(args), cache=not args.no_cache, distributed=args.distributed,
+                              coordinator=args.coordinator, num_processes=args.num_processes,
+                              process_id=args.process_id)
     cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
     print(f"machine: {devices.machine_description()}")
     print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
@@ -376,7 +378,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control ticks (10 ms) between a measurement and its torque reaching the motors (default 0)")
     p.add_argument("--out", default="montecarlo_out", help="output folder (default: montecarlo_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the killed run in DIR (same settings)")
-    p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first (several hosts)")
+    p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first (several hosts; "
+                   "the cluster's settings where JAX detects them, else the three flags below)")
+    p.add_argument("--coordinator", metavar="HOST:PORT", help="with --distributed: process 0's address")
+    p.add_argument("--num-processes", type=int, help="with --distributed: how many processes run the job")
+    p.add_argument("--process-id", type=int, help="with --distributed: this process's index, 0 .. N-1")
     p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("bench", help="closed-loop throughput and gradient cost vs MuJoCo C + NumPy",

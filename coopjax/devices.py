@@ -26,13 +26,25 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 BATCH_AXIS = "batch"
 
 
-def configure(dtype="float64", cache: bool = True, distributed: bool = False) -> np.dtype:
+def configure(dtype="float64", cache: bool = True, distributed: bool = False, coordinator: str | None = None,
+              num_processes: int | None = None, process_id: int | None = None) -> np.dtype:
     """Process settings, before any array exists (the CLI's commands and the notebooks
-    start here): jax.distributed (when asked), the precision (MJX computes in JAX's default
-    float: float64 turns on jax_enable_x64) and the persistent compile cache
-    (`enable_cache`).  Returns the dtype."""
+    start here): jax.distributed (when asked: the cluster's own settings where JAX detects
+    them, e.g. under SLURM, or `coordinator` "HOST:PORT", `num_processes` and this process's
+    `process_id`; CPU collectives through gloo, so CPU hosts can gather), the precision
+    (MJX computes in JAX's default float: float64 turns on jax_enable_x64) and the
+    persistent compile cache (`enable_cache`).  Returns the dtype."""
+    explicit = (coordinator, num_processes, process_id)
+    if any(v is not None for v in explicit):
+        if not distributed or any(v is None for v in explicit):
+            raise ValueError("--coordinator, --num-processes and --process-id go together, with --distributed")
+        if not (isinstance(num_processes, int) and num_processes >= 1 and isinstance(process_id, int)
+                and 0 <= process_id < num_processes):
+            raise ValueError(f"--process-id must be in [0, --num-processes), got {process_id} of {num_processes}")
     if distributed:
-        jax.distributed.initialize()
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                                   process_id=process_id)
     dtype = np.dtype(dtype)
     if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
         raise ValueError(f"dtype must be float32 or float64, got {dtype}")

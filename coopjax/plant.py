@@ -113,8 +113,9 @@ def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, effort_scale: fl
     model.opt.timestep = timestep
     if model.opt.iterations != 1:
         raise ValueError(f"option iterations must be 1 for differentiable steps, scene has {model.opt.iterations}")
-    mx = mjx.put_model(model)
-    return Plant(model=mx, data=mjx.make_data(mx), index=index)
+    device = jax.local_devices()[0]  # on one of several hosts, device 0 is another host's
+    mx = mjx.put_model(model, device=device)
+    return Plant(model=mx, data=mjx.make_data(mx, device=device), index=index)
 
 
 def initial_state(plant: Plant, key: int | None = None) -> PlantState:

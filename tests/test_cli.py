@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from coopjax import cli, scene, tuning
+from coopjax import cli, montecarlo, scene, tuning
 from coopjax import experiments as E
 from coopjax import gains as Gn
 
@@ -334,3 +334,32 @@ def test_the_main_job_splits_its_scenarios_over_the_cores_before_jax_starts():
     out = subprocess.run([sys.executable, "-c", code.format(n=6)], capture_output=True, text=True, env=env,
                          timeout=300, check=True).stdout.split()
     assert int(out[1]) == 1
+
+
+def test_a_two_process_distributed_run_gives_the_one_process_statistics(tmp_path):
+    """`coopjax montecarlo --distributed` as two processes on this CPU (JAX's coordinator on
+    localhost, gloo collectives): each process runs its half of the people on its own device,
+    the first writes the folder, the second writes nothing, and the statistics equal a
+    one-process run's to 1e-12."""
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    common = ["--n", "2", "--duration", "0.5", "--cases", "with", "--quiet", "--distributed",
+              "--coordinator", f"localhost:{port}", "--num-processes", "2"]
+    runs = [subprocess.Popen([sys.executable, "-m", "coopjax.cli", "montecarlo", *common, "--process-id", str(i),
+                              "--out", str(tmp_path / f"host{i}")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             text=True) for i in (0, 1)]
+    logs = [r.communicate(timeout=600)[0] for r in runs]
+    assert [r.returncode for r in runs] == [0, 0], logs
+    assert "on 2 devices (cpu: cpu) on 2 hosts" in logs[0]
+    assert not (tmp_path / "host1").exists()
+    two = json.loads((tmp_path / "host0" / "montecarlo.json").read_text())
+    one = montecarlo.main_job(n=2, duration=0.5, cases=("with",), out_dir=tmp_path / "one", progress=False)
+    for stat in ("steady_attitude_rad", "steady_position_m"):
+        for k, v in one["cases"]["with"][stat].items():
+            if isinstance(v, float):
+                assert two["cases"]["with"][stat][k] == pytest.approx(v, rel=1e-12, abs=1e-15), (stat, k)
