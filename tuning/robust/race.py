@@ -6,6 +6,9 @@ the best held-out validation loss and its attitude statistics, and each gradient
 loss relative to CMA-ES's at the same size) and race.png (`coopjax.plots.tuners_against_cost`: validation
 loss against scenario-seconds and against search time).
 
+The race on people inside the training ranges (`run.sh inside127`) has its own table and
+figure, race_inside.md and race_inside.png: its validation people are another population.
+
     python tuning/robust/race.py [DIR]      (default tuning/robust)
 """
 
@@ -33,11 +36,34 @@ def best_row(history: list[dict]) -> dict:
     return min(validated, key=lambda r: r["val_loss"])
 
 
-def sizes(folder: Path) -> list[int]:
-    """The sizes N with both gradient_N/ and cmaes_N/ finished."""
+def sizes(folder: Path, population: str = "") -> list[int]:
+    """The sizes N with both gradient_N{population}/ and cmaes_N{population}/ finished."""
     found = {int(p.name.split("_")[1]) for p in folder.glob("*_*") if p.is_dir() and p.name.split("_")[1].isdigit()}
     return sorted(n for n in found
-                  if all((folder / f"{t}_{n}" / "history.csv").exists() for t in ("gradient", "cmaes")))
+                  if all((folder / f"{t}_{n}{population}" / "history.csv").exists() for t in ("gradient", "cmaes")))
+
+
+def inside(folder: Path) -> str:
+    """The race on people inside the training ranges (`run.sh inside127`: gradient_N_inside/,
+    cmaes_N_inside/): race_inside.md and race_inside.png."""
+    lines = ["| numbers | tuner | search (s) | steps | scenario-seconds | compile (s) | best validation loss (step) "
+             "| validation attitude median / CVaR10 (mrad) | loss against CMA-ES's |", "|" + " --- |" * 9]
+    runs = {}
+    for n in sizes(folder, "_inside"):
+        cmaes = best_row(read_history(folder / f"cmaes_{n}_inside"))["val_loss"]
+        for tuner in ("gradient", "cmaes"):
+            history = read_history(folder / f"{tuner}_{n}_inside")
+            runs[f"{tuner}, {n} numbers"] = history
+            last, b = history[-1], best_row(history)
+            ratio = "" if tuner == "cmaes" else f"{100 * (b['val_loss'] / cmaes - 1):+.1f}%"
+            lines.append(f"| {n} | {tuner} | {last['wall_s'] - (last['compile_s'] or 0):.0f} | {int(last['step'])} | "
+                         f"{last['scenario_seconds']:,.0f} | {last['compile_s'] or 0:.0f} | {b['val_loss']:.4f} "
+                         f"({int(b['step'])}) | {1e3 * b['val_att_p50']:.1f} / {1e3 * b['val_att_cvar10']:.1f} | "
+                         f"{ratio} |")
+    plots.tuners_against_cost(runs, folder / "race_inside.png")
+    text = "\n".join(lines) + "\n"
+    (folder / "race_inside.md").write_text(text)
+    return text
 
 
 def main(folder: Path) -> str:
@@ -67,4 +93,6 @@ def main(folder: Path) -> str:
 
 
 if __name__ == "__main__":
-    print(main(Path(sys.argv[1] if len(sys.argv) > 1 else "tuning/robust")))
+    here = Path(sys.argv[1] if len(sys.argv) > 1 else "tuning/robust")
+    print(main(here))
+    print(inside(here))
