@@ -223,6 +223,7 @@ def cmd_compare(args) -> int:
 def cmd_export(args) -> int:
     from coopjax import export
 
+    export.claim_export_folder(args.out, force=args.force)  # refused now, not after the compile
     variant = _controller(args, args.gains)
     devices.configure("float64", cache=not args.no_cache)
     gains = variant.apply(experiments.named_gains(args.gains, np.float64))
@@ -230,7 +231,8 @@ def cmd_export(args) -> int:
     limit = index.robot_torque_limit * variant.effort_scale
     config = variant.loop_config().controller
     folder = export.export_tick(args.out, gains, config, torque_limit=limit, adaptive=args.adaptive == "with",
-                                settings={"effort_scale": variant.effort_scale, "gains_source": args.gains})
+                                settings={"effort_scale": variant.effort_scale, "gains_source": args.gains},
+                                force=args.force)
     manifest = json.loads((folder / "manifest.json").read_text())
     sizes = manifest["sizes"]
     print(f"wrote {folder}: the tick of {sizes['n_arms']} arms ({sizes['joints']} joints) at "
@@ -429,6 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adaptive", choices=("with", "without"), default="with",
                    help="with (default) or without the adaptive laws (d̂ and K̂ kept at their priors)")
     p.add_argument("--out", default="export_out", help="output folder (default: export_out)")
+    p.add_argument("--force", action="store_true", help="replace the export already in --out (never another "
+                   "command's run), atomically")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("sil", help="software in the loop: an exported tick on MuJoCo C, with its latency",

@@ -22,7 +22,10 @@ library's tick computes (tested to 1e-12) and the hashes guard what it runs with
 from __future__ import annotations
 
 import dataclasses
+import os
 import platform
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -156,10 +159,73 @@ def tick_program(config: controller.ControllerConfig, model: controller.Controll
     return TickProgram(function=tick, parameters=parameters, inputs=inputs, outputs=outs, parameter_vector=vector)
 
 
+def claim_export_folder(out_dir, force: bool = False, flag: str = "--out") -> Path:
+    """Check that `out_dir` may receive an export, before any work: a new or empty folder, or
+    (with `force`) an earlier export.  Another command's run folder, files of something else,
+    and an export without `force` are refused, naming them; nothing is created."""
+    folder = Path(out_dir)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{flag} {folder} is a file, not a folder: name a folder")
+    entries = sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) if folder.is_dir() else []
+    if entries:
+        try:
+            manifest = outputs.read_json(folder / deploy.MANIFEST) if deploy.MANIFEST in entries else {}
+        except ValueError:
+            manifest = {}
+        if manifest.get("format") == deploy.FORMAT:
+            if not force:
+                raise ValueError(f"{flag} {folder} holds an export already (made {manifest.get('created')}): pass "
+                                 "--force to replace it, or name another folder")
+        elif manifest.get("command"):
+            raise ValueError(f"{flag} {folder} holds the files of another run ({manifest['command']!r}): an export "
+                             "never writes over one; name an empty or new folder")
+        else:
+            raise ValueError(f"{flag} {folder} holds files of something else ({', '.join(entries[:6])}"
+                             f"{', ...' if len(entries) > 6 else ''}): name an empty or new folder")
+    outputs.output_dir(folder.parent if str(folder.parent) else Path("."), flag=f"{flag} {folder}: its folder")
+    return folder
+
+
+def _replace_folder(new: Path, folder: Path) -> None:
+    """Put the finished folder `new` (a sibling) in the place of `folder`: a rename where there
+    is none; else an atomic exchange (Linux renameat2 RENAME_EXCHANGE) and the old one removed,
+    or, where the exchange is not offered, two renames (the old folder kept beside until the
+    second is done)."""
+    if not folder.exists():
+        os.rename(new, folder)
+        return
+    if _exchange(new, folder):
+        shutil.rmtree(new)
+        return
+    old = folder.with_name(f".{folder.name}{outputs.TEMPORARY}old")
+    shutil.rmtree(old, ignore_errors=True)
+    os.rename(folder, old)
+    os.rename(new, folder)
+    shutil.rmtree(old)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux renameat2 with RENAME_EXCHANGE); False where not offered."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except AttributeError:
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
 def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | None = None,
                 model: controller.ControllerModel | None = None, torque_limit=None, adaptive: bool = True,
-                settings: dict | None = None) -> Path:
+                settings: dict | None = None, force: bool = False) -> Path:
     """Write the export folder of one tick (module docstring) into `out_dir` and return it.
+    The folder must be new or empty, or hold an earlier export and `force` be given
+    (`claim_export_folder`); the export is written into a sibling folder and renamed into
+    place when whole, so a kill leaves the earlier export (or none), never a mixture.
 
     config: the tick's static settings (default `ControllerConfig()`: 100 Hz, the paper's
     allocation and law).  model: what the tick knows of the load and grasp (default
@@ -168,6 +234,7 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
     more entries for the manifest's settings (e.g. the effort scale)."""
     if jax.dtypes.canonicalize_dtype(np.float64) != np.float64:
         raise RuntimeError("exporting the tick needs float64: call coopjax.configure('float64') first")
+    target = claim_export_folder(out_dir, force)
     config = config or controller.ControllerConfig()
     model = model or controller.paper_model()
     if torque_limit is None:
@@ -179,8 +246,9 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
 
     exported = export.export(jax.jit(program.function), platforms=("cpu",))(*program.arguments())
 
-    folder = outputs.output_dir(out_dir)
-    (folder / deploy.MANIFEST).unlink(missing_ok=True)  # a folder without its manifest is no export until done
+    for stale in target.parent.glob(f".{target.name}{outputs.TEMPORARY}*"):  # what a killed export left
+        shutil.rmtree(stale, ignore_errors=True)
+    folder = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{outputs.TEMPORARY}"))
     pars = deploy.unflatten(program.parameter_vector, program.parameters)
     outputs.atomic_write(folder / deploy.PROGRAM, lambda f: f.write(exported.serialize()))
     outputs.write_json(folder / deploy.GAINS, {k: np.asarray(v).tolist() for k, v in pars["gains"].items()})
@@ -210,4 +278,12 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
         "references": REFERENCE_DOCS,
     }
     outputs.write_json(folder / deploy.MANIFEST, manifest)
-    return folder
+    os.chmod(folder, 0o777 & ~_umask())  # mkdtemp's is 0700
+    _replace_folder(folder, target)
+    return target
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

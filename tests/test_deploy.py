@@ -226,3 +226,74 @@ def test_sil_pins_itself_to_a_core_before_jax_starts(paper_export, tmp_path):
         deploy.pin_to_core(10_000)
     with pytest.raises(RuntimeError, match="before JAX starts its backends"):
         deploy.pin_to_core(min(os.sched_getaffinity(0)))
+
+
+def test_export_never_writes_over_another_run_and_replaces_an_export_only_with_force(tmp_path, paper_export, capsys):
+    """`coopjax export --out` over a finished Monte Carlo run or a tuning run is refused before
+    any work and leaves their files as they were; over an export it is refused without
+    --force; with --force it replaces the export whole (the new one loads, nothing of the
+    old one is left beside it)."""
+    from coopjax import outputs
+
+    mc = tmp_path / "mc"
+    mc.mkdir()
+    outputs.write_json(mc / "montecarlo.json", {"n_people": 2})
+    outputs.write_manifest(mc, "coopjax montecarlo", {"n": 2}, complete=True, files=[mc / "montecarlo.json"])
+    tuned = tmp_path / "tuned"
+    tuned.mkdir()
+    Gn.save_gains(Gn.table_i(2), tuned / "gains.json")
+    outputs.write_manifest(tuned, "coopjax tune", {}, complete=True)
+    before = {p: p.read_bytes() for folder in (mc, tuned) for p in folder.iterdir()}
+    for folder, command in ((mc, "coopjax montecarlo"), (tuned, "coopjax tune")):
+        for force in ([], ["--force"]):
+            assert cli.main(["export", "--out", str(folder), *force]) == 2
+            assert (f"--out {folder} holds the files of another run ({command!r}): an export never writes over "
+                    "one") in capsys.readouterr().err
+    assert {p: p.read_bytes() for folder in (mc, tuned) for p in folder.iterdir()} == before
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "todo.txt").write_text("mine")
+    assert cli.main(["export", "--out", str(other), "--force"]) == 2
+    assert "holds files of something else (todo.txt)" in capsys.readouterr().err
+
+    ours = tmp_path / "ours"
+    shutil.copytree(paper_export, ours)
+    made = json.loads((ours / "manifest.json").read_text())["created"]
+    assert cli.main(["export", "--out", str(ours)]) == 2
+    assert f"--out {ours} holds an export already (made {made}): pass --force" in capsys.readouterr().err
+    assert cli.main(["export", "--gains", "table_i", "--out", str(ours), "--force"]) == 0
+    assert json.loads((ours / "manifest.json").read_text())["settings"]["gains_source"] == "table_i"
+    assert deploy.load(ours).settings["gains_source"] == "table_i"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+def test_a_kill_mid_export_leaves_the_earlier_export_whole(tmp_path, paper_export):
+    """SIGKILL of `coopjax export --force` with its new folder written beside the old one and
+    not yet renamed into place: the earlier export is untouched and loads; the next export
+    clears the left sibling."""
+    import signal
+    import time
+
+    ours = tmp_path / "ours"
+    shutil.copytree(paper_export, ours)
+    before = {p.name: p.read_bytes() for p in ours.iterdir()}
+    # the export stopped where a kill hurts most: its new folder whole beside the old, not yet renamed
+    held = ("import sys, time\nfrom coopjax import cli, export\n"
+            "export._replace_folder = lambda new, folder: time.sleep(600)\nsys.exit(cli.main(sys.argv[1:]))\n")
+    run = subprocess.Popen([sys.executable, "-c", held, "export", "--gains", "table_i", "--out", str(ours), "--force"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(6000):
+            if any((p / "manifest.json").exists() for p in tmp_path.glob(".ours.tmp-*")) or run.poll() is not None:
+                break
+            time.sleep(0.05)
+        run.send_signal(signal.SIGKILL)
+        run.wait(10)
+    finally:
+        run.kill()
+    assert list(tmp_path.glob(".ours.tmp-*")), "the kill came after the export finished"
+    assert {p.name: p.read_bytes() for p in ours.iterdir()} == before
+    deploy.load(ours)
+    export.export_tick(ours, experiments.gain_sets()["table_i"], force=True)
+    assert not list(tmp_path.glob(".ours.tmp-*"))
+    deploy.load(ours)
