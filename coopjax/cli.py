@@ -223,8 +223,8 @@ def cmd_compare(args) -> int:
 def cmd_export(args) -> int:
     from coopjax import export
 
-    export.claim_export_folder(args.out, force=args.force)  # refused now, not after the compile
     variant = _controller(args, args.gains)
+    export.claim_export_folder(args.out, force=args.force)  # refused now, not after the compile
     devices.configure("float64", cache=not args.no_cache)
     gains = variant.apply(experiments.named_gains(args.gains, np.float64))
     _, index = scene.load_scene()

@@ -15,15 +15,19 @@ measurements, references and state are mappings of field name to array (float64,
 scenario: no batch axis); their fields, shapes, frames and units are in the export's
 manifest (``controller.fields``) and in ``docs/deploy.md``.  Every call checks that each
 field is there with its shape and finite before the tick runs, naming the field that is
-not.  The tick returns the joint torques τ (N,) to command, the next controller state and
-the diagnostics (``ok`` False: the law could not run and τ is the static hold).
+not.  The tick returns the joint torques τ (N,) to command, never beyond the effort limits
+the export was built with (the tick's own command is in the diagnostics beside it), the
+next controller state and the diagnostics (``ok`` False: the law could not run and τ is the
+static hold).
 
 The program takes two flat float64 vectors, the parameters (gains, the load and grasp
 constants, the effort limits) and the inputs (measurements, references, state), and
 returns one (torque, next state, diagnostics); the manifest's layout names each field's
-slice, so the program can be driven from any language that runs StableHLO.  `load` checks
-the files against the manifest's hashes, the program's shapes against the layout and the
-jax versions before it compiles anything.
+slice, so the program can be driven from any language that runs StableHLO.  `load` checks,
+before it compiles anything, the manifest's digest over the whole bundle, the files against
+the manifest's hashes, the layout (contiguous, in order, the torque first), the program's
+shapes against it, the gains and constants against the checks every command applies, and
+the jax versions.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ import jax
 import numpy as np
 
 #: The layout of an export folder this module reads (`coopjax.export` writes it).
-FORMAT = "coopjax-controller-tick/1"
+FORMAT = "coopjax-controller-tick/2"
 MANIFEST = "manifest.json"
 PROGRAM = "tick.jax"
 GAINS = "gains.json"
@@ -91,11 +95,6 @@ def unflatten(vector, layout: tuple[Field, ...]) -> dict[str, dict]:
     return out
 
 
-def _layout_from_json(entries) -> tuple[Field, ...]:
-    return tuple(Field(e["group"], e["name"], tuple(e["shape"]), int(e["start"]), int(e["stop"]), bool(e["flag"]))
-                 for e in entries)
-
-
 def layout_to_json(layout: tuple[Field, ...]) -> list[dict]:
     return [{"group": f.group, "name": f.name, "shape": list(f.shape), "start": f.start, "stop": f.stop,
              "flag": f.flag} for f in layout]
@@ -103,6 +102,13 @@ def layout_to_json(layout: tuple[Field, ...]) -> list[dict]:
 
 def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def bundle_digest(manifest: Mapping) -> str:
+    """The sha256 of the manifest's canonical JSON, its "digest" left out: with the files'
+    hashes inside it, one digest over the whole bundle (layout, period, settings, sizes)."""
+    body = {k: v for k, v in manifest.items() if k != "digest"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
 
 
 def _version_tuple(text: str) -> tuple[int, ...]:
@@ -143,6 +149,7 @@ class Controller:
         self._groups = {g: [f for f in self._inputs if f.group == g] for g in INPUT_GROUPS}
         self._flags = [f.name for f in self._outputs if f.flag]
         self._constants = unflatten(parameters, layouts["parameters"])["constants"]
+        self._torque_limit = np.asarray(self._constants["torque_limit"], dtype=float)
         self._parameters = jax.device_put(parameters)
         self._call = jax.jit(exported.call)
         self._buffer = np.zeros(self._input_size)
@@ -179,9 +186,13 @@ class Controller:
                     value = values[f.name]
                 except KeyError:
                     raise _fields_differ(group, values, fields) from None
-                if np.shape(value) != f.shape:
-                    raise ValueError(f"{group}.{f.name} must have shape {f.shape}, got {np.shape(value)}")
-                buf[f.start:f.stop] = np.ravel(value)
+                array = np.asarray(value)
+                if array.dtype.kind not in "fiu":  # a bool, complex, string or object array is no measurement
+                    raise ValueError(f"{group}.{f.name} must hold real numbers (float or int), got dtype "
+                                     f"{array.dtype}")
+                if array.shape != f.shape:
+                    raise ValueError(f"{group}.{f.name} must have shape {f.shape}, got {array.shape}")
+                buf[f.start:f.stop] = np.ravel(array)
         if not np.isfinite(buf).all():
             bad = int(np.flatnonzero(~np.isfinite(buf))[0])
             f = next(f for f in self._inputs if f.start <= bad < f.stop)
@@ -192,13 +203,25 @@ class Controller:
 
     def __call__(self, measurements: Mapping, references: Mapping, state: Mapping) -> Tick:
         """One control tick: (measurements, references, state) -> `Tick`.  Refuses a field
-        that is missing, of the wrong shape or not finite before the tick runs."""
+        that is missing, of the wrong shape, not of real numbers or not finite before the
+        tick runs.  The torque returned never exceeds the effort limits τ_max the export was
+        built with: the tick's own torque is clipped to ±τ_max and returned beside it as
+        ``diagnostics["commanded_torque"]``, with ``diagnostics["torque_clipped"]`` True
+        where any joint was clipped (a non-finite command gives zero there and ``ok``
+        False)."""
         out = np.asarray(self._call(self._parameters, self.pack(measurements, references, state)))
         parts = unflatten(out, self._outputs)
         diagnostics = parts["diagnostics"]
         for name in self._flags:
             diagnostics[name] = bool(diagnostics[name])
-        return Tick(parts["torque"]["torque"], parts["state"], diagnostics)
+        commanded = parts["torque"]["torque"]
+        limit = self._torque_limit
+        torque = np.clip(np.nan_to_num(commanded, nan=0.0, posinf=0.0, neginf=0.0), -limit, limit)
+        diagnostics["commanded_torque"] = commanded
+        diagnostics["torque_clipped"] = bool(np.any(torque != commanded))
+        if not np.all(np.isfinite(commanded)):
+            diagnostics["ok"] = False
+        return Tick(torque, parts["state"], diagnostics)
 
 
 def _fields_differ(group: str, values: Mapping, fields: list[Field]) -> ValueError:
@@ -238,15 +261,130 @@ def _read_json(path: Path, what: str) -> dict:
     return value
 
 
-def _parameter_vector(folder: Path, layout: tuple[Field, ...]) -> np.ndarray:
+#: What each key of a manifest must be (`_check_manifest`).
+_MANIFEST_KEYS = {"format": str, "digest": str, "files": dict, "versions": dict, "parameters": list, "inputs": list,
+                  "outputs": list, "period_s": float, "settings": dict, "sizes": dict, "numbers": dict}
+
+
+def _check_manifest(manifest: dict, path: Path) -> None:
+    """Every key the loader reads is there and of its kind, naming the first that is not."""
+    for key, kind in _MANIFEST_KEYS.items():
+        value = manifest.get(key)
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+              if kind is float else isinstance(value, kind))
+        if not ok:
+            raise ExportError(f"{path}: {key!r} must be a JSON {'number' if kind is float else kind.__name__}"
+                              f"{' (missing)' if key not in manifest else f', got {type(value).__name__}'}")
+    if not 0.0 < manifest["period_s"] <= 1.0:
+        raise ExportError(f"{path}: period_s must be in (0, 1] s, got {manifest['period_s']}")
+    for key in ("n_arms", "joints", "S"):
+        value = manifest["sizes"].get(key)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ExportError(f"{path}: sizes.{key} must be a positive integer, got {value!r}")
+    if not all(isinstance(v, str) for v in manifest["files"].values()):
+        raise ExportError(f"{path}: files must map each file to its sha256 (a string)")
+
+
+def _layout(entries: list, key: str, groups: tuple[str, ...], path: Path) -> tuple[Field, ...]:
+    """The layout `entries` of manifest[key], checked: every entry an object of group, name,
+    shape, start, stop and flag of their kinds; the groups in the order `groups`; the
+    slices contiguous from 0, each as long as its shape."""
+    out, start, order = [], 0, []
+    for i, e in enumerate(entries):
+        where = f"{path}: {key}[{i}]"
+        if not isinstance(e, dict) or set(e) != {"group", "name", "shape", "start", "stop", "flag"}:
+            raise ExportError(f"{where} must be an object with keys group, name, shape, start, stop, flag")
+        if e["group"] not in groups or not isinstance(e["name"], str) or not isinstance(e["flag"], bool):
+            raise ExportError(f"{where}: group must be one of {list(groups)}, name a string, flag true or false; "
+                              f"got {e['group']!r}, {e['name']!r}, {e['flag']!r}")
+        shape = e["shape"]
+        if not (isinstance(shape, list) and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                                                for s in shape)):
+            raise ExportError(f"{where} ({e['group']}.{e['name']}): shape must be a list of integers >= 0")
+        if e["start"] != start or e["stop"] != start + math.prod(shape):
+            raise ExportError(f"{where} ({e['group']}.{e['name']}): its slice [{e['start']}, {e['stop']}) is not the "
+                              f"next {math.prod(shape)} entries [{start}, {start + math.prod(shape)}) of the vector: "
+                              "the layout was changed after export")
+        if not order or order[-1] != e["group"]:
+            order.append(e["group"])
+        out.append(Field(e["group"], e["name"], tuple(shape), start, e["stop"], e["flag"]))
+        start = e["stop"]
+    if order != [g for g in groups if g in order] or len(order) != len(set(order)):
+        raise ExportError(f"{path}: {key} must hold its groups in the order {list(groups)}, got {order}")
+    return tuple(out)
+
+
+def _check_layouts(layouts: dict, manifest: dict, path: Path) -> None:
+    """The fields whose shape the sizes fix: the torque first, (joints,); the effort limits."""
+    joints = manifest["sizes"]["joints"]
+    first = layouts["outputs"][0] if layouts["outputs"] else None
+    if first is None or (first.group, first.name, first.shape) != ("torque", "torque", (joints,)):
+        raise ExportError(f"{path}: outputs must start with torque.torque of shape ({joints},) (sizes.joints), got "
+                          f"{first and (first.group, first.name, first.shape)}")
+    limit = [f for f in layouts["parameters"] if (f.group, f.name) == ("constants", "torque_limit")]
+    if [f.shape for f in limit] != [(joints,)]:
+        raise ExportError(f"{path}: parameters must hold constants.torque_limit of shape ({joints},)")
+
+
+def _check_parameters(values: dict, manifest: dict) -> None:
+    """The gains and constants an export carries meet the checks every command applies:
+    the gains those of `coopjax.gains.validate` at the export's period (positive definite,
+    finite, adaptation Euler factors below 1, error poles below the Nyquist rate), each law
+    number inside the interval the law declares (recorded in the manifest), the load's mass
+    and inertia and the arms' effort limits positive and finite."""
+    from coopjax import gains as Gn
+
+    gains = values["gains"]
+    numbers = {k: v for k, v in gains.items() if k not in Gn.FIELDS}
+    declared = manifest["numbers"]
+    if set(numbers) != set(declared):
+        raise ExportError(f"{GAINS}: the law's numbers {sorted(numbers)} are not the manifest's {sorted(declared)}")
+    arrays = {}
+    for f in Gn.FIELDS:
+        try:
+            arrays[f] = np.asarray(gains[f], dtype=float)
+        except KeyError:
+            raise ExportError(f"{GAINS} has no field {f!r}") from None
+        except (TypeError, ValueError):
+            raise ExportError(f"{GAINS}: {f} must be numbers, got {gains[f]!r:.60}") from None
+    try:
+        Gn.validate(Gn.Gains(**arrays, law={}), manifest["sizes"]["n_arms"], dt=manifest["period_s"])
+    except (TypeError, ValueError) as err:
+        raise ExportError(f"{GAINS}: {err}") from None
+    for name, value in numbers.items():
+        low, high, low_open, high_open = (declared[name].get(k) for k in ("low", "high", "low_open", "high_open"))
+        try:
+            v = float(np.asarray(value, dtype=float))
+        except (TypeError, ValueError):
+            raise ExportError(f"{GAINS}: {name} must be one number, got {value!r:.60}") from None
+        inside = (v > low if low_open else v >= low) and (high is None or (v < high if high_open else v <= high))
+        if not inside:
+            raise ExportError(f"{GAINS}: {name} = {v:g} is outside {'(' if low_open else '['}{low:g}, "
+                              f"{'inf' if high is None else f'{high:g}'}{')' if high_open else ']'}, the interval "
+                              "its law declares")
+    constants = values["constants"]
+    for name in ("mass", "inertia", "torque_limit"):
+        try:
+            value = np.asarray(constants.get(name, np.nan), dtype=float)
+        except (TypeError, ValueError):
+            value = np.asarray(np.nan)
+        if not (np.all(np.isfinite(value)) and np.all(value > 0)):
+            raise ExportError(f"{CONSTANTS}: {name} must be positive and finite, got {value.tolist()}")
+
+
+def _parameter_vector(folder: Path, layout: tuple[Field, ...], manifest: dict) -> np.ndarray:
     values = {"gains": _read_json(folder / GAINS, "the gains of the export"),
               "constants": _read_json(folder / CONSTANTS, "the load, grasp and actuator constants of the export")}
+    _check_parameters(values, manifest)
     vector = np.zeros(layout_size(layout))
     for f in layout:
         file = GAINS if f.group == "gains" else CONSTANTS
         if f.name not in values[f.group]:
             raise ExportError(f"{file} has no field {f.name!r} (the manifest's parameters name it)")
-        value = np.asarray(values[f.group][f.name], dtype=float)
+        try:
+            value = np.asarray(values[f.group][f.name], dtype=float)
+        except (TypeError, ValueError):
+            raise ExportError(f"{file}: {f.name} must be numbers, got {values[f.group][f.name]!r:.60}") from None
         if value.shape != f.shape:
             raise ExportError(f"{file}: {f.name} has shape {value.shape}, the manifest says {f.shape}")
         vector[f.start:f.stop] = value.reshape(-1)
@@ -269,10 +407,12 @@ def load(folder) -> Controller:
         raise ExportError(f"export folder {folder} does not exist (write one with `coopjax export`)")
     manifest = _read_json(folder / MANIFEST, "not an export folder of `coopjax export`")
     if manifest.get("format") != FORMAT:
-        raise ExportError(f"{folder / MANIFEST}: format {manifest.get('format')!r}, this coopjax reads {FORMAT!r}")
-    for key in ("files", "versions", "parameters", "inputs", "outputs", "period_s", "settings"):
-        if key not in manifest:
-            raise ExportError(f"{folder / MANIFEST} has no {key!r}")
+        raise ExportError(f"{folder / MANIFEST}: format {manifest.get('format')!r}, this coopjax reads {FORMAT!r} "
+                          "(export again with this coopjax)")
+    _check_manifest(manifest, folder / MANIFEST)
+    if bundle_digest(manifest) != manifest["digest"]:
+        raise ExportError(f"{folder / MANIFEST}: the bundle digest differs from the manifest's contents (the manifest "
+                          "was changed after export: its layout, period, settings or hashes); export again")
     for name in (PROGRAM, GAINS, CONSTANTS):
         want = manifest["files"].get(name)
         if not (folder / name).is_file():
@@ -286,8 +426,11 @@ def load(folder) -> Controller:
     if exported_with is None or _version_tuple(exported_with) > _version_tuple(here):
         raise ExportError(f"the export was made with jax {exported_with}, this is jax {here}: load it with "
                           f"jax >= {exported_with} (or export again with this one)")
-    layouts = {k: _layout_from_json(manifest[k]) for k in ("parameters", "inputs", "outputs")}
-    parameters = _parameter_vector(folder, layouts["parameters"])
+    layouts = {k: _layout(manifest[k], k, groups, folder / MANIFEST)
+               for k, groups in (("parameters", PARAMETER_GROUPS), ("inputs", INPUT_GROUPS),
+                                 ("outputs", OUTPUT_GROUPS))}
+    _check_layouts(layouts, manifest, folder / MANIFEST)
+    parameters = _parameter_vector(folder, layouts["parameters"], manifest)
 
     jax.config.update("jax_enable_x64", True)
     from jax import export

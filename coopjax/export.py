@@ -276,7 +276,11 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
         "outputs": deploy.layout_to_json(program.outputs),
         "measurements": MEASUREMENT_DOCS,
         "references": REFERENCE_DOCS,
+        "numbers": {n.name: {"low": n.low, "high": n.high if np.isfinite(n.high) else None, "low_open": n.low_open,
+                             "high_open": n.high_open} for n in Lw.get(config.law).numbers},
     }
+    manifest = outputs.strict_json(manifest)
+    manifest["digest"] = deploy.bundle_digest(manifest)
     outputs.write_json(folder / deploy.MANIFEST, manifest)
     os.chmod(folder, 0o777 & ~_umask())  # mkdtemp's is 0700
     _replace_folder(folder, target)

@@ -230,10 +230,12 @@ def check_error_poles(gains: Gains, dt: float = CONTROL_DT) -> None:
 def check_law_numbers(numbers) -> None:
     """Refuse a `Gains.law` that is not {name: number} of numbers the registered laws declare,
     each inside its interval (`laws.Number.check`), naming the number."""
-    from coopjax import laws
-
     if not isinstance(numbers, dict):
         raise ValueError(f"gains.law must be a mapping of the laws' numbers, got {type(numbers).__name__}")
+    if not numbers:
+        return  # nothing to look up (and no registry to import: coopjax.deploy runs without MuJoCo)
+    from coopjax import laws
+
     for name, value in numbers.items():
         declared = laws.number(name)
         if np.shape(value) != ():

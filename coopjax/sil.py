@@ -58,7 +58,9 @@ class TimedTick:
         self.latency_ns.append(time.perf_counter_ns() - start)
         if self.record_every and (len(self.latency_ns) - 1) % self.record_every == 0:
             self.records.append((m, r, dict(state), out))
-        return out.torque, out.state, out.diagnostics
+        # the tick's own command, as the MJX loop records it; the actuators' ctrlrange clips it to
+        # the same ±τ_max that out.torque is clipped to, so the plant gets the same torque
+        return out.diagnostics["commanded_torque"], out.state, out.diagnostics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,7 +115,7 @@ def setup_for(manifest: dict, duration: float) -> batch.Setup:
     law and effort scale, so that the MuJoCo C plant has the limits the tick assumes."""
     s = manifest["settings"]
     variant = experiments.Variant.of(allocation=s["allocation"],
-                                     law=s.get("law", s.get("adaptive_law")),  # earlier exports said adaptive_law
+                                     law=s["law"],
                                      effort_scale=s.get("effort_scale", 1.0), min_cos_pitch=s["min_cos_pitch"],
                                      min_singular_value=s["min_singular_value"])
     setup = experiments.paper_setup(duration, np.float64, variant=variant)

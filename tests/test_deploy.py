@@ -57,9 +57,14 @@ def _inputs(seed=0):
     return _fields(V.random_measurements(rng, (6, 6))), _fields(V.random_references(rng, 12))
 
 
-def assert_tick_equal(out: deploy.Tick, tau, new, diag):
+def assert_tick_equal(out: deploy.Tick, tau, new, diag, limit):
+    """The export's tick equals the library's: its commanded torque to round-off, the torque
+    it returns that command clipped to the effort limits, the state and diagnostics."""
     scale = max(1.0, float(np.abs(np.asarray(tau)).max()))
-    np.testing.assert_allclose(out.torque, np.asarray(tau), rtol=0, atol=EXPORT_RTOL * scale)
+    np.testing.assert_allclose(out.diagnostics["commanded_torque"], np.asarray(tau), rtol=0, atol=EXPORT_RTOL * scale)
+    np.testing.assert_array_equal(out.torque, np.clip(out.diagnostics["commanded_torque"], -limit, limit))
+    assert np.all(np.abs(out.torque) <= limit)
+    assert out.diagnostics["torque_clipped"] == bool(np.any(np.abs(out.diagnostics["commanded_torque"]) > limit))
     for f in dataclasses.fields(new):
         want = np.asarray(getattr(new, f.name))
         scale = max(1.0, np.abs(want).max(initial=0.0))  # the law's own state may be empty
@@ -94,7 +99,7 @@ def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law,
         out = ctl(meas, ref, state)
         tau, new, diag = tick(config, model, gains, lib_state, C.Measurements(**meas), C.References(**ref), adaptive,
                               jnp.asarray(limit))
-        assert_tick_equal(out, tau, new, diag)
+        assert_tick_equal(out, tau, new, diag, np.asarray(limit))
         state, lib_state = out.state, new
 
 
@@ -135,20 +140,106 @@ def _edit_json(path, edit):
     path.write_text(json.dumps(value))
 
 
+def _forge(folder, edit_gains=None, edit_constants=None, edit_manifest=None):
+    """Edit an export's files and make every hash and the digest match again, as a careless
+    tool (or a hostile hand) could: what is left to refuse them is the check of the values."""
+    for name, edit in (("gains.json", edit_gains), ("constants.json", edit_constants)):
+        if edit:
+            _edit_json(folder / name, edit)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    for name in ("gains.json", "constants.json"):
+        manifest["files"][name] = deploy.sha256(folder / name)
+    manifest["gains_sha256"] = manifest["files"]["gains.json"]
+    if edit_manifest:
+        edit_manifest(manifest)
+    manifest["digest"] = deploy.bundle_digest(manifest)
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+
+
+def _swap_outputs(m, a="torque", b="e_int"):
+    """Swap two output fields' slices (and shapes), keeping the list in order."""
+    entries = {e["name"]: e for e in m["outputs"]}
+    for k in ("start", "stop", "shape"):
+        entries[a][k], entries[b][k] = entries[b][k], entries[a][k]
+
+
 @pytest.mark.parametrize("name,edit,message", [
     ("gains.json", lambda g: g.update(sigma=400.0), r"gains\.json: the gains hash differs"),
     ("constants.json", lambda c: c.update(mass=3.0), r"constants\.json: the constants hash differs"),
-    ("manifest.json", lambda m: m["versions"].update(jax="99.1.0"),
-     r"made with jax 99\.1\.0, this is jax .*: load it with jax >= 99\.1\.0"),
+    ("manifest.json", lambda m: m["versions"].update(jax="99.1.0"), r"the bundle digest differs"),
+    ("manifest.json", _swap_outputs, r"the bundle digest differs"),
+    ("manifest.json", lambda m: m.update(period_s=0.001), r"the bundle digest differs"),
     ("manifest.json", lambda m: m.update(format="coopjax-controller-tick/0"), r"format 'coopjax-controller-tick/0'"),
-    ("manifest.json", lambda m: m["inputs"][-1].update(shape=[1], stop=m["inputs"][-1]["stop"] + 1),
-     r"tick\.jax takes vectors of shapes \[\(132,\), \(495,\)\]; the manifest's layout gives .* inputs \(496,\)"),
 ])
 def test_a_tampered_or_mismatched_export_is_refused_naming_what_differs(tmp_path, paper_export, name, edit, message):
     folder = _copy(paper_export, tmp_path / "x")
     _edit_json(folder / name, edit)
     with pytest.raises(deploy.ExportError, match=message):
         deploy.load(folder)
+
+
+@pytest.mark.parametrize("edits,message", [
+    ({"edit_manifest": lambda m: m["versions"].update(jax="99.1.0")},
+     r"made with jax 99\.1\.0, this is jax .*: load it with jax >= 99\.1\.0"),
+    ({"edit_manifest": _swap_outputs}, r"outputs\[0\] \(torque\.torque\): its slice \[12, 24\) is not the next 12 "
+                                       r"entries \[0, 12\)"),
+    ({"edit_manifest": lambda m: m["outputs"].insert(0, m["outputs"].pop(1))},
+     r"outputs\[0\] \(state\.e_int\): its slice \[12, 24\) is not the next"),
+    ({"edit_manifest": lambda m: m["inputs"][-1].update(shape=[1], stop=m["inputs"][-1]["stop"] + 1)},
+     r"tick\.jax takes vectors of shapes \[\(132,\), \(495,\)\]; the manifest's layout gives .* inputs \(496,\)"),
+    ({"edit_manifest": lambda m: m.update(period_s=-1)}, r"period_s must be in \(0, 1\] s, got -1"),
+    ({"edit_manifest": lambda m: m.update(period_s=0.05)},
+     r"gains\.json: gains\.gamma_d x sigma x dt = 3\.75 must be < 1"),
+    ({"edit_manifest": lambda m: m.update(files=[])}, r"'files' must be a JSON dict, got list"),
+    ({"edit_manifest": lambda m: m.pop("sizes")}, r"'sizes' must be a JSON dict \(missing\)"),
+    ({"edit_manifest": lambda m: m["outputs"][0].pop("flag")}, r"outputs\[0\] must be an object with keys group"),
+    ({"edit_manifest": lambda m: m["inputs"][0].update(shape="3")}, r"inputs\[0\] .*: shape must be a list"),
+    ({"edit_gains": lambda g: g.update(gamma2=[-1.0] * 12)}, r"gains\.gamma2 must be positive definite"),
+    ({"edit_gains": lambda g: g.update(sigma=1e308)}, r"gains\.gamma_d x sigma x dt = .* must be < 1"),
+    ({"edit_gains": lambda g: g.update(sigma="fast")}, r"gains\.json: sigma must be numbers, got 'fast'"),
+    ({"edit_constants": lambda c: c.update(mass=-2.0)}, r"constants\.json: mass must be positive and finite"),
+    ({"edit_constants": lambda c: c.update(torque_limit=[0.0] * 12)},
+     r"constants\.json: torque_limit must be positive and finite"),
+])
+def test_a_forged_export_whose_hashes_match_is_refused_by_its_values(tmp_path, paper_export, edits, message):
+    """An export edited and re-hashed (the digest recomputed): swapped or reordered output
+    slices, a period the gains cannot run at, malformed fields, negative gains, σ = 1e308,
+    a negative mass, zero effort limits; each refused by `load` naming what is wrong, as an
+    ExportError (no KeyError, AttributeError or JAX error)."""
+    folder = _copy(paper_export, tmp_path / "x")
+    _forge(folder, **edits)
+    with pytest.raises(deploy.ExportError, match=message):
+        deploy.load(folder)
+
+
+def test_a_forged_freeze_export_refuses_its_law_number_outside_its_interval(tmp_path, limit):
+    config = C.ControllerConfig(allocation="torque_weighted", law="freeze")
+    folder = export.export_tick(tmp_path / "f", experiments.gain_sets()["sigma_500"], config, torque_limit=limit)
+    assert json.loads((folder / "manifest.json").read_text())["numbers"]["r_on"]["high"] == 1.0
+    deploy.load(folder)
+    _forge(folder, edit_gains=lambda g: g.update(r_on=5.0))
+    with pytest.raises(deploy.ExportError, match=r"gains\.json: r_on = 5 is outside \[0, 1\), the interval its law"):
+        deploy.load(folder)
+
+
+def test_a_call_refuses_inputs_that_are_no_numbers_and_never_exceeds_the_effort_limits(controller, limit):
+    """Numeric strings, complex and boolean arrays are refused naming the field; a state with
+    d_hat = 1e300 (finite, accepted) commands torques near 1e300, and the call returns them
+    clipped to ±τ_max with the command beside them and torque_clipped set."""
+    meas, ref = _inputs()
+    state = controller.initial_state()
+    name = next(iter(meas))
+    for bad, kind in ((meas[name].astype(str), "<U"), (meas[name].astype(complex), "complex128"),
+                      (meas[name] > 0, "bool")):
+        with pytest.raises(ValueError, match=rf"measurements\.{name} must hold real numbers \(float or int\), got "
+                                             rf"dtype {kind}"):
+            controller(meas | {name: bad}, ref, state)
+    out = controller(meas, ref, state | {"d_hat": np.full(7, 1e300)})
+    assert np.abs(out.diagnostics["commanded_torque"]).max() > 1e100
+    np.testing.assert_array_equal(np.abs(out.torque), np.asarray(limit))
+    assert out.diagnostics["torque_clipped"]
+    calm = controller(meas, ref, state)
+    assert np.all(np.abs(calm.torque) <= np.asarray(limit))
 
 
 def test_a_changed_program_and_a_missing_folder_are_refused(tmp_path, paper_export):

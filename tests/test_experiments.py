@@ -407,7 +407,7 @@ def test_exported_tick_drives_mujoco_c_like_the_mjx_loop_and_equals_the_library_
     for meas, ref, state, got in timed.records:
         want = tick(controller.ControllerConfig(), model, gains, controller.ControllerState(**state),
                     controller.Measurements(**meas), controller.References(**ref), True, limit)
-        assert_tick_equal(got, *want)
+        assert_tick_equal(got, *want, np.asarray(limit))
 
 
 def test_cpu_batches_run_in_groups_of_cpu_group_per_device():
