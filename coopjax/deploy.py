@@ -283,6 +283,28 @@ def _check_manifest(manifest: dict, path: Path) -> None:
             raise ExportError(f"{path}: sizes.{key} must be a positive integer, got {value!r}")
     if not all(isinstance(v, str) for v in manifest["files"].values()):
         raise ExportError(f"{path}: files must map each file to its sha256 (a string)")
+    if manifest.get("dtype") != "float64" or type(manifest.get("batch")) is not int or manifest["batch"] != 1 \
+            or manifest.get("gains_sha256") != manifest["files"].get(GAINS):
+        raise ExportError(f"{path}: dtype must be 'float64', batch 1 and gains_sha256 the sha256 of {GAINS}, got "
+                          f"{manifest.get('dtype')!r}, {manifest.get('batch')!r}, {str(manifest.get('gains_sha256')):.16}")
+    jax_version = manifest["versions"].get("jax")
+    if not (isinstance(jax_version, str) and len(_version_tuple(jax_version)) >= 2):
+        raise ExportError(f"{path}: versions.jax must be the version of jax that made the export, got {jax_version!r}")
+    settings = manifest["settings"]
+    for key, kind in (("allocation", str), ("law", str), ("adaptive", bool), ("min_cos_pitch", float),
+                      ("min_singular_value", float)):
+        value = settings.get(key)
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+              if kind is float else isinstance(value, kind))
+        if not ok:
+            raise ExportError(f"{path}: settings.{key} must be "
+                              f"{'a positive number' if kind is float else f'a JSON {kind.__name__}'}, got {value!r}")
+    for name, interval in manifest["numbers"].items():
+        if not (isinstance(interval, dict) and isinstance(interval.get("low"), (int, float))
+                and (interval.get("high") is None or isinstance(interval.get("high"), (int, float)))
+                and all(isinstance(interval.get(k), bool) for k in ("low_open", "high_open"))):
+            raise ExportError(f"{path}: numbers.{name} must be the interval its law declares "
+                              "({low, high, low_open, high_open})")
 
 
 def _layout(entries: list, key: str, groups: tuple[str, ...], path: Path) -> tuple[Field, ...]:
@@ -324,6 +346,16 @@ def _check_layouts(layouts: dict, manifest: dict, path: Path) -> None:
     limit = [f for f in layouts["parameters"] if (f.group, f.name) == ("constants", "torque_limit")]
     if [f.shape for f in limit] != [(joints,)]:
         raise ExportError(f"{path}: parameters must hold constants.torque_limit of shape ({joints},)")
+    state_in = [(f.name, f.shape) for f in layouts["inputs"] if f.group == "state"]
+    state_out = [(f.name, f.shape) for f in layouts["outputs"] if f.group == "state"]
+    if state_in != state_out:
+        raise ExportError(f"{path}: the state the tick returns {state_out} is not the state it takes {state_in}")
+    for key, layout in layouts.items():
+        names = [(f.group, f.name) for f in layout]
+        if len(names) != len(set(names)):
+            raise ExportError(f"{path}: {key} names a field twice")
+        if any(f.flag and f.group != "diagnostics" for f in layout):
+            raise ExportError(f"{path}: {key}: only diagnostics may be flags")
 
 
 def _check_parameters(values: dict, manifest: dict) -> None:
