@@ -286,8 +286,8 @@ def _versus(text: str, variant: experiments.Variant | None) -> experiments.Varia
         raise ValueError(f"--versus must be ALLOCATION,LAW (e.g. torque_weighted,freeze), got {text!r}")
     base = variant or experiments.Variant()
     reads = {n.name for n in Lw.get(law.strip()).numbers}  # the numbers given for the first law that it reads too
-    return dataclasses.replace(base, allocation=allocation.strip(), law=law.strip(),
-                               numbers=tuple((k, v) for k, v in base.numbers if k in reads))
+    controller = dataclasses.replace(base.controller, allocation=allocation.strip(), law=law.strip())
+    return experiments.Variant(controller, base.effort_scale, tuple((k, v) for k, v in base.numbers if k in reads))
 
 
 def _integers(text: str, flag: str) -> tuple[int, ...]:

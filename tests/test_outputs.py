@@ -254,7 +254,7 @@ def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path)
     manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
     assert manifest["done"] == ["table_i"] and not manifest["complete"]
     first = (tmp_path / "exp" / "table_i" / "table_ii.md").read_text()
-    with unittest.mock.patch.object(experiments.B, "run_study", wraps=experiments.B.run_study) as runs:
+    with unittest.mock.patch.object(experiments.batch, "run_study", wraps=experiments.batch.run_study) as runs:
         job = experiments.main_job(tmp_path / "exp", duration=SHORT_RUN_S, progress=False, resume=True, gains=sets)
     assert runs.call_count == 1  # sigma_500, not table_i again
     manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
