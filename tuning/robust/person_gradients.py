@@ -29,15 +29,21 @@ from coopjax.tuning.engine import Engine
 from coopjax.tuning.run import gain_space, population
 
 
-def main(horizon: int) -> np.ndarray:
+def step0(chunk_ticks: int):
+    """The run's settings, its gain space, a reverse-mode engine of `chunk_ticks` and step 0's people."""
     dtype = devices.configure("float64")
     config = TuneConfig(init="table_i", variant=experiments.Variant.of(allocation="torque_weighted", law="freeze"),
                         beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
     setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
                                     config=RO.LoopConfig(delay_ticks=1))
     space = gain_space(config, setup.config.controller.dt, dtype)
-    engine = Engine(setup, space, config.objective, 100, "reverse")
+    engine = Engine(setup, space, config.objective, chunk_ticks, "reverse")
     people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
+    return config, space, engine, people
+
+
+def main(horizon: int) -> np.ndarray:
+    config, space, engine, people = step0(100)
     res = engine.value_and_grad(space.initial(), people, horizon, window_ticks=100 if horizon > 100 else None)
     print(f"machine: {devices.machine_description()}")
     print(f"{horizon} ticks: loss {res.loss:.4g}, gradient norm {res.grad_norm:.3g}")
@@ -52,14 +58,7 @@ def windows(window_ticks: list[int], horizon: int = 500, chunk: int = 10) -> Non
     """Each person's share of the same gradient at each truncation window (module docstring)."""
     import time
 
-    dtype = devices.configure("float64")
-    config = TuneConfig(init="table_i", variant=experiments.Variant.of(allocation="torque_weighted", law="freeze"),
-                        beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
-    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
-                                    config=RO.LoopConfig(delay_ticks=1))
-    space = gain_space(config, setup.config.controller.dt, dtype)
-    engine = Engine(setup, space, config.objective, chunk, "reverse")
-    people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
+    _, space, engine, people = step0(chunk)
     print(f"machine: {devices.machine_description()}")
     for w in window_ticks:
         t = time.time()

@@ -43,33 +43,41 @@ def sizes(folder: Path, population: str = "") -> list[int]:
                   if all((folder / f"{t}_{n}{population}" / "history.csv").exists() for t in ("gradient", "cmaes")))
 
 
-def inside(folder: Path) -> str:
-    """The race on people inside the training ranges (`run.sh inside127`: gradient_N_inside/,
-    cmaes_N_inside/): race_inside.md and race_inside.png."""
-    lines = ["| numbers | tuner | search (s) | steps | scenario-seconds | compile (s) | best validation loss (step) "
-             "| validation attitude median / CVaR10 (mrad) | loss against CMA-ES's |", "|" + " --- |" * 9]
-    runs = {}
-    for n in sizes(folder, "_inside"):
-        cmaes = best_row(read_history(folder / f"cmaes_{n}_inside"))["val_loss"]
-        for tuner in ("gradient", "cmaes"):
-            history = read_history(folder / f"{tuner}_{n}_inside")
-            runs[f"{tuner}, {n} numbers"] = history
-            last, b = history[-1], best_row(history)
-            ratio = "" if tuner == "cmaes" else f"{100 * (b['val_loss'] / cmaes - 1):+.1f}%"
-            lines.append(f"| {n} | {tuner} | {last['wall_s'] - (last['compile_s'] or 0):.0f} | {int(last['step'])} | "
-                         f"{last['scenario_seconds']:,.0f} | {last['compile_s'] or 0:.0f} | {b['val_loss']:.4f} "
-                         f"({int(b['step'])}) | {1e3 * b['val_att_p50']:.1f} / {1e3 * b['val_att_cvar10']:.1f} | "
-                         f"{ratio} |")
-    plots.tuners_against_cost(runs, folder / "race_inside.png")
+HEADER = ["| numbers | tuner | search (s) | steps | scenario-seconds | compile (s) | best validation loss (step) "
+          "| validation attitude median / CVaR10 (mrad) | loss against CMA-ES's |", "|" + " --- |" * 9]
+
+
+def row(n: int, tuner: str, history: list[dict], cmaes: float) -> str:
+    """One run's line of the table: `cmaes` is CMA-ES's best validation loss at the same size."""
+    last, b = history[-1], best_row(history)
+    ratio = "" if tuner == "cmaes" else f"{100 * (b['val_loss'] / cmaes - 1):+.1f}%"
+    return (f"| {n} | {tuner} | {last['wall_s'] - (last['compile_s'] or 0):.0f} | {int(last['step'])} | "
+            f"{last['scenario_seconds']:,.0f} | {last['compile_s'] or 0:.0f} | {b['val_loss']:.4f} "
+            f"({int(b['step'])}) | {1e3 * b['val_att_p50']:.1f} / {1e3 * b['val_att_cvar10']:.1f} | {ratio} |")
+
+
+def write(folder: Path, name: str, lines: list[str], runs: dict) -> str:
+    """NAME.md (the table) and NAME.png (`plots.tuners_against_cost` of the runs)."""
+    plots.tuners_against_cost(runs, folder / f"{name}.png")
     text = "\n".join(lines) + "\n"
-    (folder / "race_inside.md").write_text(text)
+    (folder / f"{name}.md").write_text(text)
     return text
 
 
+def inside(folder: Path) -> str:
+    """The race on people inside the training ranges (`run.sh inside127`: gradient_N_inside/,
+    cmaes_N_inside/): race_inside.md and race_inside.png."""
+    lines, runs = list(HEADER), {}
+    for n in sizes(folder, "_inside"):
+        cmaes = best_row(read_history(folder / f"cmaes_{n}_inside"))["val_loss"]
+        for tuner in ("gradient", "cmaes"):
+            runs[f"{tuner}, {n} numbers"] = history = read_history(folder / f"{tuner}_{n}_inside")
+            lines.append(row(n, tuner, history, cmaes))
+    return write(folder, "race_inside", lines, runs)
+
+
 def main(folder: Path) -> str:
-    lines = ["| numbers | tuner | search (s) | steps | scenario-seconds | compile (s) | best validation loss (step) "
-             "| validation attitude median / CVaR10 (mrad) | loss against CMA-ES's |", "|" + " --- |" * 9]
-    runs = {}
+    lines, runs = list(HEADER), {}
     for n in sizes(folder):
         tuners = [t for t in TUNERS if (folder / f"{t}_{n}" / "history.csv").exists()]
         tuners[-1:-1] = [f"gradient_{n}_{lever}" for lever in LEVERS
@@ -80,16 +88,8 @@ def main(folder: Path) -> str:
             if tuner.startswith("gradient_"):
                 tuner = LEVERS[tuner.rsplit("_", 1)[1]]
             runs[f"{tuner}, {n} numbers"] = history
-            last, b = history[-1], best_row(history)
-            ratio = "" if tuner == "cmaes" else f"{100 * (b['val_loss'] / cmaes - 1):+.1f}%"
-            lines.append(f"| {n} | {tuner} | {last['wall_s'] - (last['compile_s'] or 0):.0f} | {int(last['step'])} | "
-                         f"{last['scenario_seconds']:,.0f} | {last['compile_s'] or 0:.0f} | {b['val_loss']:.4f} "
-                         f"({int(b['step'])}) | {1e3 * b['val_att_p50']:.1f} / {1e3 * b['val_att_cvar10']:.1f} | "
-                         f"{ratio} |")
-    plots.tuners_against_cost(runs, folder / "race.png")
-    text = "\n".join(lines) + "\n"
-    (folder / "race.md").write_text(text)
-    return text
+            lines.append(row(n, tuner, history, cmaes))
+    return write(folder, "race", lines, runs)
 
 
 if __name__ == "__main__":
