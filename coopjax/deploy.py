@@ -43,6 +43,8 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from coopjax._checks import in_interval, is_integer, is_real
+
 #: The layout of an export folder this module reads (`coopjax.export` writes it).
 FORMAT = "coopjax-controller-tick/2"
 MANIFEST = "manifest.json"
@@ -270,8 +272,7 @@ def _check_manifest(manifest: dict, path: Path) -> None:
     """Every key the loader reads is there and of its kind, naming the first that is not."""
     for key, kind in _MANIFEST_KEYS.items():
         value = manifest.get(key)
-        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-              if kind is float else isinstance(value, kind))
+        ok = is_real(value) and math.isfinite(value) if kind is float else isinstance(value, kind)
         if not ok:
             raise ExportError(f"{path}: {key!r} must be a JSON {'number' if kind is float else kind.__name__}"
                               f"{' (missing)' if key not in manifest else f', got {type(value).__name__}'}")
@@ -279,7 +280,7 @@ def _check_manifest(manifest: dict, path: Path) -> None:
         raise ExportError(f"{path}: period_s must be in (0, 1] s, got {manifest['period_s']}")
     for key in ("n_arms", "joints", "S"):
         value = manifest["sizes"].get(key)
-        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+        if not (is_integer(value) and value >= 1):
             raise ExportError(f"{path}: sizes.{key} must be a positive integer, got {value!r}")
     if not all(isinstance(v, str) for v in manifest["files"].values()):
         raise ExportError(f"{path}: files must map each file to its sha256 (a string)")
@@ -294,7 +295,7 @@ def _check_manifest(manifest: dict, path: Path) -> None:
     for key, kind in (("allocation", str), ("law", str), ("adaptive", bool), ("min_cos_pitch", float),
                       ("min_singular_value", float)):
         value = settings.get(key)
-        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+        ok = (is_real(value) and math.isfinite(value) and value > 0
               if kind is float else isinstance(value, kind))
         if not ok:
             raise ExportError(f"{path}: settings.{key} must be "
@@ -389,8 +390,7 @@ def _check_parameters(values: dict, manifest: dict) -> None:
             v = float(np.asarray(value, dtype=float))
         except (TypeError, ValueError):
             raise ExportError(f"{GAINS}: {name} must be one number, got {value!r:.60}") from None
-        inside = (v > low if low_open else v >= low) and (high is None or (v < high if high_open else v <= high))
-        if not inside:
+        if not in_interval(v, low, math.inf if high is None else high, low_open, high_open):
             raise ExportError(f"{GAINS}: {name} = {v:g} is outside {'(' if low_open else '['}{low:g}, "
                               f"{'inf' if high is None else f'{high:g}'}{')' if high_open else ']'}, the interval "
                               "its law declares")

@@ -166,22 +166,13 @@ def claim_export_folder(out_dir, force: bool = False, flag: str = "--out") -> Pa
     folder = Path(out_dir)
     if folder.exists() and not folder.is_dir():
         raise ValueError(f"{flag} {folder} is a file, not a folder: name a folder")
-    entries = sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) if folder.is_dir() else []
-    if entries:
-        try:
-            manifest = outputs.read_json(folder / deploy.MANIFEST) if deploy.MANIFEST in entries else {}
-        except ValueError:
-            manifest = {}
-        if manifest.get("format") == deploy.FORMAT:
-            if not force:
-                raise ValueError(f"{flag} {folder} holds an export already (made {manifest.get('created')}): pass "
-                                 "--force to replace it, or name another folder")
-        elif manifest.get("command"):
-            raise ValueError(f"{flag} {folder} holds the files of another run ({manifest['command']!r}): an export "
-                             "never writes over one; name an empty or new folder")
-        else:
-            raise ValueError(f"{flag} {folder} holds files of something else ({', '.join(entries[:6])}"
-                             f"{', ...' if len(entries) > 6 else ''}): name an empty or new folder")
+    manifest = outputs.read_manifest(folder)
+    if manifest is not None and manifest.get("format") == deploy.FORMAT:
+        if not force:
+            raise ValueError(f"{flag} {folder} holds an export already (made {manifest.get('created')}): pass "
+                             "--force to replace it, or name another folder")
+    else:  # another command's run, or files of something else (exports write no "command")
+        outputs.refuse_foreign(folder, manifest, "coopjax export", flag)
     outputs.output_dir(folder.parent if str(folder.parent) else Path("."), flag=f"{flag} {folder}: its folder")
     return folder
 
@@ -282,12 +273,7 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
     manifest = outputs.strict_json(manifest)
     manifest["digest"] = deploy.bundle_digest(manifest)
     outputs.write_json(folder / deploy.MANIFEST, manifest)
-    os.chmod(folder, 0o777 & ~_umask())  # mkdtemp's is 0700
+    os.chmod(folder, outputs.usual_mode(0o777))
     _replace_folder(folder, target)
     return target
 
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

@@ -67,6 +67,14 @@ def remove_temporaries(folder) -> list[Path]:
     return gone
 
 
+def usual_mode(mode: int) -> int:
+    """`mode` less this process's umask: the permissions open() would give (mkstemp and
+    mkdtemp give 0600 and 0700)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return mode & ~umask
+
+
 @contextlib.contextmanager
 def atomic_path(path) -> Iterator[Path]:
     """A temporary file of `path`'s folder, with its suffix (writers that pick the format by
@@ -78,9 +86,7 @@ def atomic_path(path) -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        os.chmod(tmp, usual_mode(0o666))
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -202,7 +208,7 @@ def versions() -> dict:
     return out
 
 
-def _read_manifest(folder: Path) -> dict | None:
+def read_manifest(folder: Path) -> dict | None:
     """The manifest of `folder` (an unreadable one as {}), or None where there is none."""
     manifest = folder / MANIFEST
     if not manifest.exists():
@@ -213,7 +219,7 @@ def _read_manifest(folder: Path) -> dict | None:
         return {}
 
 
-def _refuse_foreign(folder: Path, old: dict | None, command: str, flag: str, settings: dict | None = None) -> None:
+def refuse_foreign(folder: Path, old: dict | None, command: str, flag: str, settings: dict | None = None) -> None:
     """Refuse a folder whose manifest `old` is another command's run (or, given `settings`,
     a run of other settings), or that holds files of no run, naming them."""
     if old is not None:
@@ -234,7 +240,7 @@ def claim_folder(folder, command: str, flag: str = "--out") -> Path:
     run's folder and files of something else are refused, naming them, and nothing is
     created then.  The caller writes the manifest (`write_manifest`)."""
     path = Path(folder)
-    _refuse_foreign(path, _read_manifest(path), command, flag)
+    refuse_foreign(path, read_manifest(path), command, flag)
     remove_temporaries(path)
     return output_dir(path, flag)
 
@@ -247,10 +253,10 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
     parts done, so a kill right after the resume loses none of them.  Writes the manifest
     marked incomplete.  `settings` (JSON-able) identify the run."""
     path = Path(folder)
-    old = _read_manifest(path)
+    old = read_manifest(path)
     if resume and old is None:
         raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
-    _refuse_foreign(path, old, command, flag, settings)
+    refuse_foreign(path, old, command, flag, settings)
     folder = output_dir(path, "--resume" if resume else flag)
     remove_temporaries(folder)
     if old is not None and not resume and not old.get("complete"):

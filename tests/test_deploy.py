@@ -345,8 +345,7 @@ def test_export_never_writes_over_another_run_and_replaces_an_export_only_with_f
     for folder, command in ((mc, "coopjax montecarlo"), (tuned, "coopjax tune")):
         for force in ([], ["--force"]):
             assert cli.main(["export", "--out", str(folder), *force]) == 2
-            assert (f"--out {folder} holds the files of another run ({command!r}): an export never writes over "
-                    "one") in capsys.readouterr().err
+            assert f"--out {folder} holds the files of another run ({command!r} with " in capsys.readouterr().err
     assert {p: p.read_bytes() for folder in (mc, tuned) for p in folder.iterdir()} == before
     other = tmp_path / "notes"
     other.mkdir()

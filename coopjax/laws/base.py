@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, ClassVar
 import jax
 import jax.numpy as jnp
 
+from coopjax._checks import in_interval
 from coopjax._registry import Registry
 
 if TYPE_CHECKING:  # the tick's types, for the annotations only (no import cycle)
@@ -85,9 +86,7 @@ class Number:
             v = float(value)
         except (TypeError, ValueError, OverflowError):
             raise ValueError(f"{where}.{self.name} ({self.flag}) must be a number, got {value!r}") from None
-        above = v > self.low if self.low_open else v >= self.low
-        below = v < self.high if self.high_open else v <= self.high
-        if not (math.isfinite(v) and above and below):
+        if not in_interval(v, self.low, self.high, self.low_open, self.high_open):
             raise ValueError(f"{where}.{self.name} ({self.flag}) must be in {self.interval}, got {v:g}")
         return v
 
