@@ -12,6 +12,8 @@ import time
 import numpy as np
 import pytest
 
+from _processes import alive, children, sigkill, wait_for
+
 from coopjax import bench, cli
 
 
@@ -83,30 +85,6 @@ def test_bench_prints_and_writes_every_number(tmp_path, capsys):
     assert "| reverse | 8 | 3 x 20 |" in printed and "cold compile" in printed
 
 
-def _children(pid: int) -> list[int]:
-    """The processes whose parent is `pid` (Linux /proc)."""
-    from pathlib import Path
-
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    from pathlib import Path
-
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_sigkilled_bench_leaves_no_worker_behind(tmp_path):
     """`coopjax bench` killed with SIGKILL (its own Python never runs again) while its gradient
@@ -118,23 +96,17 @@ def test_a_sigkilled_bench_leaves_no_worker_behind(tmp_path):
     cmd = [sys.executable, "-m", "coopjax.cli", "bench", "--batch", "", "--grad-batch", "16", "--grad-modes", "reverse",
            "--baseline-scenarios", "0", "--out", str(tmp_path / "b.json")]
     parent = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = []
     try:
-        workers = []
-        for _ in range(600):  # the parent imports JAX, then starts its worker
-            workers = [c for c in _children(parent.pid) if "coopjax.bench" in open(f"/proc/{c}/cmdline").read()]
-            if workers:
-                break
-            time.sleep(0.1)
+        workers = wait_for(lambda: [c for c in children(parent.pid)  # the parent imports JAX, then starts it
+                                    if "coopjax.bench" in open(f"/proc/{c}/cmdline").read()], timeout_s=60, every_s=0.1)
         assert workers, "the bench started no worker"
         time.sleep(1.0)
-        parent.send_signal(signal.SIGKILL)
-        parent.wait(10)
-        deadline = time.time() + 30
-        while any(_alive(w) for w in workers) and time.time() < deadline:
-            time.sleep(0.2)
-        assert not any(_alive(w) for w in workers), f"workers {workers} outlived their parent"
+        sigkill(parent)
+        assert wait_for(lambda: not any(alive(w) for w in workers), every_s=0.2), \
+            f"workers {workers} outlived their parent"
     finally:
         parent.kill()
         for w in workers:
-            if _alive(w):
+            if alive(w):
                 os.kill(w, signal.SIGKILL)

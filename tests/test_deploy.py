@@ -14,6 +14,7 @@ import subprocess
 import sys
 
 import _virtual as V
+from _processes import sigkill, wait_for
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -368,9 +369,6 @@ def test_a_kill_mid_export_leaves_the_earlier_export_whole(tmp_path, paper_expor
     """SIGKILL of `coopjax export --force` with its new folder written beside the old one and
     not yet renamed into place: the earlier export is untouched and loads; the next export
     clears the left sibling."""
-    import signal
-    import time
-
     ours = tmp_path / "ours"
     shutil.copytree(paper_export, ours)
     before = {p.name: p.read_bytes() for p in ours.iterdir()}
@@ -380,12 +378,9 @@ def test_a_kill_mid_export_leaves_the_earlier_export_whole(tmp_path, paper_expor
     run = subprocess.Popen([sys.executable, "-c", held, "export", "--gains", "table_i", "--out", str(ours), "--force"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        for _ in range(6000):
-            if any((p / "manifest.json").exists() for p in tmp_path.glob(".ours.tmp-*")) or run.poll() is not None:
-                break
-            time.sleep(0.05)
-        run.send_signal(signal.SIGKILL)
-        run.wait(10)
+        wait_for(lambda: any((p / "manifest.json").exists() for p in tmp_path.glob(".ours.tmp-*"))
+                 or run.poll() is not None, timeout_s=300)
+        sigkill(run)
     finally:
         run.kill()
     assert list(tmp_path.glob(".ours.tmp-*")), "the kill came after the export finished"

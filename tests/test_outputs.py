@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _processes import sigkill, wait_for
+
 from coopjax import cli, montecarlo, outputs
 
 
@@ -74,10 +76,8 @@ def test_a_sigkill_during_a_write_leaves_a_temporary_that_the_next_claim_removes
     and a .NAME.tmp-XXXXXXXX.ext temporary is left; claiming the folder again (a resume, a new
     run of the same command) removes it, and the files of the run are untouched.  An earlier
     version's .NAME.XXXXXXXX.ext goes too; other dot-files stay."""
-    import signal
     import subprocess
     import sys
-    import time
 
     folder = tmp_path / "run"
     folder.mkdir()
@@ -88,13 +88,8 @@ def test_a_sigkill_during_a_write_leaves_a_temporary_that_the_next_claim_removes
               "outputs.atomic_write(sys.argv[1], write)\n")
     child = subprocess.Popen([sys.executable, "-c", writer, str(folder / "montecarlo.json")])
     try:
-        for _ in range(600):
-            left = [p for p in folder.iterdir() if p.name.startswith(".montecarlo.tmp-")]
-            if left and left[0].stat().st_size:
-                break
-            time.sleep(0.05)
-        child.send_signal(signal.SIGKILL)
-        child.wait(10)
+        left = wait_for(lambda: [p for p in folder.iterdir() if p.name.startswith(".montecarlo.tmp-") and p.stat().st_size])
+        sigkill(child)
     finally:
         child.kill()
     assert len(left) == 1 and left[0].exists() and re.fullmatch(r"\.montecarlo\.tmp-\w{8}\.json", left[0].name)
