@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from coopjax import backends as BK
 from coopjax import baseline as BL
 from coopjax import batch as B
 from coopjax import devices
@@ -119,9 +120,10 @@ def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: ex
 
 
 def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None,
-                   variant: experiments.Variant | None = None) -> list[dict]:
-    """Throughput rows of one precision (run inside a process of that precision)."""
-    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=variant)
+                   variant: experiments.Variant | None = None, backend: str = "jax") -> list[dict]:
+    """Throughput rows of one precision and physics backend (run inside a process of that
+    precision)."""
+    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=variant, backend=backend)
     n_ticks = setup.reference.n_ticks
     if (TIMED_CHUNKS + 1) * ticks > n_ticks:
         raise ValueError(f"ticks must be <= {n_ticks // (TIMED_CHUNKS + 1)} for a {experiments.DURATION:g} s reference")
@@ -150,13 +152,13 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
                 times.append(time.perf_counter() - t0)
         t = min(times)
         steps = n * ticks * setup.config.substeps
-        rows.append({"dtype": dtype, "batch": n, "ticks": ticks, "backend": "jax", "seconds_per_chunk": t,
+        rows.append({"dtype": dtype, "batch": n, "ticks": ticks, "backend": backend, "seconds_per_chunk": t,
                      "physics_steps_per_s": steps / t,
                      "scenario_seconds_per_s": n * ticks * setup.config.controller.dt / t,
                      "scenarios_per_s": n / (t * n_ticks / ticks),
                      "compile_s": t_compile, "program_bytes": _memory(run), "peak_bytes": _peak_bytes(),
                      "diverged_share": float(np.mean(np.asarray(devices.gather(loops.diverged))[:n]))})
-        print(f"  {dtype} batch {n}: {steps / t:,.0f} steps/s (compile {t_compile:.0f} s)", file=sys.stderr,
+        print(f"  {dtype} {backend} batch {n}: {steps / t:,.0f} steps/s (compile {t_compile:.0f} s)", file=sys.stderr,
               flush=True)
     return rows
 
@@ -328,8 +330,12 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
         grad_ticks: int = experiments.DURATION_TICKS, grad_modes=("reverse", "forward"),
         forward_mode_ticks: int | None = None, baseline_scenarios: int = 4, baseline_ticks: int = 500,
         parallel_compiles: int = 4, compile_flags=(), compile_batch: int = 4096, out: Path | None = None,
-        variant: experiments.Variant | None = None) -> dict:
-    """The whole benchmark (see the module docstring); returns the report.  The report
+        variant: experiments.Variant | None = None, backends=("jax",)) -> dict:
+    """The whole benchmark (see the module docstring); returns the report.
+
+    backends: the physics backends of the throughput rows (`coopjax.backends`), each
+    precision of each in its own process; the gradient rows are the JAX backend's (Warp
+    gives no derivatives).  The report
     is saved to `out` as each worker finishes; a failed worker is named after the others
     have finished and been saved.
 
@@ -347,6 +353,10 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     for d in dtypes:
         if d not in ("float32", "float64"):
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
+    if not backends:
+        raise ValueError(f"backends (--backends) must name at least one of {list(BK.BACKENDS)}")
+    for b in backends:
+        BK.check_backend(b, "--backends")
     if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
     unknown = [m for m in grad_modes if m not in tuning.MODES]
@@ -369,8 +379,9 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
                   "lock": str(Path(tmp) / "timing.lock"), "variant": variant.to_json() | {"numbers": variant.overrides}}
-        tasks = {d: {"task": "forward", "dtype": d, "sizes": list(sizes), "ticks": ticks, **common}
-                 for d in (dtypes if sizes else ())}
+        tasks = {f"{d}|{b}": {"task": "forward", "dtype": d, "backend": b, "sizes": list(sizes), "ticks": ticks,
+                              **common}
+                 for b in backends for d in (dtypes if sizes else ())}
         for m in (grad_modes if grad_batch else ()):
             horizon = forward_mode_ticks if (m == "forward" and forward_mode_ticks) else grad_ticks
             tasks[f"gradient_{m}"] = {"task": "gradient", "dtype": "float32", "batch": grad_batch, "ticks": horizon,
@@ -389,7 +400,8 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
                 report.setdefault("compile", []).append(result)
             else:
                 rows[key] = result
-                report["throughput"] = [r for d in dtypes if d in rows for r in rows[d]]
+                report["throughput"] = [r for b in backends for d in dtypes if f"{d}|{b}" in rows
+                                        for r in rows[f"{d}|{b}"]]
             _save(report, out)
         failures = _run_tasks(tasks, env, file)
         if compile_flags:
@@ -444,12 +456,12 @@ def format_report(report: dict) -> str:
     controller = (f"controller: allocation {report['allocation']}, law {report['law']}, effort limits "
                   f"x{report['effort_scale']:g}" if "allocation" in report else "controller: the paper's")
     lines = [f"device: {dev['machine']} ({dev['device_count']} device(s) in the batch mesh)", controller, "",
-             f"| dtype | batch | physics steps/s | scenario-seconds/s | {experiments.DURATION:g} s scenarios/s | "
+             f"| backend | dtype | batch | physics steps/s | scenario-seconds/s | {experiments.DURATION:g} s scenarios/s | "
              "x MuJoCo C + NumPy | compile (s) | program memory (MiB) | peak device memory (MiB) |",
-             "|" + " --- |" * 9]
+             "|" + " --- |" * 10]
     for r in report["throughput"]:
         ratio = r.get("ratio_to_baseline")
-        lines.append(f"| {r['dtype']} | {r['batch']} | {r['physics_steps_per_s']:,.0f} | "
+        lines.append(f"| {r.get('backend', 'jax')} | {r['dtype']} | {r['batch']} | {r['physics_steps_per_s']:,.0f} | "
                      f"{r.get('scenario_seconds_per_s', float('nan')):,.1f} | {r['scenarios_per_s']:,.2f} | "
                      f"{'n/a' if ratio is None else f'{ratio:,.1f}'} | {r['compile_s']:.0f} | "
                      f"{_mb(r['program_bytes'])} | {_mb(r['peak_bytes'])} |")
@@ -497,7 +509,7 @@ def _main(spec_path: str, result_path: str, parent_pid: str) -> None:
     variant = experiments.Variant.from_json(task.get("variant", {}))
     if task["task"] == "forward":
         result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"),
-                                variant=variant)
+                                variant=variant, backend=task.get("backend", "jax"))
     elif task["task"] == "gradient":
         result = gradient_worker(task["batch"], task["ticks"], task["mode"], lock=task.get("lock"), variant=variant)
     elif task["task"] == "compile":

@@ -38,6 +38,7 @@ import numpy as np
 
 from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tuning
 from coopjax import allocations as Al
+from coopjax import backends
 from coopjax import laws as Lw
 from coopjax import plugins
 from coopjax._xla import set_cpu_flags_for_short_jobs
@@ -81,6 +82,15 @@ def _flag_parent(flag: str, help: str) -> argparse.ArgumentParser:
     """One on/off flag that several commands share, as a parent parser."""
     parent = argparse.ArgumentParser(add_help=False)
     parent.add_argument(flag, action="store_true", help=help)
+    return parent
+
+
+def _backend_parent() -> argparse.ArgumentParser:
+    """--backend: what steps the physics (`coopjax.backends`), for every command that runs the loop."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument("--backend", choices=backends.BACKENDS, default="jax",
+                        help="what steps the physics: jax (MJX's JAX implementation, default; differentiable) or "
+                             "warp (MJX-Warp: float32 physics, no derivatives; pip install 'coopjax[warp]')")
     return parent
 
 
@@ -153,12 +163,13 @@ def cmd_experiments(args) -> int:
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
-          f"{args.duration:g} s each, {dtype.name}")
+          f"{args.duration:g} s each, {dtype.name}, physics on {args.backend}")
     names = {Path(g).stem if g.endswith(".json") else g: g for g in args.gains or ()}
     gains = {name: experiments.named_gains(g, dtype) for name, g in names.items()} or None  # None: the default runs
     controllers = {name: _controller(args, g) for name, g in names.items()}
     job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype, progress=not args.quiet,
-                               gains=gains, resume=bool(args.resume), variant=variant, controllers=controllers)
+                               gains=gains, resume=bool(args.resume), variant=variant, controllers=controllers,
+                               backend=backends.check_backend(args.backend))
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -175,10 +186,12 @@ def cmd_montecarlo(args) -> int:
     print(f"machine: {devices.machine_description()}")
     print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
           f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, allocation {variant.allocation}, "
-          f"law {variant.law}, effort limits x{variant.effort_scale:g}, on {devices.describe(devices.batch_mesh())}")
+          f"law {variant.law}, effort limits x{variant.effort_scale:g}, physics on {args.backend}, "
+          f"on {devices.describe(devices.batch_mesh())}")
     summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
                                   args.resume or args.out, progress=not args.quiet, resume=bool(args.resume),
-                                  ranges=args.ranges, delay_ticks=args.delay_ticks, variant=variant)
+                                  ranges=args.ranges, delay_ticks=args.delay_ticks, variant=variant,
+                                  backend=backends.check_backend(args.backend))
     if "files" not in summary:  # not the writing host
         return 0
     print(montecarlo.format_summary(summary))
@@ -268,10 +281,11 @@ def cmd_render(args) -> int:
     outputs.output_file(args.out, suffixes=(".gif", ".mp4"))
     adaptive = {"both": (False, True), "with": (True,), "without": (False,)}[args.adaptive]
     versus = _versus(args.versus, variant) if args.versus else None
+    backend = backends.check_backend(args.backend)
     study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
-                              variant=variant)
+                              variant=variant, backend=backend)
     others = (render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
-                                variant=versus),) if versus else ()
+                                variant=versus, backend=backend),) if versus else ()
     path = render.render(study, args.out, args.fps, width, height, others=others)
     panels = [f"{label} [{(variant or experiments.Variant()).label}]" for label in study.labels]
     panels += [f"{label} [{versus.label}]" for label in study.labels] if versus else []
@@ -320,7 +334,8 @@ def cmd_bench(args) -> int:
                        forward_mode_ticks=args.forward_mode_ticks, compile_flags=tuple(args.compile_flags or ()),
                        compile_batch=args.compile_batch, baseline_scenarios=args.baseline_scenarios,
                        baseline_ticks=args.baseline_ticks, parallel_compiles=args.parallel_compiles,
-                       out=Path(args.out) if args.out else None, variant=variant)
+                       out=Path(args.out) if args.out else None, variant=variant,
+                       backends=tuple(v for v in args.backends.split(",") if v))
     print(bench.format_report(report))
     return 0
 
@@ -337,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     f32 = _flag_parent("--f32", "float32 instead of float64 (fast on a GPU)")
     quiet = _flag_parent("--quiet", "no progress bar")
     variant = _variant_parent()
+    backend = _backend_parent()
 
     p = sub.add_parser("scene", help="summarise or rebuild the cooperative scene")
     p.add_argument("file", nargs="?", help="scene XML to check (default: scenes/cooperative.xml)")
@@ -353,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plant)
 
     p = sub.add_parser("experiments", help="the main job: the paper's experiments in simulation",
-                       parents=[f32, quiet, no_cache, variant])
+                       parents=[f32, quiet, no_cache, variant, backend])
     p.add_argument("--out", default="experiments_out", help="output folder (default: experiments_out)")
     p.add_argument("--resume", metavar="DIR", help="continue the killed job in DIR from its first gain set not written")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
@@ -365,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_experiments)
 
     p = sub.add_parser("montecarlo", help="sampled human behaviours, with and without the adaptive laws",
-                       parents=[f32, quiet, no_cache, variant])
+                       parents=[f32, quiet, no_cache, variant, backend])
     p.add_argument("--n", type=int, default=4096, help="sampled people (default 4096)")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (the same seed gives the same batch)")
     p.add_argument("--duration", type=float, default=experiments.DURATION,
@@ -391,6 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
                        parents=[no_cache, variant])
     p.add_argument("--batch", default="1,32,1024,8192,32768", help="comma-separated batch sizes ('': no throughput rows)")
     p.add_argument("--dtypes", default="float32,float64", help="comma-separated: float32, float64")
+    p.add_argument("--backends", default="jax", help="comma-separated physics backends of the throughput rows: "
+                   f"{', '.join(backends.BACKENDS)} (default jax; warp needs pip install 'coopjax[warp]')")
     p.add_argument("--ticks", type=int, default=100, help="control ticks per timed chunk (default 100 = 1 s)")
     p.add_argument("--grad-batch", type=int, default=4096, help="batch of the gradient timing (0: skip)")
     p.add_argument("--grad-ticks", type=int, default=experiments.DURATION_TICKS,
@@ -410,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("render", help="render a case offscreen into a GIF or MP4 (with and without the adaptive laws)",
-                       parents=[f32, no_cache, variant])
+                       parents=[f32, no_cache, variant, backend])
     p.add_argument("--case", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}")
     p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed)")
     p.add_argument("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0)")
@@ -458,7 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("tune", help="tune the gains by gradients (or CMA-ES) through the closed loop",
-                       parents=[f32, quiet, no_cache, variant])
+                       parents=[f32, quiet, no_cache, variant, backend])
     p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default), robust or a gains "
                    ".json file (a file's recorded allocation and law too, unless flags set them)")
     p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
@@ -495,6 +513,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"CMA-ES initial step size in θ (default {d.es_sigma:g}, about ±35%% on a gain)")
     p.add_argument("--person-clip", type=float, metavar="K",
                    help="clip each person's share of the gradient to K times the median share's norm (default: off)")
+    p.add_argument("--position-weight", type=float, default=d.position_weight,
+                   help=f"weight (1/m) of the steady position error's RMSE (default {d.position_weight:g})")
+    p.add_argument("--attitude-weight", type=float, default=d.attitude_weight,
+                   help=f"weight (1/rad) of the steady attitude error's RMSE (default {d.attitude_weight:g}: "
+                        "1 cm counts like 0.1 rad)")
+    p.add_argument("--saturation-weight", type=float, default=d.saturation_weight,
+                   help=f"weight (1/(N m)) of the mean torque excess over the limits (default {d.saturation_weight:g})")
+    p.add_argument("--divergence-weight", type=float, default=d.divergence_weight,
+                   help=f"weight of the divergence barrier (default {d.divergence_weight:g})")
     p.add_argument("--windup-weight", type=float, default=d.windup_weight,
                    help="weight (1/N) of the divergence precursor: the RMS error of the human-wrench estimate, which "
                         "grows as the adaptive laws wind up (default 0: off)")

@@ -33,10 +33,10 @@ from coopjax import plots
 from coopjax import rollout as RO
 from coopjax import tuning
 
-#: Fields of montecarlo.json that say which people a folder holds, with the values of
-#: folders written before a field existed.
+#: Fields of montecarlo.json that say which people a folder holds and how they ran (the
+#: precision, the physics backend), with the values of folders written before a field existed.
 PEOPLE_FIELDS = {"seed": None, "n_people": None, "duration_s": None, "dtype": None, "ranges": "training",
-                 "delay_ticks": 0}
+                 "delay_ticks": 0, "backend": "jax"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,7 +140,8 @@ def margin_people(report: dict, n: int, variant: experiments.Variant | None = No
 
 
 def check_same_people(reports: dict[str, dict]) -> None:
-    """Refuse entries whose Monte Carlo folders hold different people."""
+    """Refuse entries whose Monte Carlo folders hold different people, or the same people run
+    in another precision or on another physics backend."""
     first_name, first = next(iter(reports.items()))
     for name, rep in reports.items():
         for field, default in PEOPLE_FIELDS.items():
@@ -278,7 +279,8 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: experi
                           for e in entries], "rows": rows}
     files = [outputs.write_json(out / "compare.json", report)]
     text = (f"Held-out people: {people['n_people']} (seed {people['seed']}, ranges {people.get('ranges', 'training')}, "
-            f"delay {people.get('delay_ticks', 0)} ticks), {people['duration_s']:g} s, {people['dtype']}; RMSEs over "
+            f"delay {people.get('delay_ticks', 0)} ticks), {people['duration_s']:g} s, {people['dtype']}, physics on "
+            f"{people.get('backend', 'jax')}; RMSEs over "
             "the steady window and the people who stay bounded.\n\n"
             + table_markdown(rows) + "\n\nThe gain sets (spec §9's error poles, σ and the adaptive laws' Euler "
             "factors):\n\n" + gains_table(gain_sets) + "\n")

@@ -362,7 +362,7 @@ def _check_layouts(layouts: dict, manifest: dict, path: Path) -> None:
 def _check_parameters(values: dict, manifest: dict) -> None:
     """The gains and constants an export carries meet the checks every command applies:
     the gains those of `coopjax.gains.validate` at the export's period (positive definite,
-    finite, adaptation Euler factors below 1, error poles below the Nyquist rate), each law
+    finite, adaptation Euler factors below 1, error poles below the sampling rate 2π/dt), each law
     number inside the interval the law declares (recorded in the manifest), the load's mass
     and inertia and the arms' effort limits positive and finite."""
     from coopjax import gains as Gn

@@ -210,14 +210,16 @@ class Variant:
 
 
 def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = None,
-                config: RO.LoopConfig | None = None, variant: Variant | None = None) -> batch.Setup:
+                config: RO.LoopConfig | None = None, variant: Variant | None = None,
+                backend: str = "jax") -> batch.Setup:
     """The paper's setup (Section IV): the two-arm scene as the MJX plant, the loop
     settings (default `LoopConfig()`), the reference of `PAPER_WAYPOINTS` over `duration`
     seconds (checked against the scene's workspace) and the gains (default Table I), in
     precision `dtype` (`batch.float_dtype`), for the controller `variant` (default: the
     paper's, `Variant()`, or the one of `config.controller`; it sets the loop's controller,
-    the plant's effort limits and the laws' numbers of the gains).  The paper's study, the Monte Carlo, the bench
-    and the tuner run their scenarios on it."""
+    the plant's effort limits and the laws' numbers of the gains), the physics stepped by
+    `backend` ("jax" or "warp", `coopjax.backends`).  The paper's study, the Monte Carlo, the
+    bench and the tuner run their scenarios on it."""
     dtype = batch.float_dtype(dtype)
     if variant is None:
         variant = Variant(config.controller) if config else Variant()
@@ -225,7 +227,7 @@ def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = No
         raise ValueError("paper_setup: config.controller and variant.controller differ; give the controller once, "
                          "as variant.controller")
     config = variant.loop_config(config)
-    plant = make_plant(effort_scale=variant.effort_scale)
+    plant = make_plant(effort_scale=variant.effort_scale, backend=backend)
     mj_model, index = load_scene()
     reference = references.sample(PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, duration,
                                   config.controller.dt, workspace=references.workspace_of_scene(mj_model, index),
@@ -345,7 +347,7 @@ ROBUST_RUN = "robust"
 
 def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, progress: bool = True,
              gains: dict[str, Gains] | None = None, resume: bool = False, variant: Variant | None = None,
-             controllers: dict[str, Variant] | None = None) -> MainJob:
+             controllers: dict[str, Variant] | None = None, backend: str = "jax") -> MainJob:
     """`coopjax experiments`: for each gain set of `gains` ({name: Gains}, default
     `gain_sets`), run the six cases, summarise and write the outputs to out_dir/<name>/.
 
@@ -354,7 +356,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     allocation) and `ROBUST_RUN` (the shipped "robust" gains with the controller their file
     records) run beside them.  With a `variant` every gain set runs that controller;
     `controllers` ({name: Variant}) sets it per gain set.  One compiled program serves
-    every run of one controller.
+    every run of one controller.  `backend` steps the physics (`coopjax.backends`).
 
     The run folder is claimed before the first compile (`outputs.claim_run_folder`:
     another run's files are refused); the manifest lists the gain sets done so far, so
@@ -367,11 +369,13 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     if gains is None and variant is None:
         runs[TORQUE_AWARE_RUN] = (gain_sets(dtype)["sigma_500"], Variant.of(allocation="torque_weighted"))
         runs[ROBUST_RUN] = (named_gains(ROBUST_RUN, dtype), controller_for(ROBUST_RUN))
-    studies = {v: paper_study(duration, setup=paper_setup(duration, dtype, variant=v))
+    studies = {v: paper_study(duration, setup=paper_setup(duration, dtype, variant=v, backend=backend))
                for v in dict.fromkeys(v for _, v in runs.values())}
     settings = {"duration": duration, "dtype": dtype.name,
                 "gains": {name: Gn.gains_to_dict(v.apply(g)) for name, (g, v) in runs.items()},
                 "variants": {name: v.to_json() for name, (_, v) in runs.items()}}
+    if backend != "jax":  # a JAX run's settings read as before, so earlier folders resume
+        settings["backend"] = backend
     done = _done_gain_sets(Path(out_dir)) if resume else []  # before the claim rewrites the manifest
     out_dir = outputs.claim_run_folder(out_dir, "coopjax experiments", settings, resume)
     programs = {}
@@ -389,7 +393,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
         traj = batch.run_study(s, progress=progress, program=program)
         summary = summarize(s, traj)
         summary |= {"gains": name, "sigma": float(g.sigma), "wall_time_s": time.perf_counter() - t1,
-                    "duration_s": duration, "dtype": dtype.name, **v.to_json()}
+                    "duration_s": duration, "dtype": dtype.name, "backend": backend, **v.to_json()}
         written = write_outputs(s, traj, summary, folder)
         summary["files"] = [str(p) for p in written]
         summaries[name] = summary

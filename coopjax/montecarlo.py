@@ -434,12 +434,14 @@ def write_outputs(study: batch.Study, metrics: dict, summary: dict, out_dir) -> 
 
 def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATION, gains: str = "sigma_500",
              cases=CASES, dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False,
-             ranges: str = "training", delay_ticks: int = 0, variant: experiments.Variant | None = None) -> dict:
+             ranges: str = "training", delay_ticks: int = 0, variant: experiments.Variant | None = None,
+             backend: str = "jax") -> dict:
     """`coopjax montecarlo`: n sampled people (seed, from the `RANGE_PRESETS` entry
     `ranges`) x `cases` on the paper's setup with the gain set or gains file `gains`
     (`experiments.named_gains`) and `delay_ticks` control ticks of measurement-to-torque
     delay (`LoopConfig.delay_ticks`), for the controller `variant` (`experiments.Variant`:
-    allocation, adaptive law, effort scale), over every device; writes
+    allocation, adaptive law, effort scale), the physics stepped by `backend`
+    (`coopjax.backends`), over every device; writes
     `write_outputs` to out_dir (on the first host) and returns the summary with the run's
     settings, machine, wall time and files.
 
@@ -456,11 +458,13 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     variant = variant or experiments.Variant()
     settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name,
                 "ranges": ranges, "delay_ticks": delay_ticks} | variant.to_json() | variant.overrides
+    if backend != "jax":  # a JAX run's settings read as before, so earlier folders resume
+        settings["backend"] = backend
     first_host = jax.process_index() == 0
     out_dir = Path(out_dir)
     # Every input is checked in building the study (no compile yet), then the folder is claimed.
     setup = experiments.paper_setup(duration, dtype, experiments.named_gains(gains, dtype),
-                                    config=RO.LoopConfig(delay_ticks=delay_ticks), variant=variant)
+                                    config=RO.LoopConfig(delay_ticks=delay_ticks), variant=variant, backend=backend)
     study = montecarlo_study(n, seed, named_ranges(ranges), cases=cases, setup=setup)
     if first_host:  # refused now, not after the run
         outputs.claim_run_folder(out_dir, "coopjax montecarlo", settings, resume)
@@ -472,7 +476,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
                 "gain_values": Gn.gains_to_dict(setup.gains), "dtype": dtype.name,
-                "ranges": ranges, "delay_ticks": delay_ticks, **variant.to_json(),
+                "ranges": ranges, "delay_ticks": delay_ticks, "backend": backend, **variant.to_json(),
                 "machine": devices.machine_description(), "devices": devices.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}
     if first_host:  # several hosts: each holds every row after the gather; one writes

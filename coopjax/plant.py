@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from coopjax import backends
 from coopjax._pytree import pytree_dataclass, static_field
 from coopjax._quaternions import compact_quaternions
 from coopjax._xla import import_mjx
@@ -54,14 +55,23 @@ def _concat(per_arm) -> np.ndarray:
 class Plant:
     """The MJX model of a cooperative scene with its index.
 
-    model: mjx.Model (a pytree: its array fields, e.g. ``dof_damping`` or ``body_mass``, can
-    be replaced, batched or differentiated).  data: an ``mjx.Data`` template holding the
-    shapes; each step fills in the state.  index: static addresses (`SceneIndex`).
+    model: mjx.Model of MJX's JAX implementation (a pytree: its array fields, e.g.
+    ``dof_damping`` or ``body_mass``, can be replaced, batched or differentiated); the
+    measurements are computed with it.  data: an ``mjx.Data`` template holding the shapes;
+    each step fills in the state.  index: static addresses (`SceneIndex`).  warp: the same
+    scene for MJX-Warp (`coopjax.backends.WarpPhysics`) when Warp steps the physics, None
+    when the JAX implementation does (`backend`).
     """
 
     model: mjx.Model
     data: mjx.Data
     index: SceneIndex = static_field()
+    warp: backends.WarpPhysics | None = None
+
+    @property
+    def backend(self) -> str:
+        """The physics step's backend: "jax" or "warp" (`coopjax.backends`)."""
+        return "jax" if self.warp is None else "warp"
 
     @property
     def robot_qpos(self) -> np.ndarray:
@@ -88,17 +98,21 @@ class Plant:
         return _concat(self.index.velocity_limit)
 
 
-def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, effort_scale: float = 1.0) -> Plant:
+def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, effort_scale: float = 1.0,
+               backend: str = "jax") -> Plant:
     """Load a cooperative scene (see `coopjax.scene.load_scene`) into MJX.
 
     effort_scale: the robot actuators' effort limits times this (`scene.scale_effort_limits`;
     10 makes the unsaturated reference of the saturation study).
+    backend: what steps the physics, "jax" (MJX's JAX implementation) or "warp" (MJX-Warp,
+    float32, no derivatives; `coopjax.backends`).
 
     timestep: physics step in seconds (default 1e-3, i.e. 1 kHz).  It must resolve the
     weld time constant (``solref[0]`` >= 2 timestep), or MuJoCo's welds go unstable.
     The solver keeps ``iterations == 1``: reverse-mode gradients cannot pass MJX's solver
     while-loop otherwise, and with welds alone one Newton iteration solves the problem.
     """
+    backends.check_backend(backend, "backend")
     model, index = load_scene(source)
     model = copy.deepcopy(model)  # the caller's MjModel keeps its own timestep
     model, index = scale_effort_limits(model, index, effort_scale)
@@ -115,7 +129,8 @@ def make_plant(source=None, timestep: float = DEFAULT_TIMESTEP, effort_scale: fl
         raise ValueError(f"option iterations must be 1 for differentiable steps, scene has {model.opt.iterations}")
     device = jax.local_devices()[0]  # on one of several hosts, device 0 is another host's
     mx = mjx.put_model(model, device=device)
-    return Plant(model=mx, data=mjx.make_data(mx, device=device), index=index)
+    warp = backends.put_warp(model, device) if backend == "warp" else None
+    return Plant(model=mx, data=mjx.make_data(mx, device=device), index=index, warp=warp)
 
 
 def initial_state(plant: Plant, key: int | None = None) -> PlantState:
@@ -148,11 +163,15 @@ def step_input(plant: Plant, state: PlantState, tau, human_command, human_holds)
 
 @compact_quaternions
 def _step_data(plant: Plant, state: PlantState, tau, human_command, human_holds) -> mjx.Data:
-    return mjx.step(plant.model, step_input(plant, state, tau, human_command, human_holds))
+    d = step_input(plant, state, tau, human_command, human_holds)
+    if plant.warp is None:
+        return mjx.step(plant.model, d)
+    return backends.step_data(plant.warp, d.qpos, d.qvel, d.qacc_warmstart, d.ctrl, d.eq_active)
 
 
-def _state(d: mjx.Data) -> PlantState:
-    return PlantState(qpos=d.qpos, qvel=d.qvel, qacc_warmstart=d.qacc_warmstart)
+def _state(d: mjx.Data, dtype) -> PlantState:
+    # Warp steps in float32; the state keeps the run's precision.
+    return PlantState(qpos=d.qpos.astype(dtype), qvel=d.qvel.astype(dtype), qacc_warmstart=d.qacc_warmstart.astype(dtype))
 
 
 def step(plant: Plant, state: PlantState, tau: jax.Array, human_command: jax.Array, human_holds) -> PlantState:
@@ -162,7 +181,7 @@ def step(plant: Plant, state: PlantState, tau: jax.Array, human_command: jax.Arr
     human_command: (7,) motor-hinge equilibrium angles mu_c (rad).
     human_holds: bool scalar; False switches the hand-to-load weld off.
     """
-    return _state(_step_data(plant, state, tau, human_command, human_holds))
+    return _state(_step_data(plant, state, tau, human_command, human_holds), state.qpos.dtype)
 
 
 def _weld_rows(plant: Plant, eq_id: int) -> np.ndarray:
@@ -178,8 +197,12 @@ def human_wrench(plant: Plant, d: mjx.Data) -> jax.Array:
     """(6,) f_H = [force; moment about q]: the wrench the hand applies on the load through
     the hand weld in the step that produced `d` (world frame; 0 while the weld is off)."""
     idx = plant.index
-    rows, dadr = _weld_rows(plant, idx.human_weld), np.asarray(idx.load_dofs)
-    qfrc = d._impl.efc_J[rows].T @ d._impl.efc_force[rows]
+    dadr = np.asarray(idx.load_dofs)
+    if plant.warp is None:
+        rows = _weld_rows(plant, idx.human_weld)
+        qfrc = d._impl.efc_J[rows].T @ d._impl.efc_force[rows]
+    else:
+        qfrc = backends.equality_generalized_force(d, idx.human_weld)
     rot = d.xmat[idx.load_body]
     force, moment_cog = qfrc[dadr[:3]], rot @ qfrc[dadr[3:6]]
     r_h = d.site_xpos[idx.hand_site] - d.xipos[idx.load_body]
@@ -190,7 +213,7 @@ def step_with_human_wrench(plant: Plant, state: PlantState, tau, human_command, 
     """`step`, and the human wrench f_H (6,) the step's constraint solver applied (see
     `human_wrench`): the true interaction wrench, for comparison with the estimate (5)."""
     d = _step_data(plant, state, tau, human_command, human_holds)
-    return _state(d), human_wrench(plant, d)
+    return _state(d, state.qpos.dtype), human_wrench(plant, d).astype(state.qpos.dtype)
 
 
 def weld_residuals(plant: Plant, state: PlantState, kin: mjx.Data | None = None) -> jax.Array:
@@ -217,9 +240,12 @@ def with_human_stiffness(plant: Plant, stiffness: jax.Array, damping_ratio: jax.
     idx = plant.index
     m = plant.model
     joints = np.asarray(m.dof_jntid)[np.asarray(idx.human_delta_dofs)]
+    dofs = np.asarray(idx.human_delta_dofs)
     model = m.replace(jnt_stiffness=m.jnt_stiffness.at[joints].set(stiffness),
-                      dof_damping=m.dof_damping.at[np.asarray(idx.human_delta_dofs)].set(damping_ratio * stiffness))
-    return dataclasses.replace(plant, model=model)
+                      dof_damping=m.dof_damping.at[dofs].set(damping_ratio * stiffness))
+    warp = None if plant.warp is None else backends.with_dofs(plant.warp, joints, dofs, stiffness,
+                                                               damping_ratio * stiffness)
+    return dataclasses.replace(plant, model=model, warp=warp)
 
 
 def human_stiffness(plant: Plant) -> np.ndarray:

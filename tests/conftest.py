@@ -90,7 +90,7 @@ PROGRAM_FAMILIES = {
 
 
 #: The largest groups first (their cold-cache times on two cores: docs/testing.md).
-SCHEDULE = ("tuner", "paper_study", "test_extending.py", "test_outputs.py", "test_render.py", "test_plant.py", "test_controller.py",
+SCHEDULE = ("tuner", "paper_study", "test_extending.py", "test_warp.py", "test_outputs.py", "test_render.py", "test_plant.py", "test_controller.py",
             "test_saturation.py")
 
 

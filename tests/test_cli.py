@@ -216,7 +216,8 @@ def test_every_tune_flag_reaches_its_part_of_the_settings():
     the same names."""
     given = {"init": "table_i", "schedule": 3, "steps": 7, "batch": 3, "horizon": 0.7, "chunk": 0.35, "seed": 5,
              "beyond_share": 0.25, "delay_ticks": 2, "group": 3, "objective": "cvar", "alpha": 0.3,
-             "margin_weight": 0.5, "diverged_score": "approach", "windup_weight": 0.01, "method": "gradient",
+             "margin_weight": 0.5, "diverged_score": "approach", "windup_weight": 0.01, "position_weight": 50.0,
+             "attitude_weight": 40.0, "saturation_weight": 2.0, "divergence_weight": 5.0, "method": "gradient",
              "estimator": "blend", "mode": "forward", "window": 0.2, "lr": 0.2, "warmup": 2, "clip": 3.0,
              "person_clip": 4.0, "zo_pairs": 3, "zo_scale": 0.1, "es_sigma": 0.4, "val_every": 3, "val_n": 5,
              "val_horizon": 2.0, "val_seed": 9, "val_margin": 1, "allocation": "torque_weighted", "law": "freeze",
@@ -229,6 +230,7 @@ def test_every_tune_flag_reaches_its_part_of_the_settings():
     assert config == expected
     assert (config.search.lr, config.validation.n, config.objective.aggregate, config.variant.overrides) == (
         0.2, 5, "cvar", {"r_on": 0.7})
+    assert (config.objective.position, config.objective.attitude) == (50.0, 40.0)
 
 
 def test_tune_runs_writes_every_output_and_resumes(tmp_path, capsys):

@@ -42,7 +42,7 @@ def _hostile_gains_files(folder):
     fast = folder / "gamma2_1e300.json"
     fast.write_text(json.dumps(gains.gains_to_dict(gains.table_i(2)) | {"gamma2": [1e300] * 12}))
     files[fast] = (r"gains file .*gamma2_1e300.json: gains: the error dynamics' fastest pole is [0-9.]+e\+300 rad/s "
-                   r"\(axis [0-9]+ of gamma1, gamma2, gamma3\), not below the control loop's Nyquist rate pi/dt = 314.2")
+                   r"\(axis [0-9]+ of gamma1, gamma2, gamma3\), not below the control loop's sampling rate 2pi/dt = 628.3")
     return files
 
 
@@ -59,7 +59,7 @@ def test_hostile_gains_files_are_refused_naming_the_file_and_the_field(tmp_path,
 
 
 def test_every_committed_gain_set_is_inside_the_physical_bounds():
-    """The fastest error pole of every shipped and every tuned set here is below the Nyquist
+    """The fastest error pole of every shipped and every tuned set here is below the sampling
     rate of the 100 Hz loop (the bound `gains.check_error_poles` applies), so the bound
     refuses no set that ran."""
     from pathlib import Path

@@ -670,3 +670,17 @@ def test_compile_seconds_counts_a_new_program_and_the_budget_leaves_it_out(tmp_p
                         stop_after=2)
     assert state.step == 2
     assert all(r["wall_s"] - r["compile_s"] < 0.1 for r in state.history)
+
+
+def test_a_run_keeps_as_best_only_gains_every_command_accepts():
+    """A search may step past the bounds `gains.validate` applies (an error pole at the loop's
+    sampling rate, say); the best set a run keeps, and writes, must load elsewhere."""
+    from coopjax.tuning.run import realisable
+
+    table_i = Gn.table_i(2)
+    assert realisable(table_i, 0.01)
+    fast = dataclasses.replace(table_i, gamma2=table_i.gamma2.at[5].set(2 * np.pi / 0.01 + 1.0))
+    assert not realisable(fast, 0.01)
+    with pytest.raises(ValueError, match="not below the control loop's sampling rate 2pi/dt = 628.3"):
+        Gn.validate(fast, dt=0.01)
+    assert realisable(dataclasses.replace(table_i, gamma2=table_i.gamma2.at[5].set(406.0)), 0.01)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import optax
 
+from coopjax import backends
 from coopjax import experiments
 from coopjax import gains as Gn
 from coopjax import laws as Lw
@@ -109,7 +110,9 @@ class TuneConfig:
     them (and of the validation people) drawn past the training ranges
     (`montecarlo.RANGE_PRESETS["beyond"]`), every person with `delay_ticks` control ticks
     between a measurement and its torque (`LoopConfig.delay_ticks`); dtype "float64" or
-    "float32"; group: scenarios per program (None: the engine's default).
+    "float32"; group: scenarios per program (None: the engine's default); backend: what
+    steps the physics (`coopjax.backends`; "warp" gives no derivatives, so only CMA-ES runs
+    on it).
     variant: the controller (`experiments.Variant`; its numbers are the law's to start
     from).  objective: the loss (`Objective`).  search: how θ moves (`Search`).
     validation: `Validation`.
@@ -131,6 +134,7 @@ class TuneConfig:
     delay_ticks: int = 0
     dtype: str = "float64"
     group: int | None = None
+    backend: str = "jax"
     variant: experiments.Variant = experiments.Variant()
     objective: Objective = Objective()
     search: Search = Search()
@@ -160,6 +164,13 @@ class TuneConfig:
             raise ValueError(f"seed (--seed) must be in [0, 2^32), got {self.seed}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
+        backends.check_backend(self.backend)
+        if self.backend != "jax" and self.search.method != "cmaes":
+            raise ValueError(f"backend (--backend) {self.backend} gives no derivatives, and the {self.search.method} "
+                             "method needs them: use --backend jax, or --method cmaes (values only)")
+        if self.backend != "jax" and self.validation.margin:
+            raise ValueError(f"val_margin (--val-margin) linearises the closed loop, which backend (--backend) "
+                             f"{self.backend} cannot differentiate: use --backend jax or --val-margin 0")
         if self.search.method == "cmaes" and self.objective.margin:
             raise ValueError("margin_weight (--margin-weight) is a term of the gradient method; "
                              "it is not offered with --method cmaes")
@@ -224,6 +235,7 @@ FLAT = ({name: ("variant", name) for name in ("allocation", "law", "effort_scale
         | {"objective": ("objective", "aggregate"), "alpha": ("objective", "alpha"),
            "margin_weight": ("objective", "margin"), "diverged_score": ("objective", "diverged"),
            "windup_weight": ("objective", "windup")}
+        | {f"{name}_weight": ("objective", name) for name in ("position", "attitude", "saturation", "divergence")}
         | {f.name: ("search", f.name) for f in dataclasses.fields(Search)}
         | {f"val_{f.name}": ("validation", f.name) for f in dataclasses.fields(Validation)})
 

@@ -56,6 +56,16 @@ HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "grad_nonfi
                 "estimator_gap")
 
 
+def realisable(gains: Gn.Gains, dt: float) -> bool:
+    """Whether every command of the toolkit accepts `gains` (`gains.validate` at the loop's
+    period): the best set a run keeps must be one (a search may wander past the bounds)."""
+    try:
+        Gn.validate(jax.tree_util.tree_map(np.asarray, gains), dt=dt)
+    except ValueError:
+        return False
+    return True
+
+
 def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scenario, horizon_ticks: int) -> dict:
     """One CMA-ES generation: its λ candidates, each scored by the objective's aggregate
     over the same `people` (λ x n rows of one batched run, one θ row per scenario), told
@@ -93,7 +103,8 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     dtype = batch.float_dtype(config.dtype)
     variant = config.variant
     setup = setup or experiments.paper_setup(experiments.DURATION, dtype, variant=variant,
-                                             config=RO.LoopConfig(delay_ticks=config.delay_ticks))
+                                             config=RO.LoopConfig(delay_ticks=config.delay_ticks),
+                                             backend=config.backend)
     dt = setup.config.controller.dt
     space = gain_space(config, dt, dtype)
     objective = config.objective
@@ -149,7 +160,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                 v |= {"val_margin_p50": float(np.median(radius)), "val_margin_max": float(np.max(radius))}
             scenario_s += val.n * val_horizon * dt
             row |= v
-            if v["val_loss"] < state.best_score:
+            if v["val_loss"] < state.best_score and realisable(space.gains(state.theta), dt):
                 state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
         if k < config.steps and not stopping:
             people = population(config, training_seed(config.seed, k), config.batch, ranges, dtype)

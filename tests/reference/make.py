@@ -4,7 +4,10 @@
 
 paper_cases.npz: the paper's six cases (three behaviours, with and without the adaptive
 laws) over 20 s, float64, for Table I and σ = 500: the load pose x and the commanded
-torque τ every `EVERY` ticks, and the final pose.  tune_losses.json: the losses of the
+torque τ every `EVERY` ticks, and the final pose.  backend_reference.npz: `backend_study`
+(the six cases and eight sampled people, σ = 500 with the torque-weighted allocation, 20 s,
+float64) on the JAX backend: x every `EVERY` ticks, each scenario's steady error-norm RMSEs
+and whether it diverged (tests/test_warp.py runs the same study on the Warp backend).  tune_losses.json: the losses of the
 four-step tuning run of `tests/test_tune.py` (`_config()`).
 """
 
@@ -39,6 +42,34 @@ def paper_cases() -> dict[str, np.ndarray]:
     return out
 
 
+BACKEND_PEOPLE = 8
+#: The controller of the backends' reference: σ = 500 with the torque-weighted allocation (the
+#: main job's run of that name), which the MuJoCo C + NumPy loop also implements.
+BACKEND_ALLOCATION = "torque_weighted"
+
+
+def backend_study(backend: str = "jax") -> batch.Study:
+    """The paper's six cases and `BACKEND_PEOPLE` people of the sampler's seed 0 with the
+    adaptive laws, σ = 500 with the torque-weighted allocation, 20 s, the physics on
+    `backend` (the reference: the JAX backend)."""
+    from coopjax import montecarlo
+
+    variant = experiments.Variant.of(allocation=BACKEND_ALLOCATION)
+    setup = experiments.paper_setup(variant=variant, gains=experiments.gain_sets()["sigma_500"], backend=backend)
+    paper = experiments.paper_study(setup=setup)
+    people = montecarlo.sample_scenarios(0, BACKEND_PEOPLE, dtype=setup.dtype)
+    return batch.Study.of(setup, batch.concatenate([paper.scenarios, people]),
+                          [*paper.labels, *((i, True) for i in range(BACKEND_PEOPLE))])
+
+
+def backend_reference() -> dict[str, np.ndarray]:
+    from coopjax import metrics
+
+    traj = batch.run_study(backend_study(), progress=False)
+    return {"x": np.asarray(traj.x)[:, ::EVERY], "norm_rmse": np.asarray(metrics.norm_rmse(traj)),
+            "diverged": np.asarray(traj.diverged)}
+
+
 def tune_losses() -> list[float]:
     sys.path.insert(0, str(HERE.parent))
     from test_tune import _config
@@ -55,4 +86,5 @@ if __name__ == "__main__":
     out = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE
     out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out / "paper_cases.npz", **paper_cases())
+    np.savez_compressed(out / "backend_reference.npz", **backend_reference())
     (out / "tune_losses.json").write_text(json.dumps(tune_losses()) + "\n")

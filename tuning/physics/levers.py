@@ -17,9 +17,11 @@ The levers (`CONFIGS`): float32; the physics step (2 ms, five substeps a tick, a
 and ten); the constraint solver's line-search iterations; the conjugate-gradient solver
 instead of Newton; the tick's ten physics steps fused into one unrolled body; the loop
 states' buffers donated to the chunk program; MJX's own quaternion helpers instead of the
-compact ones the plant traces (`coopjax._quaternions`).  The solver runs one iteration in
-every configuration (the condition of reverse-mode gradients through MJX,
-`coopjax.plant.make_plant`), so its tolerance never acts and is not a lever here.
+compact ones the plant traces (`coopjax._quaternions`); the MJX-Warp backend for the physics
+step (`coopjax.backends`: float32 physics under a float64 or float32 loop), with the scene's
+one Newton iteration or with four.  The JAX solver runs one iteration in every configuration
+(the condition of reverse-mode gradients through MJX, `coopjax.plant.make_plant`), so its
+tolerance never acts and is not a lever here.
 """
 
 from __future__ import annotations
@@ -37,7 +39,9 @@ POS_TOL, ATT_TOL = 1e-4, 1e-3
 #: program: "" (the toolkit's), "fused" (the tick's physics steps unrolled,
 #: `LoopConfig.fuse_substeps`) or "donated" (the loop states' buffers donated to the chunk
 #: program, `batch.chunk_program(donate=True)`) or "mjx_quaternions" (MJX's own quaternion
-#: helpers in the plant's traces instead of the compact ones, `coopjax._quaternions`).
+#: helpers in the plant's traces instead of the compact ones, `coopjax._quaternions`) or
+#: "warp" / "warp_it4" (the physics stepped by MJX-Warp with one or four Newton iterations,
+#: `coopjax.backends`; with four, Warp's report of an unconverged step is left on).
 CONFIGS = {
     "base": ("float64", 1e-3, None, "newton", ""),
     "f32": ("float32", 1e-3, None, "newton", ""),
@@ -50,6 +54,9 @@ CONFIGS = {
     "donated": ("float64", 1e-3, None, "newton", "donated"),
     "f32_fused": ("float32", 1e-3, None, "newton", "fused"),
     "mjx_quaternions": ("float64", 1e-3, None, "newton", "mjx_quaternions"),
+    "warp": ("float64", 1e-3, None, "newton", "warp"),
+    "warp_f32": ("float32", 1e-3, None, "newton", "warp"),
+    "warp_it4": ("float64", 1e-3, None, "newton", "warp_it4"),
 }
 
 
@@ -61,7 +68,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     import numpy as np
 
     from coopjax import batch as B
-    from coopjax import bench, devices, scene
+    from coopjax import backends, bench, devices, scene
     from coopjax import experiments
     from coopjax import plant
 
@@ -74,7 +81,11 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     model.opt.solver = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}[solver]
     setup = experiments.paper_setup(experiments.DURATION, dtype, gains=experiments.gain_sets(dtype)["sigma_500"])
     period = setup.config.controller.dt
-    setup = dataclasses.replace(setup, plant=plant.make_plant(model, timestep=timestep),
+    physics = plant.make_plant(model, timestep=timestep, backend="warp" if program_kind.startswith("warp") else "jax")
+    if program_kind == "warp_it4":
+        physics = dataclasses.replace(physics, warp=backends.put_warp(with_timestep(model, timestep),
+                                                                       iterations=4, warn_iterations=True))
+    setup = dataclasses.replace(setup, plant=physics,
                                 config=dataclasses.replace(setup.config, substeps=round(period / timestep),
                                                            fuse_substeps=program_kind == "fused"))
     out = {"config": name, "dtype": dtype_name, "timestep": timestep, "substeps": setup.config.substeps,
@@ -115,6 +126,15 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
             "physics_steps_per_s": batch * ticks * setup.config.substeps / seconds,
             "chunk_diverged_share": float(np.mean(np.asarray(D.gather(loops.diverged))[:batch]))}
     return out
+
+
+def with_timestep(model, timestep: float):
+    """A copy of the scene's MjModel with the physics step `timestep` (s)."""
+    import copy
+
+    model = copy.deepcopy(model)
+    model.opt.timestep = timestep
+    return model
 
 
 def table(rows: dict, folder) -> str:

@@ -6,8 +6,9 @@ the best held-out validation loss and its attitude statistics, and each gradient
 loss relative to CMA-ES's at the same size) and race.png (`coopjax.plots.tuners_against_cost`: validation
 loss against scenario-seconds and against search time).
 
-The race on people inside the training ranges (`run.sh inside127`) has its own table and
-figure, race_inside.md and race_inside.png: its validation people are another population.
+The races on people inside the training ranges (`run.sh inside127`, `run.sh attitude127`)
+have their own tables and figures, race_inside.md / .png and race_attitude.md / .png: their
+validation people are another population, and the attitude race's loss another objective.
 
     python tuning/robust/race.py [DIR]      (default tuning/robust)
 """
@@ -64,16 +65,21 @@ def write(folder: Path, name: str, lines: list[str], runs: dict) -> str:
     return text
 
 
-def inside(folder: Path) -> str:
-    """The race on people inside the training ranges (`run.sh inside127`: gradient_N_inside/,
-    cmaes_N_inside/): race_inside.md and race_inside.png."""
+#: The races on people inside the training ranges, by folder suffix: `run.sh inside127`
+#: (the default objective) and `run.sh attitude127` (attitude weighted ten times more).
+INSIDE_RACES = ("inside", "attitude")
+
+
+def inside(folder: Path, race: str = "inside") -> str:
+    """A race on people inside the training ranges (gradient_N_RACE/, cmaes_N_RACE/ for RACE
+    in `INSIDE_RACES`): race_RACE.md and race_RACE.png."""
     lines, runs = list(HEADER), {}
-    for n in sizes(folder, "_inside"):
-        cmaes = best_row(read_history(folder / f"cmaes_{n}_inside"))["val_loss"]
+    for n in sizes(folder, f"_{race}"):
+        cmaes = best_row(read_history(folder / f"cmaes_{n}_{race}"))["val_loss"]
         for tuner in ("gradient", "cmaes"):
-            runs[f"{tuner}, {n} numbers"] = history = read_history(folder / f"{tuner}_{n}_inside")
+            runs[f"{tuner}, {n} numbers"] = history = read_history(folder / f"{tuner}_{n}_{race}")
             lines.append(row(n, tuner, history, cmaes))
-    return write(folder, "race_inside", lines, runs)
+    return write(folder, f"race_{race}", lines, runs)
 
 
 def main(folder: Path) -> str:
@@ -95,4 +101,5 @@ def main(folder: Path) -> str:
 if __name__ == "__main__":
     here = Path(sys.argv[1] if len(sys.argv) > 1 else "tuning/robust")
     print(main(here))
-    print(inside(here))
+    for race in INSIDE_RACES:
+        print(inside(here, race))

@@ -14,8 +14,12 @@
 #             windows (core 1, gradient_127_window01/), the budget of cmaes_127 (1035 s)
 #   inside127 the race of tune127 on people inside the training ranges only (no delay), where
 #             every person's gradient stays bounded: gradient_127_inside/, cmaes_127_inside/
+#   attitude127 the race of inside127 with attitude weighted ten times more (--attitude-weight 100:
+#             1 cm counts like 10 mrad), since the targets are on attitude:
+#             gradient_127_attitude/, cmaes_127_attitude/
 #   heldout   each tuned set of tune127 on 64 people in the training ranges (seed 77) and
 #             32 past them with one tick of delay (seed 78), 20 s, with and without the laws
+#   heldout_inside the inside and attitude races' sets on the 64 people of seed 77 (training ranges)
 #   table     the held-out comparison and the tuners' curves (`coopjax compare`)
 # BUDGET (s of search per tuner) defaults to 900 for tune127 and 600 for the others.
 set -euo pipefail
@@ -43,7 +47,7 @@ heldout() {  # heldout RUN: both populations of the held-out report
   [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, tune13, tune652, heldout or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, tune13, tune652, heldout, heldout_inside or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -58,8 +62,20 @@ case "${1:?phase: tune127, blend127, lever127, inside127, tune13, tune652, heldo
                > $D/gradient_127_inside.log 2>&1 &
              run cmaes_127_inside 1 "${BUDGET:-600}" --method cmaes --schedule 5 --no-tie > $D/cmaes_127_inside.log 2>&1 &
              wait ;;
+  attitude127) common=(--init table_i --allocation torque_weighted --law freeze --objective cvar --alpha 0.25
+                       --attitude-weight 100 --batch 8 --horizon 5 --steps 100 --val-n 16 --val-every 5 --quiet)
+               run gradient_127_attitude 0 "${BUDGET:-1200}" --warmup 1 --window 1 --schedule 5 --no-tie \
+                 > $D/gradient_127_attitude.log 2>&1 &
+               run cmaes_127_attitude 1 "${BUDGET:-1200}" --method cmaes --schedule 5 --no-tie \
+                 > $D/cmaes_127_attitude.log 2>&1 &
+               wait ;;
   tune13) pair 13 "${BUDGET:-600}" --tie ;;
   tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
+  heldout_inside)  # the inside races' tuned sets on the 64 people in the training ranges (seed 77)
+           for r in gradient_127_inside cmaes_127_inside gradient_127_attitude cmaes_127_attitude; do
+             [ -f "$D/$r/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$D/$r/gains.json" \
+               --quiet --out "$D/$r/heldout" > "$D/heldout_$r.log" 2>&1 &
+           done; wait ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
   table) entries=()
          for r in gradient_127 cmaes_127; do entries+=(--entry "$r=$D/$r/heldout,$D/$r"); done
