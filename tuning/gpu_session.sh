@@ -62,9 +62,9 @@ once $S/gradient_levers/table.md $S/gradient_levers.log python3 tuning/gradient/
   --f32 --out $S/gradient_levers
 snap
 
-# (e) the Warp backend, where it exists
-if cx bench --help 2>/dev/null | grep -q -- --backend; then
-  once $S/bench_warp.json $S/bench_warp.log cx bench --backend warp --batch 8192,32768 --dtypes float32 \
+# (e) the Warp backend beside the JAX one, where warp-lang is installed (its wheel travels in parts)
+if python3 -c 'import warp' 2>/dev/null; then
+  once $S/bench_warp.json $S/bench_warp.log cx bench --backends jax,warp --batch 8192,32768 --dtypes float32 \
     --grad-batch 0 --baseline-scenarios 8 --out $S/bench_warp.json
 fi
 
