@@ -20,11 +20,12 @@ joint-space inertia and bias) are computed from the measured state by MJX's JAX
 implementation on either backend, as a real controller computes them from its own model.
 
 The solver: the scene runs one Newton iteration (`coopjax.plant.make_plant`: reverse-mode
-gradients need it of the JAX solver).  With welds alone the constraint problem is
-quadratic, so one Newton step solves it and Warp's report that its iteration limit was
-reached says only that the convergence test had no second iteration to pass; the step
-keeps the scene's single iteration and turns that report off (`SOLVER_ITERATIONS`,
-docs/backends.md measures both choices against the converged C solver).
+gradients need it of the JAX solver; with welds alone one Newton step solves the
+constraint problem).  Warp prints a report whenever a step ends at its iteration limit
+without passing its convergence test, which one iteration does from states whose welds are
+far from holding (the model's qpos0).  One iteration is the scene's choice, so the step keeps
+it and turns the report off (`SOLVER_ITERATIONS`); four iterations change the paper's cases
+by float32 rounding only (docs/backends.md).
 """
 
 from __future__ import annotations

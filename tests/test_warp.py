@@ -139,3 +139,23 @@ def test_bad_backends_are_refused_naming_the_flag(monkeypatch, capsys):
     with pytest.raises(ValueError, match=r"needs the warp-lang package: pip install 'coopjax\[warp\]'"):
         backends.check_backend("warp", "--backend")
 
+
+
+def test_cmaes_tunes_on_warp_and_the_run_records_its_backend(tmp_path, capsys):
+    """CMA-ES needs only values, so `tune --backend warp --method cmaes` runs (one generation
+    of two candidates on two people over 0.2 s), and its settings record the backend (a
+    resume on the other backend is refused)."""
+    import json
+
+    from coopjax import cli
+
+    out = tmp_path / "run"
+    small = ["--method", "cmaes", "--popsize", "2", "--steps", "1", "--batch", "2", "--horizon", "0.2", "--chunk",
+             "0.1", "--val-n", "2", "--val-horizon", "0.2", "--val-every", "1", "--group", "2", "--quiet"]
+    assert cli.main(["tune", "--backend", "warp", *small, "--out", str(out)]) == 0
+    assert json.loads((out / "config.json").read_text())["backend"] == "warp"
+    history = (out / "history.csv").read_text().splitlines()
+    assert len(history) == 3 and "nan" not in history[-1]
+    capsys.readouterr()
+    assert cli.main(["tune", *small, "--steps", "2", "--resume", str(out)]) == 2  # the JAX backend now
+    assert "backend (--backend) is 'warp' there, 'jax' now" in capsys.readouterr().err
