@@ -85,12 +85,15 @@ PROGRAM_FAMILIES = {
                     "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[02"),
     # the tuner's 2-person, 10-tick forward, VJP and JVP chunk programs and the margin program
     "tuner": ("test_tune.py", "test_cli.py::test_tune_", "test_compare.py",
-              "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[03"),
+              "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[03",
+              # not a program of the tuner's: the Warp module (480 s, one 20 s Warp study) rides with the
+              # tuner so that it never lands beside the paper study, the other long group
+              "test_warp.py"),
 }
 
 
 #: The largest groups first (their cold-cache times on two cores: docs/testing.md).
-SCHEDULE = ("tuner", "paper_study", "test_extending.py", "test_warp.py", "test_outputs.py", "test_render.py", "test_plant.py", "test_controller.py",
+SCHEDULE = ("tuner", "paper_study", "test_extending.py", "test_outputs.py", "test_render.py", "test_plant.py", "test_controller.py",
             "test_saturation.py")
 
 

@@ -132,6 +132,8 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
     assert summary["gains"] == "sigma_500"  # the default
     assert summary["gain_values"] == Gn.gains_to_dict(E.named_gains("sigma_500", np.float64))  # the folder carries them
     assert summary["scenarios"] == 6 and summary["nonfinite_scenarios"] == 0  # a divergence is flagged, never NaN
+    assert summary["backend"] == "jax"  # the settings of a JAX run carry no backend: earlier folders resume
+    assert "backend" not in json.loads((out_dir / "manifest.json").read_text())["settings"]
     for case in summary["cases"].values():
         s = case["steady_attitude_rad"]
         assert s["count"] + round(3 * s["diverged_share"]) == 3

@@ -283,7 +283,7 @@ def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant
     s0 = grasp["s0"]
     tau, cmd = jnp.asarray(grasp["tau_hold"]) + 0.5, jnp.asarray(grasp["cmd0"]) + 0.05
     ours = jax.jit(lambda pl, s: P.step(pl, s, tau, cmd, True))
-    theirs = jax.jit(lambda pl, s: P._state(P.mjx.step(pl.model, P.step_input(pl, s, tau, cmd, True))))
+    theirs = jax.jit(lambda pl, s: P._state(P.mjx.step(pl.model, P.step_input(pl, s, tau, cmd, True)), s.qpos.dtype))
     a, b = ours(plant, s0), theirs(plant, s0)
     assert np.abs(np.asarray(a.qvel - s0.qvel)).max() > 1e-6
     for x, y in ((a.qpos, b.qpos), (a.qvel, b.qvel)):

@@ -159,3 +159,26 @@ def test_cmaes_tunes_on_warp_and_the_run_records_its_backend(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(["tune", *small, "--steps", "2", "--resume", str(out)]) == 2  # the JAX backend now
     assert "backend (--backend) is 'warp' there, 'jax' now" in capsys.readouterr().err
+
+
+def test_the_commands_run_on_warp_and_record_it(tmp_path, capsys):
+    """`montecarlo` and `experiments` with `--backend warp` (1 s, one person; the six cases)
+    run and record the backend in their outputs and settings; `render` builds its case on
+    the Warp plant."""
+    import json
+
+    from coopjax import cli, render
+
+    mc = tmp_path / "mc"
+    assert cli.main(["montecarlo", "--backend", "warp", "--n", "1", "--cases", "with", "--duration", "1",
+                     "--quiet", "--out", str(mc)]) == 0
+    assert "physics on warp" in capsys.readouterr().out
+    summary = json.loads((mc / "montecarlo.json").read_text())
+    assert summary["backend"] == "warp" and summary["nonfinite_scenarios"] == 0
+    assert json.loads((mc / "manifest.json").read_text())["settings"]["backend"] == "warp"
+    main = tmp_path / "main"
+    assert cli.main(["experiments", "--backend", "warp", "--gains", "sigma_500", "--duration", "1", "--quiet",
+                     "--out", str(main)]) == 0
+    assert json.loads((main / "sigma_500" / "results.json").read_text())["backend"] == "warp"
+    assert json.loads((main / "manifest.json").read_text())["settings"]["backend"] == "warp"
+    assert render.case_study("disturb", backend="warp").plant.backend == "warp"

@@ -226,7 +226,8 @@ class TuneConfig:
                 numbers[key] = value
         top, parts = _split_flat(flat | {"numbers": numbers})
         default = TuneConfig().to_json()
-        return top | {part: default[part] | values for part, values in parts.items()}
+        return ({k: v for k, v in default.items() if k not in PARTS} | top
+                | {part: default[part] | values for part, values in parts.items()})
 
 
 #: The flat names of the settings that live in a part of `TuneConfig` (the flags' names, and
