@@ -31,12 +31,10 @@ by float32 rounding only (docs/backends.md).
 from __future__ import annotations
 
 import copy
-import dataclasses
 
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 
 from coopjax._pytree import pytree_dataclass
 from coopjax._xla import import_mjx
@@ -47,6 +45,12 @@ mjx = import_mjx()
 BACKENDS = ("jax", "warp")
 #: Newton iterations of the Warp step: the scene's one (module docstring).
 SOLVER_ITERATIONS = 1
+
+
+def run_settings(backend: str) -> dict:
+    """What a run folder's settings record of its backend: nothing for the JAX backend (the
+    settings of earlier versions, so their folders resume), else {"backend": backend}."""
+    return {} if backend == "jax" else {"backend": backend}
 
 
 def check_backend(backend, flag: str = "--backend") -> str:
@@ -98,15 +102,6 @@ def put_warp(model: mujoco.MjModel, device=None, iterations: int = SOLVER_ITERAT
         raise ValueError("the Warp backend reads the human wrench from a dense constraint Jacobian; "
                          f"this scene's is sparse (nv = {model.nv})")
     return WarpPhysics(model=mx, data=data)
-
-
-def with_dofs(physics: WarpPhysics, joints: np.ndarray, dofs: np.ndarray, stiffness, damping) -> WarpPhysics:
-    """The Warp model with joint stiffness `stiffness` at `joints` and damping `damping` at
-    `dofs` (cast to its float32)."""
-    m = physics.model
-    model = m.replace(jnt_stiffness=m.jnt_stiffness.at[joints].set(jnp.asarray(stiffness, m.jnt_stiffness.dtype)),
-                      dof_damping=m.dof_damping.at[dofs].set(jnp.asarray(damping, m.dof_damping.dtype)))
-    return dataclasses.replace(physics, model=model)
 
 
 def step_data(physics: WarpPhysics, qpos, qvel, qacc_warmstart, ctrl, eq_active) -> mjx.Data:

@@ -24,6 +24,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from coopjax import backends
 from coopjax import batch
 from coopjax import controller as C
 from coopjax import gains as Gn
@@ -373,9 +374,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
                for v in dict.fromkeys(v for _, v in runs.values())}
     settings = {"duration": duration, "dtype": dtype.name,
                 "gains": {name: Gn.gains_to_dict(v.apply(g)) for name, (g, v) in runs.items()},
-                "variants": {name: v.to_json() for name, (_, v) in runs.items()}}
-    if backend != "jax":  # a JAX run's settings read as before, so earlier folders resume
-        settings["backend"] = backend
+                "variants": {name: v.to_json() for name, (_, v) in runs.items()}} | backends.run_settings(backend)
     done = _done_gain_sets(Path(out_dir)) if resume else []  # before the claim rewrites the manifest
     out_dir = outputs.claim_run_folder(out_dir, "coopjax experiments", settings, resume)
     programs = {}

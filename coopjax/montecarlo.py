@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from coopjax import backends
 from coopjax import batch
 from coopjax import controller
 from coopjax import devices
@@ -458,8 +459,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     variant = variant or experiments.Variant()
     settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name,
                 "ranges": ranges, "delay_ticks": delay_ticks} | variant.to_json() | variant.overrides
-    if backend != "jax":  # a JAX run's settings read as before, so earlier folders resume
-        settings["backend"] = backend
+    settings |= backends.run_settings(backend)
     first_host = jax.process_index() == 0
     out_dir = Path(out_dir)
     # Every input is checked in building the study (no compile yet), then the folder is claimed.

@@ -237,15 +237,16 @@ def with_human_stiffness(plant: Plant, stiffness: jax.Array, damping_ratio: jax.
     """The plant with the human joint stiffness K (7,) (N m/rad) and deflection damping
     damping_ratio * K (N m s/rad): one person's arm.  Traceable, so a batch of people
     is a vmap over `stiffness`."""
-    idx = plant.index
-    m = plant.model
-    joints = np.asarray(m.dof_jntid)[np.asarray(idx.human_delta_dofs)]
-    dofs = np.asarray(idx.human_delta_dofs)
-    model = m.replace(jnt_stiffness=m.jnt_stiffness.at[joints].set(stiffness),
-                      dof_damping=m.dof_damping.at[dofs].set(damping_ratio * stiffness))
-    warp = None if plant.warp is None else backends.with_dofs(plant.warp, joints, dofs, stiffness,
-                                                               damping_ratio * stiffness)
-    return dataclasses.replace(plant, model=model, warp=warp)
+    dofs = np.asarray(plant.index.human_delta_dofs)
+    joints = np.asarray(plant.model.dof_jntid)[dofs]
+
+    def person(m: mjx.Model) -> mjx.Model:  # the JAX model, and Warp's (float32) where it steps
+        return m.replace(jnt_stiffness=m.jnt_stiffness.at[joints].set(jnp.asarray(stiffness, m.jnt_stiffness.dtype)),
+                         dof_damping=m.dof_damping.at[dofs].set(jnp.asarray(damping_ratio * stiffness,
+                                                                            m.dof_damping.dtype)))
+
+    warp = None if plant.warp is None else dataclasses.replace(plant.warp, model=person(plant.warp.model))
+    return dataclasses.replace(plant, model=person(plant.model), warp=warp)
 
 
 def human_stiffness(plant: Plant) -> np.ndarray:

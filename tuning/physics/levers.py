@@ -81,8 +81,8 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     model.opt.solver = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}[solver]
     setup = experiments.paper_setup(experiments.DURATION, dtype, gains=experiments.gain_sets(dtype)["sigma_500"])
     period = setup.config.controller.dt
-    physics = plant.make_plant(model, timestep=timestep, backend="warp" if program_kind.startswith("warp") else "jax")
-    if program_kind == "warp_it4":
+    physics = plant.make_plant(model, timestep=timestep, backend="warp" if program_kind == "warp" else "jax")
+    if program_kind == "warp_it4":  # the Warp model built once, with four iterations
         physics = dataclasses.replace(physics, warp=backends.put_warp(with_timestep(model, timestep),
                                                                        iterations=4, warn_iterations=True))
     setup = dataclasses.replace(setup, plant=physics,
