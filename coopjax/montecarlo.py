@@ -317,12 +317,17 @@ def load_progress(path: Path, loops_template: RO.LoopState) -> batch.Progress:
                           acc=sums("acc") if has_acc else None, loops=loops("loops") if has_acc else None)
 
 
-def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
+def summarize(metrics: dict, worst_share: float = 0.1, holds=None) -> dict:
     """Statistics per case (without/with adaptive, `batch_statistics`) of the steady and
     transient error-norm RMSEs, the saturated share, the allocation's fallback share (ticks
     where the torque-weighted allocation fell back to G^+) and the largest arm-weld violation,
     and the paired comparison per person: the share of people whose steady attitude-norm
-    RMSE the adaptive laws lowered, and the median relative change."""
+    RMSE the adaptive laws lowered, and the median relative change.
+
+    holds: (B,) bool per scenario, whether its person holds the load (`HumanParams.holds`);
+    given, ``by_interaction`` repeats the steady statistics and the paired comparison for the
+    people who hold the load and for those who do not (no interaction), whose errors come
+    from the load model alone."""
     n = len(metrics["diverged"])
     keys = [k for k in ("steady_rmse", "transient_rmse", "steady_norm_rmse", "transient_norm_rmse", "max_saturation",
                         "saturated_share", "fallback_share", "max_abs_torque", "max_arm_weld", "max_f_h")
@@ -351,18 +356,41 @@ def summarize(metrics: dict, worst_share: float = 0.1) -> dict:
         stats["max_arm_weld_m"] = batch_statistics(metrics["max_arm_weld"][rows], div, worst_share)
         out["cases"][case] = stats
     if len(out["cases"]) == 2:
-        off, on = ~adaptive, adaptive
-        both = ~diverged[off] & ~diverged[on]  # people are in the same order in both halves
-        a = metrics["steady_norm_rmse"][off][both, 1]
-        b = metrics["steady_norm_rmse"][on][both, 1]
-        change = (b - a) / np.maximum(a, np.finfo(float).tiny)
-        pct = (lambda q: float(100 * np.percentile(change, q))) if both.any() else (lambda q: float("nan"))
-        out["paired"] = {"people": int(both.sum()),
-                         "attitude_improved_share": float(np.mean(b < a)) if both.any() else float("nan"),
-                         "attitude_change_median_pct": pct(50), "attitude_change_p5_pct": pct(5),
-                         "attitude_change_p95_pct": pct(95)}
-        out["diverged_by_saturation_quarter"] = saturation_quarters(metrics["saturated_share"][off], diverged[on])
+        off = ~adaptive
+        out["paired"] = _paired(metrics, np.ones(int(off.sum()), bool))
+        out["diverged_by_saturation_quarter"] = saturation_quarters(metrics["saturated_share"][off], diverged[adaptive])
+    if holds is not None:
+        holds = np.asarray(holds, bool).reshape(-1)
+        if holds.shape != (n,):
+            raise ValueError(f"holds must have one entry per scenario ({n}), got shape {holds.shape}")
+        out["by_interaction"] = {}
+        for group, member in (("holds", holds), ("no_interaction", ~holds)):
+            entry = {"people": int(member[adaptive].sum() if adaptive.any() else member.sum())}
+            for case, on in (("without", False), ("with", True)):
+                rows = (adaptive == on) & member
+                if (adaptive == on).any():
+                    entry[case] = {f"steady_{part}": batch_statistics(metrics["steady_norm_rmse"][rows, j],
+                                                                      diverged[rows], worst_share)
+                                   for j, part in enumerate(("position_m", "attitude_rad"))}
+            if len(out["cases"]) == 2:
+                entry["paired"] = _paired(metrics, member[~adaptive])
+            out["by_interaction"][group] = entry
     return outputs.strict_json(out)
+
+
+def _paired(metrics: dict, people) -> dict:
+    """The paired comparison of the steady attitude-norm RMSE without and with the laws over
+    `people` ((P,) bool over the people, who are in the same order in both halves), those
+    bounded in both runs."""
+    adaptive, diverged = metrics["adaptive"], metrics["diverged"]
+    off, on = ~adaptive, adaptive
+    both = ~diverged[off] & ~diverged[on] & people
+    a = metrics["steady_norm_rmse"][off][both, 1]
+    b = metrics["steady_norm_rmse"][on][both, 1]
+    change = (b - a) / np.maximum(a, np.finfo(float).tiny)
+    pct = (lambda q: float(100 * np.percentile(change, q))) if both.any() else (lambda q: float("nan"))
+    return {"people": int(both.sum()), "attitude_improved_share": float(np.mean(b < a)) if both.any() else float("nan"),
+            "attitude_change_median_pct": pct(50), "attitude_change_p5_pct": pct(5), "attitude_change_p95_pct": pct(95)}
 
 
 def saturation_quarters(saturated_without: np.ndarray, diverged_with: np.ndarray) -> dict:
@@ -407,6 +435,23 @@ def format_summary(summary: dict) -> str:
         lines.append("People whose allocation fell back to G^+ (an arm near a singular Jacobian) on at least one "
                      "tick: " + ", ".join(f"{case} adaptive {v['people']} of {v['of']}" for case, v in fallback.items())
                      + ".")
+    groups = summary.get("by_interaction")
+    if groups:
+        lines += ["", "| people | case | steady attitude p50 / CVaR 10% (rad) | steady position p50 / CVaR 10% (m) "
+                  "| attitude lowered by the laws |", "|" + " --- |" * 5]
+        names = {"holds": "hold the load", "no_interaction": "no interaction"}
+        for group, entry in groups.items():
+            for case in CASES:
+                if case not in entry:
+                    continue
+                att, pos = entry[case]["steady_attitude_rad"], entry[case]["steady_position_m"]
+                stat = (lambda s: "-" if s["count"] == 0 else f"{s['p50']:.4g} / {s['cvar']:.4g}")
+                p = entry.get("paired")
+                improved = (f"{100 * p['attitude_improved_share']:.1f}% of {p['people']}"
+                            if case == "with" and p and p["people"] else "")
+                lines.append(f"| {names[group]} ({entry['people']}) | {case} adaptive | {stat(att)} | {stat(pos)} "
+                             f"| {improved} |")
+        lines.append("")
     q = summary.get("diverged_by_saturation_quarter")
     if q and q["people"]:
         lines.append("Diverged with the adaptive laws per quarter of saturated share without them: " + ", ".join(
@@ -472,7 +517,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     checkpoint = out_dir / PROGRESS if first_host and jax.process_count() == 1 else None
     metrics = run_montecarlo(study, progress=progress, checkpoint=checkpoint)
     wall = time.perf_counter() - t0
-    summary = summarize(metrics)
+    summary = summarize(metrics, holds=study.scenarios.human.holds)
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
                 "gain_values": Gn.gains_to_dict(setup.gains), "dtype": dtype.name,

@@ -97,6 +97,34 @@ def test_summary_table_and_plot_of_a_batch_with_diverged_and_zero_errors(tmp_pat
     assert plots.montecarlo_distribution(metrics, tmp_path / "d.png").stat().st_size > 0
 
 
+def test_statistics_by_interaction_split_the_people_who_hold_from_those_who_do_not():
+    """With `holds`, the summary repeats the steady statistics and the paired comparison for
+    the people who hold the load and those who do not: 4 people x (without, with), people 1
+    and 3 hold nothing; the laws help the holders and hurt the others."""
+    att_without = np.array([0.04, 0.004, 0.05, 0.005])
+    att_with = np.array([0.002, 0.012, 0.003, 0.006])
+    norms = np.stack([np.full(8, 0.001), np.concatenate([att_without, att_with])], -1)
+    metrics = {"steady_norm_rmse": norms, "transient_norm_rmse": norms, "saturated_share": np.zeros(8),
+               "max_arm_weld": np.zeros(8), "diverged": np.zeros(8, bool),
+               "adaptive": np.array([False] * 4 + [True] * 4), "transient_end": np.asarray(5.0)}
+    holds = np.tile([True, False, True, False], 2)
+    summary = MC.summarize(metrics, holds=holds)
+    groups = summary["by_interaction"]
+    assert groups["holds"]["people"] == 2 and groups["no_interaction"]["people"] == 2
+    assert groups["holds"]["with"]["steady_attitude_rad"]["p50"] == pytest.approx(0.0025)
+    assert groups["no_interaction"]["with"]["steady_attitude_rad"]["max"] == pytest.approx(0.012)
+    assert groups["no_interaction"]["without"]["steady_attitude_rad"]["p50"] == pytest.approx(0.0045)
+    assert groups["holds"]["paired"]["attitude_improved_share"] == 1.0
+    assert groups["no_interaction"]["paired"]["attitude_improved_share"] == 0.0
+    assert groups["no_interaction"]["paired"]["attitude_change_median_pct"] == pytest.approx(100 * (2 + 0.2) / 2)
+    assert summary["paired"]["attitude_improved_share"] == 0.5  # the whole batch, as without `holds`
+    text = MC.format_summary(summary)
+    assert "| no interaction (2) | with adaptive | 0.009 / 0.012 |" in text and "0.0% of 2" in text
+    assert "by_interaction" not in MC.summarize(metrics)
+    with pytest.raises(ValueError, match=r"holds must have one entry per scenario \(8\)"):
+        MC.summarize(metrics, holds=holds[:4])
+
+
 def test_diverged_share_by_quarter_of_saturated_share():
     """8 people ranked by their saturated share without the laws (ties split by rank): the
     diverged share with the laws per quarter, as the saturation study tabulates it."""
