@@ -86,7 +86,7 @@ PROGRAM_FAMILIES = {
     # the tuner's 2-person, 10-tick forward, VJP and JVP chunk programs and the margin program
     "tuner": ("test_tune.py", "test_cli.py::test_tune_", "test_compare.py",
               "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[03",
-              # not a program of the tuner's: the Warp module (480 s, one 20 s Warp study) rides with the
+              # not a program of the tuner's: the Warp module (one 6 s Warp study) rides with the
               # tuner so that it never lands beside the paper study, the other long group
               "test_warp.py"),
 }

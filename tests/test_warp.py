@@ -2,12 +2,12 @@
 and a small Monte Carlo against the JAX backend and MuJoCo C, and the refusals.
 
 One Warp study (`tests/reference/make.py`'s `backend_study`: the six cases and eight sampled
-people with the adaptive laws, σ = 500 with the torque-weighted allocation, 20 s) runs once
-for the module.  The JAX backend's side is the same study's committed run
+people with the adaptive laws, σ = 500 with the torque-weighted allocation, 6 s: a second
+of steady state) runs once for the module.  The JAX backend's side is the same study's committed run
 (backend_reference.npz, written by make.py), MuJoCo C's side the `coopjax.baseline.CLoop` of
 the six cases.  Warp builds its kernels once per machine (its kernel cache); a Warp step on
 the CPU costs about 13 ms whatever the number of worlds (docs/backends.md), so the module
-runs one 20 s study and one-step probes.
+runs one 6 s study and one-step probes.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def _pose_rms(x, x_ref) -> tuple[float, float]:
 
 
 def test_the_paper_cases_on_warp_match_the_jax_backend_and_mujoco_c(warp_study, warp_traj, reference):
-    """The six cases over 20 s: the load pose on Warp against the JAX backend's (float64) and
+    """The six cases over 6 s: the load pose on Warp against the JAX backend's (float64) and
     against the MuJoCo C + NumPy loop, as RMS differences over the run."""
     from coopjax import baseline
 

@@ -5,7 +5,7 @@
 paper_cases.npz: the paper's six cases (three behaviours, with and without the adaptive
 laws) over 20 s, float64, for Table I and σ = 500: the load pose x and the commanded
 torque τ every `EVERY` ticks, and the final pose.  backend_reference.npz: `backend_study`
-(the six cases and eight sampled people, σ = 500 with the torque-weighted allocation, 20 s,
+(the six cases and eight sampled people, σ = 500 with the torque-weighted allocation, 6 s,
 float64) on the JAX backend: x every `EVERY` ticks, each scenario's steady error-norm RMSEs
 and whether it diverged (tests/test_warp.py runs the same study on the Warp backend).  tune_losses.json: the losses of the
 four-step tuning run of `tests/test_tune.py` (`_config()`).
@@ -43,6 +43,9 @@ def paper_cases() -> dict[str, np.ndarray]:
 
 
 BACKEND_PEOPLE = 8
+#: s: the backends' study runs a second past the paper's transient (a Warp step on the CPU is
+#: a foreign call of about 13 ms, so every second of it costs CI 13 s).
+BACKEND_DURATION = 6.0
 #: The controller of the backends' reference: σ = 500 with the torque-weighted allocation (the
 #: main job's run of that name), which the MuJoCo C + NumPy loop also implements.
 BACKEND_ALLOCATION = "torque_weighted"
@@ -50,12 +53,12 @@ BACKEND_ALLOCATION = "torque_weighted"
 
 def backend_study(backend: str = "jax") -> batch.Study:
     """The paper's six cases and `BACKEND_PEOPLE` people of the sampler's seed 0 with the
-    adaptive laws, σ = 500 with the torque-weighted allocation, 20 s, the physics on
-    `backend` (the reference: the JAX backend)."""
+    adaptive laws, σ = 500 with the torque-weighted allocation, `BACKEND_DURATION` s, the
+    physics on `backend` (the reference: the JAX backend)."""
     from coopjax import montecarlo
 
     variant = experiments.Variant.of(allocation=BACKEND_ALLOCATION)
-    setup = experiments.paper_setup(variant=variant, gains=experiments.gain_sets()["sigma_500"], backend=backend)
+    setup = experiments.paper_setup(BACKEND_DURATION, variant=variant, gains=experiments.gain_sets()["sigma_500"], backend=backend)
     paper = experiments.paper_study(setup=setup)
     people = montecarlo.sample_scenarios(0, BACKEND_PEOPLE, dtype=setup.dtype)
     return batch.Study.of(setup, batch.concatenate([paper.scenarios, people]),

@@ -17,9 +17,14 @@
 #   attitude127 the race of inside127 with attitude weighted ten times more (--attitude-weight 100:
 #             1 cm counts like 10 mrad), since the targets are on attitude:
 #             gradient_127_attitude/, cmaes_127_attitude/
+#   attitude13, attitude652  the attitude race at 13 numbers (--tie) and at 652 (--schedule 40 --no-tie)
+#   mix13     CMA-ES at 13 numbers as in attitude13 but on the training mix of tune127 (half the
+#             people past the ranges, one tick of delay), from Table I (core 1, cmaes_13_mix/) and
+#             from cmaes_13_attitude's set (core 0, cmaes_13_mix_warm/)
 #   heldout   each tuned set of tune127 on 64 people in the training ranges (seed 77) and
 #             32 past them with one tick of delay (seed 78), 20 s, with and without the laws
 #   heldout_inside the inside and attitude races' sets on the 64 people of seed 77 (training ranges)
+#   heldout_mix the sets of mix13 on both populations of heldout
 #   table     the held-out comparison and the tuners' curves (`coopjax compare`)
 # BUDGET (s of search per tuner) defaults to 900 for tune127 and 600 for the others.
 set -euo pipefail
@@ -41,13 +46,23 @@ pair() {  # pair SIZE BUDGET [flags]: both tuners at once
   run cmaes_$size 1 "$budget" --method cmaes "$@" > $D/cmaes_$size.log 2>&1 &
   wait
 }
+attitude_common=(--init table_i --allocation torque_weighted --law freeze --objective cvar --alpha 0.25
+                 --attitude-weight 100 --batch 8 --horizon 5 --steps 100 --val-n 16 --val-every 5 --quiet)
+attitude() {  # attitude SIZE BUDGET [flags]: the race of inside127 with attitude weighted, at SIZE numbers
+  local size=$1 budget=$2
+  shift 2
+  common=("${attitude_common[@]}")
+  run gradient_${size}_attitude 0 "$budget" --warmup 1 --window 1 "$@" > $D/gradient_${size}_attitude.log 2>&1 &
+  run cmaes_${size}_attitude 1 "$budget" --method cmaes "$@" > $D/cmaes_${size}_attitude.log 2>&1 &
+  wait
+}
 heldout() {  # heldout RUN: both populations of the held-out report
   local g=$D/$1/gains.json
   [ -f "$D/$1/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$g" --quiet --out "$D/$1/heldout"
   [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, tune13, tune652, heldout, heldout_inside or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude13, attitude652, mix13, tune13, tune652, heldout, heldout_inside, heldout_mix or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -62,20 +77,23 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, tune13, t
                > $D/gradient_127_inside.log 2>&1 &
              run cmaes_127_inside 1 "${BUDGET:-600}" --method cmaes --schedule 5 --no-tie > $D/cmaes_127_inside.log 2>&1 &
              wait ;;
-  attitude127) common=(--init table_i --allocation torque_weighted --law freeze --objective cvar --alpha 0.25
-                       --attitude-weight 100 --batch 8 --horizon 5 --steps 100 --val-n 16 --val-every 5 --quiet)
-               run gradient_127_attitude 0 "${BUDGET:-1200}" --warmup 1 --window 1 --schedule 5 --no-tie \
-                 > $D/gradient_127_attitude.log 2>&1 &
-               run cmaes_127_attitude 1 "${BUDGET:-1200}" --method cmaes --schedule 5 --no-tie \
-                 > $D/cmaes_127_attitude.log 2>&1 &
-               wait ;;
+  attitude127) attitude 127 "${BUDGET:-1200}" --schedule 5 --no-tie ;;
+  attitude13) attitude 13 "${BUDGET:-600}" --tie ;;
+  attitude652) attitude 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
+  mix13) common=("${attitude_common[@]}" --beyond-share 0.5 --delay-ticks 1 --method cmaes --tie)
+         run cmaes_13_mix_warm 0 "${BUDGET:-1000}" --init $D/cmaes_13_attitude/gains.json > $D/cmaes_13_mix_warm.log 2>&1 &
+         run cmaes_13_mix 1 "${BUDGET:-1000}" > $D/cmaes_13_mix.log 2>&1 &
+         wait ;;
   tune13) pair 13 "${BUDGET:-600}" --tie ;;
   tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
   heldout_inside)  # the inside races' tuned sets on the 64 people in the training ranges (seed 77)
-           for r in gradient_127_inside cmaes_127_inside gradient_127_attitude cmaes_127_attitude; do
+           for r in $(cd $D && ls -d gradient_*_inside cmaes_*_inside gradient_*_attitude cmaes_*_attitude); do
+             [ -f "$D/$r/gains.json" ] || continue
              [ -f "$D/$r/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$D/$r/gains.json" \
                --quiet --out "$D/$r/heldout" > "$D/heldout_$r.log" 2>&1 &
            done; wait ;;
+  heldout_mix) heldout cmaes_13_mix > $D/heldout_cmaes_13_mix.log 2>&1 &
+               heldout cmaes_13_mix_warm > $D/heldout_cmaes_13_mix_warm.log 2>&1 & wait ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
   table) entries=()
          for r in gradient_127 cmaes_127; do entries+=(--entry "$r=$D/$r/heldout,$D/$r"); done
