@@ -344,10 +344,7 @@ def summarize(metrics: dict, worst_share: float = 0.1, holds=None) -> dict:
         if not rows.any():
             continue
         div = diverged[rows]
-        stats = {}
-        for key, label in (("steady_norm_rmse", "steady"), ("transient_norm_rmse", "transient")):
-            for j, part in enumerate(("position_m", "attitude_rad")):
-                stats[f"{label}_{part}"] = batch_statistics(metrics[key][rows, j], div, worst_share)
+        stats = _error_statistics(metrics, rows, worst_share, ("steady", "transient"))
         stats["saturated_share"] = batch_statistics(metrics["saturated_share"][rows], div, worst_share)
         if "fallback_share" in metrics:
             share = np.asarray(metrics["fallback_share"])[rows]
@@ -356,35 +353,42 @@ def summarize(metrics: dict, worst_share: float = 0.1, holds=None) -> dict:
         stats["max_arm_weld_m"] = batch_statistics(metrics["max_arm_weld"][rows], div, worst_share)
         out["cases"][case] = stats
     if len(out["cases"]) == 2:
-        off = ~adaptive
-        out["paired"] = _paired(metrics, np.ones(int(off.sum()), bool))
-        out["diverged_by_saturation_quarter"] = saturation_quarters(metrics["saturated_share"][off], diverged[adaptive])
+        out["paired"] = _paired(metrics)
+        out["diverged_by_saturation_quarter"] = saturation_quarters(metrics["saturated_share"][~adaptive],
+                                                                    diverged[adaptive])
     if holds is not None:
         holds = np.asarray(holds, bool).reshape(-1)
         if holds.shape != (n,):
             raise ValueError(f"holds must have one entry per scenario ({n}), got shape {holds.shape}")
         out["by_interaction"] = {}
+        one_case = adaptive == adaptive[0]  # each person once
         for group, member in (("holds", holds), ("no_interaction", ~holds)):
-            entry = {"people": int(member[adaptive].sum() if adaptive.any() else member.sum())}
-            for case, on in (("without", False), ("with", True)):
-                rows = (adaptive == on) & member
-                if (adaptive == on).any():
-                    entry[case] = {f"steady_{part}": batch_statistics(metrics["steady_norm_rmse"][rows, j],
-                                                                      diverged[rows], worst_share)
-                                   for j, part in enumerate(("position_m", "attitude_rad"))}
+            entry = {"people": int(member[one_case].sum())}
+            for case in out["cases"]:
+                entry[case] = _error_statistics(metrics, (adaptive == (case == "with")) & member, worst_share)
             if len(out["cases"]) == 2:
                 entry["paired"] = _paired(metrics, member[~adaptive])
             out["by_interaction"][group] = entry
     return outputs.strict_json(out)
 
 
-def _paired(metrics: dict, people) -> dict:
+def _error_statistics(metrics: dict, rows, worst_share: float, regimes=("steady",)) -> dict:
+    """`batch_statistics` of the position and attitude error-norm RMSEs of each regime over
+    the scenarios `rows` ((B,) bool): {"steady_position_m": ..., "steady_attitude_rad": ...}."""
+    return {f"{regime}_{part}": batch_statistics(metrics[f"{regime}_norm_rmse"][rows, j], metrics["diverged"][rows],
+                                                 worst_share)
+            for regime in regimes for j, part in enumerate(("position_m", "attitude_rad"))}
+
+
+def _paired(metrics: dict, people=None) -> dict:
     """The paired comparison of the steady attitude-norm RMSE without and with the laws over
-    `people` ((P,) bool over the people, who are in the same order in both halves), those
-    bounded in both runs."""
+    `people` ((P,) bool over the people, who are in the same order in both halves; default
+    all), those bounded in both runs."""
     adaptive, diverged = metrics["adaptive"], metrics["diverged"]
     off, on = ~adaptive, adaptive
-    both = ~diverged[off] & ~diverged[on] & people
+    both = ~diverged[off] & ~diverged[on]
+    if people is not None:
+        both &= people
     a = metrics["steady_norm_rmse"][off][both, 1]
     b = metrics["steady_norm_rmse"][on][both, 1]
     change = (b - a) / np.maximum(a, np.finfo(float).tiny)
@@ -440,13 +444,11 @@ def format_summary(summary: dict) -> str:
         lines += ["", "| people | case | steady attitude p50 / CVaR 10% (rad) | steady position p50 / CVaR 10% (m) "
                   "| attitude lowered by the laws |", "|" + " --- |" * 5]
         names = {"holds": "hold the load", "no_interaction": "no interaction"}
+        stat = (lambda s: "-" if s["count"] == 0 else f"{s['p50']:.4g} / {s['cvar']:.4g}")  # noqa: E731
         for group, entry in groups.items():
-            for case in CASES:
-                if case not in entry:
-                    continue
+            p = entry.get("paired")
+            for case in (c for c in CASES if c in entry):
                 att, pos = entry[case]["steady_attitude_rad"], entry[case]["steady_position_m"]
-                stat = (lambda s: "-" if s["count"] == 0 else f"{s['p50']:.4g} / {s['cvar']:.4g}")
-                p = entry.get("paired")
                 improved = (f"{100 * p['attitude_improved_share']:.1f}% of {p['people']}"
                             if case == "with" and p and p["people"] else "")
                 lines.append(f"| {names[group]} ({entry['people']}) | {case} adaptive | {stat(att)} | {stat(pos)} "
