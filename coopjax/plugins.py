@@ -27,6 +27,10 @@ def load(spec: str):
         if spec.endswith(".py") or path.is_file():
             if not path.is_file():
                 raise FileNotFoundError(f"no file {spec}")
+            imported = _imported_from(path)
+            if imported is not None:  # imported already (e.g. `import my_laws` in a notebook): its registrations stand
+                _LOADED[spec] = imported
+                return imported
             name = f"coopjax_plugin_{path.stem}"
             module_spec = importlib.util.spec_from_file_location(name, path)
             module = importlib.util.module_from_spec(module_spec)
@@ -39,3 +43,13 @@ def load(spec: str):
         raise ValueError(f"--plugin {spec}: {type(err).__name__}: {err}") from err
     _LOADED[spec] = module
     return module
+
+
+def _imported_from(path: Path):
+    """The module of sys.modules imported from the file `path`, or None."""
+    target = path.resolve()
+    for module in list(sys.modules.values()):
+        file = getattr(module, "__file__", None)
+        if file and Path(file).resolve() == target:
+            return module
+    return None

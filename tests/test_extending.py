@@ -10,7 +10,6 @@ import inspect
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -112,28 +111,33 @@ def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_fo
 
 @pytest.fixture(scope="module")
 def page_run(tmp_path_factory):
-    """The page's three blocks, as a user runs them, in one folder: the module, the Python
-    session, then the command lines."""
+    """The page's three blocks in one folder and one Python process, as in a notebook: the
+    module, the Python session, then each command line through `coopjax.cli.main` (the
+    `coopjax` command's entry point), so the command lines reuse the session's programs.
+    Returns (folder, the session's stdout, the command lines' exit codes)."""
     folder = tmp_path_factory.mktemp("extending")
     blocks = _blocks()
     (_, _, module), = [b for b in blocks if b[1] == "my_controllers.py"]
     (folder / "my_controllers.py").write_text(module)
     (_, _, session), = [b for b in blocks if b[0] == "python" and not b[1]]
     (_, _, commands), = [b for b in blocks if b[0] == "bash"]
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")]))
-    python = subprocess.run([sys.executable, "-c", session], cwd=folder, env=env, capture_output=True, text=True,
-                            timeout=1800)
-    assert python.returncode == 0, python.stderr[-3000:]
-    coopjax = shutil.which("coopjax")
-    prefix = [coopjax] if coopjax else [sys.executable, "-m", "coopjax.cli"]
-    cli = []
+    argvs = []
     for line in commands.replace("\\\n", " ").strip().splitlines():
         argv = line.split()
         assert argv[0] == "coopjax"
-        cli.append(subprocess.run(prefix + argv[1:], cwd=folder, env=env, capture_output=True, text=True,
-                                  timeout=1800))
-        assert cli[-1].returncode == 0, cli[-1].stderr[-3000:]
-    return folder, python.stdout, cli
+        argvs.append(argv[1:])
+    script = session + textwrap.dedent(f"""
+        import json as _json
+        from coopjax import cli as _cli
+        print("---- command lines ----")
+        print(_json.dumps([_cli.main(argv) for argv in {argvs!r}]))
+        """)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")]))
+    run = subprocess.run([sys.executable, "-c", script], cwd=folder, env=env, capture_output=True, text=True,
+                         timeout=1800)
+    assert run.returncode == 0, run.stderr[-3000:]
+    stdout, cli = run.stdout.split("---- command lines ----\n")
+    return folder, stdout, json.loads(cli.strip().splitlines()[-1])
 
 
 def test_the_pages_python_runs_a_monte_carlo_and_tunes_the_new_laws_number(page_run):
@@ -152,7 +156,8 @@ def test_the_pages_python_runs_a_monte_carlo_and_tunes_the_new_laws_number(page_
 def test_the_pages_command_lines_run_the_same_through_the_plugin_flag(page_run):
     """`coopjax --plugin my_controllers.py ...`: the new names are choices and --nu a flag; the
     tuned run gives the Python run's losses (same settings, same people)."""
-    folder, stdout, cli = page_run
+    folder, stdout, codes = page_run
+    assert codes == [0, 0]
     assert (folder / "mc_e_mod_cli" / "montecarlo.json").is_file()
     history = (folder / "tune_e_mod_cli" / "history.csv").read_text()
     python_losses = json.loads(stdout.strip().splitlines()[-1])
