@@ -535,7 +535,9 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     (config.law, `coopjax.laws`) is given this tick's commanded τ_c and saturation ratio
     and runs its steps (`laws.base`): χ = weight, z̃2 = adaptation_error, h = χ Λ_h z̃2,
     the rates (10), the estimates after forward Euler as the law constrains them, e_I
-    advanced by dt χ e_P, and the law's own state.  Gains with a schedule (`Gains.schedule`,
+    advanced by dt χ e_P, and the law's own state.  The feedback (the virtual control and
+    z1, z2) runs on the law's `feedback_gains` (the gains as they are for every law but
+    `laws.yielding`).  Gains with a schedule (`Gains.schedule`,
     any law) adapt with σ, Γ_d and Γ_K at this tick's saturation ratio ((S1),
     `laws.schedule.scheduled_gains`).
     """
@@ -550,11 +552,12 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     terms = model_terms(config, model, meas, reference_rpy=ref.x[3:6])
     e_p, e_d = tracking_errors(ref, terms.x, terms.x_dot)
     f_hat_h = human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat, terms.human_ok)
-    y = virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
+    feedback = law.feedback_gains(gains, state.law_state)
+    y = virtual_control(feedback, ref, terms.w_dot_v, state.e_int, e_p, e_d)
     maps = allocation_maps(config, terms, meas, torque_limit)
     wrench, tau = allocate(terms, meas, virtual_input(terms, meas, y, f_hat_h), maps)
 
-    z1, z2 = backstepping_errors(gains, state.e_int, e_p, e_d)
+    z1, z2 = backstepping_errors(feedback, state.e_int, e_p, e_d)
     limit = None if torque_limit is None else jnp.asarray(torque_limit, tau.dtype)
     ratio = None if limit is None else saturation_ratio(tau, limit)
     inputs = Lw.LawInputs(gains=gains, adapt_gains=scheduled_gains(gains, ratio, config.dt) if scheduled else gains,

@@ -23,6 +23,7 @@ from coopjax.laws import augmented as Au
 from coopjax.laws import freeze as Fz
 from coopjax.laws import projection as Pj
 from coopjax.laws import schedule as Sch
+from coopjax.laws import yielding as Yd
 
 ROUND_OFF = 1e-12        # the same float64 expression evaluated two ways, relative to its size
 SAME_TICK = 1e-12        # a remedy that is inactive gives the "sigma" tick (issue's bound)
@@ -225,7 +226,7 @@ def test_numpy_baseline_gives_the_torque_weighted_tick(tick, adaptive):
 @pytest.mark.parametrize("diagonal", [False, True])
 def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation, diagonal):
     """Limits far above the torque (r << r_on, Δτ = 0) and estimates inside their balls:
-    "freeze", "projection" and "augmented" give the "sigma" tick to 1e-12."""
+    every other law (freeze, projection, augmented, yielding) gives the "sigma" tick to 1e-12."""
     limits = jnp.asarray(UNLIMITED)
     for seed in range(3):
         meas, model, gains, state, ref = _case(20 + seed, diagonal=diagonal)
@@ -271,6 +272,53 @@ def test_freeze_stops_integration_and_adaptation_once_a_joint_saturates(tick):
 
 
 CFG_DT = controller.ControllerConfig().dt
+
+
+# ------------------------------------------------------------------ the yield of the translation gains
+
+
+def test_yield_share_is_a_first_order_filter_of_the_saturation_and_scales_the_translation_gains_alone():
+    """(Y1): from s̄ = 0 under constant saturation (χ = 0) s̄_k = 1 - (1 - dt/T)^k, and s̄
+    stays in [0, 1] for any χ in [0, 1]; (Y2): Γ1, Γ2, Γ3 of x, y, z times 1 - (1 - κ) s̄,
+    every other entry and field bitwise the same."""
+    dt, t_y = CFG_DT, jnp.asarray(0.05)
+    share, chi0 = jnp.zeros(1), jnp.asarray(0.0)
+    for k in range(1, 8):
+        share = Yd.yield_step(share, chi0, t_y, dt)
+        np.testing.assert_allclose(share, 1.0 - (1.0 - dt / 0.05) ** k, rtol=1e-14)
+    rng = np.random.default_rng(5)
+    for chi in rng.uniform(0.0, 1.0, 50):
+        share = Yd.yield_step(share, jnp.asarray(chi), jnp.asarray(1e-3), dt)  # dt / T > 1: a = 1, no overshoot
+        assert 0.0 <= float(share[0]) <= 1.0
+    np.testing.assert_allclose(share, 1.0 - chi, rtol=1e-14)
+    g = Gn.table_i(2)
+    y = Yd.yielded_gains(g, jnp.asarray(0.5), jnp.asarray(0.2))
+    for f in ("gamma1", "gamma2", "gamma3"):
+        np.testing.assert_allclose(getattr(y, f)[:3], 0.6 * getattr(g, f)[:3], rtol=1e-15)
+        np.testing.assert_array_equal(getattr(y, f)[3:], getattr(g, f)[3:])
+    for f in ("gamma_d", "gamma_k", "sigma"):
+        np.testing.assert_array_equal(getattr(y, f), getattr(g, f))
+
+
+def test_the_yielding_tick_is_the_freeze_tick_on_the_yielded_gains(tick):
+    """A saturated tick (χ = 0): with s̄ = 0 the torque and estimates are the freeze law's and
+    s̄ advances by dt / T_y; with s̄ = 0.6 they are the freeze law's on the gains of (Y2), and
+    differ from those on the unyielded gains."""
+    meas, model, gains, state, ref = _case(30, torque_scale=50.0)
+    limits = jnp.asarray(HEBI_LIMITS)
+    gains = _with(gains, yield_time=0.25, yield_floor=0.2)
+    for share in (0.0, 0.6):
+        st = dataclasses.replace(state, law_state=jnp.full(1, share))
+        tau, new, diag = tick(_cfg("torque_weighted", "yielding"), model, gains, st, meas, ref, True, limits)
+        assert float(diag.adaptation_weight) == 0.0
+        np.testing.assert_allclose(new.law_state, share + CFG_DT / 0.25 * (1.0 - share), rtol=1e-14)
+        yielded = Yd.yielded_gains(gains, jnp.asarray(share), jnp.asarray(0.2))
+        want_tau, want, _ = tick(_cfg("torque_weighted", "freeze"), model, yielded, state, meas, ref, True, limits)
+        np.testing.assert_allclose(tau, want_tau, rtol=0, atol=SAME_TICK * np.abs(np.asarray(want_tau)).max())
+        for f in ("e_int", "d_hat", "k_hat"):
+            np.testing.assert_allclose(getattr(new, f), getattr(want, f), rtol=0, atol=1e-12)
+    stiff_tau, _, _ = tick(_cfg("torque_weighted", "freeze"), model, gains, state, meas, ref, True, limits)
+    assert np.abs(np.asarray(tau - stiff_tau)).max() > 1e-3 * np.abs(np.asarray(stiff_tau)).max()
 
 
 # ------------------------------------------------------------------ B: projection
@@ -590,16 +638,19 @@ def test_a_scheduled_gain_set_round_trips_through_its_json_and_bad_ones_are_refu
 
 
 @pytest.mark.parametrize("allocation,law", [("torque_weighted", "sigma"), ("pinv", "freeze"),
-                                            ("pinv", "projection"), ("torque_weighted", "augmented")])
+                                            ("pinv", "projection"), ("torque_weighted", "augmented"),
+                                            ("torque_weighted", "yielding")])
 def test_gradients_through_every_variant_match_central_differences(allocation, law):
     """d (τ_j + |d̂'|² + |K̂'|² + |ε'|²) / d log(gains) for every gain field and every offset
     of a gain schedule, in a saturated tick (the freeze factor strictly between 0 and 1; the
     projection active; the saturation ratio between two knots of the schedule)."""
     meas, model, gains, state, ref = _case(60, torque_scale=4.0)
     cfg = _cfg(allocation, law)
+    if law == "yielding":  # halfway yielded, so that κ moves the torque
+        state = dataclasses.replace(state, law_state=jnp.full(1, 0.5))
     limits = jnp.asarray(HEBI_LIMITS)
     tau0, _, _ = controller.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
-    ratio = 0.95 if law == "freeze" else 1.3  # freeze: inside the smooth step; else saturated, between knots
+    ratio = 0.95 if law in ("freeze", "yielding") else 1.3  # freeze: inside the smooth step; else saturated, between knots
     limits = limits * float(Sch.saturation_ratio(tau0, limits)) / ratio
     schedule = np.random.default_rng(61).normal(scale=0.3, size=(Gn.SCHEDULE_ROWS, 3))
     gains = dataclasses.replace(gains, schedule=jnp.asarray(schedule))
@@ -609,6 +660,8 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     if law == "projection":
         gains = _with(gains, d_max=jnp.linalg.norm(state.d_hat) * 1.01, k_max=jnp.linalg.norm(state.k_hat) * 1.01,
                       proj_tol=0.1)
+    if law == "yielding":
+        gains = _with(gains, r_on=0.9, yield_time=0.3, yield_floor=0.3)
     log_gains = Gn.to_log(gains)
 
     def score(lg, j):
@@ -634,7 +687,7 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     assert checked > 10
     knot = int(ratio * (schedule.shape[1] - 1) / Gn.SCHEDULE_R_MAX)  # the knots either side of r move the laws
     assert np.all(np.abs(np.asarray(grad(log_gains, 0).schedule)[:, [knot, knot + 1]]).max(axis=0) > 1e-9)
-    if law in ("freeze", "projection"):
+    if law in ("freeze", "projection", "yielding"):
         law_fields = [n.name for n in Lw.get(law).numbers]
         assert any(abs(float(np.asarray(grad(log_gains, 0).law[f]))) > 1e-9 for f in law_fields)
 

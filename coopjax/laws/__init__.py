@@ -10,6 +10,8 @@ projection, while the estimates stay inside their bounds), one module each:
 * ``"freeze"`` (`laws.freeze`): conditional adaptation and integration.
 * ``"projection"`` (`laws.projection`): the projection operator, bounded estimates.
 * ``"augmented"`` (`laws.augmented`): the augmented error.
+* ``"yielding"`` (`laws.yielding`): the freeze law, and the load's translation gains yield
+  to sustained saturation.
 
 `laws.base` says what a law is (`AdaptiveLaw`, its `Number`s) and keeps the registry
 (`register`, `get`, `names`); a law from user code is one subclass and one `register` call
@@ -19,7 +21,7 @@ ratio ((S1), (S2)).  Where the laws enter the tick: `coopjax.controller.controll
 
 from coopjax.laws.base import AdaptiveLaw, LawInputs, Number, all_numbers, get, law_of_number, names, number, register
 # registers the built-in laws, in this order
-from coopjax.laws import sigma, freeze, projection, augmented, schedule  # noqa: F401, I001
+from coopjax.laws import sigma, freeze, projection, augmented, yielding, schedule  # noqa: F401, I001
 
 __all__ = ["AdaptiveLaw", "LawInputs", "Number", "all_numbers", "augmented", "freeze", "get", "law_of_number", "names",
-           "number", "projection", "register", "schedule", "sigma"]
+           "number", "projection", "register", "schedule", "sigma", "yielding"]

@@ -181,6 +181,12 @@ class AdaptiveLaw:
             raise ValueError(f"{', '.join(number(k).flag for k in extra)}: the {self.name} law {read}; {owners}")
         return {k: mine[k].check(v, "law") for k, v in values.items()}
 
+    def feedback_gains(self, gains: Gains, law_state: jax.Array) -> Gains:
+        """The gains of the tick's feedback (the virtual control (7) and the backstepping
+        errors z1, z2), from the law's own state at the start of the tick (the gains as they
+        are; `laws.yielding` lowers some)."""
+        return gains
+
     def weight(self, inputs: LawInputs) -> jax.Array:
         """() χ, the factor on the regressor h and on the integrator's input e_P (1)."""
         return jnp.ones((), inputs.tau.dtype)
