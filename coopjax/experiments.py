@@ -77,7 +77,8 @@ def gain_sets(dtype=None) -> dict[str, Gains]:
 
 #: The tuned controllers the package ships, each one gains file with the allocation and the
 #: law it is for (`coopjax.gains.save_gains`): "robust", the torque-weighted allocation with
-#: the freeze law, tuned to hold inside and past the training ranges (docs/saturation.md).
+#: the yielding law (the freeze law, and translation gains that yield to sustained
+#: saturation), tuned to hold inside and past the training ranges (docs/saturation.md).
 SHIPPED_GAINS = {"robust": Path(__file__).parent / "gainsets" / "robust.json"}
 
 

@@ -78,8 +78,8 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     assert manifest["settings"]["variants"]["sigma_500_torque_weighted"]["allocation"] == "torque_weighted"
     # the shipped robust controller runs with the allocation and law its file records, and holds in all six cases
     robust = json.loads((out_dir / "robust" / "results.json").read_text())
-    assert (robust["allocation"], robust["law"]) == ("torque_weighted", "freeze")
-    assert not any(c["diverged"] for c in robust["cases"]) and "allocation torque_weighted, law freeze" in printed
+    assert (robust["allocation"], robust["law"]) == ("torque_weighted", "yielding")
+    assert not any(c["diverged"] for c in robust["cases"]) and "allocation torque_weighted, law yielding" in printed
     assert manifest["settings"]["gains"]["robust"] == Gn.gains_to_dict(E.named_gains("robust", np.float64))
 
 

@@ -119,14 +119,15 @@ def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
 
 
 def test_the_shipped_robust_controller_is_one_file():
-    """`--gains robust`: the torque-weighted allocation with the freeze law and its tuned
+    """`--gains robust`: the torque-weighted allocation with the yielding law and its
     numbers, valid gains for two arms; every name --gains takes is listed in its errors."""
     from coopjax import experiments
 
     robust = experiments.named_gains("robust")
     assert gains.validate(robust, n_arms=2) is not None and 0 <= float(robust.law["r_on"]) < 1
     ran = experiments.controller_for("robust")
-    assert (ran.allocation, ran.law, ran.effort_scale) == ("torque_weighted", "freeze", 1.0)
+    assert (ran.allocation, ran.law, ran.effort_scale) == ("torque_weighted", "yielding", 1.0)
+    assert 0 < float(robust.law["yield_floor"]) < 1 and float(robust.law["yield_time"]) > 0
     assert experiments.gain_names() == ["sigma_500", "table_i", "robust"]
     assert list(experiments.PAPER_GAIN_SETS) == sorted(experiments.gain_sets())
     with pytest.raises(ValueError, match=r"--gains must be one of \['sigma_500', 'table_i', 'robust'\]"):

@@ -20,9 +20,11 @@ beyond__torque_weighted__augmented|$beyond --allocation torque_weighted --law au
 beyond__torque_weighted__freeze|$beyond --allocation torque_weighted --law freeze
 beyond__pinv__freeze|$beyond --allocation pinv --law freeze
 beyond__table_i__torque_weighted__freeze|$beyond --gains table_i --allocation torque_weighted --law freeze
+beyond__robust_freeze|$beyond --gains robust --law freeze
 beyond__robust|$beyond --gains robust
 inside__torque_weighted__freeze|$inside --allocation torque_weighted --law freeze
 inside__table_i__torque_weighted__freeze|$inside --gains table_i --allocation torque_weighted --law freeze
+inside__robust_freeze|$inside --gains robust --law freeze
 inside__robust|$inside --gains robust
 ROWS
 }

@@ -21,6 +21,11 @@
 #   mix13     CMA-ES at 13 numbers as in attitude13 but on the training mix of tune127 (half the
 #             people past the ranges, one tick of delay), from Table I (core 1, cmaes_13_mix/) and
 #             from cmaes_13_attitude's set (core 0, cmaes_13_mix_warm/)
+#   yield15   CMA-ES on the training mix of mix13 with the yielding law, from `robust`: its 13 numbers
+#             and the yield's two (core 0, cmaes_15_yield/), and the yield's two with r_on alone, the
+#             gains kept (core 1, cmaes_3_yield/)
+#   heldout_yield robust's gains with the yielding law's defaults on both populations of heldout
+#             (robust_yielding/)
 #   heldout   each tuned set of tune127 on 64 people in the training ranges (seed 77) and
 #             32 past them with one tick of delay (seed 78), 20 s, with and without the laws
 #   heldout_inside the inside and attitude races' sets on the 64 people of seed 77 (training ranges)
@@ -62,7 +67,7 @@ heldout() {  # heldout RUN: both populations of the held-out report
   [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude13, attitude652, mix13, tune13, tune652, heldout, heldout_inside, heldout_mix or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -84,6 +89,18 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude1
          run cmaes_13_mix_warm 0 "${BUDGET:-1000}" --init $D/cmaes_13_attitude/gains.json > $D/cmaes_13_mix_warm.log 2>&1 &
          run cmaes_13_mix 1 "${BUDGET:-1000}" > $D/cmaes_13_mix.log 2>&1 &
          wait ;;
+  yield15) common=("${attitude_common[@]}" --beyond-share 0.5 --delay-ticks 1 --method cmaes --tie --law yielding
+                   --init robust)
+           run cmaes_15_yield 0 "${BUDGET:-900}" > $D/cmaes_15_yield.log 2>&1 &
+           run cmaes_3_yield 1 "${BUDGET:-900}" --freeze gamma1,gamma2,gamma3,gamma_d,gamma_k,sigma \
+             > $D/cmaes_3_yield.log 2>&1 &
+           wait ;;
+  heldout_yield) o=$D/robust_yielding  # robust's gains with the yielding law's defaults
+                 [ -f $o/heldout/montecarlo.json ] || coopjax montecarlo --n 64 --seed 77 --gains robust --law yielding \
+                   --quiet --out $o/heldout > $D/heldout_robust_yielding.log 2>&1 &
+                 [ -f $o/beyond/montecarlo.json ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
+                   --gains robust --law yielding --quiet --out $o/beyond > $D/beyond_robust_yielding.log 2>&1 &
+                 wait ;;
   tune13) pair 13 "${BUDGET:-600}" --tie ;;
   tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
   heldout_inside)  # the inside races' tuned sets on the 64 people in the training ranges (seed 77)
