@@ -184,7 +184,7 @@ def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
     (["--law", "projection", "--d-max", "0"], r"d_max \(--d-max\) must be in \(0, inf\)"),
     (["--law", "projection", "--k-max", "-5"], r"k_max \(--k-max\) must be in \(0, inf\)"),
     (["--law", "projection", "--proj-tol", "1.5"], r"proj_tol \(--proj-tol\) must be in \(0, 1\)"),
-    (["--r-on", "0.5"], r"--r-on: the sigma law reads no number of its own; r_on is a number of the freeze law"),
+    (["--r-on", "0.5"], r"--r-on: the sigma law reads no number of its own; r_on is a number of the freeze and yielding laws"),
     (["--law", "freeze", "--d-max", "5"], r"--d-max: the freeze law reads \['r_on'\]; d_max is a number of the "
                                           r"projection law")])
 def test_every_command_refuses_a_bad_controller_variant_before_any_work(tmp_path, capsys, command, flags, message):

@@ -177,7 +177,7 @@ class AdaptiveLaw:
         extra = sorted(set(values) - set(mine))
         if extra:
             read = f"reads {sorted(mine)}" if mine else "reads no number of its own"
-            owners = ", ".join(f"{k} is a number of the {law_of_number(k)} law" for k in extra)
+            owners = ", ".join(f"{k} is a number of the {_owners(k)}" for k in extra)
             raise ValueError(f"{', '.join(number(k).flag for k in extra)}: the {self.name} law {read}; {owners}")
         return {k: mine[k].check(v, "law") for k, v in values.items()}
 
@@ -233,7 +233,12 @@ def _check_numbers(law: AdaptiveLaw) -> None:
 
 
 def _declared() -> dict[str, tuple[str, Number]]:
-    return {n.name: (name, n) for name, law in _LAWS.items() for n in law.numbers}
+    """{number: (the law that declared it first, its declaration)}."""
+    declared: dict[str, tuple[str, Number]] = {}
+    for name, law in _LAWS.items():
+        for n in law.numbers:
+            declared.setdefault(n.name, (name, n))
+    return declared
 
 
 def get(name: str) -> AdaptiveLaw:
@@ -260,8 +265,15 @@ def all_numbers() -> dict[str, Number]:
     return {k: n for k, (_, n) in _declared().items()}
 
 
+def _owners(name: str) -> str:
+    """"freeze law", or "freeze and yielding laws" where laws share the number."""
+    laws = law_of_number(name)
+    return f"{laws} law{'s' if ' and ' in laws else ''}"
+
+
 def law_of_number(name: str) -> str:
-    """The law that declares number `name` (the last registered, where laws share it)."""
+    """The laws that read number `name`, in the order they were registered ("freeze and
+    yielding", where laws share it)."""
     number(name)
-    return _declared()[name][0]
+    return " and ".join(law for law, item in _LAWS.items() if any(n.name == name for n in item.numbers))
 
