@@ -265,15 +265,20 @@ def all_numbers() -> dict[str, Number]:
     return {k: n for k, (_, n) in _declared().items()}
 
 
+def _readers(name: str) -> list[str]:
+    """The laws that read number `name`, in the order they were registered."""
+    number(name)
+    return [law for law, item in _LAWS.items() if any(n.name == name for n in item.numbers)]
+
+
 def _owners(name: str) -> str:
     """"freeze law", or "freeze and yielding laws" where laws share the number."""
-    laws = law_of_number(name)
-    return f"{laws} law{'s' if ' and ' in laws else ''}"
+    readers = _readers(name)
+    return f"{' and '.join(readers)} law{'s' if len(readers) > 1 else ''}"
 
 
 def law_of_number(name: str) -> str:
     """The laws that read number `name`, in the order they were registered ("freeze and
     yielding", where laws share it)."""
-    number(name)
-    return " and ".join(law for law, item in _LAWS.items() if any(n.name == name for n in item.numbers))
+    return " and ".join(_readers(name))
 

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 
 from coopjax.gains import Gains
 from coopjax.laws.base import LawInputs, Number, register
-from coopjax.laws.freeze import R_ON, Freeze, freeze_factor
+from coopjax.laws.freeze import R_ON, Freeze
 
 YIELD_TIME = Number("yield_time", 0.5, 0.0, doc="time constant T_y of the saturation the gains yield to (s)")
 YIELD_FLOOR = Number("yield_floor", 0.3, 0.0, 1.0, tuner="logit",
@@ -71,8 +71,7 @@ class Yielding(Freeze):
         return yielded_gains(gains, law_state[0], self.numbers_of(gains)["yield_floor"])
 
     def next_state(self, inputs: LawInputs) -> jax.Array:
-        chi = freeze_factor(inputs.ratio, inputs.numbers["r_on"])
-        return yield_step(inputs.state.law_state, chi, inputs.numbers["yield_time"], inputs.dt)
+        return yield_step(inputs.state.law_state, self.weight(inputs), inputs.numbers["yield_time"], inputs.dt)
 
 
 YIELDING = register(Yielding())
