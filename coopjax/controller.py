@@ -560,7 +560,7 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     z1, z2 = backstepping_errors(feedback, state.e_int, e_p, e_d)
     limit = None if torque_limit is None else jnp.asarray(torque_limit, tau.dtype)
     ratio = None if limit is None else saturation_ratio(tau, limit)
-    inputs = Lw.LawInputs(gains=gains, adapt_gains=scheduled_gains(gains, ratio, config.dt) if scheduled else gains,
+    inputs = Lw.LawInputs(gains=feedback, adapt_gains=scheduled_gains(gains, ratio, config.dt) if scheduled else gains,
                           numbers=law.numbers_of(gains), model=model, state=state, terms=terms, meas=meas, maps=maps,
                           e_p=e_p, e_d=e_d, z2=z2, tau=tau, torque_limit=limit, ratio=ratio, dt=config.dt)
     chi = law.weight(inputs)

@@ -35,7 +35,7 @@ from coopjax.gains import Gains
 from coopjax.laws.base import LawInputs, Number, register
 from coopjax.laws.freeze import R_ON, Freeze
 
-YIELD_TIME = Number("yield_time", 0.5, 0.0, doc="time constant T_y of the saturation the gains yield to (s)")
+YIELD_TIME = Number("yield_time", 0.25, 0.0, doc="time constant T_y of the saturation the gains yield to (s)")
 YIELD_FLOOR = Number("yield_floor", 0.3, 0.0, 1.0, tuner="logit",
                      doc="share κ of the load's translation gains kept under sustained saturation, in (0, 1)")
 N_TRANSLATION = 3  # x, y, z: the first components of the load's errors (spec §3)

@@ -23,7 +23,7 @@ from coopjax import controller
 D = Path(__file__).resolve().parent / "fighters"
 SETS = [("robust_freeze", "robust's gains, freeze law"), ("translation_x0.5", "translation gains x 0.5"),
         ("translation_x0.35", "translation gains x 0.35"), ("translation_x0.2", "translation gains x 0.2"),
-        ("yielding", "**robust as shipped: the same gains, yielding law** (they yield under saturation only)")]
+        ("yielding", "the same gains, yielding law with T_y = 0.5 s, κ = 0.3 (they yield under saturation only)")]
 MASS = controller.PAPER_LOAD_MASS  # kg, the load the sampled model masses are relative to
 
 

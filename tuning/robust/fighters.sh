@@ -32,7 +32,8 @@ pop() {  # pop CORE NAME GAINS [flags]
 ( pop 0 translation_x0.2 $D/translation_x0.2.json; pop 0 translation_x0.5 $D/translation_x0.5.json ) &
 ( pop 1 translation_x0.35 $D/translation_x0.35.json; pop 1 robust_freeze robust --law freeze ) &
 wait
-# the gains that yield only to saturation: robust as shipped, the yielding law with its defaults
-pop 0 yielding robust &
+# the gains that yield only to saturation: robust's gains, the yielding law with T_y = 0.5 s, κ = 0.3
+# (yield_sweep.sh then chose the law's defaults on the same people)
+pop 0 yielding robust --law yielding --yield-time 0.5 --yield-floor 0.3 &
 wait
 python3 tuning/robust/fighters.py > $D/../fighters.md
