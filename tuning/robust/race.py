@@ -70,15 +70,59 @@ def write(folder: Path, name: str, lines: list[str], runs: dict) -> str:
 INSIDE_RACES = ("inside", "attitude")
 
 
+#: The gradient runs of an inside race with one lever changed, by folder suffix
+#: (gradient_N_RACE_SUFFIX/; `run.sh decay127`).
+INSIDE_LEVERS = {"decay": "gradient, --steps 40 (learning rate decayed by step 40)"}
+#: Search times (s) at which `by_time` compares the tuners' best validation losses so far.
+CHECKPOINTS = (600, 900, 1300, 1800, 2400)
+
+
+def search_s(r: dict) -> float:
+    return r["wall_s"] - (r["compile_s"] or 0)
+
+
+def best_by(history: list[dict], seconds: float) -> float | None:
+    """The best validation loss a run had reached within `seconds` of search, or None where it
+    had validated nothing past its start by then."""
+    rows = [r for r in history if r.get("val_loss") is not None and search_s(r) <= seconds]
+    return min(r["val_loss"] for r in rows) if any(r["step"] > 0 for r in rows) else None
+
+
+def by_time(runs: dict, cmaes_key: str, n: int) -> list[str]:
+    """Each run's best validation loss within each of `CHECKPOINTS` seconds of search (where
+    the run had got that far), and the gradient runs' against CMA-ES's at the same time."""
+    cmaes = runs[cmaes_key]
+    lines = []
+    for name, history in runs.items():
+        if not name.endswith(f", {n} numbers") or name == cmaes_key:
+            continue
+        for t in CHECKPOINTS:
+            mine, theirs = best_by(history, t), best_by(cmaes, t)
+            if search_s(history[-1]) < t or search_s(cmaes[-1]) < t or mine is None or theirs is None:
+                continue
+            lines.append(f"| {n} | {name.removesuffix(f', {n} numbers')} | {t} | {mine:.4f} | {theirs:.4f} "
+                         f"| {100 * (mine / theirs - 1):+.1f}% |")
+    return lines
+
+
 def inside(folder: Path, race: str = "inside") -> str:
     """A race on people inside the training ranges (gradient_N_RACE/, cmaes_N_RACE/ for RACE
-    in `INSIDE_RACES`): race_RACE.md and race_RACE.png."""
-    lines, runs = list(HEADER), {}
+    in `INSIDE_RACES`, and the levers of `INSIDE_LEVERS`): race_RACE.md, with a second table
+    of the best validation losses at equal search time (`by_time`), and race_RACE.png."""
+    lines, runs, timed = list(HEADER), {}, []
     for n in sizes(folder, f"_{race}"):
         cmaes = best_row(read_history(folder / f"cmaes_{n}_{race}"))["val_loss"]
-        for tuner in ("gradient", "cmaes"):
-            runs[f"{tuner}, {n} numbers"] = history = read_history(folder / f"{tuner}_{n}_{race}")
+        tuners = [("gradient", f"gradient_{n}_{race}")]
+        tuners += [(label, f"gradient_{n}_{race}_{suffix}") for suffix, label in INSIDE_LEVERS.items()
+                   if (folder / f"gradient_{n}_{race}_{suffix}" / "history.csv").exists()]
+        for tuner, run in [*tuners, ("cmaes", f"cmaes_{n}_{race}")]:
+            runs[f"{tuner}, {n} numbers"] = history = read_history(folder / run)
             lines.append(row(n, tuner, history, cmaes))
+        timed += by_time(runs, f"cmaes, {n} numbers", n)
+    if timed:
+        lines += ["", "Best validation loss within the same search time:", "",
+                  "| numbers | gradient run | search (s) | its best validation loss | CMA-ES's | against CMA-ES's |",
+                  "|" + " --- |" * 6, *timed]
     return write(folder, f"race_{race}", lines, runs)
 
 

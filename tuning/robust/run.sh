@@ -18,6 +18,8 @@
 #             1 cm counts like 10 mrad), since the targets are on attitude:
 #             gradient_127_attitude/, cmaes_127_attitude/
 #   attitude13, attitude652  the attitude race at 13 numbers (--tie) and at 652 (--schedule 40 --no-tie)
+#   decay127  the gradient of attitude127 with its learning rate's cosine decay over 40 steps (--steps 40,
+#             about what BUDGET=2400 buys) instead of 100 (core 0): gradient_127_attitude_decay/
 #   mix13     CMA-ES at 13 numbers as in attitude13 but on the training mix of tune127 (half the
 #             people past the ranges, one tick of delay), from Table I (core 1, cmaes_13_mix/) and
 #             from cmaes_13_attitude's set (core 0, cmaes_13_mix_warm/)
@@ -31,7 +33,8 @@
 #   heldout_inside the inside and attitude races' sets on the 64 people of seed 77 (training ranges)
 #   heldout_mix the sets of mix13 on both populations of heldout
 #   table     the held-out comparison and the tuners' curves (`coopjax compare`)
-# BUDGET (s of search per tuner) defaults to 900 for tune127 and 600 for the others.
+# BUDGET (s of search per tuner) defaults to 900 for tune127 and 600 for the others; EXTEND=1 takes
+# a finished run on to a larger BUDGET.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 D=tuning/robust
@@ -40,7 +43,8 @@ common=(--init table_i --allocation torque_weighted --law freeze --objective cva
 run() {  # run NAME CORE BUDGET [flags]
   local out=$D/$1 core=$2 budget=$3
   shift 3
-  if [ -f "$out/gains.json" ] && grep -q '"complete": true' "$out/manifest.json" 2>/dev/null; then return 0; fi
+  if [ -z "${EXTEND:-}" ] && [ -f "$out/gains.json" ] && grep -q '"complete": true' "$out/manifest.json" 2>/dev/null
+  then return 0; fi  # EXTEND=1 resumes a finished run to a larger BUDGET
   if [ -f "$out/checkpoint.npz" ]; then taskset -c "$core" coopjax tune "${common[@]}" --time-budget "$budget" "$@" --resume "$out"
   else taskset -c "$core" coopjax tune "${common[@]}" --time-budget "$budget" "$@" --out "$out"; fi
 }
@@ -83,6 +87,9 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude1
              run cmaes_127_inside 1 "${BUDGET:-600}" --method cmaes --schedule 5 --no-tie > $D/cmaes_127_inside.log 2>&1 &
              wait ;;
   attitude127) attitude 127 "${BUDGET:-1200}" --schedule 5 --no-tie ;;
+  decay127) common=("${attitude_common[@]}")
+            run gradient_127_attitude_decay 0 "${BUDGET:-2400}" --warmup 1 --window 1 --schedule 5 --no-tie --steps 40 \
+              > $D/gradient_127_attitude_decay.log 2>&1 ;;
   attitude13) attitude 13 "${BUDGET:-600}" --tie ;;
   attitude652) attitude 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
   mix13) common=("${attitude_common[@]}" --beyond-share 0.5 --delay-ticks 1 --method cmaes --tie)

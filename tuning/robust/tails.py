@@ -19,7 +19,10 @@ import numpy as np
 from coopjax import montecarlo
 
 POPULATIONS = {"heldout": "training ranges, 64 people (seed 77)",
-               "beyond": "past them, one tick of delay, 32 people (seed 78)"}
+               "beyond": "past them, one tick of delay, 32 people (seed 78)",
+               # a run resumed to a larger budget keeps its earlier set's reports beside the new
+               "heldout_1300s": "training ranges, 64 people (seed 77), its set after 1,300 s",
+               "beyond_1300s": "past them, one tick of delay, 32 people (seed 78), its set after 1,300 s"}
 GROUPS = {"holds": "hold the load", "no_interaction": "no interaction"}
 
 
