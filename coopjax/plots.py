@@ -155,8 +155,8 @@ def tuners_against_cost(runs: dict[str, list[dict]], path: Path) -> Path:
     history that did not record its compiling)."""
     plt = _matplotlib()
     rows = -(-max(len(runs), 1) // 2)  # the legend's rows below the axes, two runs a row
-    legend_h = 0.25 * rows + 0.2
-    fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8 + legend_h))
+    axes_h, legend_h = 3.8, 0.25 * rows + 0.2  # inches
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, axes_h + legend_h))
     for name, history in runs.items():
         pts = [(r["scenario_seconds"], r["wall_s"] - (r.get("compile_s") or 0.0), r["val_loss"])
                for r in history if r.get("val_loss") is not None]
@@ -172,7 +172,7 @@ def tuners_against_cost(runs: dict[str, list[dict]], path: Path) -> Path:
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:  # one legend for both axes, below them, so that it covers no curve
         fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, legend_h / (3.8 + legend_h), 1, 1))
+    fig.tight_layout(rect=(0, legend_h / (axes_h + legend_h), 1, 1))
     outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

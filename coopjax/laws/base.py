@@ -106,7 +106,8 @@ class LawInputs:
     gains: the gains the tick's feedback ran on (`AdaptiveLaw.feedback_gains` of the tick's
     `Gains`, so that a law recomputing z2 gets the tick's z2).  adapt_gains: the gains the
     laws adapt with (the schedule applied at this tick's saturation ratio,
-    `laws.schedule.scheduled_gains`; the tick's `Gains` without one).  numbers: {name: ()} the law's numbers (`AdaptiveLaw.numbers_of`).
+    `laws.schedule.scheduled_gains`; the tick's `Gains` without one).  numbers: {name: ()}
+    the law's numbers (`AdaptiveLaw.numbers_of`).
     model: `ControllerModel`.  state: `ControllerState` before the tick.  terms:
     `ModelTerms`.  meas: `Measurements`.  maps: the allocation in use (`AllocationMaps`).
     e_p, e_d: (S,) the tracking errors.  z2: (S,) the backstepping error z2 = Γ_h e.

@@ -45,6 +45,15 @@ def tail_table(folder: Path, n: int = 5) -> list[str]:
     return lines
 
 
+def with_laws(folder: Path) -> tuple[dict, dict, list[str], int]:
+    """One Monte Carlo folder's steady attitude and position statistics with the adaptive laws,
+    their table cells (median / CVaR10 in mrad and mm) and the people diverged."""
+    w = json.loads((folder / "montecarlo.json").read_text())["cases"]["with"]
+    a, x = w["steady_attitude_rad"], w["steady_position_m"]
+    cells = [f"{1e3 * a['p50']:.1f} / {1e3 * a['cvar']:.1f}", f"{1e3 * x['p50']:.1f} / {1e3 * x['cvar']:.1f}"]
+    return a, x, cells, round(a["diverged_share"] * a["count"])
+
+
 def tradeoff_table() -> list[str]:
     lines = ["| gains | training ranges (seed 501): attitude median / CVaR10 (mrad) | position median / CVaR10 (mm) "
              "| past them (seed 502): attitude median / CVaR10 (mrad) | position median / CVaR10 (mm) | diverged |",
@@ -54,10 +63,8 @@ def tradeoff_table() -> list[str]:
             continue
         cells, diverged = [], 0
         for pop in ("inside", "beyond"):
-            w = json.loads((D / f"{name}_{pop}" / "montecarlo.json").read_text())["cases"]["with"]
-            a, x = w["steady_attitude_rad"], w["steady_position_m"]
-            cells += [f"{1e3 * a['p50']:.1f} / {1e3 * a['cvar']:.1f}", f"{1e3 * x['p50']:.1f} / {1e3 * x['cvar']:.1f}"]
-            diverged += round(a["diverged_share"] * a["count"])
+            _, _, c, d = with_laws(D / f"{name}_{pop}")
+            cells, diverged = cells + c, diverged + d
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {diverged} of 64 |")
     return lines
 

@@ -9,8 +9,9 @@ of the worst 10%) with the adaptive laws in the training ranges (seed 501) and p
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+
+from fighters import with_laws  # the same cells as fighters.md's table (this folder is on sys.path)
 
 D = Path(__file__).resolve().parent / "yield_sweep"
 TARGETS = {"inside": (3e-3, 5e-3), "beyond": (10e-3, 30e-3)}  # rad: median, CVaR10
@@ -19,11 +20,9 @@ TARGETS = {"inside": (3e-3, 5e-3), "beyond": (10e-3, 30e-3)}  # rad: median, CVa
 def row(folder_of) -> tuple[float, list[str], int]:
     cells, worst, diverged = [], 0.0, 0
     for pop, (median_target, tail_target) in TARGETS.items():
-        w = json.loads((folder_of(pop) / "montecarlo.json").read_text())["cases"]["with"]
-        a, x = w["steady_attitude_rad"], w["steady_position_m"]
+        a, _, c, d = with_laws(folder_of(pop))
         worst = max(worst, a["p50"] / median_target, a["cvar"] / tail_target)
-        diverged += round(a["diverged_share"] * a["count"])
-        cells += [f"{1e3 * a['p50']:.1f} / {1e3 * a['cvar']:.1f}", f"{1e3 * x['p50']:.1f} / {1e3 * x['cvar']:.1f}"]
+        cells, diverged = cells + c, diverged + d
     return worst, cells, diverged
 
 
