@@ -6,9 +6,10 @@ the best held-out validation loss and its attitude statistics, and each gradient
 loss relative to CMA-ES's at the same size) and race.png (`coopjax.plots.tuners_against_cost`: validation
 loss against scenario-seconds and against search time).
 
-The races on people inside the training ranges (`run.sh inside127`, `run.sh attitude127`)
-have their own tables and figures, race_inside.md / .png and race_attitude.md / .png: their
-validation people are another population, and the attitude race's loss another objective.
+The races on people inside the training ranges (`run.sh inside127`, `attitude127`,
+`saturation127`) have their own tables and figures, race_inside.md / .png, race_attitude.md /
+.png and race_saturation.md / .png: their validation people are another population, and the
+last two races' losses other objectives.
 
     python tuning/robust/race.py [DIR]      (default tuning/robust)
 """
@@ -66,8 +67,9 @@ def write(folder: Path, name: str, lines: list[str], runs: dict) -> str:
 
 
 #: The races on people inside the training ranges, by folder suffix: `run.sh inside127`
-#: (the default objective) and `run.sh attitude127` (attitude weighted ten times more).
-INSIDE_RACES = ("inside", "attitude")
+#: (the default objective), `run.sh attitude127` (attitude weighted ten times more) and
+#: `run.sh saturation127` (that, with the torque excess weighted ten times more).
+INSIDE_RACES = ("inside", "attitude", "saturation")
 
 
 #: The gradient runs of an inside race with one lever changed, by folder suffix

@@ -18,6 +18,9 @@
 #             1 cm counts like 10 mrad), since the targets are on attitude:
 #             gradient_127_attitude/, cmaes_127_attitude/
 #   attitude13, attitude652  the attitude race at 13 numbers (--tie) and at 652 (--schedule 40 --no-tie)
+#   saturation127 the race of attitude127 with the torque excess weighted ten times more
+#             (--saturation-weight 10), since the gradient's set saturates the arms of people who do not
+#             hold the load: gradient_127_saturation/, cmaes_127_saturation/
 #   decay127  the gradient of attitude127 with its learning rate's cosine decay over 40 steps (--steps 40,
 #             about what BUDGET=2400 buys) instead of 100 (core 0): gradient_127_attitude_decay/
 #   mix13     CMA-ES at 13 numbers as in attitude13 but on the training mix of tune127 (half the
@@ -57,12 +60,13 @@ pair() {  # pair SIZE BUDGET [flags]: both tuners at once
 }
 attitude_common=(--init table_i --allocation torque_weighted --law freeze --objective cvar --alpha 0.25
                  --attitude-weight 100 --batch 8 --horizon 5 --steps 100 --val-n 16 --val-every 5 --quiet)
-attitude() {  # attitude SIZE BUDGET [flags]: the race of inside127 with attitude weighted, at SIZE numbers
+attitude() {  # attitude SIZE BUDGET [SUFFIX [flags]]: the race of inside127 with attitude weighted, at SIZE numbers
   local size=$1 budget=$2
-  shift 2
+  local name=${size}_${3:-attitude}
+  shift 3 || shift 2
   common=("${attitude_common[@]}")
-  run gradient_${size}_attitude 0 "$budget" --warmup 1 --window 1 "$@" > $D/gradient_${size}_attitude.log 2>&1 &
-  run cmaes_${size}_attitude 1 "$budget" --method cmaes "$@" > $D/cmaes_${size}_attitude.log 2>&1 &
+  run gradient_$name 0 "$budget" --warmup 1 --window 1 "$@" > $D/gradient_$name.log 2>&1 &
+  run cmaes_$name 1 "$budget" --method cmaes "$@" > $D/cmaes_$name.log 2>&1 &
   wait
 }
 heldout() {  # heldout RUN: both populations of the held-out report
@@ -71,7 +75,7 @@ heldout() {  # heldout RUN: both populations of the held-out report
   [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -86,12 +90,13 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude1
                > $D/gradient_127_inside.log 2>&1 &
              run cmaes_127_inside 1 "${BUDGET:-600}" --method cmaes --schedule 5 --no-tie > $D/cmaes_127_inside.log 2>&1 &
              wait ;;
-  attitude127) attitude 127 "${BUDGET:-1200}" --schedule 5 --no-tie ;;
+  attitude127) attitude 127 "${BUDGET:-1200}" attitude --schedule 5 --no-tie ;;
+  saturation127) attitude 127 "${BUDGET:-1300}" saturation --schedule 5 --no-tie --saturation-weight 10 ;;
   decay127) common=("${attitude_common[@]}")
             run gradient_127_attitude_decay 0 "${BUDGET:-2400}" --warmup 1 --window 1 --schedule 5 --no-tie --steps 40 \
               > $D/gradient_127_attitude_decay.log 2>&1 ;;
-  attitude13) attitude 13 "${BUDGET:-600}" --tie ;;
-  attitude652) attitude 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
+  attitude13) attitude 13 "${BUDGET:-600}" attitude --tie ;;
+  attitude652) attitude 652 "${BUDGET:-600}" attitude --schedule 40 --no-tie ;;
   mix13) common=("${attitude_common[@]}" --beyond-share 0.5 --delay-ticks 1 --method cmaes --tie)
          run cmaes_13_mix_warm 0 "${BUDGET:-1000}" --init $D/cmaes_13_attitude/gains.json > $D/cmaes_13_mix_warm.log 2>&1 &
          run cmaes_13_mix 1 "${BUDGET:-1000}" > $D/cmaes_13_mix.log 2>&1 &
@@ -111,7 +116,8 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, attitude1
   tune13) pair 13 "${BUDGET:-600}" --tie ;;
   tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
   heldout_inside)  # the inside races' tuned sets on the 64 people in the training ranges (seed 77)
-           for r in $(cd $D && ls -d gradient_*_inside cmaes_*_inside gradient_*_attitude cmaes_*_attitude); do
+           for r in $(cd $D && ls -d gradient_*_inside cmaes_*_inside gradient_*_attitude cmaes_*_attitude \
+                                   gradient_*_saturation cmaes_*_saturation 2>/dev/null); do
              [ -f "$D/$r/gains.json" ] || continue
              [ -f "$D/$r/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$D/$r/gains.json" \
                --quiet --out "$D/$r/heldout" > "$D/heldout_$r.log" 2>&1 &
