@@ -21,6 +21,9 @@
 #   saturation127 the race of attitude127 with the torque excess weighted ten times more
 #             (--saturation-weight 10), since the gradient's set saturates the arms of people who do not
 #             hold the load: gradient_127_saturation/, cmaes_127_saturation/
+#   val127    the race of attitude127 validated on 64 people instead of 16 (--val-n 64), so that
+#             the best step is picked on as many people as the held-out report has:
+#             gradient_127_val64/, cmaes_127_val64/
 #   decay127  the gradient of attitude127 with its learning rate's cosine decay over 40 steps (--steps 40,
 #             about what BUDGET=2400 buys) instead of 100 (core 0): gradient_127_attitude_decay/
 #   mix13     CMA-ES at 13 numbers as in attitude13 but on the training mix of tune127 (half the
@@ -75,7 +78,7 @@ heldout() {  # heldout RUN: both populations of the held-out report
   [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -91,6 +94,7 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
              run cmaes_127_inside 1 "${BUDGET:-600}" --method cmaes --schedule 5 --no-tie > $D/cmaes_127_inside.log 2>&1 &
              wait ;;
   attitude127) attitude 127 "${BUDGET:-1200}" attitude --schedule 5 --no-tie ;;
+  val127) attitude 127 "${BUDGET:-1300}" val64 --schedule 5 --no-tie --val-n 64 ;;
   saturation127) attitude 127 "${BUDGET:-1300}" saturation --schedule 5 --no-tie --saturation-weight 10 ;;
   decay127) common=("${attitude_common[@]}")
             run gradient_127_attitude_decay 0 "${BUDGET:-2400}" --warmup 1 --window 1 --schedule 5 --no-tie --steps 40 \
@@ -117,7 +121,7 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
   tune652) pair 652 "${BUDGET:-600}" --schedule 40 --no-tie ;;
   heldout_inside)  # the inside races' tuned sets on the 64 people in the training ranges (seed 77)
            for r in $(cd $D && ls -d gradient_*_inside cmaes_*_inside gradient_*_attitude cmaes_*_attitude \
-                                   gradient_*_saturation cmaes_*_saturation 2>/dev/null); do
+                                   gradient_*_saturation cmaes_*_saturation gradient_*_val64 cmaes_*_val64 2>/dev/null); do
              [ -f "$D/$r/gains.json" ] || continue
              [ -f "$D/$r/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$D/$r/gains.json" \
                --quiet --out "$D/$r/heldout" > "$D/heldout_$r.log" 2>&1 &
