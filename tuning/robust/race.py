@@ -7,9 +7,10 @@ loss relative to CMA-ES's at the same size) and race.png (`coopjax.plots.tuners_
 loss against scenario-seconds and against search time).
 
 The races on people inside the training ranges (`run.sh inside127`, `attitude127`,
-`saturation127`) have their own tables and figures, race_inside.md / .png, race_attitude.md /
-.png and race_saturation.md / .png: their validation people are another population, and the
-last two races' losses other objectives.
+`saturation127`, `val127`) have their own tables and figures, race_inside.md / .png,
+race_attitude.md / .png, race_saturation.md / .png and race_val64.md / .png: their
+validation people are another population, and the last three races' losses other objectives
+or validations.
 
     python tuning/robust/race.py [DIR]      (default tuning/robust)
 """
@@ -68,8 +69,9 @@ def write(folder: Path, name: str, lines: list[str], runs: dict) -> str:
 
 #: The races on people inside the training ranges, by folder suffix: `run.sh inside127`
 #: (the default objective), `run.sh attitude127` (attitude weighted ten times more) and
-#: `run.sh saturation127` (that, with the torque excess weighted ten times more).
-INSIDE_RACES = ("inside", "attitude", "saturation")
+#: `run.sh saturation127` (that, with the torque excess weighted ten times more) and
+#: `run.sh val127` (the attitude race validated on 64 people).
+INSIDE_RACES = ("inside", "attitude", "saturation", "val64")
 
 
 #: The gradient runs of an inside race with one lever changed, by folder suffix
