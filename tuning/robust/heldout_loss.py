@@ -20,24 +20,24 @@ from coopjax import batch, devices, experiments, montecarlo as MC, outputs
 from coopjax import rollout as RO
 from coopjax.tuning.config import TuneConfig, _ticks
 from coopjax.tuning.engine import Engine
-from coopjax.tuning.run import population, validate
-from coopjax.tuning.space import GainSpace
+from coopjax.tuning.run import gain_space, validate
 
 SEED, N = 77, 64
 
 
 def heldout_engine(run: Path, gains_file: Path, seed: int = SEED, n: int = N):
     """(engine, space, people, horizon ticks): `run`'s objective program around the gains of
-    `gains_file` (θ = 0 is the set itself) and the n people of `seed` in the training ranges."""
-    config = TuneConfig.from_json(outputs.read_json(run / "config.json"))
+    `gains_file` (its gain space with the file as the initial set, so θ = 0 is the set itself)
+    and the n people of `seed` in the training ranges, as `coopjax montecarlo` samples them."""
+    config = dataclasses.replace(TuneConfig.from_json(outputs.read_json(run / "config.json")),
+                                 init=str(gains_file), schedule=0)  # 0: the file's own schedule
     dtype = batch.float_dtype(config.dtype)
     setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
-                                    config=RO.LoopConfig(delay_ticks=config.delay_ticks))
+                                    config=RO.LoopConfig(delay_ticks=config.delay_ticks), backend=config.backend)
     dt = setup.config.controller.dt
-    base = config.variant.apply(experiments.named_gains(str(gains_file), dtype))
-    space = GainSpace(base, dt, law=config.variant.law)
-    engine = Engine(setup, space, config.objective, _ticks(config.chunk, dt), "reverse", config.group)
-    people = population(dataclasses.replace(config, beyond_share=0.0), seed, n, MC.SamplerRanges(), dtype)
+    space = gain_space(config, dt, dtype)
+    engine = Engine(setup, space, config.objective, _ticks(config.chunk, dt), config.search.mode, config.group)
+    people = MC.sample_scenarios(seed, n, MC.SamplerRanges(), dtype=dtype)
     return engine, space, people, _ticks(config.validation.horizon, dt)
 
 

@@ -3,7 +3,7 @@
 The same person, gains and controller run in batches of different sizes (each size is its
 own compiled program, so its floating-point sums round differently) and through the tuner's
 objective program.  A person whose arms saturate can end far apart: the steady attitude
-RMS (t >= 5 s) per program, and per 2.5 s window in the Monte Carlo's programs.
+RMS (t >= 5 s, the reports' steady window) per program, and per 2.5 s window in the Monte Carlo's programs.
 
     python tuning/robust/rounding.py GAINS RUN PERSON [SEED N]   (> tuning/robust/rounding.md)
       GAINS: a gains file; RUN: the tuning run whose objective program scores it; PERSON: an
@@ -18,16 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from coopjax import batch, devices, experiments, montecarlo, metrics as Mt
+from heldout_loss import heldout_engine  # the tuner's program, as heldout_loss.py scores it (this folder is on sys.path)
 
 WINDOW = 2.5  # s
-STEADY = 5.0  # s, the 20 s reports' transient end
 
 
 def main(gains: str, run: str, person: int, seed: int = 77, n: int = 64) -> str:
     devices.configure("float64")
-    sys.path.insert(0, str(Path(__file__).parent))
-    from heldout_loss import heldout_engine  # the tuner's program, as heldout_loss.py scores it
-
+    steady = Mt.transient_end_for(experiments.DURATION)
     setup = experiments.paper_setup(gains=experiments.named_gains(gains), variant=experiments.controller_for(gains))
     study = montecarlo.montecarlo_study(n, seed, setup=setup, cases=("with",))
     lines = [f"Person {person} of seed {seed} ({n} people, training ranges, 20 s, float64, the adaptive laws on), "
@@ -39,7 +37,7 @@ def main(gains: str, run: str, person: int, seed: int = 77, n: int = 64) -> str:
         t = np.asarray(traj.t[0])
         att = np.linalg.norm(np.asarray(Mt.tracking_error(traj.x, traj.x_ref))[rows.index(person), :, 3:6], axis=-1)
         windows = [np.sqrt(np.mean(att[(t >= lo) & (t < lo + WINDOW)] ** 2)) for lo in np.arange(0.0, t[-1], WINDOW)]
-        lines.append(f"| Monte Carlo, a batch of {len(rows)} | {1e3 * np.sqrt(np.mean(att[t >= STEADY] ** 2)):.2f} | "
+        lines.append(f"| Monte Carlo, a batch of {len(rows)} | {1e3 * np.sqrt(np.mean(att[t >= steady] ** 2)):.2f} | "
                      + ", ".join(f"{1e3 * w:.1f}" for w in windows) + " |")
     engine, space, people, horizon = heldout_engine(Path(run), Path(gains), seed, n)
     res = engine.value_and_grad(space.initial(), people, horizon, grad=False)

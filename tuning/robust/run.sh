@@ -63,10 +63,9 @@ pair() {  # pair SIZE BUDGET [flags]: both tuners at once
 }
 attitude_common=(--init table_i --allocation torque_weighted --law freeze --objective cvar --alpha 0.25
                  --attitude-weight 100 --batch 8 --horizon 5 --steps 100 --val-n 16 --val-every 5 --quiet)
-attitude() {  # attitude SIZE BUDGET [SUFFIX [flags]]: the race of inside127 with attitude weighted, at SIZE numbers
-  local size=$1 budget=$2
-  local name=${size}_${3:-attitude}
-  shift 3 || shift 2
+attitude() {  # attitude SIZE BUDGET SUFFIX [flags]: the race of inside127 with attitude weighted, at SIZE
+  local budget=$2 name=${1}_$3        # numbers, into gradient_SIZE_SUFFIX/ and cmaes_SIZE_SUFFIX/
+  shift 3
   common=("${attitude_common[@]}")
   run gradient_$name 0 "$budget" --warmup 1 --window 1 "$@" > $D/gradient_$name.log 2>&1 &
   run cmaes_$name 1 "$budget" --method cmaes "$@" > $D/cmaes_$name.log 2>&1 &
