@@ -6,8 +6,9 @@ CVaR and horizon of validation) on the 64 people of seed 77 that its held-out re
 (`coopjax montecarlo --n 64 --seed 77`), with the adaptive laws on.  The tuned gains are θ = 0
 of a gain space around them, so the objective's program is the tuner's own.
 
-    python tuning/robust/heldout_loss.py RUN[:GAINS] ... > tuning/robust/heldout_loss.md
-      RUN: a tuning run's folder (its config.json); GAINS: a gains file of it (default gains.json)
+    python tuning/robust/heldout_loss.py [--seed S] RUN[:GAINS] ... > tuning/robust/heldout_loss.md
+      RUN: a tuning run's folder (its config.json); GAINS: a gains file of it (default gains.json);
+      S: another population of 64 people in the training ranges (default 77, the held-out report's)
 """
 
 from __future__ import annotations
@@ -41,22 +42,27 @@ def heldout_engine(run: Path, gains_file: Path, seed: int = SEED, n: int = N):
     return engine, space, people, _ticks(config.validation.horizon, dt)
 
 
-def heldout_loss(run: Path, gains_file: Path) -> dict:
+def heldout_loss(run: Path, gains_file: Path, seed: int = SEED) -> dict:
     """validate()'s fields for the gains of `gains_file` on the held-out people, scored by `run`'s objective."""
-    engine, space, people, horizon = heldout_engine(run, gains_file)
+    engine, space, people, horizon = heldout_engine(run, gains_file, seed)
     return validate(engine, space.initial(), people, horizon)
 
 
 def main(args: list[str]) -> str:
+    seed = SEED
+    if args[:1] == ["--seed"]:
+        if len(args) < 2 or not args[1].isdigit():
+            raise SystemExit("--seed must be followed by a non-negative integer")
+        seed, args = int(args[1]), args[2:]
     devices.configure("float64")
-    lines = [f"The tuning objective on the {N} held-out people of seed {SEED} (training ranges, 20 s, float64, "
+    lines = [f"The tuning objective on the {N} held-out people of seed {seed} (training ranges, 20 s, float64, "
              "the adaptive laws on), each set scored by its run's own objective", "",
              "| run | gains | held-out loss | attitude median / CVaR10 (mrad) | position median / CVaR10 (mm) |",
              "|" + " --- |" * 5]
     for arg in args:
         run, _, name = arg.partition(":")
         run, name = Path(run), name or "gains.json"
-        v = heldout_loss(run, run / name)
+        v = heldout_loss(run, run / name, seed)
         lines.append(f"| {run.name} | {name} | {v['val_loss']:.4f} "
                      f"| {1e3 * v['val_att_p50']:.1f} / {1e3 * v['val_att_cvar10']:.1f} "
                      f"| {1e3 * v['val_pos_p50']:.2f} / {1e3 * v['val_pos_cvar10']:.2f} |")

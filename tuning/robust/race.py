@@ -7,10 +7,10 @@ loss relative to CMA-ES's at the same size) and race.png (`coopjax.plots.tuners_
 loss against scenario-seconds and against search time).
 
 The races on people inside the training ranges (`run.sh inside127`, `attitude127`,
-`saturation127`, `val127`) have their own tables and figures, race_inside.md / .png,
-race_attitude.md / .png, race_saturation.md / .png and race_val64.md / .png: their
-validation people are another population, and the last three races' losses other objectives
-or validations.
+`saturation127`, `val127`, `full127`) have their own tables and figures, race_inside.md / .png,
+race_attitude.md / .png, race_saturation.md / .png, race_val64.md / .png and race_full.md / .png:
+their validation people are another population, and the last four races' losses other
+objectives or validations, or another gradient.
 
     python tuning/robust/race.py [DIR]      (default tuning/robust)
 """
@@ -69,14 +69,16 @@ def write(folder: Path, name: str, lines: list[str], runs: dict) -> str:
 
 #: The races on people inside the training ranges, by folder suffix: `run.sh inside127`
 #: (the default objective), `run.sh attitude127` (attitude weighted ten times more) and
-#: `run.sh saturation127` (that, with the torque excess weighted ten times more) and
-#: `run.sh val127` (the attitude race validated on 64 people).
-INSIDE_RACES = ("inside", "attitude", "saturation", "val64")
+#: `run.sh saturation127` (that, with the torque excess weighted ten times more),
+#: `run.sh val127` (the attitude race validated on 64 people) and `run.sh full127` (the
+#: attitude race with the gradient through the whole horizon).
+INSIDE_RACES = ("inside", "attitude", "saturation", "val64", "full")
 
 
 #: The gradient runs of an inside race with one lever changed, by folder suffix
-#: (gradient_N_RACE_SUFFIX/; `run.sh decay127`).
-INSIDE_LEVERS = {"decay": "gradient, --steps 40 (learning rate decayed by step 40)"}
+#: (gradient_N_RACE_SUFFIX/; `run.sh decay127`, `run.sh fullval127`).
+INSIDE_LEVERS = {"decay": "gradient, --steps 40 (learning rate decayed by step 40)",
+                 "full": "gradient through the whole horizon (no truncation window)"}
 #: Search times (s) at which `by_time` compares the tuners' best validation losses so far.
 CHECKPOINTS = (600, 900, 1300, 1800, 2400)
 

@@ -24,6 +24,12 @@
 #   val127    the race of attitude127 validated on 64 people instead of 16 (--val-n 64), so that
 #             the best step is picked on as many people as the held-out report has:
 #             gradient_127_val64/, cmaes_127_val64/
+#   full127   the race of attitude127 with the gradient through the whole 5 s horizon (no truncation
+#             window), so it sees what a gain of the adaptive laws does to the estimates after the
+#             first second: gradient_127_full/, cmaes_127_full/
+#   full13    the race of full127 at 13 numbers (--tie, 600 s): gradient_13_full/, cmaes_13_full/
+#   fullval127 the gradient of full127 validated on 64 people (--val-n 64; core 1, run beside the
+#             first gradient run of full127): gradient_127_val64_full/
 #   decay127  the gradient of attitude127 with its learning rate's cosine decay over 40 steps (--steps 40,
 #             about what BUDGET=2400 buys) instead of 100 (core 0): gradient_127_attitude_decay/
 #   mix13     CMA-ES at 13 numbers as in attitude13 but on the training mix of tune127 (half the
@@ -67,7 +73,9 @@ attitude() {  # attitude SIZE BUDGET SUFFIX [flags]: the race of inside127 with 
   local budget=$2 name=${1}_$3        # numbers, into gradient_SIZE_SUFFIX/ and cmaes_SIZE_SUFFIX/
   shift 3
   common=("${attitude_common[@]}")
-  run gradient_$name 0 "$budget" --warmup 1 --window 1 "$@" > $D/gradient_$name.log 2>&1 &
+  local window=(--window 1)          # NO_WINDOW=1: the gradient through the whole horizon
+  [ -n "${NO_WINDOW:-}" ] && window=()
+  run gradient_$name 0 "$budget" --warmup 1 "${window[@]}" "$@" > $D/gradient_$name.log 2>&1 &
   run cmaes_$name 1 "$budget" --method cmaes "$@" > $D/cmaes_$name.log 2>&1 &
   wait
 }
@@ -77,7 +85,7 @@ heldout() {  # heldout RUN: both populations of the held-out report
   [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, full127, full13, fullval127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -95,6 +103,11 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
   attitude127) attitude 127 "${BUDGET:-1200}" attitude --schedule 5 --no-tie ;;
   val127) attitude 127 "${BUDGET:-1300}" val64 --schedule 5 --no-tie --val-n 64 ;;
   saturation127) attitude 127 "${BUDGET:-1300}" saturation --schedule 5 --no-tie --saturation-weight 10 ;;
+  full127) NO_WINDOW=1 attitude 127 "${BUDGET:-1300}" full --schedule 5 --no-tie ;;
+  full13) NO_WINDOW=1 attitude 13 "${BUDGET:-600}" full --tie ;;
+  fullval127) common=("${attitude_common[@]}")
+              run gradient_127_val64_full 1 "${BUDGET:-1300}" --warmup 1 --schedule 5 --no-tie --val-n 64 \
+                > $D/gradient_127_val64_full.log 2>&1 ;;
   decay127) common=("${attitude_common[@]}")
             run gradient_127_attitude_decay 0 "${BUDGET:-2400}" --warmup 1 --window 1 --schedule 5 --no-tie --steps 40 \
               > $D/gradient_127_attitude_decay.log 2>&1 ;;
