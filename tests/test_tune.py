@@ -535,7 +535,7 @@ def test_the_tuning_page_builds_the_parts_as_the_flags_name_them():
     exec(block.split("```")[0], scope)
     assert scope["config"] == tuning.TuneConfig.from_flat(init="table_i", steps=20, batch=8, horizon=5.0,
                                                           allocation="torque_weighted", law="freeze", lr=0.05, warmup=1,
-                                                          window=1.0, val_every=5, val_n=16)
+                                                          val_every=5, val_n=16)
     with pytest.raises(ValueError, match=r"unknown tuning setting\(s\) \['learning_rate'\]; the settings are"):
         tuning.TuneConfig.from_flat(learning_rate=0.1)
 
