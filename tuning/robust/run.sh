@@ -27,7 +27,6 @@
 #   full127   the race of attitude127 with the gradient through the whole 5 s horizon (no truncation
 #             window), so it sees what a gain of the adaptive laws does to the estimates after the
 #             first second: gradient_127_full/, cmaes_127_full/
-#   full13    the race of full127 at 13 numbers (--tie, 600 s): gradient_13_full/, cmaes_13_full/
 #   fullval127 the gradient of full127 validated on 64 people (--val-n 64; core 1, run beside the
 #             first gradient run of full127): gradient_127_val64_full/
 #   decay127  the gradient of attitude127 with its learning rate's cosine decay over 40 steps (--steps 40,
@@ -42,6 +41,10 @@
 #             (robust_yielding/)
 #   heldout   each tuned set of tune127 on 64 people in the training ranges (seed 77) and
 #             32 past them with one tick of delay (seed 78), 20 s, with and without the laws
+#   heldout_full the sets of full127 after 1,900 s (gains.json) and 1,400 s (gains_1300s.json): the
+#             tuners' objective on 64 people of each of seeds 77 (the held-out report's), 79 and 1000003
+#             (val127's validation) into heldout_loss_full.md, their held-out reports, and the
+#             gradient's sets past the ranges with the yielding law (beyond_yielding*/)
 #   heldout_inside the inside and attitude races' sets on the 64 people of seed 77 (training ranges)
 #   heldout_mix the sets of mix13 on both populations of heldout
 #   table     the held-out comparison and the tuners' curves (`coopjax compare`)
@@ -79,13 +82,13 @@ attitude() {  # attitude SIZE BUDGET SUFFIX [flags]: the race of inside127 with 
   run cmaes_$name 1 "$budget" --method cmaes "$@" > $D/cmaes_$name.log 2>&1 &
   wait
 }
-heldout() {  # heldout RUN: both populations of the held-out report
-  local g=$D/$1/gains.json
-  [ -f "$D/$1/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$g" --quiet --out "$D/$1/heldout"
-  [ -f "$D/$1/beyond/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
-    --gains "$g" --quiet --out "$D/$1/beyond"
+heldout() {  # heldout RUN [GAINS SUFFIX]: both populations of the held-out report, into heldoutSUFFIX/, beyondSUFFIX/
+  local g=$D/$1/${2:-gains.json} s=${3:-}
+  [ -f "$D/$1/heldout$s/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$g" --quiet --out "$D/$1/heldout$s"
+  [ -f "$D/$1/beyond$s/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
+    --gains "$g" --quiet --out "$D/$1/beyond$s"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, full127, full13, fullval127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_inside, heldout_mix, heldout_yield or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, full127, fullval127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_full, heldout_inside, heldout_mix, heldout_yield or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -104,7 +107,6 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
   val127) attitude 127 "${BUDGET:-1300}" val64 --schedule 5 --no-tie --val-n 64 ;;
   saturation127) attitude 127 "${BUDGET:-1300}" saturation --schedule 5 --no-tie --saturation-weight 10 ;;
   full127) NO_WINDOW=1 attitude 127 "${BUDGET:-1300}" full --schedule 5 --no-tie ;;
-  full13) NO_WINDOW=1 attitude 13 "${BUDGET:-600}" full --tie ;;
   fullval127) common=("${attitude_common[@]}")
               run gradient_127_val64_full 1 "${BUDGET:-1300}" --warmup 1 --schedule 5 --no-tie --val-n 64 \
                 > $D/gradient_127_val64_full.log 2>&1 ;;
@@ -138,6 +140,18 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
              [ -f "$D/$r/heldout/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$D/$r/gains.json" \
                --quiet --out "$D/$r/heldout" > "$D/heldout_$r.log" 2>&1 &
            done; wait ;;
+  heldout_full) G=$D/gradient_127_full C=$D/cmaes_127_full
+                sets=($G $G:gains_1300s.json $C $C:gains_1300s.json)
+                if [ ! -f $D/heldout_loss_full.md ]; then
+                  { python $D/heldout_loss.py "${sets[@]}"
+                    for seed in 79 1000003; do echo; python $D/heldout_loss.py --seed $seed "${sets[@]}"; done
+                  } > $D/.heldout_loss_full.md && mv $D/.heldout_loss_full.md $D/heldout_loss_full.md
+                fi
+                for r in gradient_127_full cmaes_127_full; do heldout $r; heldout $r gains_1300s.json _1300s; done
+                for s in "gains.json " "gains_1300s.json _1300s"; do set -- $s
+                  [ -f $G/beyond_yielding${2:-}/montecarlo.json ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond \
+                    --delay-ticks 1 --gains $G/$1 --law yielding --quiet --out $G/beyond_yielding${2:-}
+                done ;;
   heldout_mix) heldout cmaes_13_mix > $D/heldout_cmaes_13_mix.log 2>&1 &
                heldout cmaes_13_mix_warm > $D/heldout_cmaes_13_mix_warm.log 2>&1 & wait ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
