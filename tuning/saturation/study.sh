@@ -55,7 +55,7 @@ case $phase in
   table)
     entries=()
     for d in "$OUT"/*__*; do
-      case $(basename "$d") in beyond__*|*.log) continue ;; esac
+      case $(basename "$d") in beyond__*|*__beyond|*.log) continue ;; esac  # past the ranges: laws on only
       [ -f "$d/montecarlo.json" ] && entries+=(--entry "$(basename "$d")=$d")
     done
     cx compare "${entries[@]}" --out "$OUT/table" ;;
