@@ -312,6 +312,7 @@ def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant
 # ------------------------------------------------------------------ gradients
 
 GRAD_STEPS = 30
+GRAD_PROGRAM_OPTIONS = {"xla_backend_optimization_level": "0"}  # it runs 5 times: compile time is what counts
 
 
 def test_gradient_through_rollout_matches_finite_differences(plant, grasp):
@@ -332,8 +333,9 @@ def test_gradient_through_rollout_matches_finite_differences(plant, grasp):
         return 1e3 * load.pos[2] + jnp.sum(final.qvel[plant.robot_dofs] ** 2)
 
     theta = jnp.array([1.0, 0.5])
-    value, grad = jax.jit(jax.value_and_grad(loss))(theta)
-    f = jax.jit(loss)
+    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=GRAD_PROGRAM_OPTIONS)
+    value, grad = value_and_grad(theta)
+    f = lambda t: value_and_grad(t)[0]  # noqa: E731  the same program: no second compile
     eps = 1e-6
     fd = np.array([(f(theta.at[k].add(eps)) - f(theta.at[k].add(-eps))) / (2 * eps) for k in range(2)])
     assert np.all(np.isfinite(np.asarray(grad)))
