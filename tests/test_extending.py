@@ -27,6 +27,7 @@ from coopjax import laws as Lw
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "extending.md"
+PAGE_PROGRAMS = ("CHUNK_FORWARD", "CHUNK_VJP")  # the tuner's programs the page's run compiles
 BLOCK = re.compile(r"```(\w+)([^\n]*)\n(.*?)```", re.DOTALL)
 
 
@@ -133,6 +134,10 @@ def page_run(tmp_path_factory):
         print(_json.dumps([_cli.main(argv) for argv in {argvs!r}]))
         """)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")]))
+    if os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") != "1":
+        for program in PAGE_PROGRAMS:  # they run a few 10-tick chunks: their compile is what counts
+            variable = "COOPJAX_XLA_OPTIONS_" + program
+            env[variable] = (env.get(variable, "") + " xla_backend_optimization_level=0").strip()
     run = subprocess.run([sys.executable, "-c", script], cwd=folder, env=env, capture_output=True, text=True,
                          timeout=1800)
     assert run.returncode == 0, run.stderr[-3000:]
