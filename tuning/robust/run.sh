@@ -27,6 +27,7 @@
 #   full127   the race of attitude127 with the gradient through the whole 5 s horizon (no truncation
 #             window), so it sees what a gain of the adaptive laws does to the estimates after the
 #             first second: gradient_127_full/, cmaes_127_full/
+#   full13    the race of full127 at 13 numbers (--tie): gradient_13_full/, cmaes_13_full/
 #   fullval127 the gradient of full127 validated on 64 people (--val-n 64; core 1, run beside the
 #             first gradient run of full127): gradient_127_val64_full/
 #   decay127  the gradient of attitude127 with its learning rate's cosine decay over 40 steps (--steps 40,
@@ -45,6 +46,8 @@
 #             tuners' objective on 64 people of each of seeds 77 (the held-out report's), 79 and 1000003
 #             (val127's validation) into heldout_loss_full.md, their held-out reports, and the
 #             gradient's sets past the ranges with the yielding law (beyond_yielding*/)
+#   heldout_full13 the sets of full13: the tuners' objective on the 64 people of seeds 77 and 79
+#             into heldout_loss_full13.md
 #   heldout_inside the inside and attitude races' sets on the 64 people of seed 77 (training ranges)
 #   heldout_mix the sets of mix13 on both populations of heldout
 #   table     the held-out comparison and the tuners' curves (`coopjax compare`)
@@ -88,7 +91,7 @@ heldout() {  # heldout RUN [GAINS SUFFIX]: both populations of the held-out repo
   [ -f "$D/$1/beyond$s/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
     --gains "$g" --quiet --out "$D/$1/beyond$s"
 }
-case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, full127, fullval127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_full, heldout_inside, heldout_mix, heldout_yield or table}" in
+case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, full127, full13, fullval127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_full, heldout_full13, heldout_inside, heldout_mix, heldout_yield or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
   blend127) run blend_127 1 "${BUDGET:-900}" --warmup 1 --window 1 --estimator blend --schedule 5 --no-tie \
               > $D/blend_127.log 2>&1 ;;
@@ -107,6 +110,7 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
   val127) attitude 127 "${BUDGET:-1300}" val64 --schedule 5 --no-tie --val-n 64 ;;
   saturation127) attitude 127 "${BUDGET:-1300}" saturation --schedule 5 --no-tie --saturation-weight 10 ;;
   full127) NO_WINDOW=1 attitude 127 "${BUDGET:-1300}" full --schedule 5 --no-tie ;;
+  full13) NO_WINDOW=1 attitude 13 "${BUDGET:-600}" full --tie ;;
   fullval127) common=("${attitude_common[@]}")
               run gradient_127_val64_full 1 "${BUDGET:-1300}" --warmup 1 --schedule 5 --no-tie --val-n 64 \
                 > $D/gradient_127_val64_full.log 2>&1 ;;
@@ -152,6 +156,14 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
                   [ -f $G/beyond_yielding${2:-}/montecarlo.json ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond \
                     --delay-ticks 1 --gains $G/$1 --law yielding --quiet --out $G/beyond_yielding${2:-}
                 done ;;
+  heldout_full13) sets=($D/gradient_13_full $D/cmaes_13_full)  # full127's seeds 77 and 79, one core each
+                  if [ ! -f $D/heldout_loss_full13.md ]; then
+                    taskset -c 0 python $D/heldout_loss.py "${sets[@]}" > $D/.heldout_13_77.md &
+                    taskset -c 1 python $D/heldout_loss.py --seed 79 "${sets[@]}" > $D/.heldout_13_79.md &
+                    wait
+                    { cat $D/.heldout_13_77.md; echo; cat $D/.heldout_13_79.md; } > $D/.heldout_loss_full13.md
+                    mv $D/.heldout_loss_full13.md $D/heldout_loss_full13.md && rm $D/.heldout_13_77.md $D/.heldout_13_79.md
+                  fi ;;
   heldout_mix) heldout cmaes_13_mix > $D/heldout_cmaes_13_mix.log 2>&1 &
                heldout cmaes_13_mix_warm > $D/heldout_cmaes_13_mix_warm.log 2>&1 & wait ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
