@@ -47,7 +47,7 @@
 #             (val127's validation) into heldout_loss_full.md, their held-out reports, and the
 #             gradient's sets past the ranges with the yielding law (beyond_yielding*/)
 #   heldout_full13 the sets of full13: the tuners' objective on the 64 people of seeds 77 and 79
-#             into heldout_loss_full13.md
+#             into heldout_loss_full13.md; CMA-ES's held-out report and, with the yielding law, past the ranges
 #   heldout_inside the inside and attitude races' sets on the 64 people of seed 77 (training ranges)
 #   heldout_mix the sets of mix13 on both populations of heldout
 #   table     the held-out comparison and the tuners' curves (`coopjax compare`)
@@ -163,7 +163,13 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
                     wait
                     { cat $D/.heldout_13_77.md; echo; cat $D/.heldout_13_79.md; } > $D/.heldout_loss_full13.md
                     mv $D/.heldout_loss_full13.md $D/heldout_loss_full13.md && rm $D/.heldout_13_77.md $D/.heldout_13_79.md
-                  fi ;;
+                  fi
+                  C=$D/cmaes_13_full  # CMA-ES's set: the held-out report, and past the ranges with the yielding law
+                  [ -f $C/heldout/montecarlo.json ] || coopjax montecarlo --n 64 --seed 77 --gains $C/gains.json --quiet \
+                    --out $C/heldout &
+                  [ -f $C/beyond_yielding/montecarlo.json ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond \
+                    --delay-ticks 1 --gains $C/gains.json --law yielding --quiet --out $C/beyond_yielding &
+                  wait ;;
   heldout_mix) heldout cmaes_13_mix > $D/heldout_cmaes_13_mix.log 2>&1 &
                heldout cmaes_13_mix_warm > $D/heldout_cmaes_13_mix_warm.log 2>&1 & wait ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
