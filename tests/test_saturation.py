@@ -481,6 +481,30 @@ def test_augmented_deficit_is_the_least_norm_least_squares_solution(allocation, 
         np.testing.assert_allclose(dy, want, rtol=0, atol=DEFICIT_TOL * np.abs(want).max())
 
 
+@pytest.mark.parametrize("allocation, joints_per_arm", [
+    ("pinv", (6, 6)), ("pinv", (6, 6, 6)), ("torque_weighted", (6, 6)), ("torque_weighted", (7, 7)),
+    ("torque_weighted", (6, 6, 6))])
+def test_augmented_deficit_in_float32_cuts_the_round_off_singular_values(allocation, joints_per_arm):
+    """A tick computed in float32: the structurally zero singular values of the torque-weighted
+    Λ are round-off (up to 3e-5 of the largest), not zero, so the cut scales with the dtype and
+    Δy is the pseudo-inverse with that cut of the Λ the tick computed, to float32 accuracy (a
+    float64 cut keeps them and divides by them: Δy off by 1e2 to 1e7).  float64 keeps its cut."""
+    cut = Au.deficit_rtol(jnp.float32)
+    to32 = lambda tree: jax.tree_util.tree_map(  # noqa: E731
+        lambda a: a.astype(jnp.float32) if jnp.issubdtype(jnp.result_type(a), jnp.floating) else a, tree)
+    for seed in (60, 61, 62):
+        case = to32(_case(seed, joints_per_arm))
+        limits = np.random.default_rng(seed).uniform(2.0, 40.0, sum(joints_per_arm)).astype(np.float32)
+        terms, maps, _, _, _ = _maps_and_u(case, allocation, limits)
+        deficit = np.random.default_rng(seed + 100).normal(scale=5.0, size=sum(joints_per_arm)).astype(np.float32)
+        lam = np.asarray(controller.task_inertia(terms, case[0], maps), dtype=np.float64)
+        want = np.linalg.pinv(lam, rcond=cut) @ deficit.astype(np.float64)
+        dy = np.asarray(Au.deficit_acceleration(terms, case[0], maps, jnp.asarray(deficit)))
+        assert dy.dtype == np.float32
+        np.testing.assert_allclose(dy, want, rtol=0, atol=1e-3 * np.abs(want).max())
+    assert Au.deficit_rtol(jnp.float64) == Au.DEFICIT_RTOL
+
+
 def test_augmented_deficit_in_the_allocations_fallback_uses_the_fallbacks_task_inertia(tick):
     """An arm at a wrist singularity: the torque-weighted allocation falls back to G^+, so its
     Λ is the paper's (square, invertible): Λ Δy = Δτ to round-off, and the tick's ε is the

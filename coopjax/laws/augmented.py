@@ -24,14 +24,24 @@ from coopjax import controller
 from coopjax.gains import Gains, compositions
 from coopjax.laws.base import AdaptiveLaw, LawInputs, register
 
-#: Singular values of Λ at or below this times the largest are zero in Δy = Λ^+ Δτ (the
-#: default of `jnp.linalg.pinv` for a 12 x 12 matrix is 2.7e-14; this leaves room for the
+#: Singular values of Λ at or below this times the largest are zero in Δy = Λ^+ Δτ in float64
+#: (the default of `jnp.linalg.pinv` for a 12 x 12 matrix is 2.7e-14; this leaves room for the
 #: round-off of a structurally rank-deficient Λ and is far below 1 / cond of any Λ met).
 DEFICIT_RTOL = 1e-12
+#: In a lower precision the cut is this many machine epsilons (float32: 1.2e-4, about
+#: `jnp.linalg.pinv`'s own): the structurally zero singular values of a Λ computed in float32
+#: reach 3e-5 of the largest, and a true one below the cut is lost to round-off anyway.
+DEFICIT_RTOL_EPS = 1000.0
 
 
-def least_norm_solve(a: jax.Array, b: jax.Array, rtol: float = DEFICIT_RTOL) -> jax.Array:
-    """(S,) a^+ b, the least-squares solution of least norm of a x = b; a: (N, S), b: (N,).
+def deficit_rtol(dtype) -> float:
+    """The relative cut of Λ's singular values for arrays of `dtype` (float64: `DEFICIT_RTOL`)."""
+    return max(DEFICIT_RTOL, DEFICIT_RTOL_EPS * float(jnp.finfo(dtype).eps))
+
+
+def least_norm_solve(a: jax.Array, b: jax.Array, rtol: float | None = None) -> jax.Array:
+    """(S,) a^+ b, the least-squares solution of least norm of a x = b; a: (N, S), b: (N,);
+    rtol: the relative cut of a's singular values (None: `deficit_rtol` of a's dtype).
 
     The rank r and a basis of the row space come from an SVD of a held constant
     (`stop_gradient`, whose own derivative is undefined where singular values repeat, as
@@ -40,6 +50,7 @@ def least_norm_solve(a: jax.Array, b: jax.Array, rtol: float = DEFICIT_RTOL) -> 
     full-rank factorisation, so a^+ = V^+ U^+ with V = U^+ a.  At a itself this is the SVD's
     pseudo-inverse; its derivative is the pseudo-inverse's along every a of the same rank
     (the rank of Λ is fixed by the allocation, not by the state)."""
+    rtol = deficit_rtol(a.dtype) if rtol is None else rtol
     _, s, vt = jnp.linalg.svd(jax.lax.stop_gradient(a), full_matrices=False)
     keep = s > rtol * s[0]
     basis = vt.T * jnp.where(keep, 1.0 / jnp.where(keep, s, 1.0), 0.0)   # V_r diag(1/s_r), zero columns beyond r
