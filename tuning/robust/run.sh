@@ -85,11 +85,28 @@ attitude() {  # attitude SIZE BUDGET SUFFIX [flags]: the race of inside127 with 
   run cmaes_$name 1 "$budget" --method cmaes "$@" > $D/cmaes_$name.log 2>&1 &
   wait
 }
-heldout() {  # heldout RUN [GAINS SUFFIX]: both populations of the held-out report, into heldoutSUFFIX/, beyondSUFFIX/
-  local g=$D/$1/${2:-gains.json} s=${3:-}
-  [ -f "$D/$1/heldout$s/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$g" --quiet --out "$D/$1/heldout$s"
-  [ -f "$D/$1/beyond$s/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
-    --gains "$g" --quiet --out "$D/$1/beyond$s"
+heldout_in() {  # heldout_in RUN [GAINS SUFFIX]: the 64 people in the training ranges (seed 77), into RUN/heldoutSUFFIX/
+  local o=$D/$1/heldout${3:-}
+  [ -f "$o/montecarlo.json" ] || coopjax montecarlo --n 64 --seed 77 --gains "$D/$1/${2:-gains.json}" --quiet --out "$o"
+}
+heldout_beyond() {  # heldout_beyond RUN [GAINS SUFFIX [LAW]]: the 32 people past them (seed 78, a tick of delay),
+  local o=$D/$1/beyond${4:+_$4}${3:-} law=()   # into RUN/beyondSUFFIX/, with LAW into RUN/beyond_LAWSUFFIX/
+  [ -n "${4:-}" ] && law=(--law "$4")
+  [ -f "$o/montecarlo.json" ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond --delay-ticks 1 \
+    --gains "$D/$1/${2:-gains.json}" "${law[@]}" --quiet --out "$o"
+}
+heldout() { heldout_in "$@"; heldout_beyond "$@"; }  # heldout RUN [GAINS SUFFIX]: both populations
+heldout_losses() {  # heldout_losses OUT "SEEDS" RUN[:GAINS]...: heldout_loss.py per seed, two at once, one core
+  local out=$1 seeds=($2) i=0 seed first=1   # each, into OUT (written once all are done)
+  shift 2
+  [ -f "$out" ] && return 0
+  for seed in "${seeds[@]}"; do
+    taskset -c $(( i++ % 2 )) python $D/heldout_loss.py --seed "$seed" "$@" > "$out.$seed.part" &
+    while [ "$(jobs -rp | wc -l)" -ge 2 ]; do wait -n; done
+  done
+  wait
+  for seed in "${seeds[@]}"; do [ -n "$first" ] || echo; cat "$out.$seed.part"; first=; done > "$out.part"
+  mv "$out.part" "$out" && for seed in "${seeds[@]}"; do rm "$out.$seed.part"; done
 }
 case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturation127, val127, full127, full13, fullval127, attitude13, attitude652, mix13, yield15, tune13, tune652, heldout, heldout_full, heldout_full13, heldout_inside, heldout_mix, heldout_yield or table}" in
   tune127) pair 127 "${BUDGET:-900}" --schedule 5 --no-tie ;;
@@ -145,31 +162,13 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
                --quiet --out "$D/$r/heldout" > "$D/heldout_$r.log" 2>&1 &
            done; wait ;;
   heldout_full) G=$D/gradient_127_full C=$D/cmaes_127_full
-                sets=($G $G:gains_1300s.json $C $C:gains_1300s.json)
-                if [ ! -f $D/heldout_loss_full.md ]; then
-                  { python $D/heldout_loss.py "${sets[@]}"
-                    for seed in 79 1000003; do echo; python $D/heldout_loss.py --seed $seed "${sets[@]}"; done
-                  } > $D/.heldout_loss_full.md && mv $D/.heldout_loss_full.md $D/heldout_loss_full.md
-                fi
+                heldout_losses $D/heldout_loss_full.md "77 79 1000003" $G $G:gains_1300s.json $C $C:gains_1300s.json
                 for r in gradient_127_full cmaes_127_full; do heldout $r; heldout $r gains_1300s.json _1300s; done
-                for s in "gains.json " "gains_1300s.json _1300s"; do set -- $s
-                  [ -f $G/beyond_yielding${2:-}/montecarlo.json ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond \
-                    --delay-ticks 1 --gains $G/$1 --law yielding --quiet --out $G/beyond_yielding${2:-}
-                done ;;
-  heldout_full13) sets=($D/gradient_13_full $D/cmaes_13_full)  # full127's seeds 77 and 79, one core each
-                  if [ ! -f $D/heldout_loss_full13.md ]; then
-                    taskset -c 0 python $D/heldout_loss.py "${sets[@]}" > $D/.heldout_13_77.md &
-                    taskset -c 1 python $D/heldout_loss.py --seed 79 "${sets[@]}" > $D/.heldout_13_79.md &
-                    wait
-                    { cat $D/.heldout_13_77.md; echo; cat $D/.heldout_13_79.md; } > $D/.heldout_loss_full13.md
-                    mv $D/.heldout_loss_full13.md $D/heldout_loss_full13.md && rm $D/.heldout_13_77.md $D/.heldout_13_79.md
-                  fi
-                  C=$D/cmaes_13_full  # CMA-ES's set: the held-out report, and past the ranges with the yielding law
-                  [ -f $C/heldout/montecarlo.json ] || coopjax montecarlo --n 64 --seed 77 --gains $C/gains.json --quiet \
-                    --out $C/heldout &
-                  [ -f $C/beyond_yielding/montecarlo.json ] || coopjax montecarlo --n 32 --seed 78 --ranges beyond \
-                    --delay-ticks 1 --gains $C/gains.json --law yielding --quiet --out $C/beyond_yielding &
-                  wait ;;
+                heldout_beyond gradient_127_full gains.json "" yielding
+                heldout_beyond gradient_127_full gains_1300s.json _1300s yielding ;;
+  heldout_full13) heldout_losses $D/heldout_loss_full13.md "77 79" $D/gradient_13_full $D/cmaes_13_full
+                  # CMA-ES's set: the held-out report, and past the ranges with the yielding law
+                  heldout_in cmaes_13_full & heldout_beyond cmaes_13_full gains.json "" yielding & wait ;;
   heldout_mix) heldout cmaes_13_mix > $D/heldout_cmaes_13_mix.log 2>&1 &
                heldout cmaes_13_mix_warm > $D/heldout_cmaes_13_mix_warm.log 2>&1 & wait ;;
   heldout) heldout gradient_127 > $D/heldout_gradient.log 2>&1 & heldout cmaes_127 > $D/heldout_cmaes.log 2>&1 & wait ;;
