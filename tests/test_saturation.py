@@ -19,6 +19,7 @@ from coopjax import baseline as NP
 from coopjax import controller
 from coopjax import gains as Gn
 from coopjax import laws as Lw
+from coopjax._pytree import split_floats
 from coopjax.laws import augmented as Au
 from coopjax.laws import freeze as Fz
 from coopjax.laws import projection as Pj
@@ -490,8 +491,11 @@ def test_augmented_deficit_in_float32_cuts_the_round_off_singular_values(allocat
     Δy is the pseudo-inverse with that cut of the Λ the tick computed, to float32 accuracy (a
     float64 cut keeps them and divides by them: Δy off by 1e2 to 1e7).  float64 keeps its cut."""
     cut = Au.deficit_rtol(jnp.float32)
-    to32 = lambda tree: jax.tree_util.tree_map(  # noqa: E731
-        lambda a: a.astype(jnp.float32) if jnp.issubdtype(jnp.result_type(a), jnp.floating) else a, tree)
+
+    def to32(tree):
+        floats, others, rebuild = split_floats(tree)
+        return rebuild([jnp.asarray(a, jnp.float32) for a in floats], others)
+
     for seed in (60, 61, 62):
         case = to32(_case(seed, joints_per_arm))
         limits = np.random.default_rng(seed).uniform(2.0, 40.0, sum(joints_per_arm)).astype(np.float32)
