@@ -51,6 +51,16 @@ def pytest_configure(config):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+#: XLA options for a program a test compiles and runs only a few times: its compile is what counts.
+FEW_RUNS_OPTIONS = {"xla_backend_optimization_level": "0"}
+
+
+@pytest.fixture(scope="session")
+def few_runs_options():
+    """`FEW_RUNS_OPTIONS` as `jax.jit`'s compiler_options (None with COOPJAX_TEST_XLA_DEFAULTS=1)."""
+    return None if TEST_DEFAULTS else dict(FEW_RUNS_OPTIONS)
+
+
 @pytest.fixture(scope="session")
 def plant():
     from coopjax.plant import make_plant

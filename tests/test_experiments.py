@@ -228,10 +228,9 @@ GRAD_TICKS = 30     # 0.3 s of closed loop (300 physics steps)
 GRAD_SPLIT = 0.1    # s: the "steady state" of the short rollout
 GRAD_EPS = 1e-4     # central differences in log-gain
 GRAD_RTOL = 2e-3    # FD truncation and the physics' one Newton iteration
-GRAD_PROGRAM_OPTIONS = {"xla_backend_optimization_level": "0"}  # it runs 11 times: compile time is what counts
 
 
-def test_gradient_of_steady_state_rmse_wrt_gains_matches_finite_differences(study):
+def test_gradient_of_steady_state_rmse_wrt_gains_matches_finite_differences(study, few_runs_options):
     """jax.grad of the steady-state RMSE (attitude norm + position norm) of a short closed
     loop with a disturbing person and the adaptive laws, w.r.t. the log-gains."""
     reference = jax.tree_util.tree_map(lambda a: a[:GRAD_TICKS], study.reference)
@@ -244,7 +243,7 @@ def test_gradient_of_steady_state_rmse_wrt_gains_matches_finite_differences(stud
         norms = Mt.norm_rmse(traj, "steady", transient_end=GRAD_SPLIT)
         return norms[0] + norms[1]
 
-    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=GRAD_PROGRAM_OPTIONS)
+    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=few_runs_options)  # it runs 11 times
     lg = Gn.to_log(study.gains)
     value, grad = value_and_grad(lg)
     assert np.isfinite(float(value)) and float(value) > 0

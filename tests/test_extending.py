@@ -111,7 +111,7 @@ def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_fo
 
 
 @pytest.fixture(scope="module")
-def page_run(tmp_path_factory):
+def page_run(tmp_path_factory, few_runs_options):
     """The page's three blocks in one folder and one Python process, as in a notebook: the
     module, the Python session, then each command line through `coopjax.cli.main` (the
     `coopjax` command's entry point), so the command lines reuse the session's programs.
@@ -134,10 +134,11 @@ def page_run(tmp_path_factory):
         print(_json.dumps([_cli.main(argv) for argv in {argvs!r}]))
         """)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")]))
-    if os.environ.get("COOPJAX_TEST_XLA_DEFAULTS") != "1":
-        for program in PAGE_PROGRAMS:  # they run a few 10-tick chunks: their compile is what counts
+    if few_runs_options:  # the page's programs run a few 10-tick chunks
+        options = " ".join(f"{name}={value}" for name, value in few_runs_options.items())
+        for program in PAGE_PROGRAMS:
             variable = "COOPJAX_XLA_OPTIONS_" + program
-            env[variable] = (env.get(variable, "") + " xla_backend_optimization_level=0").strip()
+            env[variable] = (env.get(variable, "") + " " + options).strip()
     run = subprocess.run([sys.executable, "-c", script], cwd=folder, env=env, capture_output=True, text=True,
                          timeout=1800)
     assert run.returncode == 0, run.stderr[-3000:]

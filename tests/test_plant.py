@@ -312,10 +312,9 @@ def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant
 # ------------------------------------------------------------------ gradients
 
 GRAD_STEPS = 30
-GRAD_PROGRAM_OPTIONS = {"xla_backend_optimization_level": "0"}  # it runs 5 times: compile time is what counts
 
 
-def test_gradient_through_rollout_matches_finite_differences(plant, grasp):
+def test_gradient_through_rollout_matches_finite_differences(plant, grasp, few_runs_options):
     """d/d(theta) of the final load height after 30 steps, theta = (a torque gain scale,
     the damping of arm 1's shoulder joint)."""
     kp0, kd0 = _stiff_pd(plant.index.n_arms)
@@ -333,7 +332,7 @@ def test_gradient_through_rollout_matches_finite_differences(plant, grasp):
         return 1e3 * load.pos[2] + jnp.sum(final.qvel[plant.robot_dofs] ** 2)
 
     theta = jnp.array([1.0, 0.5])
-    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=GRAD_PROGRAM_OPTIONS)
+    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=few_runs_options)  # it runs 5 times
     value, grad = value_and_grad(theta)
     f = lambda t: value_and_grad(t)[0]  # noqa: E731  the same program: no second compile
     eps = 1e-6
