@@ -31,6 +31,7 @@ by float32 rounding only (docs/backends.md).
 from __future__ import annotations
 
 import copy
+import os
 
 import jax
 import jax.numpy as jnp
@@ -45,6 +46,30 @@ mjx = import_mjx()
 BACKENDS = ("jax", "warp")
 #: Newton iterations of the Warp step: the scene's one (module docstring).
 SOLVER_ITERATIONS = 1
+
+
+#: What the command line's ``--backend`` defaults to: the fastest backend that fits the run (`resolve`).
+AUTO = "auto"
+
+
+def nvidia_gpu_present() -> bool:
+    """Whether JAX runs on an NVIDIA GPU here (starts JAX's backends)."""
+    return any(d.platform == "gpu" for d in jax.devices())
+
+
+def resolve(requested: str, dtype, differentiable: bool = False, resumed: dict | None = None,
+            flag: str = "--backend") -> str:
+    """The backend a run steps its physics on.  ``auto`` (the command line's default): Warp
+    for a float32 run that needs no derivatives where warp-lang is installed and an NVIDIA GPU
+    is present (the fast path, docs/speed.md), else JAX; a resumed run (`resumed`: the
+    settings of its manifest) keeps the backend it started with.  A named backend is checked
+    (`check_backend`) and kept."""
+    if requested != AUTO:
+        return check_backend(requested, flag)
+    if resumed is not None:
+        return check_backend(resumed.get("backend", "jax"), flag)
+    fast = (jnp.dtype(dtype) == jnp.float32 and not differentiable and warp_available() and nvidia_gpu_present())
+    return "warp" if fast else "jax"
 
 
 def run_settings(backend: str) -> dict:
@@ -80,19 +105,37 @@ class WarpPhysics:
     data: mjx.Data
 
 
+#: Environment variable naming the CUDA graph mode of MJX's Warp call (`put_warp`).
+GRAPH_MODE_ENV = "COOPJAX_WARP_GRAPH_MODE"
+
+
+def graph_mode(name: str | None = None):
+    """The `warp.JaxCallableGraphMode` named `name` (default: ``$COOPJAX_WARP_GRAPH_MODE``),
+    or None (MJX's default: a CUDA graph per call on a GPU) where neither names one."""
+    import warp
+
+    name = name or os.environ.get(GRAPH_MODE_ENV) or None
+    if name is None:
+        return None
+    modes = [m.name for m in warp.JaxCallableGraphMode]
+    if name not in modes:
+        raise ValueError(f"the Warp graph mode ({GRAPH_MODE_ENV}) must be one of {modes}, got {name!r}")
+    return warp.JaxCallableGraphMode[name]
+
+
 def put_warp(model: mujoco.MjModel, device=None, iterations: int = SOLVER_ITERATIONS,
-             warn_iterations: bool = False) -> WarpPhysics:
+             warn_iterations: bool = False, graph: str | None = None) -> WarpPhysics:
     """`model` (with its final timestep and limits) for the Warp step on `device`.
     iterations: Newton iterations of its solver; warn_iterations: let Warp print when a
     step ends at that limit unconverged (off: with welds alone one iteration solves the
-    step, module docstring)."""
+    step, module docstring); graph: the CUDA graph mode of the call (`graph_mode`)."""
     import mujoco.mjx.third_party.mujoco_warp as mjw
     import warp
 
     warp.config.log_level = warp.LOG_WARNING  # no line per kernel module built or loaded
     model = copy.deepcopy(model)  # the caller's MjModel keeps its solver settings
     model.opt.iterations = int(iterations)
-    mx = mjx.put_model(model, impl="warp", device=device)
+    mx = mjx.put_model(model, impl="warp", device=device, graph_mode=graph_mode(graph))
     flags = int(mx.opt._impl.warn_overflow)
     if not warn_iterations:
         flags &= ~int(mjw.OverflowType.ITERATIONS)

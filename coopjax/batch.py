@@ -36,6 +36,7 @@ from jax.sharding import Mesh
 
 from coopjax import devices
 from coopjax.plant import Plant
+from coopjax import precision
 from coopjax import references
 from coopjax import rollout as RO
 from coopjax._pytree import pytree_dataclass
@@ -171,7 +172,7 @@ def _chunk_step(config: RO.LoopConfig, mesh: Mesh, donate: bool) -> Callable:
 
     def run(plant, gains, scenarios, reference, loops, ticks):
         return jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
-    return jax.jit(run, in_shardings=(whole, whole, batch, whole, batch, whole), out_shardings=batch,
+    return precision.jit(run, in_shardings=(whole, whole, batch, whole, batch, whole), out_shardings=batch,
                    donate_argnums=(4,) if donate else ())
 
 
@@ -195,7 +196,7 @@ def program_reference(reference: ReferenceTrajectory) -> ReferenceTrajectory:
 
 def initial_loops(study: Study) -> RO.LoopState:
     """(B, ...) `LoopState`s of the study's scenarios (NumPy, on the host)."""
-    init = jax.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, study.reference.n_ticks)))
+    init = precision.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, study.reference.n_ticks)))
     return jax.tree_util.tree_map(np.asarray, init(study.scenarios))
 
 

@@ -49,6 +49,7 @@ from coopjax import experiments
 from coopjax import montecarlo as MC
 from coopjax import outputs
 from coopjax import plant
+from coopjax import precision
 from coopjax import scene
 from coopjax import tuning
 from coopjax._checks import is_integer
@@ -156,6 +157,7 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
                      "physics_steps_per_s": steps / t,
                      "scenario_seconds_per_s": n * ticks * setup.config.controller.dt / t,
                      "scenarios_per_s": n / (t * n_ticks / ticks),
+                     "matmul_precision": precision.lowered_precision(lowered[n]),
                      "compile_s": t_compile, "program_bytes": _memory(run), "peak_bytes": _peak_bytes(),
                      "diverged_share": float(np.mean(np.asarray(devices.gather(loops.diverged))[:n]))})
         print(f"  {dtype} {backend} batch {n}: {steps / t:,.0f} steps/s (compile {t_compile:.0f} s)", file=sys.stderr,
@@ -277,7 +279,7 @@ def plant_speed(steps: int = 1000, repeat: int = 3, timestep: float = scene.DEFA
     s0 = plant.initial_state(pl)
     cmd = plant.initial_human_command(pl)
     tau = jnp.zeros(len(pl.robot_dofs), dtype=dtype)
-    run = jax.jit(lambda pl, s: plant.simulate(pl, s, tau, cmd, True, steps))
+    run = precision.jit(lambda pl, s: plant.simulate(pl, s, tau, cmd, True, steps))
     t0 = time.perf_counter()
     compiled = run.lower(pl, s0).compile()
     t_compile = time.perf_counter() - t0
@@ -375,6 +377,7 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     if out is not None:
         outputs.output_file(out)  # refused now, not after the run
     report = {"device": _device_info(), "throughput": [], "sizes": list(sizes), "date": time.strftime("%Y-%m-%d"),
+              "matmul_precision": precision.MATMUL_PRECISION,
               **variant.to_json()}
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),

@@ -33,6 +33,7 @@ import threading
 from pathlib import Path
 from types import SimpleNamespace
 
+import jax
 import mujoco
 import numpy as np
 
@@ -41,6 +42,7 @@ from coopjax import allocations as Al
 from coopjax import backends
 from coopjax import laws as Lw
 from coopjax import plugins
+from coopjax import precision
 from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
 
@@ -88,10 +90,22 @@ def _flag_parent(flag: str, help: str) -> argparse.ArgumentParser:
 def _backend_parent() -> argparse.ArgumentParser:
     """--backend: what steps the physics (`coopjax.backends`), for every command that runs the loop."""
     parent = argparse.ArgumentParser(add_help=False)
-    parent.add_argument("--backend", choices=backends.BACKENDS, default="jax",
-                        help="what steps the physics: jax (MJX's JAX implementation, default; differentiable) or "
-                             "warp (MJX-Warp: float32 physics, no derivatives; pip install 'coopjax[warp]')")
+    parent.add_argument("--backend", choices=(backends.AUTO, *backends.BACKENDS), default=backends.AUTO,
+                        help="what steps the physics: jax (MJX's JAX implementation; differentiable), warp (MJX-Warp: "
+                             "float32 physics, no derivatives; pip install 'coopjax[warp]') or auto (default: warp for "
+                             "float32 runs without gradients where warp-lang and an NVIDIA GPU are there, else jax; "
+                             "a resumed run keeps its own)")
     return parent
+
+
+def _backend(args, dtype, differentiable: bool = False) -> str:
+    """The run's physics backend (`backends.resolve`): --backend, or with auto the fast path
+    where it fits, or the backend of the run that --resume continues."""
+    resumed = None
+    if args.backend == backends.AUTO and getattr(args, "resume", None):
+        old = outputs.read_manifest(Path(args.resume))
+        resumed = old.get("settings") if isinstance(old, dict) and isinstance(old.get("settings"), dict) else None
+    return backends.resolve(args.backend, dtype, differentiable, resumed)
 
 
 #: The fields of `experiments.Variant` (the variant's flags fill them, `_variant_flags`).
@@ -161,15 +175,16 @@ def cmd_experiments(args) -> int:
         set_cpu_flags_for_short_jobs(len(experiments.BEHAVIOURS) * 2)
     variant = _variant(args)
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
+    backend = _backend(args, dtype)
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
-          f"{args.duration:g} s each, {dtype.name}, physics on {args.backend}")
+          f"{args.duration:g} s each, {dtype.name}, physics on {backend}")
     names = {Path(g).stem if g.endswith(".json") else g: g for g in args.gains or ()}
     gains = {name: experiments.named_gains(g, dtype) for name, g in names.items()} or None  # None: the default runs
     controllers = {name: _controller(args, g) for name, g in names.items()}
     job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype, progress=not args.quiet,
                                gains=gains, resume=bool(args.resume), variant=variant, controllers=controllers,
-                               backend=backends.check_backend(args.backend))
+                               backend=backend)
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -183,15 +198,16 @@ def cmd_montecarlo(args) -> int:
                               coordinator=args.coordinator, num_processes=args.num_processes,
                               process_id=args.process_id)
     cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
+    backend = _backend(args, dtype)
     print(f"machine: {devices.machine_description()}")
     print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
           f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, allocation {variant.allocation}, "
-          f"law {variant.law}, effort limits x{variant.effort_scale:g}, physics on {args.backend}, "
+          f"law {variant.law}, effort limits x{variant.effort_scale:g}, physics on {backend}, "
           f"on {devices.describe(devices.batch_mesh())}")
     summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
                                   args.resume or args.out, progress=not args.quiet, resume=bool(args.resume),
                                   ranges=args.ranges, delay_ticks=args.delay_ticks, variant=variant,
-                                  backend=backends.check_backend(args.backend))
+                                  backend=backend)
     if "files" not in summary:  # not the writing host
         return 0
     print(montecarlo.format_summary(summary))
@@ -207,6 +223,8 @@ def tune_config(args, dtype: str) -> tuning.TuneConfig:
     variant's flags."""
     flat = set(tuning.FLAT) | {f.name for f in dataclasses.fields(tuning.TuneConfig) if f.name not in tuning.PARTS}
     settings = {k: v for k, v in vars(args).items() if k in flat - {"freeze", "dtype", *VARIANT_FIELDS}}
+    # values alone (CMA-ES, no margin term) may take the fast path; a gradient stays on JAX
+    settings["backend"] = _backend(args, dtype, differentiable=args.method != "cmaes" or bool(args.val_margin))
     return tuning.TuneConfig.from_flat(**settings, dtype=dtype, freeze=tuple(f for f in args.freeze.split(",") if f),
                                        variant=experiments.controller_for(args.init, **_variant_flags(args)))
 
@@ -281,7 +299,7 @@ def cmd_render(args) -> int:
     outputs.output_file(args.out, suffixes=(".gif", ".mp4"))
     adaptive = {"both": (False, True), "with": (True,), "without": (False,)}[args.adaptive]
     versus = _versus(args.versus, variant) if args.versus else None
-    backend = backends.check_backend(args.backend)
+    backend = _backend(args, dtype)
     study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
                               variant=variant, backend=backend)
     others = (render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
@@ -337,6 +355,27 @@ def cmd_bench(args) -> int:
                        out=Path(args.out) if args.out else None, variant=variant,
                        backends=tuple(v for v in args.backends.split(",") if v))
     print(bench.format_report(report))
+    return 0
+
+
+def cmd_profile(args) -> int:
+    from coopjax import profile
+
+    devices.configure("float32" if args.f32 else "float64", cache=not args.no_cache)
+    sizes = _integers(args.batch, "--batch")
+    names = tuple(v for v in args.backends.split(",") if v)
+    if not sizes or not names:
+        raise ValueError("--batch and --backends must each name at least one value")
+    for name in names:
+        backends.check_backend(name, "--backends")
+    if args.out:
+        outputs.output_file(args.out)  # refused now, not after the run
+    rows = [profile.profile_tick(n, "float32" if args.f32 else "float64", name, repeats=args.repeats)
+            for name in names for n in sizes]
+    report = {"machine": devices.machine_description(), "matmul_precision": precision.MATMUL_PRECISION, "rows": rows}
+    print(f"{report['machine']}\n\n{profile.table(rows)}")
+    if args.out:
+        outputs.write_json(args.out, report)
     return 0
 
 
@@ -426,6 +465,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--parallel-compiles", type=int, default=4, help="programs compiled at once (threads)")
     p.add_argument("--out", help="also write the report as JSON here")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("profile", help="where one control tick of the batched loop spends its time, stage by stage",
+                       parents=[f32, no_cache])
+    p.add_argument("--batch", default="8192", help="comma-separated batch sizes (default 8192)")
+    p.add_argument("--backends", default="jax", help=f"comma-separated physics backends: {', '.join(backends.BACKENDS)}")
+    p.add_argument("--repeats", type=int, default=20, help="repetitions of each stage per timed call (default 20)")
+    p.add_argument("--out", help="also write the profile as JSON here")
+    p.set_defaults(func=cmd_profile)
 
     p = sub.add_parser("render", help="render a case offscreen into a GIF or MP4 (with and without the adaptive laws)",
                        parents=[f32, no_cache, variant, backend])
@@ -579,7 +626,8 @@ def main(argv=None) -> int:
     if args.own_process:
         signal.signal(signal.SIGINT, _on_interrupt)
     try:
-        return args.func(args)
+        with jax.default_matmul_precision(precision.MATMUL_PRECISION):  # eager work too, not only our programs
+            return args.func(args)
     except (SceneError, ValueError) as err:
         print(f"coopjax: error: {err}", file=sys.stderr)
         return 2

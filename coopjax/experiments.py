@@ -34,6 +34,7 @@ from coopjax import metrics as Mt
 from coopjax import outputs
 from coopjax.plant import make_plant
 from coopjax import plots
+from coopjax import precision
 from coopjax import references
 from coopjax import rollout as RO
 from coopjax.gains import Gains, load_gains, table_i
@@ -393,7 +394,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
         traj = batch.run_study(s, progress=progress, program=program)
         summary = summarize(s, traj)
         summary |= {"gains": name, "sigma": float(g.sigma), "wall_time_s": time.perf_counter() - t1,
-                    "duration_s": duration, "dtype": dtype.name, "backend": backend, **v.to_json()}
+                    "duration_s": duration, **precision.record(dtype), "backend": backend, **v.to_json()}
         written = write_outputs(s, traj, summary, folder)
         summary["files"] = [str(p) for p in written]
         summaries[name] = summary

@@ -38,6 +38,7 @@ from coopjax import deploy
 from coopjax import gains as Gn
 from coopjax import laws as Lw
 from coopjax import outputs
+from coopjax import precision
 
 #: What each measurement is, for the manifest and the user who wires the arms to it
 #: (spec §10; world frame {I}: z up, the frame of the arms' bases and the motion capture).
@@ -235,7 +236,7 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
     program = tick_program(config, model, gains, torque_limit, adaptive)
     from jax import export
 
-    exported = export.export(jax.jit(program.function), platforms=("cpu",))(*program.arguments())
+    exported = export.export(precision.jit(program.function), platforms=("cpu",))(*program.arguments())
 
     for stale in target.parent.glob(f".{target.name}{outputs.TEMPORARY}*"):  # what a killed export left
         shutil.rmtree(stale, ignore_errors=True)
@@ -252,6 +253,7 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
         "platforms": list(exported.platforms),
         "calling_convention_version": exported.calling_convention_version,
         "dtype": "float64",
+        "matmul_precision": ",".join(sorted(set(precision.dot_precisions(exported.mlir_module())))) or "none",
         "batch": 1,
         "period_s": config.dt,
         "sizes": {"n_arms": n_arms, "joints": int(np.size(torque_limit)), "S": 6 + 3 * n_arms,

@@ -32,6 +32,7 @@ from coopjax import human as H
 from coopjax import metrics as Mt
 from coopjax import outputs
 from coopjax import plots
+from coopjax import precision
 from coopjax import rollout as RO
 from coopjax._checks import is_real
 from coopjax.rollout import Scenario, SensorNoise
@@ -218,7 +219,7 @@ def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRange
     return batch.Study.of(setup, batch.concatenate(parts), labels)
 
 
-@jax.jit
+@precision.jit
 def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> batch.RunningSums:
     """Per-scenario sums over one chunk of ticks: squared errors per component and of the
     norms in each regime, counts, and running maxima.  records: (B, T, ...); t: (T,)."""
@@ -522,7 +523,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     summary = summarize(metrics, holds=study.scenarios.human.holds)
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
-                "gain_values": Gn.gains_to_dict(setup.gains), "dtype": dtype.name,
+                "gain_values": Gn.gains_to_dict(setup.gains), **precision.record(dtype),
                 "ranges": ranges, "delay_ticks": delay_ticks, "backend": backend, **variant.to_json(),
                 "machine": devices.machine_description(), "devices": devices.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}

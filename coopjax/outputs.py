@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from coopjax.precision import MATMUL_PRECISION
+
 
 def output_dir(path, flag: str = "--out") -> Path:
     """`path` as a folder this process can write into (created if missing); otherwise a
@@ -263,7 +265,8 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
         raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "
                          "to continue it, or clear it")
     if resume:  # the record of the parts done, and the files written so far
-        kept = {k: v for k, v in old.items() if k not in ("command", "settings", "complete", "files", "versions")}
+        kept = {k: v for k, v in old.items() if k not in ("command", "settings", "complete", "files", "versions",
+                                                       "matmul_precision")}
         write_manifest(folder, command, settings, complete=False, files=[folder / f for f in old.get("files", [])],
                        extra=kept)
     else:
@@ -279,4 +282,5 @@ def write_manifest(folder, command: str, settings: dict, complete: bool, files=(
     names = [str(Path(f).resolve().relative_to(folder.resolve())) if Path(f).resolve().is_relative_to(folder.resolve())
              else Path(f).name for f in files]
     return write_json(folder / MANIFEST, {"command": command, "settings": settings, "complete": complete,
-                                          "files": names, "versions": versions(), **(extra or {})})
+                                          "files": names, "versions": versions(),
+                                          "matmul_precision": MATMUL_PRECISION, **(extra or {})})

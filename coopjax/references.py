@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from coopjax import load_model
+from coopjax import precision
 from coopjax.controller import References, validate_references
 
 
@@ -156,7 +157,7 @@ def sample(waypoints: Waypoints, grasp_points, human_grasp_point, duration: floa
         s, sd, sdd, th, thd, thdd = load_reference(waypoints, ti)
         return consistent_references(s, sd, sdd, th, thd, thdd, gp), human_point_reference(s, th, hp)
 
-    refs, hand = jax.jit(jax.vmap(one))(t)
+    refs, hand = precision.jit(jax.vmap(one))(t)
     validate_references(refs)
     traj = ReferenceTrajectory(t=t, refs=refs, hand=hand)
     if workspace is not None:

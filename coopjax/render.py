@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 from pathlib import Path
 
 import jax
@@ -34,6 +33,7 @@ from coopjax import experiments
 from coopjax import load_model
 from coopjax import montecarlo as MC
 from coopjax import outputs
+from coopjax import precision
 from coopjax import rollout as RO
 from coopjax import scene
 
@@ -62,7 +62,7 @@ class Frames:
     t: np.ndarray
 
 
-@functools.partial(jax.jit, static_argnames=("config", "n_frames", "ticks_per_frame"))
+@precision.jit(static_argnames=("config", "n_frames", "ticks_per_frame"))
 def _frames(config, n_frames, ticks_per_frame, plant, gains, scenarios, reference):
     def one(scenario):
         loop = RO.initial_loop_state(plant, config, scenario, reference.n_ticks)

@@ -389,3 +389,15 @@ def test_a_kill_mid_export_leaves_the_earlier_export_whole(tmp_path, paper_expor
     export.export_tick(ours, experiments.gain_sets()["table_i"], force=True)
     assert not list(tmp_path.glob(".ours.tmp-*"))
     deploy.load(ours)
+
+
+def test_the_exported_program_multiplies_at_full_precision_whatever_the_users_setting(paper_export):
+    """The serialised tick carries full float32 precision on every matrix product (read from
+    the program itself, as a GPU would honour it), and its manifest says so."""
+    from coopjax import precision
+    from jax import export as jax_export
+
+    exported = jax_export.deserialize(bytearray((paper_export / deploy.PROGRAM).read_bytes()))
+    found = precision.dot_precisions(exported.mlir_module())
+    assert found and set(found) == {"HIGHEST"}
+    assert json.loads((paper_export / "manifest.json").read_text())["matmul_precision"] == "HIGHEST"

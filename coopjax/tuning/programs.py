@@ -21,7 +21,6 @@ name fails the program's first compile, naming it.
 
 from __future__ import annotations
 
-import functools
 import os
 import re
 
@@ -32,6 +31,7 @@ import numpy as np
 from coopjax import batch
 from coopjax import gains as Gn
 from coopjax import margin as Mg
+from coopjax import precision
 from coopjax import rollout as RO
 from coopjax._pytree import split_floats
 from coopjax.objective import Objective
@@ -87,13 +87,13 @@ def _in_floats(config, objective, spec, plant, base, scenarios, reference, ticks
 _STATIC = ("config", "objective", "spec")
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC, compiler_options=compiler_options("chunk_forward"))
+@precision.jit(static_argnames=_STATIC, compiler_options=compiler_options("chunk_forward"))
 def chunk_forward(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end):
     """jit: (next loops, terms) of one chunk."""
     return _chunk(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end)
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC, compiler_options=compiler_options("chunk_vjp"))
+@precision.jit(static_argnames=_STATIC, compiler_options=compiler_options("chunk_vjp"))
 def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
               g_floats, g_terms):
     """jit: the chunk's vector-Jacobian product, (cotangents of the next floats and of the
@@ -104,7 +104,7 @@ def chunk_vjp(config, objective, spec, plant, base, theta, loops, scenarios, ref
     return pull((g_floats, g_terms))
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC, compiler_options=compiler_options("chunk_jvp"))
+@precision.jit(static_argnames=_STATIC, compiler_options=compiler_options("chunk_jvp"))
 def chunk_jvp(config, objective, spec, plant, base, theta, loops, scenarios, reference, ticks, t, transient_end,
               d_theta, d_floats):
     """jit: the chunk with the tangents of every θ direction (leading axis P of d_theta, the
@@ -121,13 +121,13 @@ def chunk_jvp(config, objective, spec, plant, base, theta, loops, scenarios, ref
     return rebuild(new_floats, new_others), terms, d_new, d_terms
 
 
-@functools.partial(jax.jit, static_argnames=("config", "n_ticks"))
+@precision.jit(static_argnames=("config", "n_ticks"))
 def initial_loops(config, n_ticks, plant, scenarios):
     """jit: the batch's initial `LoopState`s."""
     return jax.vmap(lambda sc: RO.initial_loop_state(plant, config, sc, n_ticks))(scenarios)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "settle_ticks"),
+@precision.jit(static_argnames=("config", "settle_ticks"),
                    compiler_options=compiler_options("margin_program"))
 def margin_program(config, settle_ticks, plant, gains, scenario, held):
     """jit: one person's stability margin (`coopjax.margin.stability_margin`) on the held
@@ -160,4 +160,4 @@ def margin_penalty_program(setup: batch.Setup, space: GainSpace, objective: Obje
         radius = jax.vmap(lambda sc: Mg.stability_margin(setup.plant, setup.config, gains, sc, setup.reference,
                                                           settle_ticks))(people)
         return objective.margin * jnp.mean(objective.margin_penalty(jnp.where(jnp.isfinite(radius), radius, 2.0)))
-    return jax.jit(jax.value_and_grad(penalty), compiler_options=compiler_options("margin_penalty"))
+    return precision.jit(jax.value_and_grad(penalty), compiler_options=compiler_options("margin_penalty"))

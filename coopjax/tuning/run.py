@@ -20,7 +20,7 @@ from coopjax import batch
 from coopjax import experiments
 from coopjax import gains as Gn
 from coopjax import montecarlo as MC
-from coopjax import outputs, plots
+from coopjax import outputs, plots, precision
 from coopjax import rollout as RO
 from coopjax._checks import is_real
 from coopjax._xla import compile_seconds
@@ -267,7 +267,7 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
              f"from {config.init}", "",
              f"{space.describe()}; {search}, objective "
              f"{obj.aggregate}{f' (alpha {obj.alpha:g})' if obj.aggregate == 'cvar' else ''}, "
-             f"{config.dtype}; validation: {val.n} held-out people (seed {val.seed}) over "
+             f"{config.dtype} (matrix products at {precision.MATMUL_PRECISION} precision); validation: {val.n} held-out people (seed {val.seed}) over "
              f"{val.horizon:g} s every {val.every} steps.", "",
              "| gains | " + " | ".join(cols) + " |", "|" + " --- |" * (len(cols) + 1),
              "| initial (step 0) | " + " | ".join(f"{first[c]:.4g}" for c in cols) + " |",
