@@ -141,6 +141,29 @@ def test_bad_backends_are_refused_naming_the_flag(monkeypatch, capsys):
 
 
 
+def test_auto_takes_warp_for_float32_forward_runs_on_an_nvidia_gpu_only(monkeypatch):
+    """`--backend auto`: Warp where warp-lang and an NVIDIA GPU are there, for float32 runs that
+    need no derivatives; JAX for float64, for the gradient and without a GPU; a resumed run
+    keeps the backend its manifest names (none: JAX, as earlier versions wrote); a named
+    backend is kept."""
+    monkeypatch.setattr(backends, "nvidia_gpu_present", lambda: True)
+    assert backends.resolve("auto", np.float32) == "warp"
+    assert backends.resolve("auto", np.float64) == "jax"
+    assert backends.resolve("auto", np.float32, differentiable=True) == "jax"
+    assert backends.resolve("auto", np.float32, resumed={"n": 3}) == "jax"
+    assert backends.resolve("jax", np.float32) == "jax"
+    monkeypatch.setattr(backends, "warp_available", lambda: False)
+    assert backends.resolve("auto", np.float32) == "jax"
+    monkeypatch.setattr(backends, "warp_available", lambda: True)
+    monkeypatch.setattr(backends, "nvidia_gpu_present", lambda: False)
+    assert backends.resolve("auto", np.float32) == "jax"
+    assert backends.resolve("auto", np.float64, resumed={"backend": "warp"}) == "warp"
+    monkeypatch.undo()
+    assert backends.nvidia_gpu_present() is False  # this CPU machine: auto is jax
+    with pytest.raises(ValueError, match=r"backend \(--backend\) must be one of"):
+        backends.resolve("auto", np.float32, resumed={"backend": "bullet"})
+
+
 def test_cmaes_tunes_on_warp_and_the_run_records_its_backend(tmp_path, capsys):
     """CMA-ES needs only values, so `tune --backend warp --method cmaes` runs (one generation
     of two candidates on two people over 0.2 s), and its settings record the backend (a
@@ -157,8 +180,12 @@ def test_cmaes_tunes_on_warp_and_the_run_records_its_backend(tmp_path, capsys):
     history = (out / "history.csv").read_text().splitlines()
     assert len(history) == 3 and "nan" not in history[-1]
     capsys.readouterr()
-    assert cli.main(["tune", *small, "--steps", "2", "--resume", str(out)]) == 2  # the JAX backend now
+    assert cli.main(["tune", *small, "--backend", "jax", "--steps", "2", "--resume", str(out)]) == 2
     assert "backend (--backend) is 'warp' there, 'jax' now" in capsys.readouterr().err
+    # --backend auto (the default) on a machine without a GPU would pick jax; a resume keeps warp
+    assert cli.main(["tune", *small, "--steps", "2", "--resume", str(out)]) == 0
+    assert len((out / "history.csv").read_text().splitlines()) == 4
+    assert json.loads((out / "config.json").read_text())["backend"] == "warp"
 
 
 def test_the_commands_run_on_warp_and_record_it(tmp_path, capsys):
