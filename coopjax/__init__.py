@@ -37,7 +37,10 @@ persistent compile cache (what every ``coopjax`` command does first).  Functions
 vmap.
 """
 
-from coopjax._xla import set_gl_backend, set_xla_cpu_flags
+from coopjax._start import quiet_interrupt_while_starting
+
+quiet_interrupt_while_starting()  # the command line: a Ctrl-C during the imports ends it in one line
+from coopjax._xla import set_gl_backend, set_xla_cpu_flags  # noqa: E402
 
 set_xla_cpu_flags()
 set_gl_backend()

@@ -102,13 +102,23 @@ def set_gl_backend() -> str | None:
 _COMPILE_EVENTS = frozenset({"/jax/core/compile/jaxpr_to_mlir_module_duration",
                              "/jax/core/compile/backend_compile_duration"})
 _compile_s = 0.0
+_compiles = 0
 _listening = False
 
 
 def _on_duration(event: str, duration: float, **_kwargs) -> None:
-    global _compile_s
+    global _compile_s, _compiles
     if event in _COMPILE_EVENTS:
         _compile_s += duration
+    if event == "/jax/core/compile/backend_compile_duration":
+        _compiles += 1
+
+
+def compile_count() -> int:
+    """XLA compilations (a persistent-cache read included) this process has made since the
+    first call of `compile_seconds` or this (which starts the count and returns 0)."""
+    compile_seconds()
+    return _compiles
 
 
 def compile_seconds() -> float:

@@ -23,6 +23,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -103,7 +104,7 @@ def _backend(args, dtype, differentiable: bool = False) -> str:
     where it fits, or the backend of the run that --resume continues."""
     resumed = None
     if args.backend == backends.AUTO and getattr(args, "resume", None):
-        old = outputs.read_manifest(Path(args.resume))
+        old = outputs.read_manifest(Path(args.resume), "--resume")
         resumed = old.get("settings") if isinstance(old, dict) and isinstance(old.get("settings"), dict) else None
     return backends.resolve(args.backend, dtype, differentiable, resumed)
 
@@ -182,9 +183,10 @@ def cmd_experiments(args) -> int:
     names = {Path(g).stem if g.endswith(".json") else g: g for g in args.gains or ()}
     gains = {name: experiments.named_gains(g, dtype) for name, g in names.items()} or None  # None: the default runs
     controllers = {name: _controller(args, g) for name, g in names.items()}
-    job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype, progress=not args.quiet,
-                               gains=gains, resume=bool(args.resume), variant=variant, controllers=controllers,
-                               backend=backend)
+    with outputs.writer_lock(args.resume or args.out, "--resume" if args.resume else "--out"):
+        job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype,
+                                   progress=not args.quiet, gains=gains, resume=bool(args.resume), variant=variant,
+                                   controllers=controllers, backend=backend)
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -204,10 +206,13 @@ def cmd_montecarlo(args) -> int:
           f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, allocation {variant.allocation}, "
           f"law {variant.law}, effort limits x{variant.effort_scale:g}, physics on {backend}, "
           f"on {devices.describe(devices.batch_mesh())}")
-    summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
-                                  args.resume or args.out, progress=not args.quiet, resume=bool(args.resume),
-                                  ranges=args.ranges, delay_ticks=args.delay_ticks, variant=variant,
-                                  backend=backend)
+    folder = args.resume or args.out
+    lock = (outputs.writer_lock(folder, "--resume" if args.resume else "--out") if not args.distributed
+            else contextlib.nullcontext())  # the hosts of a distributed run share the folder: host 0 writes
+    with lock:
+        summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype, folder,
+                                      progress=not args.quiet, resume=bool(args.resume), ranges=args.ranges,
+                                      delay_ticks=args.delay_ticks, variant=variant, backend=backend)
     if "files" not in summary:  # not the writing host
         return 0
     print(montecarlo.format_summary(summary))
@@ -234,7 +239,9 @@ def cmd_tune(args) -> int:
     config = tune_config(args, dtype.name)
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
-    state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet, time_budget_s=args.time_budget)
+    with outputs.writer_lock(out, "--resume" if args.resume else "--out"):
+        state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet,
+                            time_budget_s=args.time_budget)
     print((out / "summary.md").read_text())
     print(f"best gains on validation: step {state.best_step}; wrote {out}/gains.json, history.csv, "
           "learning_curve.png, summary.md")
@@ -244,8 +251,9 @@ def cmd_tune(args) -> int:
 def cmd_compare(args) -> int:
     variant = _variant(args)
     devices.configure("float64", cache=not args.no_cache)
-    report = compare.main_job([compare.Entry.parse(e) for e in args.entry], Path(args.out), args.margin_n,
-                              variant=variant)
+    with outputs.writer_lock(args.out):
+        report = compare.main_job([compare.Entry.parse(e) for e in args.entry], Path(args.out), args.margin_n,
+                                  variant=variant)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {', '.join(report['files'])}")
     return 0
@@ -254,7 +262,15 @@ def cmd_compare(args) -> int:
 def cmd_export(args) -> int:
     from coopjax import export
 
+    from coopjax import deploy
+
     variant = _controller(args, args.gains)
+    key = None
+    if args.key_file:
+        if Path(args.key_file).resolve().is_relative_to(Path(args.out).resolve()):
+            raise ValueError(f"--key-file {args.key_file} is inside the export folder {args.out}: the key must never "
+                             "travel with the controller it signs")
+        key = deploy.read_key(args.key_file)
     export.claim_export_folder(args.out, force=args.force)  # refused now, not after the compile
     devices.configure("float64", cache=not args.no_cache)
     gains = variant.apply(experiments.named_gains(args.gains, np.float64))
@@ -263,7 +279,8 @@ def cmd_export(args) -> int:
     config = variant.loop_config().controller
     folder = export.export_tick(args.out, gains, config, torque_limit=limit, adaptive=args.adaptive == "with",
                                 settings={"effort_scale": variant.effort_scale, "gains_source": args.gains},
-                                force=args.force)
+                                force=args.force, key=key)
+    FINISHED.append(f"the export in {folder} is complete")
     manifest = json.loads((folder / "manifest.json").read_text())
     sizes = manifest["sizes"]
     print(f"wrote {folder}: the tick of {sizes['n_arms']} arms ({sizes['joints']} joints) at "
@@ -282,11 +299,22 @@ def cmd_sil(args) -> int:
     devices.configure("float64", cache=not args.no_cache)
     if args.out:
         outputs.output_file(args.out, suffixes=(".json",))
-    report, _ = sil.run(args.export, args.case, args.duration)
+    report, _ = sil.run(args.export, args.case, args.duration, key=args.key_file)
     print(sil.format_report(report))
     if args.out:
         print(f"wrote {sil.write_report(report, args.out)}")
+        FINISHED.append(f"the report {args.out} is written")
+    if report.over_budget:  # a real arm would have had no command for these periods
+        late = list(report.over_budget)
+        print(f"coopjax: {len(late)} tick(s) missed the {report.budget_s * 1e3:g} ms budget: {late[:20]}"
+              f"{' ...' if len(late) > 20 else ''} (the largest took {report.latency_us.max() / 1e3:.2f} ms)",
+              file=sys.stderr)
+        return MISSED_BUDGET
     return 0
+
+
+#: Exit status of `coopjax sil` when a tick missed its budget (the run itself completed).
+MISSED_BUDGET = 3
 
 
 def cmd_render(args) -> int:
@@ -498,6 +526,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="export_out", help="output folder (default: export_out)")
     p.add_argument("--force", action="store_true", help="replace the export already in --out (never another "
                    "command's run), atomically")
+    p.add_argument("--key-file", metavar="FILE", help="sign the export with the lab's key in FILE (32 bytes or more; "
+                   "kept outside the export folder)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("sil", help="software in the loop: an exported tick on MuJoCo C, with its latency",
@@ -509,6 +539,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"simulated seconds (default {experiments.DURATION:g})")
     p.add_argument("--cpu", type=int, metavar="CORE", help="run on this CPU core only, as a real-time loop pinned to "
                    "a core would (default: every core)")
+    p.add_argument("--key-file", metavar="FILE", help="load only an export signed with the key in FILE (default: the "
+                   "file $COOPJAX_EXPORT_KEY names, if set)")
     p.add_argument("--out", help="also write the report as JSON here")
     p.set_defaults(func=cmd_sil)
 
@@ -618,6 +650,9 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"coopjax: error: {err}", file=sys.stderr)
         return 2
+    except plugins.PluginInterrupted as stop:
+        print(f"coopjax: {stop}; nothing was run", file=sys.stderr)
+        return INTERRUPTED
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as stop:  # a refused flag (argparse printed why) or --help: the same status, returned
@@ -631,6 +666,11 @@ def main(argv=None) -> int:
     except (SceneError, ValueError) as err:
         print(f"coopjax: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        if not outputs.is_no_space(err):
+            raise
+        print(f"coopjax: error: {outputs.no_space(err, err.filename or '.')}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         if not args.own_process:
             raise
@@ -639,6 +679,8 @@ def main(argv=None) -> int:
 
 #: Exit status of a run stopped by Ctrl-C (128 + SIGINT, as a shell reports it).
 INTERRUPTED = 128 + signal.SIGINT
+#: What a command has finished writing, whole (what an interrupt after it says is kept).
+FINISHED: list[str] = []
 #: Seconds a Ctrl-C may take to reach `main` before the process ends without it.
 INTERRUPT_GRACE_S = 3.0
 
@@ -648,7 +690,10 @@ def _exit_interrupted():
     abandoned by the interrupt goes on in XLA's thread, and waiting for it (then crashing on
     it) is what a normal exit did.  Nothing is lost: every file is written atomically and the
     run's manifest says incomplete until its last file is written (`--resume` continues)."""
-    print("coopjax: interrupted; what was saved is kept (a run folder continues with --resume)", file=sys.stderr)
+    if FINISHED:  # the command's outputs were all written before the interrupt came
+        print(f"coopjax: interrupted after the command's work was done: {'; '.join(FINISHED)}", file=sys.stderr)
+    else:
+        print("coopjax: interrupted; what was saved is kept (a run folder continues with --resume)", file=sys.stderr)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(INTERRUPTED)

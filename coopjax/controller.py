@@ -33,6 +33,7 @@ the spec lists them (slip numbers in the docstrings).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -430,7 +431,18 @@ def allocation_maps(config: ControllerConfig, terms: ModelTerms, meas: Measureme
     allocation = Al.get(config.allocation)
     if allocation.reads_torque_limit and torque_limit is None:
         raise ValueError(f"the {config.allocation} allocation needs torque_limit, the effort limits τ_max (N,)")
-    return allocation.maps(config, terms, meas, torque_limit)
+    try:
+        maps = allocation.maps(config, terms, meas, torque_limit)
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError, NotImplementedError, ArithmeticError) as err:
+        raise _user_error(allocation, "allocation", "maps", f"raised {type(err).__name__}: {err}") from err
+    if not isinstance(maps, AllocationMaps):
+        raise _user_error(allocation, "allocation", "maps", f"returned {type(maps).__name__}, not AllocationMaps")
+    n_wrench, n_joints = meas.robot_jacobian.shape
+    want = {"load": (n_wrench, 6), "robot": (n_wrench, n_joints), "ok": ()}
+    got = {k: tuple(jnp.shape(getattr(maps, k))) for k in want}
+    if got != want:
+        raise _user_error(allocation, "allocation", "maps", f"returned shapes {got}; the tick needs {want}")
+    return maps
 
 
 def allocate(terms: ModelTerms, meas: Measurements, u: jax.Array,
@@ -552,7 +564,9 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     terms = model_terms(config, model, meas, reference_rpy=ref.x[3:6])
     e_p, e_d = tracking_errors(ref, terms.x, terms.x_dot)
     f_hat_h = human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat, terms.human_ok)
-    feedback = law.feedback_gains(gains, state.law_state)
+    feedback = _law_step(law, "feedback_gains", None, law.feedback_gains, gains, state.law_state)
+    if not isinstance(feedback, Gains):
+        raise _user_error(law, "adaptive law", "feedback_gains", f"returned {type(feedback).__name__}, not Gains")
     y = virtual_control(feedback, ref, terms.w_dot_v, state.e_int, e_p, e_d)
     maps = allocation_maps(config, terms, meas, torque_limit)
     wrench, tau = allocate(terms, meas, virtual_input(terms, meas, y, f_hat_h), maps)
@@ -563,16 +577,19 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     inputs = Lw.LawInputs(gains=feedback, adapt_gains=scheduled_gains(gains, ratio, config.dt) if scheduled else gains,
                           numbers=law.numbers_of(gains), model=model, state=state, terms=terms, meas=meas, maps=maps,
                           e_p=e_p, e_d=e_d, z2=z2, tau=tau, torque_limit=limit, ratio=ratio, dt=config.dt)
-    chi = law.weight(inputs)
-    h = chi * regressor(terms, model, meas.human_jacobian, law.adaptation_error(inputs), terms.human_ok)
-    d_dot, k_dot = law.rates(inputs, h)
+    step = functools.partial(_law_step, law)
+    chi = step("weight", (), law.weight, inputs)
+    h = chi * regressor(terms, model, meas.human_jacobian, step("adaptation_error", e_p.shape, law.adaptation_error,
+                                                                 inputs), terms.human_ok)
+    d_dot, k_dot = step("rates", (state.d_hat.shape, state.k_hat.shape), law.rates, inputs, h)
     dt, adapt = config.dt, jnp.asarray(adaptive)
-    d_next, k_next = law.constrain(inputs, state.d_hat + dt * d_dot, state.k_hat + dt * k_dot)
+    d_next, k_next = step("constrain", (state.d_hat.shape, state.k_hat.shape), law.constrain, inputs,
+                          state.d_hat + dt * d_dot, state.k_hat + dt * k_dot)
     new = ControllerState(
         e_int=state.e_int + dt * (chi * e_p),
         d_hat=jnp.where(adapt, d_next, state.d_hat),
         k_hat=jnp.where(adapt, k_next, state.k_hat),
-        law_state=law.next_state(inputs),
+        law_state=step("next_state", state.law_state.shape, law.next_state, inputs),
     )
 
     finite = jnp.all(jnp.isfinite(tau)) & jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in
@@ -589,6 +606,41 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
         attitude_ok=terms.attitude_ok, arm_ok=terms.arm_ok, human_ok=terms.human_ok, finite=finite, ok=ok,
     )
     return tau, new, diag
+
+
+def _source(plugin) -> str:
+    """The file that defines a law's or an allocation's class (a user's plug-in, or ours)."""
+    import inspect
+
+    try:
+        return inspect.getsourcefile(type(plugin)) or type(plugin).__module__
+    except TypeError:
+        return type(plugin).__module__
+
+
+def _user_error(plugin, kind: str, step: str, what: str) -> ValueError:
+    return ValueError(f"{kind} {plugin.name!r} ({_source(plugin)}): its {step} {what}")
+
+
+def _law_step(law, step: str, shapes, fn, *args):
+    """``fn(*args)``, one step of the law's code, with its failure reported as the law's own
+    (naming the law, its file and the step) and its result's shapes checked (`shapes`: one
+    shape, a tuple of shapes for a pair, or None) while the tick is traced."""
+    try:
+        out = fn(*args)
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError, ZeroDivisionError, NotImplementedError,
+            ArithmeticError) as err:
+        raise _user_error(law, "adaptive law", step, f"raised {type(err).__name__}: {err}") from err
+    if shapes is None:
+        return out
+    pair = isinstance(shapes, tuple) and bool(shapes) and isinstance(shapes[0], tuple)
+    got = tuple(jnp.shape(o) for o in out) if pair and isinstance(out, (tuple, list)) else (
+        None if pair else jnp.shape(out))
+    if got != (tuple(tuple(s) for s in shapes) if pair else tuple(shapes)):
+        want = " and ".join(str(tuple(s)) for s in shapes) if pair else str(tuple(shapes))
+        raise _user_error(law, "adaptive law", step, f"returned shape(s) {got if got is not None else type(out).__name__}"
+                                                     f"; the tick needs {want}")
+    return out
 
 
 def validate_references(ref: References, min_cos_pitch: float = ControllerConfig.min_cos_pitch) -> References:

@@ -32,7 +32,11 @@ the jax versions.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import gc
 import hashlib
+import hmac
 import json
 import math
 import os
@@ -55,6 +59,46 @@ CONSTANTS = "constants.json"
 PARAMETER_GROUPS = ("gains", "constants")
 INPUT_GROUPS = ("measurements", "references", "state")
 OUTPUT_GROUPS = ("torque", "state", "diagnostics")
+
+
+@dataclasses.dataclass
+class LoopQuiet:
+    """What ran inside a `realtime` block besides the loop: collections of Python's garbage
+    collector and XLA compilations (both 0 in a loop that keeps its deadlines)."""
+
+    collections: int = 0
+    compiles: int = 0
+
+
+@contextlib.contextmanager
+def realtime():
+    """Keep Python's garbage collector and the compiler out of a control loop: collect once,
+    freeze what is alive (the collector never scans it again) and turn automatic collection
+    off for the block; restored after.  A full collection over what a loop keeps alive took
+    0.4-0.6 s in a 20 s run, 40-60 ticks with no command.  Yields a `LoopQuiet` that counts
+    the collections and compilations inside the block (compile the tick before it: `load`
+    does)."""
+    from coopjax._xla import compile_count
+
+    quiet = LoopQuiet()
+
+    def count(phase, info):
+        if phase == "start":
+            quiet.collections += 1
+    enabled = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    compiles = compile_count()
+    gc.callbacks.append(count)
+    try:
+        yield quiet
+    finally:
+        gc.callbacks.remove(count)
+        quiet.compiles = compile_count() - compiles
+        gc.unfreeze()
+        if enabled:
+            gc.enable()
 
 
 class ExportError(ValueError):
@@ -103,7 +147,7 @@ def layout_to_json(layout: tuple[Field, ...]) -> list[dict]:
 
 
 def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return hashlib.sha256(_read_bytes(Path(path))).hexdigest()
 
 
 def bundle_digest(manifest: Mapping) -> str:
@@ -111,6 +155,119 @@ def bundle_digest(manifest: Mapping) -> str:
     hashes inside it, one digest over the whole bundle (layout, period, settings, sizes)."""
     body = {k: v for k, v in manifest.items() if k != "digest"}
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
+
+
+#: What the program itself fixes, of its manifest: the settings compiled into it, its period and
+#: sizes, and the layout of its flat vectors (a measurement's slice, a state's, an output's).
+PROGRAM_FIXES = ("settings.allocation", "settings.law", "settings.adaptive", "settings.min_cos_pitch",
+                 "settings.min_singular_value", "period_s", "sizes", "parameters", "inputs", "outputs")
+
+
+def program_fixes(manifest: Mapping) -> dict:
+    """The entries of `manifest` named by `PROGRAM_FIXES` ({} entries missing as None)."""
+    out = {}
+    for key in PROGRAM_FIXES:
+        value = manifest
+        for part in key.split("."):
+            value = value.get(part) if isinstance(value, Mapping) else None
+        out[key] = value
+    return out
+
+
+def program_name(fixes: Mapping) -> str:
+    """The name the exported program carries (`jax.export`'s ``fun_name``, inside tick.jax):
+    a hash of what it fixes (`program_fixes`), so a manifest that contradicts its own program
+    (a law, an allocation, a period or a layout it was not compiled with) is refused whatever
+    its digest or signature."""
+    body = json.dumps(fixes, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return "coopjax_tick_" + hashlib.sha256(body.encode()).hexdigest()[:40]
+
+
+#: The signature file of a signed export: an HMAC-SHA256 of the bundle digest under the lab's key.
+SIGNATURE = "signature.json"
+#: The shortest key a signature takes (bytes): 256 bits, as HMAC-SHA256's own strength.
+KEY_MIN_BYTES = 32
+#: Environment variable naming the key file `load` checks signatures with when it is given none.
+KEY_ENV = "COOPJAX_EXPORT_KEY"
+
+
+def read_key(path) -> bytes:
+    """The signing key in file `path` (its bytes, at least `KEY_MIN_BYTES`; ``head -c 32
+    /dev/urandom > lab.key`` makes one), or an ExportError naming the file."""
+    from coopjax import outputs
+
+    try:
+        key = outputs.read_input_bytes(path, "a signing key", limit=4096)
+    except ValueError as err:
+        raise ExportError(f"key file: {err}") from None
+    if len(key) < KEY_MIN_BYTES:
+        raise ExportError(f"key file {path} holds {len(key)} bytes; a key needs at least {KEY_MIN_BYTES} "
+                          "(head -c 32 /dev/urandom > lab.key)")
+    return key
+
+
+def key_id(key: bytes) -> str:
+    """A public name of `key` (16 hex digits of a hash of it): which key signed an export."""
+    return hashlib.sha256(b"coopjax export key\0" + key).hexdigest()[:16]
+
+
+def signature(manifest: Mapping, key: bytes) -> dict:
+    """The signature of an export whose manifest is `manifest`: HMAC-SHA256 under `key` of
+    its bundle digest (which covers every file's hash, the layout, the period and the
+    settings), with the key's public id."""
+    mac = hmac.new(key, bundle_digest(manifest).encode(), hashlib.sha256).hexdigest()
+    return {"algorithm": "hmac-sha256", "key_id": key_id(key), "mac": mac}
+
+
+def _check_signature(folder: Path, manifest: dict, key: bytes | None) -> bool:
+    """Whether the export is signed and its signature verified by `key`: refused where a key
+    is given and the export is unsigned, signed with another key, or changed after signing."""
+    path = folder / SIGNATURE
+    if key is None:
+        return False
+    if not path.exists() and not path.is_symlink():
+        raise ExportError(f"{folder} is not signed, and a key was given: a lab that signs its controllers loads "
+                          "only signed exports (export again with --key-file)")
+    signed = _read_json(path, "the export's signature")
+    if signed.get("algorithm") != "hmac-sha256" or not isinstance(signed.get("mac"), str):
+        raise ExportError(f"{path}: not a signature of this format (algorithm hmac-sha256 and a mac)")
+    if signed.get("key_id") != key_id(key):
+        raise ExportError(f"{path}: signed with another key (id {signed.get('key_id')!r}; the key given has id "
+                          f"{key_id(key)!r})")
+    if not hmac.compare_digest(signed["mac"], signature(manifest, key)["mac"]):
+        raise ExportError(f"{path}: the signature does not match the export: it was changed after it was signed")
+    return True
+
+
+#: Physical bounds of what an export may carry: a load two HEBI arms can lift, and the
+#: rated peak torques of the HEBI A-2085-06 arm's actuators in joint order (X8-9, X8-16, X8-9,
+#: X5-1 x3, N m), which no effort limit may exceed.
+MAX_LOAD_MASS_KG = 20.0
+MAX_LOAD_INERTIA_KG_M2 = 5.0
+RATED_PEAK_TORQUE_NM = (20.0, 38.0, 20.0, 2.5, 2.5, 2.5)
+
+
+def _check_physics(constants: dict, n_arms: int) -> None:
+    """The load and the effort limits inside what the arms can be (`MAX_LOAD_MASS_KG`,
+    `MAX_LOAD_INERTIA_KG_M2`, principal moments that satisfy the triangle inequality, no
+    effort limit above its actuator's rated peak), naming the constant."""
+    mass = float(np.asarray(constants["mass"], dtype=float))
+    if mass > MAX_LOAD_MASS_KG:
+        raise ExportError(f"{CONSTANTS}: mass {mass:g} kg is more than the {MAX_LOAD_MASS_KG:g} kg two arms can carry")
+    moments = np.sort(np.asarray(constants["inertia"], dtype=float).reshape(-1))
+    if moments.shape != (3,) or moments[-1] > MAX_LOAD_INERTIA_KG_M2 or moments[0] + moments[1] < moments[2] * (1 - 1e-9):
+        raise ExportError(f"{CONSTANTS}: inertia {moments.tolist()} kg m^2 is no rigid body's principal moments of at "
+                          f"most {MAX_LOAD_INERTIA_KG_M2:g} kg m^2 (each below the sum of the other two)")
+    limit = np.asarray(constants["torque_limit"], dtype=float).reshape(-1)
+    rated = np.tile(RATED_PEAK_TORQUE_NM, n_arms)
+    if limit.shape != rated.shape:
+        raise ExportError(f"{CONSTANTS}: torque_limit has {limit.size} joints; the arms' rated torques are known for "
+                          f"{n_arms} HEBI A-2085-06 arms of {len(RATED_PEAK_TORQUE_NM)} joints ({rated.size})")
+    over = np.flatnonzero(limit > rated * (1 + 1e-9))
+    if over.size:
+        j = int(over[0])
+        raise ExportError(f"{CONSTANTS}: torque_limit[{j}] = {limit[j]:g} N m is above the rated peak {rated[j]:g} "
+                          f"N m of that actuator ({over.size} joint(s) over): an export drives real arms")
 
 
 def _version_tuple(text: str) -> tuple[int, ...]:
@@ -137,13 +294,15 @@ class Controller:
 
     manifest: the export's manifest.  period: the control period (s).  fields: group ->
     name -> shape of what a call takes and returns.  settings: the allocation, the adaptive
-    law and the rest of what the tick was exported with.
+    law and the rest of what the tick was exported with.  signed: whether `load` verified
+    its signature with the lab's key.
     """
 
     def __init__(self, folder: Path, manifest: dict, layouts: dict[str, tuple[Field, ...]], exported,
                  parameters: np.ndarray):
         self.folder = folder
         self.manifest = manifest
+        self.signed = False  # whether `load` verified the export's signature with the lab's key
         self.period = float(manifest["period_s"])
         self.settings = dict(manifest["settings"])
         self._inputs, self._outputs = layouts["inputs"], layouts["outputs"]
@@ -155,7 +314,11 @@ class Controller:
         self._parameters = jax.device_put(parameters)
         self._call = jax.jit(exported.call)
         self._buffer = np.zeros(self._input_size)
-        self._call(self._parameters, self._buffer).block_until_ready()  # compile now, not at the first tick
+        try:  # compile now, not at the first tick; a program that hashes right can still be broken
+            self._call(self._parameters, self._buffer).block_until_ready()
+        except Exception as err:  # noqa: BLE001  (XLA raises its runtime errors for a malformed program)
+            raise ExportError(f"{folder / PROGRAM} does not compile on this CPU ({type(err).__name__}: "
+                              f"{str(err).splitlines()[0] if str(err) else ''}); export again") from None
 
     @property
     def fields(self) -> dict[str, dict[str, tuple[int, ...]]]:
@@ -251,15 +414,32 @@ def pin_to_core(core: int) -> None:
     os.sched_setaffinity(0, {core})
 
 
-def _read_json(path: Path, what: str) -> dict:
+#: The largest export file deploy reads (the tick's program is about 1 MB).
+MAX_EXPORT_FILE_BYTES = 256 * 2**20
+
+
+def _read_bytes(path: Path) -> bytes:
+    """The bytes of an export file: a regular file under `MAX_EXPORT_FILE_BYTES`, or an ExportError."""
+    from coopjax import outputs
+
     try:
-        value = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ExportError(f"{path} is missing: {what}") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise ExportError(f"{path} cannot be read as JSON ({err}): {what}") from None
-    if not isinstance(value, dict):
-        raise ExportError(f"{path} must hold a JSON object: {what}")
+        return outputs.read_input_bytes(path, limit=MAX_EXPORT_FILE_BYTES)
+    except ValueError as err:
+        raise ExportError(str(err)) from None
+
+
+def _read_json(path: Path, what: str) -> dict:
+    """The JSON object of `path` through the package's one strict reader (`outputs.read_json`:
+    a regular file under the size cap, UTF-8, no duplicate key, bounded depth), or an
+    ExportError naming the file and `what` it is."""
+    from coopjax import outputs
+
+    if not path.exists() and not path.is_symlink():
+        raise ExportError(f"{path} is missing: {what}")
+    try:
+        value = outputs.read_json(path)
+    except ValueError as err:
+        raise ExportError(f"{err}: {what}") from None
     return value
 
 
@@ -402,6 +582,7 @@ def _check_parameters(values: dict, manifest: dict) -> None:
             value = np.asarray(np.nan)
         if not (np.all(np.isfinite(value)) and np.all(value > 0)):
             raise ExportError(f"{CONSTANTS}: {name} must be positive and finite, got {value.tolist()}")
+    _check_physics(constants, int(manifest["sizes"]["n_arms"]))
 
 
 def _parameter_vector(folder: Path, layout: tuple[Field, ...], manifest: dict) -> np.ndarray:
@@ -425,16 +606,29 @@ def _parameter_vector(folder: Path, layout: tuple[Field, ...], manifest: dict) -
     return vector
 
 
-def load(folder) -> Controller:
+def load(folder, key: bytes | str | Path | None = None) -> Controller:
     """Load the tick `coopjax.export` wrote into `folder` and compile it for this CPU.
+
+    key: the lab's signing key (its bytes, or the path of its file; default: the file
+    ``$COOPJAX_EXPORT_KEY`` names, if set).  With a key, only an export signed with it and
+    unchanged since loads; without one, an export loads unverified and `load` says so
+    (a warning; ``Controller.signed`` is False).
 
     Refused, naming what differs, before anything compiles: a folder without a manifest of
     this format; a program, gains or constants file whose sha256 is not the manifest's (a
-    file changed after export); a program whose input or output shapes are not the
-    manifest's layout; an export made by a newer jax than this one (older jax cannot read
-    the programs newer jax writes).  The tick is float64: this turns on ``jax_enable_x64``.
+    file changed after export); a signature that the key does not verify; a program whose
+    input or output shapes are not the manifest's layout; gains or constants outside the
+    checks every command applies or outside what the arms can be (`_check_physics`); an
+    export made by a newer jax than this one (older jax cannot read the programs newer jax
+    writes).  The tick is float64: this turns on ``jax_enable_x64``.
     """
+    if key is None and os.environ.get(KEY_ENV):
+        key = os.environ[KEY_ENV]
+    if key is not None and not isinstance(key, bytes):
+        key = read_key(key)
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ExportError(f"{folder} is a file; an export is a folder (write one with `coopjax export`)")
     if not folder.is_dir():
         raise ExportError(f"export folder {folder} does not exist (write one with `coopjax export`)")
     manifest = _read_json(folder / MANIFEST, "not an export folder of `coopjax export`")
@@ -447,13 +641,20 @@ def load(folder) -> Controller:
                           "was changed after export: its layout, period, settings or hashes); export again")
     for name in (PROGRAM, GAINS, CONSTANTS):
         want = manifest["files"].get(name)
-        if not (folder / name).is_file():
+        if not (folder / name).exists() and not (folder / name).is_symlink():
             raise ExportError(f"{folder / name} is missing")
         got = sha256(folder / name)
         if got != want:
             what = {GAINS: "the gains hash", CONSTANTS: "the constants hash", PROGRAM: "the program hash"}[name]
             raise ExportError(f"{name}: {what} differs from the manifest's (sha256 {got[:16]}..., manifest "
                               f"{str(want)[:16]}...): the file was changed after export; export again")
+    signed = _check_signature(folder, manifest, key)
+    if not signed:
+        import warnings
+
+        warnings.warn(f"{folder}: loaded without checking a signature (no key given): anyone who can write this "
+                      f"folder decides what the tick commands; sign exports with --key-file and load them with the "
+                      f"key (docs/deploy.md)", stacklevel=2)
     exported_with, here = manifest["versions"].get("jax"), jax.__version__
     if exported_with is None or _version_tuple(exported_with) > _version_tuple(here):
         raise ExportError(f"the export was made with jax {exported_with}, this is jax {here}: load it with "
@@ -468,7 +669,7 @@ def load(folder) -> Controller:
     from jax import export
 
     try:
-        exported = export.deserialize(bytearray((folder / PROGRAM).read_bytes()))
+        exported = export.deserialize(bytearray(_read_bytes(folder / PROGRAM)))
     except Exception as err:  # noqa: BLE001  (jax raises several kinds for an unreadable program)
         raise ExportError(f"{folder / PROGRAM} cannot be deserialised by jax {here}: {err}") from None
     sizes = {k: layout_size(layout) for k, layout in layouts.items()}
@@ -482,4 +683,16 @@ def load(folder) -> Controller:
                           f"({sizes['outputs']},)")
     if any(str(a.dtype) != "float64" for a in (*exported.in_avals, *exported.out_avals)):
         raise ExportError(f"{PROGRAM} is not a float64 program; the manifest's layout is float64")
-    return Controller(folder, manifest, layouts, exported, parameters)
+    if exported.fun_name != program_name(program_fixes(manifest)):
+        raise ExportError(f"{folder / MANIFEST}: its settings, period or layout are not those {PROGRAM} was exported "
+                          f"with (it carries {exported.fun_name!r}); export again")
+    effort = manifest["settings"].get("effort_scale")
+    if effort is not None:
+        rated = np.tile(RATED_PEAK_TORQUE_NM, int(manifest["sizes"]["n_arms"])) * float(effort)
+        limit = unflatten(parameters, layouts["parameters"])["constants"]["torque_limit"]
+        if np.shape(limit) != rated.shape or not np.allclose(limit, rated, rtol=1e-9, atol=0.0):
+            raise ExportError(f"{folder / MANIFEST}: settings.effort_scale {effort!r} says effort limits of "
+                              f"{rated[:6].tolist()}... N m; {CONSTANTS} holds {np.asarray(limit)[:6].tolist()}...")
+    controller = Controller(folder, manifest, layouts, exported, parameters)
+    controller.signed = signed
+    return controller

@@ -213,7 +213,7 @@ def _exchange(a: Path, b: Path) -> bool:
 
 def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | None = None,
                 model: controller.ControllerModel | None = None, torque_limit=None, adaptive: bool = True,
-                settings: dict | None = None, force: bool = False) -> Path:
+                settings: dict | None = None, force: bool = False, key: bytes | None = None) -> Path:
     """Write the export folder of one tick (module docstring) into `out_dir` and return it.
     The folder must be new or empty, or hold an earlier export and `force` be given
     (`claim_export_folder`); the export is written into a sibling folder and renamed into
@@ -223,29 +223,78 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
     allocation and law).  model: what the tick knows of the load and grasp (default
     `paper_model()`).  torque_limit: (N,) the arms' effort limits τ_max (N m) (default: the
     scene's).  adaptive: False exports the tick without adaptation (d̂, K̂ kept).  settings:
-    more entries for the manifest's settings (e.g. the effort scale)."""
+    more entries for the manifest's settings (e.g. the effort scale).  key: the lab's signing
+    key (`deploy.read_key`): the export is signed (`deploy.SIGNATURE`), and a `deploy.load`
+    given the key refuses it once anything in it changes."""
     if jax.dtypes.canonicalize_dtype(np.float64) != np.float64:
         raise RuntimeError("exporting the tick needs float64: call coopjax.configure('float64') first")
-    target = claim_export_folder(out_dir, force)
-    config = config or controller.ControllerConfig()
-    model = model or controller.paper_model()
-    if torque_limit is None:
-        from coopjax import scene
+    if Path(out_dir).is_symlink():  # a link to an export: replace the folder it names, keep the link
+        out_dir = Path(os.path.realpath(out_dir))
+    with outputs.writer_lock(out_dir):  # one writer at a time: a second export is refused, not mixed in
+        target = claim_export_folder(out_dir, force)
+        config = config or controller.ControllerConfig()
+        model = model or controller.paper_model()
+        if torque_limit is None:
+            from coopjax import scene
 
-        torque_limit = scene.load_scene()[1].robot_torque_limit
-    program = tick_program(config, model, gains, torque_limit, adaptive)
-    from jax import export
+            torque_limit = scene.load_scene()[1].robot_torque_limit
+        program = tick_program(config, model, gains, torque_limit, adaptive)
+        fixes = _fixes(config, model, torque_limit, adaptive, program, settings)
+        program.function.__name__ = deploy.program_name(deploy.program_fixes(fixes))  # the program says what it fixes
+        from jax import export
 
-    exported = export.export(precision.jit(program.function), platforms=("cpu",))(*program.arguments())
+        exported = export.export(precision.jit(program.function), platforms=("cpu",))(*program.arguments())
 
-    for stale in target.parent.glob(f".{target.name}{outputs.TEMPORARY}*"):  # what a killed export left
-        shutil.rmtree(stale, ignore_errors=True)
-    folder = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{outputs.TEMPORARY}"))
+        for stale in target.parent.glob(f".{target.name}{outputs.TEMPORARY}*"):  # what a killed export left
+            shutil.rmtree(stale, ignore_errors=True)
+        serialized = exported.serialize()
+        try:
+            folder = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{outputs.TEMPORARY}"))
+        except OSError as err:
+            if outputs.is_no_space(err):
+                raise outputs.no_space(err, target.parent, len(serialized)) from None
+            raise
+        try:
+            manifest = _write_folder(folder, serialized, exported, program, config, fixes)
+            if key is not None:
+                outputs.write_json(folder / deploy.SIGNATURE, deploy.signature(manifest, key))
+        except BaseException as err:
+            shutil.rmtree(folder, ignore_errors=True)  # no half-written sibling is left
+            if isinstance(err, outputs.NoSpace):
+                raise outputs.no_space(OSError(28, "No space left on device"), target.parent,
+                                       len(serialized) + 2**16) from None
+            raise
+        if not force and target.exists() and any(target.iterdir()):  # the claim, checked again at the swap
+            shutil.rmtree(folder, ignore_errors=True)
+            raise ValueError(f"--out {target}: another export was written there while this one ran; this one is "
+                             "not kept (pass --force to replace it, or name another folder)")
+        _replace_folder(folder, target)
+        return target
+
+
+def _fixes(config, model, torque_limit, adaptive, program, settings) -> dict:
+    """The manifest's entries that the program fixes (`deploy.PROGRAM_FIXES`) and the settings."""
+    n_arms = int(np.shape(model.grasp_points)[0])
+    return {
+        "period_s": config.dt,
+        "sizes": {"n_arms": n_arms, "joints": int(np.size(torque_limit)), "S": 6 + 3 * n_arms,
+                  "parameters": deploy.layout_size(program.parameters), "inputs": deploy.layout_size(program.inputs),
+                  "outputs": deploy.layout_size(program.outputs)},
+        "settings": {"allocation": config.allocation, "law": config.law, "adaptive": bool(adaptive),
+                     "min_cos_pitch": config.min_cos_pitch, "min_singular_value": config.min_singular_value,
+                     **(settings or {})},
+        "parameters": deploy.layout_to_json(program.parameters),
+        "inputs": deploy.layout_to_json(program.inputs),
+        "outputs": deploy.layout_to_json(program.outputs),
+    }
+
+
+def _write_folder(folder: Path, serialized: bytes, exported, program, config, fixes: dict) -> dict:
+    """The export's files and manifest, written into the temporary sibling `folder`; returns the manifest."""
     pars = deploy.unflatten(program.parameter_vector, program.parameters)
-    outputs.atomic_write(folder / deploy.PROGRAM, lambda f: f.write(exported.serialize()))
+    outputs.atomic_write(folder / deploy.PROGRAM, lambda f: f.write(serialized), needs=len(serialized))
     outputs.write_json(folder / deploy.GAINS, {k: np.asarray(v).tolist() for k, v in pars["gains"].items()})
     outputs.write_json(folder / deploy.CONSTANTS, {k: np.asarray(v).tolist() for k, v in pars["constants"].items()})
-    n_arms = int(np.shape(model.grasp_points)[0])
     manifest = {
         "format": deploy.FORMAT,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -255,18 +304,9 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
         "dtype": "float64",
         "matmul_precision": ",".join(sorted(set(precision.dot_precisions(exported.mlir_module())))) or "none",
         "batch": 1,
-        "period_s": config.dt,
-        "sizes": {"n_arms": n_arms, "joints": int(np.size(torque_limit)), "S": 6 + 3 * n_arms,
-                  "parameters": deploy.layout_size(program.parameters), "inputs": deploy.layout_size(program.inputs),
-                  "outputs": deploy.layout_size(program.outputs)},
-        "settings": {"allocation": config.allocation, "law": config.law, "adaptive": bool(adaptive),
-                     "min_cos_pitch": config.min_cos_pitch, "min_singular_value": config.min_singular_value,
-                     **(settings or {})},
+        **fixes,
         "gains_sha256": deploy.sha256(folder / deploy.GAINS),
         "files": {name: deploy.sha256(folder / name) for name in (deploy.PROGRAM, deploy.GAINS, deploy.CONSTANTS)},
-        "parameters": deploy.layout_to_json(program.parameters),
-        "inputs": deploy.layout_to_json(program.inputs),
-        "outputs": deploy.layout_to_json(program.outputs),
         "measurements": MEASUREMENT_DOCS,
         "references": REFERENCE_DOCS,
         "numbers": {n.name: {"low": n.low, "high": n.high if np.isfinite(n.high) else None, "low_open": n.low_open,
@@ -276,6 +316,5 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
     manifest["digest"] = deploy.bundle_digest(manifest)
     outputs.write_json(folder / deploy.MANIFEST, manifest)
     os.chmod(folder, outputs.usual_mode(0o777))
-    _replace_folder(folder, target)
-    return target
+    return manifest
 

@@ -58,6 +58,42 @@ TEMPORARY = ".tmp-"
 _TEMPORARY_NAME = re.compile(r"^\.[^.].*?(\.tmp-[A-Za-z0-9_]{8}|\.[a-z0-9_]{8})(\.[A-Za-z0-9]+)?$")
 
 
+@contextlib.contextmanager
+def writer_lock(folder, flag: str = "--out") -> Iterator[None]:
+    """Hold the write lock of `folder` (an advisory ``flock`` on ``.NAME.lock`` beside it) for
+    the block: a second command writing the same folder at the same time is refused at once,
+    naming it, instead of one result silently replacing the other.  The lock goes with the
+    process, so a killed writer leaves none held."""
+    import fcntl
+
+    folder = Path(folder)
+    parent = folder.parent if str(folder.parent) else Path(".")
+    lock = parent / f".{folder.name}.lock"
+    while True:
+        try:
+            handle = open(lock, "a")
+        except OSError:  # no folder to race in (missing, not writable): the command's claim says why
+            yield
+            return
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            raise ValueError(f"{flag} {folder}: another coopjax command is writing this folder now; wait for it "
+                             "to finish, or name another folder") from None
+        try:  # the file may have been removed by the last holder between our open and our lock
+            if os.stat(lock).st_ino == os.fstat(handle.fileno()).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        handle.close()
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)  # removed while held, so no later writer locks a stale file
+        handle.close()
+
+
 def remove_temporaries(folder) -> list[Path]:
     """Remove the temporary files a killed write left in `folder` and below (`atomic_path`'s
     .NAME.tmp-XXXXXXXX.ext); called where a command claims or resumes its folder, before it
@@ -77,6 +113,35 @@ def usual_mode(mode: int) -> int:
     return mode & ~umask
 
 
+class NoSpace(ValueError):
+    """A write that found its device full (ENOSPC, EDQUOT): nothing of the run was lost."""
+
+
+def no_space(err: OSError, where, needs: int | None = None) -> NoSpace:
+    """The one-line error of a full device at `where`: the folder, the space free there and,
+    where known, what the write needed."""
+    import errno
+    import shutil
+
+    folder = Path(where)
+    folder = folder if folder.is_dir() else folder.parent
+    try:
+        free = f"{shutil.disk_usage(folder).free:,} bytes free"
+    except OSError:
+        free = "no space free"
+    need = f"; it needs about {needs:,} bytes" if needs else ""
+    return NoSpace(f"no space left on the device of {folder} ({free}{need}): nothing earlier was lost and nothing "
+                   f"half-written is left; free some space or name a folder elsewhere "
+                   f"({errno.errorcode.get(err.errno, err.errno)})")
+
+
+def is_no_space(err: BaseException) -> bool:
+    """Whether `err` is a full device or quota."""
+    import errno
+
+    return isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
 @contextlib.contextmanager
 def atomic_path(path) -> Iterator[Path]:
     """A temporary file of `path`'s folder, with its suffix (writers that pick the format by
@@ -84,22 +149,35 @@ def atomic_path(path) -> Iterator[Path]:
     removed if it raises (a kill leaves the old file or the new one, never half of one).
     The file gets the usual permissions (0666 less the umask), not mkstemp's private 0600."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}{TEMPORARY}", suffix=path.suffix)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}{TEMPORARY}", suffix=path.suffix)
+    except OSError as err:
+        if is_no_space(err):
+            raise no_space(err, path) from None
+        raise
     os.close(fd)
     try:
         yield Path(tmp)
         os.chmod(tmp, usual_mode(0o666))
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
+        if is_no_space(err):
+            raise no_space(err, path) from None
         raise
 
 
-def atomic_write(path, write: Callable[[io.IOBase], None], binary: bool = True) -> Path:
+def atomic_write(path, write: Callable[[io.IOBase], None], binary: bool = True, needs: int | None = None) -> Path:
     """Write `path` by ``write(f)`` on an open temporary file, renamed into place
-    (`atomic_path`)."""
-    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w") as f:
-        write(f)
+    (`atomic_path`).  needs: the bytes it writes, where known, for the message of a full
+    device (`NoSpace`)."""
+    try:
+        with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w") as f:
+            write(f)
+    except NoSpace as err:
+        if needs:
+            raise no_space(OSError(28, "No space left on device"), path, needs) from None
+        raise err from None
     return Path(path)
 
 
@@ -116,7 +194,7 @@ def write_npz(path, compressed: bool = False, **arrays) -> Path:
 
 
 def write_text(path, text: str) -> Path:
-    return atomic_write(path, lambda f: f.write(text), binary=False)
+    return atomic_write(path, lambda f: f.write(text), binary=False, needs=len(text.encode()))
 
 
 def load_npz(path) -> dict:
@@ -154,13 +232,28 @@ def _json_int(text: str):
     return int(text) if len(text.lstrip("-")) <= JSON_INT_DIGITS else float(text)
 
 
+class DuplicateKey(ValueError):
+    """A JSON object that names one key twice."""
+
+
+def _no_duplicates(pairs):
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def parse_json(text: str, name: str):
     """`text` as JSON, or a ValueError naming `name` (a file) and what is wrong: not JSON
-    (with the parser's line and column), or nested too deeply to parse (naming the key whose
-    value nests, where one does).  Integers too long for a float's precision read as floats
-    (`JSON_INT_DIGITS`)."""
+    (with the parser's line and column), an object naming a key twice (JSON readers differ on
+    which one counts), or nested too deeply to parse (naming the key whose value nests, where
+    one does).  Integers too long for a float's precision read as floats (`JSON_INT_DIGITS`)."""
     try:
-        return json.loads(text, parse_int=_json_int)
+        return json.loads(text, parse_int=_json_int, object_pairs_hook=_no_duplicates)
+    except DuplicateKey as err:
+        raise ValueError(f"{name} names the key {err.args[0]!r} twice: keep one") from None
     except RecursionError:
         key = re.search(r'"([^"\\]{1,80})"\s*:\s*[\[{](\s*[\[{]){50}', text)
         where = f" (the value of {key.group(1)!r})" if key else ""
@@ -169,18 +262,52 @@ def parse_json(text: str, name: str):
         raise ValueError(f"{name} is not valid JSON: {err}") from None
 
 
-def read_json(path, what: str = "") -> dict:
-    """The JSON object of file `path` (`parse_json`), or a ValueError naming the file: missing,
-    unreadable, not JSON, truncated, or not an object.  `what`: what the file is for, added
-    to the message."""
+#: The largest input file the package reads (a gains file, a manifest, a report): far above any
+#: it writes (the largest, a tuning config, is a few kB), far below what could fill the memory.
+MAX_INPUT_BYTES = 16 * 2**20
+
+
+def read_input_bytes(path, what: str = "", limit: int = MAX_INPUT_BYTES) -> bytes:
+    """The bytes of input file `path`, or a ValueError naming it: missing, a folder, not a
+    regular file (a device, a pipe, a link to one: /dev/zero would never end), larger than
+    `limit` bytes, or unreadable.  `what`: what the file is for, added to the message."""
     path = Path(path)
     suffix = f" ({what})" if what else ""
     try:
-        text = path.read_text()
+        info = path.stat()
     except FileNotFoundError:
         raise ValueError(f"{path} does not exist{suffix}") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path} cannot be read: {getattr(err, 'strerror', None) or err}{suffix}") from None
+    except OSError as err:
+        raise ValueError(f"{path} cannot be read: {err.strerror or err}{suffix}") from None
+    import stat
+
+    if stat.S_ISDIR(info.st_mode):
+        raise ValueError(f"{path} is a folder; a file was expected{suffix}")
+    if not stat.S_ISREG(info.st_mode):
+        raise ValueError(f"{path} is not a regular file (a device, pipe or socket); a file was expected{suffix}")
+    if info.st_size > limit:
+        raise ValueError(f"{path} is {info.st_size:,} bytes; an input file may hold at most {limit:,}{suffix}")
+    try:
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+    except OSError as err:
+        raise ValueError(f"{path} cannot be read: {err.strerror or err}{suffix}") from None
+    if len(data) > limit:  # it grew after the stat
+        raise ValueError(f"{path} is over {limit:,} bytes; an input file may hold at most {limit:,}{suffix}")
+    return data
+
+
+def read_json(path, what: str = "") -> dict:
+    """The JSON object of file `path` (`parse_json`), or a ValueError naming the file: missing,
+    not a regular file, too large (`read_input_bytes`), not UTF-8, not JSON, truncated, naming
+    a key twice, or not an object.  `what`: what the file is for, added to the message."""
+    path = Path(path)
+    suffix = f" ({what})" if what else ""
+    data = read_input_bytes(path, what)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path} is not UTF-8 text (byte {err.start}){suffix}") from None
     value = parse_json(text, str(path))
     if not isinstance(value, dict):
         raise ValueError(f"{path} must hold a JSON object, got {type(value).__name__}{suffix}")
@@ -210,15 +337,28 @@ def versions() -> dict:
     return out
 
 
-def read_manifest(folder: Path) -> dict | None:
-    """The manifest of `folder` (an unreadable one as {}), or None where there is none."""
-    manifest = folder / MANIFEST
-    if not manifest.exists():
+def read_manifest(folder: Path, flag: str = "--out") -> dict | None:
+    """The manifest of `folder`, or None where there is none; one that cannot be read (not
+    JSON, not an object, not a regular file) is a ValueError naming the flag that named the
+    folder and what to do."""
+    manifest = Path(folder) / MANIFEST
+    if not manifest.exists() and not manifest.is_symlink():
         return None
     try:
-        return json.loads(manifest.read_text())
-    except (OSError, ValueError):
-        return {}
+        return read_json(manifest, "the record of the run in this folder")
+    except ValueError as err:
+        raise ValueError(f"{flag} {folder}: {err}; clear the folder or name another") from None
+
+
+def refuse_other_version(folder: Path, old: dict, flag: str) -> None:
+    """Refuse a run folder written by another version of coopjax, naming both: its results
+    stand as that version computed them, and a resume would mix two versions' numbers."""
+    theirs = (old.get("versions") or {}).get("coopjax") if isinstance(old.get("versions"), dict) else None
+    ours = versions()["coopjax"]
+    if theirs is not None and ours is not None and theirs != ours:
+        state = "a complete" if old.get("complete") else "an incomplete"
+        raise ValueError(f"{flag} {folder} holds {state} run of coopjax {theirs}; this is coopjax {ours}: its files "
+                         "stay as they are; to run it with this version, name another folder (or clear this one)")
 
 
 def refuse_foreign(folder: Path, old: dict | None, command: str, flag: str, settings: dict | None = None) -> None:
@@ -242,7 +382,7 @@ def claim_folder(folder, command: str, flag: str = "--out") -> Path:
     run's folder and files of something else are refused, naming them, and nothing is
     created then.  The caller writes the manifest (`write_manifest`)."""
     path = Path(folder)
-    refuse_foreign(path, read_manifest(path), command, flag)
+    refuse_foreign(path, read_manifest(path, flag), command, flag)
     remove_temporaries(path)
     return output_dir(path, flag)
 
@@ -255,10 +395,12 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
     parts done, so a kill right after the resume loses none of them.  Writes the manifest
     marked incomplete.  `settings` (JSON-able) identify the run."""
     path = Path(folder)
-    old = read_manifest(path)
+    old = read_manifest(path, "--resume" if resume else flag)
     if resume and old is None:
         raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
-    refuse_foreign(path, old, command, flag, settings)
+    refuse_foreign(path, old, command, "--resume" if resume else flag, settings)
+    if old is not None:
+        refuse_other_version(path, old, "--resume" if resume else flag)
     folder = output_dir(path, "--resume" if resume else flag)
     remove_temporaries(folder)
     if old is not None and not resume and not old.get("complete"):

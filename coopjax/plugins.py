@@ -17,6 +17,10 @@ from pathlib import Path
 _LOADED: dict[str, object] = {}
 
 
+class PluginInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or a KeyboardInterrupt the plug-in raised) while a plug-in was imported."""
+
+
 def load(spec: str):
     """Import the plug-in `spec` (a path to a .py file, or a module name) once and return the
     module; an error names the flag, the plug-in and what went wrong."""
@@ -41,6 +45,13 @@ def load(spec: str):
     except Exception as err:  # the plug-in's own error, whatever it is, named with the plug-in
         sys.modules.pop(f"coopjax_plugin_{path.stem}", None)
         raise ValueError(f"--plugin {spec}: {type(err).__name__}: {err}") from err
+    except SystemExit as stop:  # a plug-in registers; it does not end the command (which would then do nothing)
+        sys.modules.pop(f"coopjax_plugin_{path.stem}", None)
+        raise ValueError(f"--plugin {spec} called sys.exit({stop.code!r}) while it was imported: a plug-in only "
+                         "registers its laws or allocations") from None
+    except KeyboardInterrupt:
+        sys.modules.pop(f"coopjax_plugin_{path.stem}", None)
+        raise PluginInterrupted(f"--plugin {spec}: interrupted while it was imported") from None
     _LOADED[spec] = module
     return module
 

@@ -68,7 +68,8 @@ class Report:
     """What `run` measured.
 
     latency_us: (T,) every tick's latency (µs).  budget_s: the period.  over_budget: the
-    ticks whose latency exceeded it.  steady_norm_rmse: (2,) RMSE of |e_s| (m) and |e_Θ|
+    ticks whose latency exceeded it.  loop_collections, loop_compiles: what ran inside the loop
+    besides it (`deploy.realtime`; both 0 in a loop that keeps its deadlines).  steady_norm_rmse: (2,) RMSE of |e_s| (m) and |e_Θ|
     (rad) from the paper's transient split on.  trajectory: the loop's records (x, x_ref,
     tau, ok: `CLoop.rollout`).  load_s: seconds to load and compile the export.  cores: the
     CPU cores the process ran on (`deploy.pin_to_core`)."""
@@ -87,6 +88,9 @@ class Report:
     diverged_tick: int
     steady_norm_rmse: tuple[float, float]
     trajectory: dict
+    loop_collections: int = 0
+    loop_compiles: int = 0
+    signed: bool = False
 
     def percentiles(self) -> dict[str, float]:
         return {f"p{p:g}": float(np.percentile(self.latency_us, p)) for p in PERCENTILES}
@@ -97,6 +101,8 @@ class Report:
                 "settings": self.settings, "ticks": int(lat.size), "budget_s": self.budget_s,
                 "latency_us": {**self.percentiles(), "max": float(lat.max()), "mean": float(lat.mean())},
                 "over_budget_ticks": list(self.over_budget), "load_s": self.load_s, "cores": list(self.cores),
+                "loop_collections": self.loop_collections, "loop_compiles": self.loop_compiles,
+                "signed": self.signed,
                 "diverged": self.diverged,
                 "diverged_tick": self.diverged_tick,
                 "steady_norm_rmse": {"position_m": self.steady_norm_rmse[0], "attitude_rad": self.steady_norm_rmse[1]}}
@@ -126,15 +132,16 @@ def setup_for(manifest: dict, duration: float) -> batch.Setup:
 
 
 def run(export_dir, case: str = "disturb", duration: float = experiments.DURATION, record_every: int = 0,
-        controller: deploy.Controller | None = None) -> tuple[Report, TimedTick]:
+        controller: deploy.Controller | None = None, key=None) -> tuple[Report, TimedTick]:
     """The exported tick in `export_dir` (or an already loaded `controller`) driving `case`
-    on MuJoCo C for `duration` seconds.  Returns the `Report` and the `TimedTick` (its
-    records, where `record_every` > 0)."""
+    on MuJoCo C for `duration` seconds; `key`: the signing key `deploy.load` checks (its
+    bytes or its file).  Returns the `Report` and the `TimedTick` (its records, where
+    `record_every` > 0)."""
     case = case_name(case)
     if not duration > 0:
         raise ValueError(f"--duration must be > 0 s, got {duration}")
     start = time.perf_counter()
-    controller = controller or deploy.load(export_dir)
+    controller = controller or deploy.load(export_dir, key=key)
     load_s = time.perf_counter() - start
     setup = setup_for(controller.manifest, duration)
     adaptive = bool(controller.settings["adaptive"])
@@ -143,7 +150,8 @@ def run(export_dir, case: str = "disturb", duration: float = experiments.DURATIO
     scenario = jax.tree_util.tree_map(lambda a: np.asarray(a[row]), study.scenarios)
     loop = BL.CLoop(setup.config, effort_scale=float(controller.settings.get("effort_scale", 1.0)))
     timed = TimedTick(controller, record_every)
-    out = loop.rollout(setup.gains, scenario, setup.reference, controller=timed)
+    with deploy.realtime() as quiet:  # no collection and no compile inside the loop
+        out = loop.rollout(setup.gains, scenario, setup.reference, controller=timed)
     lat = np.asarray(timed.latency_ns, dtype=float) / 1e3
     budget = controller.period
     n = len(out["x"])
@@ -153,7 +161,9 @@ def run(export_dir, case: str = "disturb", duration: float = experiments.DURATIO
                     export=str(export_dir or controller.folder), settings=dict(controller.settings), latency_us=lat,
                     budget_s=budget, over_budget=tuple(int(i) for i in np.flatnonzero(lat > budget * 1e6)),
                     load_s=load_s, cores=tuple(sorted(os.sched_getaffinity(0))), diverged=bool(out["diverged"]), diverged_tick=int(out["diverged_tick"]),
-                    steady_norm_rmse=tuple(float(v) for v in np.asarray(traj)), trajectory=out)
+                    steady_norm_rmse=tuple(float(v) for v in np.asarray(traj)), trajectory=out,
+                    loop_collections=quiet.collections, loop_compiles=quiet.compiles,
+                    signed=bool(getattr(controller, "signed", False)))
     return report, timed
 
 
@@ -172,11 +182,13 @@ def format_report(report: Report) -> str:
          f"{1 / report.budget_s:g} Hz) on MuJoCo C, export {report.export}"),
         f"  machine: {report.machine}; running on core(s) {list(report.cores)}",
         f"  settings: {report.settings}",
+        f"  signature: {'verified with the key given' if report.signed else 'not checked (no key given)'}",
         (f"  tick latency (µs): p50 {p['p50']:.1f}, p90 {p['p90']:.1f}, p99 {p['p99']:.1f}, "
          f"p99.9 {p['p99.9']:.1f}, max {lat.max():.1f}, mean {lat.mean():.1f}"),
         (f"  over the {report.budget_s * 1e3:g} ms budget: {len(report.over_budget)} tick(s)"
          + (f" (first: {list(report.over_budget[:10])})" if report.over_budget else "")),
-        f"  load and compile: {report.load_s:.2f} s",
+        f"  load and compile: {report.load_s:.2f} s; inside the loop: {report.loop_collections} garbage "
+        f"collection(s), {report.loop_compiles} compile(s)",
         f"  diverged: {report.diverged}" + (f" at tick {report.diverged_tick}" if report.diverged else ""),
         f"  steady RMSE of |e_s| {report.steady_norm_rmse[0]:.4f} m, of |e_Θ| {report.steady_norm_rmse[1]:.4f} rad",
     ]

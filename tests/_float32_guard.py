@@ -4,7 +4,8 @@ a process of its own, since the test process runs in float64):
 
     python tests/_float32_guard.py float32 N SECONDS [ALLOCATION,LAW ...]
 
-prints {"ALLOCATION,LAW": [diverged tick per scenario, or -1], ...} as the last line.
+prints {"allocations": [...], "laws": [...], "diverged_ticks": {"ALLOCATION,LAW": [diverged tick per
+scenario, or -1], ...}} as the last line (the registries of a fresh process: the built-in ones).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def run(dtype: str, n: int, duration: float, pairs=None) -> dict:
         traj = batch.run_study(study, progress=False)
         ticks = np.where(np.asarray(traj.diverged), np.asarray(traj.diverged_tick), -1)
         out[f"{allocation},{law}"] = [int(t) for t in ticks]
-    return out
+    return {"allocations": allocations.names(), "laws": laws.names(), "diverged_ticks": out}
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -157,6 +158,18 @@ def _forge(folder, edit_gains=None, edit_constants=None, edit_manifest=None):
     (folder / "manifest.json").write_text(json.dumps(manifest))
 
 
+#: What `load` says of a manifest that contradicts its own program.
+PROGRAM_DIFFERS = r"its settings, period or layout are not those tick\.jax was exported with"
+
+
+def _swap_inputs(m, a, b):
+    """Swap two input fields' slices (two measurements of one shape: the tick would read one as the other)."""
+    entries = {e["name"]: e for e in m["inputs"]}
+    for k in ("start", "stop"):
+        entries[a][k], entries[b][k] = entries[b][k], entries[a][k]
+    m["inputs"].sort(key=lambda e: e["start"])
+
+
 def _swap_outputs(m, a="torque", b="e_int"):
     """Swap two output fields' slices (and shapes), keeping the list in order."""
     entries = {e["name"]: e for e in m["outputs"]}
@@ -208,6 +221,16 @@ def test_a_tampered_or_mismatched_export_is_refused_naming_what_differs(tmp_path
     ({"edit_constants": lambda c: c.update(mass=-2.0)}, r"constants\.json: mass must be positive and finite"),
     ({"edit_constants": lambda c: c.update(torque_limit=[0.0] * 12)},
      r"constants\.json: torque_limit must be positive and finite"),
+    ({"edit_constants": lambda c: c.update(mass=1e6)}, r"mass 1e\+06 kg is more than the 20 kg two arms can carry"),
+    ({"edit_manifest": lambda m: _swap_inputs(m, "load_vel", "load_ang_vel")}, PROGRAM_DIFFERS),
+    ({"edit_manifest": lambda m: m["settings"].update(law="projection")}, PROGRAM_DIFFERS),
+    ({"edit_manifest": lambda m: m["settings"].update(allocation="torque_weighted")}, PROGRAM_DIFFERS),
+    ({"edit_manifest": lambda m: m.update(period_s=0.001)}, PROGRAM_DIFFERS),
+    ({"edit_manifest": lambda m: m["settings"].update(effort_scale=10.0)},
+     r"settings\.effort_scale 10\.0 says effort limits of \[200\.0, 380\.0"),
+    ({"edit_constants": lambda c: c.update(inertia=[0.01, 0.01, 1.0])}, r"inertia .* is no rigid body's principal"),
+    ({"edit_constants": lambda c: c.update(torque_limit=[v * 1e6 for v in c["torque_limit"]])},
+     r"torque_limit\[0\] = 2e\+07 N m is above the rated peak 20 N m of that actuator \(12 joint\(s\) over\)"),
 ])
 def test_a_forged_export_whose_hashes_match_is_refused_by_its_values(tmp_path, paper_export, edits, message):
     """An export edited and re-hashed (the digest recomputed): swapped or reordered output
@@ -291,10 +314,17 @@ def test_export_and_sil_commands(tmp_path, capsys):
     assert manifest["settings"]["allocation"] == "torque_weighted" and manifest["period_s"] == 0.01
     assert set(manifest["measurements"]) == {f.name for f in dataclasses.fields(C.Measurements)}
     report = tmp_path / "sil.json"
-    assert cli.main(["sil", "--export", str(out), "--case", "disturb", "--duration", "2", "--out", str(report)]) == 0
-    text = capsys.readouterr().out
+    status = cli.main(["sil", "--export", str(out), "--case", "disturb", "--duration", "2", "--out", str(report)])
+    captured = capsys.readouterr()
+    text = captured.out
     assert "tick latency (µs): p50" in text and "over the 10 ms budget" in text
     rep = json.loads(report.read_text())
+    # a tick over its budget is a failed real-time run: rc 3, naming the ticks (0 when none was late)
+    assert status == (cli.MISSED_BUDGET if rep["over_budget_ticks"] else 0)
+    assert ("missed the 10 ms budget" in captured.err) == bool(rep["over_budget_ticks"])
+    # the loop keeps the garbage collector and the compiler out of its ticks
+    assert rep["loop_collections"] == 0 and rep["loop_compiles"] == 0
+    assert "inside the loop: 0 garbage collection(s), 0 compile(s)" in text
     lat = rep["latency_us"]
     assert rep["ticks"] == 200 and not rep["diverged"] and rep["settings"]["allocation"] == "torque_weighted"
     assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] and all(0 <= i < 200 for i in rep["over_budget_ticks"])
@@ -401,3 +431,184 @@ def test_the_exported_program_multiplies_at_full_precision_whatever_the_users_se
     found = precision.dot_precisions(exported.mlir_module())
     assert found and set(found) == {"HIGHEST"}
     assert json.loads((paper_export / "manifest.json").read_text())["matmul_precision"] == "HIGHEST"
+
+
+def test_unreadable_export_files_are_refused_naming_the_file(tmp_path, paper_export, capsys):
+    """What the package's strict reader refuses in an export (not UTF-8, nested 100,000 deep, a
+    key given twice, a 401-digit number, a link to a device), a file where the folder should
+    be, and a program whose hash matches but which is not a program: an ExportError naming
+    the file, never a raw error; `coopjax sil` says it with rc 2."""
+    manifest = (paper_export / "manifest.json").read_bytes()
+    cases = {
+        "latin1": (lambda f: (f / "manifest.json").write_bytes(manifest.replace(b'"format"', b'"f' + bytes([0xE9])
+                                                                               + b'rmat"', 1)), r"is not UTF-8 text"),
+        "deep": (lambda f: (f / "manifest.json").write_text("[" * 100_000 + "]" * 100_000),
+                 r"nests arrays or objects too deeply"),
+        "twice": (lambda f: (f / "manifest.json").write_bytes(manifest.replace(b'"format":', b'"format": 1, "format":', 1)),
+                  r"names the key 'format' twice"),
+        "digits": (lambda f: _forge(f, edit_gains=lambda g: g.update(sigma=10 ** 400)), r"sigma"),
+        "device": (lambda f: ((f / "gains.json").unlink(), (f / "gains.json").symlink_to("/dev/zero")),
+                   r"gains.json is not a regular file"),
+    }
+    for name, (spoil, message) in cases.items():
+        folder = _copy(paper_export, tmp_path / name)
+        spoil(folder)
+        with pytest.raises(deploy.ExportError, match=message):
+            deploy.load(folder)
+        assert cli.main(["sil", "--export", str(folder), "--duration", "0.1"]) == 2, name
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and re.search(message, err), (name, err)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not an export")
+    with pytest.raises(deploy.ExportError, match=r"a_file is a file; an export is a folder"):
+        deploy.load(a_file)
+    flipped = _copy(paper_export, tmp_path / "flipped")
+    program = bytearray((flipped / deploy.PROGRAM).read_bytes())
+    program[len(program) // 2] ^= 0xFF
+    (flipped / deploy.PROGRAM).write_bytes(bytes(program))
+    _forge(flipped, edit_manifest=lambda m: m["files"].update({deploy.PROGRAM: deploy.sha256(flipped / deploy.PROGRAM)}))
+    with pytest.raises(deploy.ExportError, match=r"tick\.jax (cannot be deserialised|does not compile)"):
+        deploy.load(flipped)
+
+
+def test_two_exports_into_one_folder_at_once_are_refused_one_of_them(tmp_path, capsys):
+    """A second `coopjax export --out X` while the first holds X's write lock is refused at
+    once (rc 2, nothing written), and one whose claim no longer holds at the swap (another
+    export landed there meanwhile) keeps the first and says so."""
+    from coopjax import outputs
+
+    out = tmp_path / "X"
+    with outputs.writer_lock(out):
+        assert cli.main(["export", "--gains", "sigma_500", "--out", str(out)]) == 2
+        assert "another coopjax command is writing this folder now" in capsys.readouterr().err
+        with pytest.raises(ValueError, match="another coopjax command is writing"):
+            export.export_tick(out, experiments.gain_sets()["sigma_500"])
+    assert not out.exists() and not list(tmp_path.iterdir())  # nothing written, the lock file gone
+    first = export.export_tick(out, experiments.gain_sets()["sigma_500"])
+    before = {p.name: p.read_bytes() for p in first.iterdir()}
+
+    real = export.claim_export_folder
+    def claim_then_lose_the_race(folder, force=False, flag="--out"):
+        claimed = real(folder, True, flag)  # as if X were still empty at the claim
+        return claimed
+    import unittest.mock
+
+    with unittest.mock.patch.object(export, "claim_export_folder", claim_then_lose_the_race):
+        with pytest.raises(ValueError, match=r"another export was written there while this one ran"):
+            export.export_tick(out, experiments.gain_sets()["table_i"])
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+class _FullDevice:
+    """`open` for a module whose writes should find the device full after `room` bytes."""
+
+    def __init__(self, room: int):
+        self.room = room
+
+    def __call__(self, path, mode="r", *args, **kwargs):
+        import builtins
+        import errno
+
+        f = builtins.open(path, mode, *args, **kwargs)
+        if "w" not in mode:
+            return f
+        device = self
+
+        class Full:
+            def __enter__(self):
+                return self
+
+            def __exit__(self, *exc):
+                f.close()
+
+            def write(self, data):
+                device.room -= len(data)
+                if device.room < 0:
+                    raise OSError(errno.ENOSPC, "No space left on device")
+                return f.write(data)
+
+            def __getattr__(self, name):
+                return getattr(f, name)
+        return Full()
+
+
+def test_a_full_device_and_a_linked_export_folder_end_in_one_line_and_leave_nothing(tmp_path, paper_export, capsys,
+                                                                                    monkeypatch):
+    """An export onto a full device (simulated: every write past the first 1000 bytes fails
+    with ENOSPC) says so in one line naming the folder and the space it needs, leaves no
+    sibling folder and keeps the earlier export; so does `sil --out`.  `export --force --out
+    LINK` replaces the export the link names and keeps the link."""
+    from coopjax import outputs
+
+    ours = _copy(paper_export, tmp_path / "ours")
+    before = {p.name: p.read_bytes() for p in ours.iterdir()}
+    monkeypatch.setattr(outputs, "open", _FullDevice(1000), raising=False)
+    assert cli.main(["export", "--gains", "sigma_500", "--force", "--out", str(ours)]) == 2
+    err = capsys.readouterr().err
+    assert re.search(rf"no space left on the device of {re.escape(str(tmp_path))} \([0-9,]+ bytes free; it needs "
+                     r"about [0-9,]+ bytes\): nothing earlier was lost", err) and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert {p.name: p.read_bytes() for p in ours.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ours"]  # no .ours.tmp-* sibling
+    assert cli.main(["sil", "--export", str(ours), "--duration", "0.1", "--out", str(tmp_path / "sil.json")]) == 2
+    assert "no space left on the device of" in capsys.readouterr().err and not (tmp_path / "sil.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ours"]
+    monkeypatch.undo()
+    link = tmp_path / "link"
+    link.symlink_to(ours, target_is_directory=True)
+    assert cli.main(["export", "--gains", "table_i", "--force", "--out", str(link)]) == 0
+    assert link.is_symlink() and json.loads((ours / "gains.json").read_text())["sigma"] != json.loads(
+        before["gains.json"])["sigma"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "ours"]
+    deploy.load(link)
+
+
+def test_a_signed_export_loads_only_with_its_key_and_only_unchanged(tmp_path, capsys):
+    """`export --key-file` signs the bundle (HMAC-SHA256 of its digest); `load` with the key
+    verifies it: one byte changed anywhere (the hashes and digest recomputed, as a hostile
+    hand would) is refused, an unsigned export is refused when a key is required (also
+    through $COOPJAX_EXPORT_KEY), another lab's key is named; without a key it loads and says
+    that no signature was checked; a key inside the export folder or a short key is refused."""
+    key = tmp_path / "lab.key"
+    key.write_bytes(bytes(range(32)))
+    signed = tmp_path / "signed"
+    assert cli.main(["export", "--gains", "sigma_500", "--key-file", str(key), "--out", str(signed)]) == 0
+    assert json.loads((signed / deploy.SIGNATURE).read_text())["key_id"] == deploy.key_id(key.read_bytes())
+    assert deploy.load(signed, key=key).signed
+    with pytest.warns(UserWarning, match="loaded without checking a signature"):
+        assert not deploy.load(signed).signed
+    forged = _copy(signed, tmp_path / "forged")
+    _forge(forged, edit_manifest=lambda m: m.update(period_s=0.01 + 1e-15))
+    with pytest.raises(deploy.ExportError, match=r"signature.json: the signature does not match the export"):
+        deploy.load(forged, key=key)
+    swapped = _copy(signed, tmp_path / "swapped")
+    _forge(swapped, edit_constants=lambda c: c.update(mass=c["mass"] * 1.01))
+    with pytest.raises(deploy.ExportError, match=r"the signature does not match"):
+        deploy.load(swapped, key=key.read_bytes())
+    plain = tmp_path / "plain"
+    assert cli.main(["export", "--gains", "sigma_500", "--out", str(plain)]) == 0
+    with pytest.raises(deploy.ExportError, match=r"plain is not signed, and a key was given"):
+        deploy.load(plain, key=key)
+    os.environ[deploy.KEY_ENV] = str(key)
+    try:
+        with pytest.raises(deploy.ExportError, match=r"is not signed, and a key was given"):
+            deploy.load(plain)
+        assert cli.main(["sil", "--export", str(plain), "--duration", "0.1"]) == 2
+        assert "is not signed" in capsys.readouterr().err
+    finally:
+        del os.environ[deploy.KEY_ENV]
+    other = tmp_path / "other.key"
+    other.write_bytes(bytes(range(1, 33)))
+    with pytest.raises(deploy.ExportError, match=r"signed with another key \(id '[0-9a-f]{16}'; the key given"):
+        deploy.load(signed, key=other)
+    short = tmp_path / "short.key"
+    short.write_bytes(b"secret")
+    assert cli.main(["export", "--gains", "sigma_500", "--key-file", str(short), "--out", str(tmp_path / "s")]) == 2
+    assert "holds 6 bytes; a key needs at least 32" in capsys.readouterr().err
+    inside = tmp_path / "inside"
+    inside.mkdir()
+    (inside / "lab.key").write_bytes(bytes(range(32)))
+    assert cli.main(["export", "--gains", "sigma_500", "--key-file", str(inside / "lab.key"), "--out",
+                     str(inside)]) == 2
+    assert "is inside the export folder" in capsys.readouterr().err

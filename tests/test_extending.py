@@ -173,3 +173,77 @@ def test_the_pages_command_lines_run_the_same_through_the_plugin_flag(page_run):
     from coopjax import cli as command_line
 
     assert command_line.main(["--plugin", str(folder / "nowhere.py"), "montecarlo"]) == 2
+
+
+BAD_LAW = '''
+import dataclasses
+import jax.numpy as jnp
+from coopjax import laws
+
+
+@dataclasses.dataclass(frozen=True)
+class Short(laws.AdaptiveLaw):
+    name = "short_rates"
+    summary = "returns a disturbance rate of three entries instead of seven"
+
+    def rates(self, inputs, h):
+        return jnp.zeros(3, h.dtype), jnp.zeros_like(inputs.state.k_hat)
+
+
+@dataclasses.dataclass(frozen=True)
+class Broken(laws.AdaptiveLaw):
+    name = "broken_weight"
+    summary = "its weight has a bug"
+
+    def weight(self, inputs):
+        return inputs.no_such_field
+
+
+laws.register(Short())
+laws.register(Broken())
+'''
+
+
+def test_a_plug_ins_failure_is_reported_as_its_own_naming_the_file_and_the_law(tmp_path, capsys):
+    """A plug-in that calls sys.exit at import, or is interrupted there, or a law whose step
+    returns the wrong shapes or raises: a message that names the plug-in's file (and the law
+    and its step), never a silent exit 0 or a traceback into the package."""
+    from coopjax import cli
+
+    leaves = tmp_path / "leaves.py"
+    leaves.write_text("import sys\nsys.exit(0)\n")
+    assert cli.main(["--plugin", str(leaves), "montecarlo", "--n", "1", "--quiet"]) == 2
+    assert f"--plugin {leaves} called sys.exit(0) while it was imported" in capsys.readouterr().err
+    stops = tmp_path / "stops.py"
+    stops.write_text("raise KeyboardInterrupt\n")
+    assert cli.main(["--plugin", str(stops), "montecarlo", "--n", "1", "--quiet"]) == cli.INTERRUPTED
+    assert f"--plugin {stops}: interrupted while it was imported; nothing was run" in capsys.readouterr().err
+
+    bad = tmp_path / "bad_laws.py"
+    bad.write_text(BAD_LAW)
+    from coopjax import plugins
+
+    plugins.load(str(bad))
+    try:
+        _run_the_bad_laws(bad)
+    finally:  # broken on purpose: out of the registry again, so no later test of this worker runs them
+        from coopjax.laws import base
+
+        for name in ("short_rates", "broken_weight"):
+            base._LAWS._items.pop(name, None)
+
+
+def _run_the_bad_laws(bad):
+    rng = np.random.default_rng(0)
+    meas = V.random_measurements(rng, (6, 6))
+    model = controller.paper_model()
+    state = V.random_state(rng, 12, False)
+    ref = V.random_references(rng, 12)
+    limits = jnp.full(12, 20.0)
+    for law, message in (("short_rates", r"its rates returned shape\(s\) \(\(3,\), \(7, 7\)\); the tick needs "
+                                         r"\(7,\) and \(7, 7\)"),
+                         ("broken_weight", r"its weight raised AttributeError: .*no_such_field")):
+        config = controller.ControllerConfig(law=law)
+        state = dataclasses.replace(state, law_state=jnp.zeros(Lw.get(law).state_shape(12)))
+        with pytest.raises(ValueError, match=rf"adaptive law '{law}' \({re.escape(str(bad))}\): {message}"):
+            controller.controller_tick(config, model, Gn.table_i(2), state, meas, ref, True, limits)

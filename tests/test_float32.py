@@ -18,7 +18,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-from coopjax import allocations, laws
 
 GUARD = Path(__file__).with_name("_float32_guard.py")
 #: People and seconds of each pair's run: the float32 defect above shows within 8 ticks.
@@ -36,11 +35,14 @@ def _guard(dtype: str, pairs=()) -> dict:
 
 
 def test_every_law_with_every_allocation_in_float32_diverges_only_where_float64_does():
-    f32 = _guard("float32")
-    assert set(f32) == {f"{a},{law}" for a in allocations.names() for law in laws.names()}
+    run = _guard("float32")
+    f32 = run["diverged_ticks"]
+    assert {"pinv", "torque_weighted"} <= set(run["allocations"])
+    assert {"sigma", "freeze", "projection", "augmented", "yielding"} <= set(run["laws"])
+    assert set(f32) == {f"{a},{law}" for a in run["allocations"] for law in run["laws"]}
     assert all(len(ticks) == 2 * PEOPLE for ticks in f32.values())
     diverging = [pair for pair, ticks in f32.items() if max(ticks) >= 0]
-    f64 = _guard("float64", diverging) if diverging else {}
+    f64 = _guard("float64", diverging)["diverged_ticks"] if diverging else {}
     for pair in diverging:
         extra = [i for i, (a, b) in enumerate(zip(f32[pair], f64[pair])) if a >= 0 and b < 0]
         assert not extra, (f"{pair}: scenarios {extra} diverge in float32 (at ticks "

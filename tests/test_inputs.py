@@ -39,6 +39,23 @@ def _hostile_gains_files(folder):
         path = folder / f"{name}.json"
         path.write_text(text.replace('"SIGMA"', sigma)[:49] if name == "cut" else text.replace('"SIGMA"', sigma))
         files[path] = message
+    good = gains.gains_to_dict(gains.table_i(2))
+    twice = folder / "twice.json"  # σ = -1, then σ = 500: JSON readers differ on which counts
+    twice.write_text(json.dumps(good).replace('"sigma":', '"sigma": -1, "sigma":'))
+    files[twice] = r"gains file .*twice.json names the key 'sigma' twice: keep one"
+    latin = folder / "latin1.json"
+    latin.write_bytes(json.dumps(good | {"name": "SIGMA"}).encode().replace(b"SIGMA", bytes([0xE9])))  # Latin-1 é
+    files[latin] = r"gains file .*latin1.json is not UTF-8 text \(byte [0-9]+\)"
+    zero = folder / "zero.json"  # a link to a device that never ends
+    zero.symlink_to("/dev/zero")
+    files[zero] = r"gains file .*zero.json is not a regular file"
+    big = folder / "big.json"  # sparse: its size, not its bytes, is what is refused
+    with open(big, "wb") as f:
+        f.truncate(17 * 2**20)
+    files[big] = r"gains file .*big.json is 17,825,792 bytes; an input file may hold at most 16,777,216"
+    where = folder / "folder.json"
+    where.mkdir()
+    files[where] = r"gains file .*folder.json is a folder; a file was expected"
     fast = folder / "gamma2_1e300.json"
     fast.write_text(json.dumps(gains.gains_to_dict(gains.table_i(2)) | {"gamma2": [1e300] * 12}))
     files[fast] = (r"gains file .*gamma2_1e300.json: gains: the error dynamics' fastest pole is [0-9.]+e\+300 rad/s "

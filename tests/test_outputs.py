@@ -223,6 +223,29 @@ def test_run_folders_refuse_other_runs_and_resume_their_own(tmp_path):
     assert not (tmp_path / "empty").exists()  # a refused resume creates nothing
 
 
+def test_a_run_folder_of_another_version_or_with_an_unreadable_manifest_is_refused_saying_so(tmp_path):
+    """A complete (or incomplete) run folder written by another coopjax version is neither
+    recomputed silently nor resumed into a mixture: refused, naming both versions; a
+    manifest that is not JSON is reported as such, naming the flag the folder came by."""
+    settings = {"n": 2}
+    folder = outputs.claim_run_folder(tmp_path / "run", "coopjax montecarlo", settings, resume=False)
+    outputs.write_manifest(folder, "coopjax montecarlo", settings, complete=True)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["versions"]["coopjax"] = "0.0.1"
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    ours = outputs.versions()["coopjax"]
+    for resume, flag, state in ((False, "--out", "a complete"), (True, "--resume", "a complete")):
+        with pytest.raises(ValueError, match=rf"{flag} .*run holds {state} run of coopjax 0.0.1; this is coopjax "
+                                             rf"{re.escape(ours)}: its files stay as they are"):
+            outputs.claim_run_folder(folder, "coopjax montecarlo", settings, resume=resume)
+    assert json.loads((folder / "manifest.json").read_text())["versions"]["coopjax"] == "0.0.1"  # untouched
+    (folder / "manifest.json").write_text('{"command": "coopjax montecarlo", "settings": ')
+    with pytest.raises(ValueError, match=r"--resume .*run: .*manifest.json is not valid JSON: .*; clear the folder"):
+        outputs.claim_run_folder(folder, "coopjax montecarlo", settings, resume=True)
+    with pytest.raises(ValueError, match=r"--out .*run: .*manifest.json is not valid JSON"):
+        outputs.claim_run_folder(folder, "coopjax montecarlo", settings, resume=False)
+
+
 SHORT_RUN_S = 1.0
 
 
@@ -288,6 +311,41 @@ def test_ctrl_c_during_the_first_compile_stops_the_run_at_once(tmp_path):
     assert json.loads((out_dir / "manifest.json").read_text())["complete"] is False
 
 
+@pytest.mark.parametrize("command", [["montecarlo", "--n", "1"], ["export", "--gains", "sigma_500"]])
+def test_ctrl_c_while_the_command_imports_ends_it_in_one_line(tmp_path, command):
+    """SIGINT half a second into `python -m coopjax.cli` (the imports take seconds): exit
+    status 130 and one line, no traceback, nothing written."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    run = subprocess.Popen([sys.executable, "-m", "coopjax.cli", *command, "--out", str(out)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    assert run.poll() is None
+    run.send_signal(signal.SIGINT)
+    _, err = run.communicate(timeout=60)
+    assert run.returncode == 130, err[-2000:]
+    assert err.strip() == "coopjax: interrupted while starting; nothing was done"
+    assert not out.exists()
+
+
+def test_an_interrupt_after_the_work_is_done_says_what_was_written():
+    """A Ctrl-C that comes after a command wrote its outputs (an export, sil's report): rc 130
+    and the line names what is complete."""
+    import subprocess
+    import sys
+
+    code = ("from coopjax import cli; cli.FINISHED.append('the export in X is complete'); "
+            "cli._exit_interrupted()")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 130
+    assert run.stderr.strip() == ("coopjax: interrupted after the command's work was done: the export in X is "
+                                  "complete")
+
+
 def test_a_ctrl_c_lost_in_a_garbage_collection_callback_still_ends_the_run():
     """Python only prints an exception raised inside a gc callback: a Ctrl-C landing there
     is lost to the program.  The command's handler ends the process anyway, with 130."""
@@ -346,3 +404,17 @@ def test_compare_refuses_a_monte_carlo_folder_as_its_output(tmp_path):
     own = outputs.claim_folder(tmp_path / "cmp", "coopjax compare")
     outputs.write_manifest(own, "coopjax compare", {}, complete=True)
     assert outputs.claim_folder(own, "coopjax compare") == own  # its own earlier output is written over
+
+
+@pytest.mark.parametrize("command", [["experiments"], ["montecarlo", "--n", "1"], ["tune"],
+                                     ["compare", "--entry", "a=nowhere"]])
+def test_a_second_writer_of_a_folder_is_refused_while_the_first_writes(tmp_path, capsys, command):
+    """Every command that writes a folder holds its write lock (`outputs.writer_lock`) for the
+    run: a second one started on the same folder meanwhile is refused at once, rc 2, and the
+    folder is left to the first."""
+    out = tmp_path / "run"
+    with outputs.writer_lock(out):
+        assert cli.main([*command, "--quiet", "--out", str(out)] if command[0] != "compare"
+                        else [*command, "--out", str(out)]) == 2
+    assert "another coopjax command is writing this folder now" in capsys.readouterr().err
+    assert not out.exists() and not list(tmp_path.iterdir())
