@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Every measurement that waits for a GPU, in one detached, resumable job on one H100/H200:
 #   bash tuning/gpu_session.sh            (started by the device tool's gpu_job.sh: JOB_OUT set)
+# (phase a runs tests/test_gpu.py: the job must copy tests/ beside coopjax/ into its source folder)
 # Every program runs at full float32 matrix precision (coopjax.precision).  Phases, in order of
 # priority (a short lease still brings back the first ones):
 #   a  the GPU test (float32 against float64 on 256 people) and the robust controller's
@@ -12,12 +13,13 @@
 #   d  Warp's graph modes (the physics levers of the Warp path) at 32768 people
 #   e  the saturation grid at σ = 500 on the 4096 held-out people (seed 77), float32
 # Every step skips what its output folder already holds, and the job starts from
-# $FROM (default tuning/gpu_session/out: what an earlier lease brought back, unpacked there), so
-# a second lease goes on where the first stopped.  $JOB_OUT/session.tar snapshots it all every 20 s.
+# $FROM (default tuning/gpu_session/highest: what an earlier full-precision lease brought back,
+# unpacked there; tuning/gpu_session/out holds the TF32 lease of 2026-12-21 the docs still cite),
+# so a second lease goes on where the first stopped.  $JOB_OUT/session.tar snapshots it all every 20 s.
 set -u
 export XLA_PYTHON_CLIENT_PREALLOCATE=false   # processes share the card
 S=$JOB_OUT/session; mkdir -p $S
-FROM=${FROM:-tuning/gpu_session/out}
+FROM=${FROM:-tuning/gpu_session/highest}
 [ -d "$FROM" ] && cp -rn "$FROM"/. $S/
 T=$S/times.txt
 mark() { echo "$(date +%s) $(date -u +%T) $*" >> $T; }
