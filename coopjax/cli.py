@@ -407,11 +407,20 @@ def cmd_profile(args) -> int:
     return 0
 
 
+#: What `coopjax --help` says first, in plain words.
+DESCRIPTION = ("Simulate, tune and deploy the adaptive controller of robot arms and a person carrying one load "
+               "together: run the paper's study, a Monte Carlo of sampled people, gradient or CMA-ES tuning, and "
+               "export the tuned tick for real arms. Run 'coopjax COMMAND --help' for a command's flags.")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``coopjax`` command's parser.  Building it starts nothing in JAX (its defaults are
     read from the dataclasses' fields), so a command run as a program can still set XLA's
     flags and the process's cores before JAX starts."""
-    parser = argparse.ArgumentParser(prog="coopjax", description=__doc__.split("\n")[0])
+    from coopjax import __version__
+
+    parser = argparse.ArgumentParser(prog="coopjax", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"coopjax {__version__}")
     parser.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
                         help="a .py file or module that registers allocations or adaptive laws (docs/extending.md)")
     sub = parser.add_subparsers(dest="command", required=True)

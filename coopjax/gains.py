@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import outputs
+from coopjax import _registry, outputs
 from coopjax._checks import is_integer, is_real
 from coopjax._pytree import pytree_dataclass
 
@@ -137,17 +137,13 @@ def schedule_knots(n_knots: int) -> np.ndarray:
 
 
 def to_log(gains: Gains) -> LogGains:
-    from coopjax import laws
-
     return LogGains(**{f: jnp.log(getattr(gains, f)) for f in PAPER_FIELDS}, schedule=gains.schedule,
-                    law={k: laws.number(k).to_free(v) for k, v in gains.law.items()})
+                    law={k: _registry.law_number(k).to_free(v) for k, v in gains.law.items()})
 
 
 def from_log(log_gains: LogGains) -> Gains:
-    from coopjax import laws
-
     return Gains(**{f: jnp.exp(getattr(log_gains, f)) for f in PAPER_FIELDS}, schedule=log_gains.schedule,
-                 law={k: laws.number(k).from_free(v) for k, v in log_gains.law.items()})
+                 law={k: _registry.law_number(k).from_free(v) for k, v in log_gains.law.items()})
 
 
 def shift_euler_factor(gamma, sigma, new_sigma, dt: float, offset):
@@ -237,10 +233,8 @@ def check_law_numbers(numbers) -> None:
         raise ValueError(f"gains.law must be a mapping of the laws' numbers, got {type(numbers).__name__}")
     if not numbers:
         return  # nothing to look up (and no registry to import: coopjax.deploy runs without MuJoCo)
-    from coopjax import laws
-
     for name, value in numbers.items():
-        declared = laws.number(name)
+        declared = _registry.law_number(name)
         if np.shape(value) != ():
             raise ValueError(f"gains.{name} must be one number, got shape {np.shape(value)}")
         declared.check(float(np.asarray(value, dtype=float)))
@@ -332,14 +326,12 @@ def gains_from_dict(values: dict, n_arms: int | None = None, dtype=None) -> Gain
     The adaptive laws' numbers (`coopjax.laws`, e.g. "r_on") sit beside the paper's fields
     and may be left out (each law then takes its default), and so may the schedule (none)
     and the controller the gains are for (`controller_from_dict`)."""
-    from coopjax import laws
-
     controller_from_dict(values)
     values = {k: v for k, v in values.items() if k != CONTROLLER_KEY}
     missing = [f for f in PAPER_FIELDS if f not in values]
     if missing:
         raise ValueError(f"gains are missing key(s) {missing}; required: {list(PAPER_FIELDS)}")
-    numbers = laws.all_numbers()
+    numbers = _registry.law_numbers()
     unknown = sorted(set(values) - set(FIELDS) - set(numbers))
     if unknown:
         raise ValueError(f"gains have unknown key(s) {unknown}; allowed: {list(FIELDS) + [CONTROLLER_KEY]} and the "

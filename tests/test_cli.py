@@ -367,3 +367,13 @@ def test_a_two_process_distributed_run_gives_the_one_process_statistics(tmp_path
         for k, v in one["cases"]["with"][stat].items():
             if isinstance(v, float):
                 assert two["cases"]["with"][stat][k] == pytest.approx(v, rel=1e-12, abs=1e-15), (stat, k)
+
+
+def test_version_and_a_top_level_help_in_plain_words(capsys):
+    from coopjax import __version__
+
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"coopjax {__version__}"
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "Simulate, tune and deploy the adaptive controller" in out and "``" not in out

@@ -15,29 +15,13 @@ effort limits, and one step, `maps`.  Pure and traceable; the tick jits and vmap
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 
-from coopjax._pytree import pytree_dataclass
-from coopjax._registry import Registry
-
-if TYPE_CHECKING:  # the tick's types, for the annotations only (no import cycle)
-    from coopjax.controller import ControllerConfig, Measurements, ModelTerms
-
-
-@pytree_dataclass
-class AllocationMaps:
-    """The allocation as a linear map, f = Q u_L + R u_R (12), world frame.
-
-    load: (6n, 6) Q.  robot: (6n, N) R.  ok: () bool, False where the allocation was not
-    defined and the fallback G^+ stands in.  The paper's allocation is Q = G^+, R = 0.
-    """
-
-    load: jax.Array
-    robot: jax.Array
-    ok: jax.Array
+from coopjax import _registry
+from coopjax.tick_types import AllocationMaps, ControllerConfig, Measurements, ModelTerms
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +59,21 @@ class Allocation:
                               robot=jnp.where(maps.ok, maps.robot, paper.robot), ok=maps.ok)
 
 
-_ALLOCATIONS: Registry[Allocation] = Registry(Allocation, "allocation", "allocation")
+def task_inertia(terms: ModelTerms, meas: Measurements, maps: AllocationMaps | None = None) -> jax.Array:
+    """(N, S) Λ = ∂τ/∂y = [J_R^T Q M 𝕋_L, (J_R^T R + I) B_R (J_R^p)^+] of (14) (spec §6);
+    with the paper's allocation (Q = G^+, R = 0) the Λ of (14)."""
+    n_load = 6
+    lifted_rate = jnp.eye(n_load, dtype=terms.rate.dtype).at[3:, 3:].set(terms.rate)
+    jac = meas.robot_jacobian
+    q = terms.grasp_pinv if maps is None else maps.load
+    robot = meas.robot_inertia @ terms.jacobian_p_pinv
+    if maps is not None:
+        robot = robot + jac.T @ (maps.robot @ robot)
+    return jnp.concatenate([jac.T @ q @ terms.load_inertia @ lifted_rate, robot], axis=1)
+
+
+_ALLOCATIONS = _registry.ALLOCATIONS
+_ALLOCATIONS.bind(Allocation)
 
 
 def register(allocation: Allocation, replace: bool = False) -> Allocation:

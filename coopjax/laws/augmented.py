@@ -20,9 +20,10 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import expm
 
-from coopjax import controller
+from coopjax.allocations.base import task_inertia
 from coopjax.gains import Gains, compositions
-from coopjax.laws.base import AdaptiveLaw, LawInputs, register
+from coopjax.laws.base import AdaptiveLaw, LawInputs, backstepping_errors, register
+from coopjax.tick_types import Measurements, ModelTerms
 
 #: Singular values of Λ at or below this times the largest are zero in Δy = Λ^+ Δτ in float64
 #: (the default of `jnp.linalg.pinv` for a 12 x 12 matrix is 2.7e-14; this leaves room for the
@@ -62,17 +63,17 @@ def least_norm_solve(a: jax.Array, b: jax.Array, rtol: float | None = None) -> j
     return v.T @ jnp.linalg.solve(v @ v.T + fill, c)
 
 
-def deficit_acceleration(terms: controller.ModelTerms, meas: controller.Measurements, maps,
+def deficit_acceleration(terms: ModelTerms, meas: Measurements, maps,
                          deficit: jax.Array) -> jax.Array:
     """(S,) Δy = Λ^+ Δτ, the task acceleration the torque deficit Δτ = τ - τ_c (N,) took
-    away, with Λ = `controller.task_inertia` of the allocation in use (`maps`, its
+    away, with Λ = `task_inertia` of the allocation in use (`maps`, its
     fallback's where it fell back): the least-squares Δy of least norm (`least_norm_solve`).
     With the paper's allocation and N = S, Λ is square and Δy solves Λ Δy = Δτ; with N > S
     (three arms, arms of seven joints) Λ is tall; the torque-weighted allocation re-chooses
     the internal forces, so Λ has rank 6 + N - 6n and the part of Δτ that only moves
     internal forces takes no acceleration away.  0 where the tick's singularity guard trips
     (T_L or J_R^p singular)."""
-    lam = controller.task_inertia(terms, meas, maps)
+    lam = task_inertia(terms, meas, maps)
     guard = terms.attitude_ok & terms.arm_ok
     dy = least_norm_solve(jnp.where(guard, lam, jnp.eye(*lam.shape, dtype=lam.dtype)), deficit)
     return jnp.where(guard, dy, 0.0)
@@ -115,7 +116,7 @@ class Augmented(AdaptiveLaw):
 
     def adaptation_error(self, inputs: LawInputs) -> jax.Array:
         eps, s = inputs.state.law_state, inputs.state
-        _, z2 = controller.backstepping_errors(inputs.gains, s.e_int - eps[0], inputs.e_p - eps[1], inputs.e_d - eps[2])
+        _, z2 = backstepping_errors(inputs.gains, s.e_int - eps[0], inputs.e_p - eps[1], inputs.e_d - eps[2])
         return z2
 
     def next_state(self, inputs: LawInputs) -> jax.Array:

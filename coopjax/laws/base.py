@@ -22,18 +22,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 
+from coopjax import _registry
 from coopjax._checks import in_interval
-from coopjax._registry import Registry
-
-if TYPE_CHECKING:  # the tick's types, for the annotations only (no import cycle)
-    from coopjax.controller import ControllerModel, ControllerState, Measurements, ModelTerms
-    from coopjax.allocations import AllocationMaps
-    from coopjax.gains import Gains
+from coopjax.gains import PAPER_FIELDS, Gains
+from coopjax.tick_types import LawInputs
 
 #: How the tuner maps a number: "log" (positive: θ = log v), "logit" (in (0, 1): θ = log-odds).
 MAPS = ("log", "logit")
@@ -98,39 +95,30 @@ class Number:
         return jax.nn.sigmoid(u) if self.tuner == "logit" else jnp.exp(u)
 
 
-@dataclasses.dataclass(frozen=True)
-class LawInputs:
-    """What the tick gives its law at one tick (one person; world frame; S = 6 + 3n axes,
-    N joints).
+def adaptation_rates(gains, model, h: jax.Array, delta: jax.Array, d_hat: jax.Array,
+                     k_hat: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(10) with σ-modification in the Ioannou form (spec §7, slips 12, 18):
 
-    gains: the gains the tick's feedback ran on (`AdaptiveLaw.feedback_gains` of the tick's
-    `Gains`, so that a law recomputing z2 gets the tick's z2).  adapt_gains: the gains the
-    laws adapt with (the schedule applied at this tick's saturation ratio,
-    `laws.schedule.scheduled_gains`; the tick's `Gains` without one).  numbers: {name: ()}
-    the law's numbers (`AdaptiveLaw.numbers_of`).
-    model: `ControllerModel`.  state: `ControllerState` before the tick.  terms:
-    `ModelTerms`.  meas: `Measurements`.  maps: the allocation in use (`AllocationMaps`).
-    e_p, e_d: (S,) the tracking errors.  z2: (S,) the backstepping error z2 = Γ_h e.
-    tau: (N,) the commanded torque τ_c of this tick.  torque_limit: (N,) τ_max (N m), or
-    None where the tick got none.  ratio: () r = max_j |τ_c,j| / τ_max,j, or None.  dt: the
-    control period (s).
+    d̂̇ = -Γ_d (h + σ (d̂ - d_0)),   K̂̇ = Γ_K (h δ^T - σ (K̂ - K_0))   (full K̂, (7, 7)),
+    k̂̇ = Γ_K (h ⊙ δ - σ (k̂ - k_0))   (diagonal variant, k_hat (7,)).
+
+    gains: `Gains` (Γ_d, Γ_K (7,), σ ()).  model: `ControllerModel` (its priors d_0, K_0, 0 by
+    default, the spec's law).  h: (7,) the regressor.  delta: (7,) δ, the person's joint
+    displacement.  Returns (d̂̇, K̂̇).
     """
+    sigma = gains.sigma
+    d_dot = -gains.gamma_d * (h + sigma * (d_hat - model.disturbance_prior))
+    if k_hat.ndim == 1:
+        k_dot = gains.gamma_k * (h * delta - sigma * (k_hat - model.stiffness_prior))
+    else:
+        k_dot = gains.gamma_k[:, None] * (jnp.outer(h, delta) - sigma * (k_hat - model.stiffness_prior))
+    return d_dot, k_dot
 
-    gains: Gains
-    adapt_gains: Gains
-    numbers: dict[str, jax.Array]
-    model: ControllerModel
-    state: ControllerState
-    terms: ModelTerms
-    meas: Measurements
-    maps: AllocationMaps
-    e_p: jax.Array
-    e_d: jax.Array
-    z2: jax.Array
-    tau: jax.Array
-    torque_limit: jax.Array | None
-    ratio: jax.Array | None
-    dt: float
+
+def backstepping_errors(gains: Gains, e_int: jax.Array, e_p: jax.Array, e_d: jax.Array):
+    """z1 = -Γ1 e_I - e_P and z2 = -Γ2 z1 + e_I + Γ1 e_P + e_D = Γ_h e (spec §3).  Each (S,)."""
+    z1 = -gains.gamma1 * e_int - e_p
+    return z1, -gains.gamma2 * z1 + e_int + gains.gamma1 * e_p + e_d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,8 +187,6 @@ class AdaptiveLaw:
 
     def rates(self, inputs: LawInputs, h: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(d̂̇ (7,), K̂̇ (7, 7) or (7,)) from the regressor h (7,): (10) with σ-modification."""
-        from coopjax.laws.sigma import adaptation_rates
-
         s = inputs.state
         return adaptation_rates(inputs.adapt_gains, inputs.model, h, inputs.meas.human_delta, s.d_hat, s.k_hat)
 
@@ -213,7 +199,8 @@ class AdaptiveLaw:
         return inputs.state.law_state
 
 
-_LAWS: Registry[AdaptiveLaw] = Registry(AdaptiveLaw, "adaptive law", "law")
+_LAWS = _registry.LAWS
+_LAWS.bind(AdaptiveLaw)
 
 
 def register(law: AdaptiveLaw, replace: bool = False) -> AdaptiveLaw:
@@ -224,8 +211,6 @@ def register(law: AdaptiveLaw, replace: bool = False) -> AdaptiveLaw:
 
 
 def _check_numbers(law: AdaptiveLaw) -> None:
-    from coopjax.gains import PAPER_FIELDS
-
     for n in law.numbers:
         if n.name in PAPER_FIELDS or n.name in ("schedule", "controller", "law"):
             raise ValueError(f"law {law.name!r}: its number {n.name!r} has the name of a field of every gain set")
@@ -236,11 +221,7 @@ def _check_numbers(law: AdaptiveLaw) -> None:
 
 def _declared() -> dict[str, tuple[str, Number]]:
     """{number: (the law that declared it first, its declaration)}."""
-    declared: dict[str, tuple[str, Number]] = {}
-    for name, law in _LAWS.items():
-        for n in law.numbers:
-            declared.setdefault(n.name, (name, n))
-    return declared
+    return _registry.declared_numbers()
 
 
 def get(name: str) -> AdaptiveLaw:
@@ -255,16 +236,12 @@ def names() -> list[str]:
 
 def number(name: str) -> Number:
     """The declaration of a law's number by its name, or an error listing the numbers there are."""
-    try:
-        return _declared()[name][1]
-    except KeyError:
-        raise ValueError(f"{name!r} is no number of any adaptive law; the laws' numbers are "
-                         f"{sorted(_declared())}") from None
+    return _registry.law_number(name)
 
 
 def all_numbers() -> dict[str, Number]:
     """{name: Number} of every registered law's numbers."""
-    return {k: n for k, (_, n) in _declared().items()}
+    return _registry.law_numbers()
 
 
 def _readers(name: str) -> list[str]:
