@@ -197,9 +197,24 @@ def write_text(path, text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text), binary=False, needs=len(text.encode()))
 
 
+#: The largest checkpoint the package reads back (the largest it writes, a 652-number CMA-ES
+#: state, is 7 MB).
+MAX_CHECKPOINT_BYTES = 2**30
+
+
 def load_npz(path) -> dict:
-    """Every array of an ``.npz`` (a checkpoint) as a dict; a file that cannot be read as
-    one is refused as corrupt, naming it (``--resume``)."""
+    """Every array of an ``.npz`` (a checkpoint) as a dict; a file that is not a regular file
+    under `MAX_CHECKPOINT_BYTES`, or cannot be read as an npz, is refused, naming it
+    (``--resume``)."""
+    import stat
+
+    try:
+        info = Path(path).stat()
+    except OSError as err:
+        raise ValueError(f"--resume: {path} cannot be read: {err.strerror or err}") from None
+    if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_CHECKPOINT_BYTES:
+        raise ValueError(f"--resume: {path} is not a checkpoint this package wrote (not a regular file, or over "
+                         f"{MAX_CHECKPOINT_BYTES:,} bytes)")
     try:
         with np.load(path) as z:
             return {k: z[k] for k in z.files}

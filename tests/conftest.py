@@ -91,7 +91,7 @@ PROGRAM_FAMILIES = {
                     "test_cli.py::test_experiments_", "test_cli.py::test_montecarlo_", "test_cli.py::test_every_",
                     "test_cli.py::test_a_short_experiments_",
                     "test_outputs.py::test_a_killed_main_job_", "test_outputs.py::test_a_killed_monte_carlo_",
-                    "test_precision.py::test_montecarlo_",
+                    "test_precision.py::test_montecarlo_", "test_outputs.py::test_a_full_device_at_a_monte_carlo",
                     "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[01",
                     "test_notebooks.py::test_notebook_runs_top_to_bottom_and_draws[02"),
     # the tuner's 2-person, 10-tick forward, VJP and JVP chunk programs and the margin program

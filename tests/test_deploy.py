@@ -15,6 +15,7 @@ import subprocess
 import sys
 
 import _virtual as V
+from _disk import FullDevice
 from _processes import sigkill, wait_for
 import jax
 import jax.numpy as jnp
@@ -500,39 +501,6 @@ def test_two_exports_into_one_folder_at_once_are_refused_one_of_them(tmp_path, c
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
-class _FullDevice:
-    """`open` for a module whose writes should find the device full after `room` bytes."""
-
-    def __init__(self, room: int):
-        self.room = room
-
-    def __call__(self, path, mode="r", *args, **kwargs):
-        import builtins
-        import errno
-
-        f = builtins.open(path, mode, *args, **kwargs)
-        if "w" not in mode:
-            return f
-        device = self
-
-        class Full:
-            def __enter__(self):
-                return self
-
-            def __exit__(self, *exc):
-                f.close()
-
-            def write(self, data):
-                device.room -= len(data)
-                if device.room < 0:
-                    raise OSError(errno.ENOSPC, "No space left on device")
-                return f.write(data)
-
-            def __getattr__(self, name):
-                return getattr(f, name)
-        return Full()
-
-
 def test_a_full_device_and_a_linked_export_folder_end_in_one_line_and_leave_nothing(tmp_path, paper_export, capsys,
                                                                                     monkeypatch):
     """An export onto a full device (simulated: every write past the first 1000 bytes fails
@@ -543,7 +511,7 @@ def test_a_full_device_and_a_linked_export_folder_end_in_one_line_and_leave_noth
 
     ours = _copy(paper_export, tmp_path / "ours")
     before = {p.name: p.read_bytes() for p in ours.iterdir()}
-    monkeypatch.setattr(outputs, "open", _FullDevice(1000), raising=False)
+    monkeypatch.setattr(outputs, "open", FullDevice(1000), raising=False)
     assert cli.main(["export", "--gains", "sigma_500", "--force", "--out", str(ours)]) == 2
     err = capsys.readouterr().err
     assert re.search(rf"no space left on the device of {re.escape(str(tmp_path))} \([0-9,]+ bytes free; it needs "

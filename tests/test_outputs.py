@@ -249,6 +249,29 @@ def test_a_run_folder_of_another_version_or_with_an_unreadable_manifest_is_refus
 SHORT_RUN_S = 1.0
 
 
+def test_a_full_device_at_a_monte_carlos_last_write_loses_nothing_and_resumes(tmp_path, capsys, monkeypatch):
+    """`coopjax montecarlo` whose per-scenario arrays find the device full (simulated ENOSPC):
+    one line naming the folder, rc 2, no half-written file, the manifest still incomplete;
+    with space again, --resume finishes from the saved chunks with the uninterrupted run's
+    numbers (the shapes of test_cli's Monte Carlo)."""
+    from _disk import FullDevice
+
+    argv = ["montecarlo", "--n", "3", "--seed", "4", "--duration", "6", "--quiet"]
+    assert cli.main([*argv, "--out", str(tmp_path / "whole")]) == 0
+    out = tmp_path / "full"
+    monkeypatch.setattr(outputs, "open", FullDevice(0, only="per_scenario"), raising=False)
+    assert cli.main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"coopjax: error: no space left on the device of {out} (") and "Traceback" not in err
+    assert "nothing earlier was lost" in err and len(err.strip().splitlines()) == 1
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    assert json.loads((out / "manifest.json").read_text())["complete"] is False
+    monkeypatch.undo()
+    assert cli.main([*argv, "--resume", str(out)]) == 0
+    a, b = (json.loads((d / "montecarlo.json").read_text()) for d in (tmp_path / "whole", out))
+    assert a["cases"] == b["cases"] and a["paired"] == b["paired"]
+
+
 def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path):
     """The main job of two gain sets (Table I and σ = 500, the paper's controller), killed
     while it writes the second: the resume runs only that one and leaves the first as it
@@ -418,3 +441,10 @@ def test_a_second_writer_of_a_folder_is_refused_while_the_first_writes(tmp_path,
                         else [*command, "--out", str(out)]) == 2
     assert "another coopjax command is writing this folder now" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_a_checkpoint_that_is_no_regular_file_is_refused_before_it_is_read(tmp_path):
+    link = tmp_path / "progress.npz"
+    link.symlink_to("/dev/zero")
+    with pytest.raises(ValueError, match=r"--resume: .*progress.npz is not a checkpoint this package wrote"):
+        outputs.load_npz(link)
