@@ -160,6 +160,12 @@ def test_auto_takes_warp_for_float32_forward_runs_on_an_nvidia_gpu_only(monkeypa
     assert backends.resolve("auto", np.float64, resumed={"backend": "warp"}) == "warp"
     monkeypatch.undo()
     assert backends.nvidia_gpu_present() is False  # this CPU machine: auto is jax
+    import warp
+
+    assert backends.graph_mode("NONE") == warp.JaxCallableGraphMode.NONE and backends.graph_mode() is None
+    monkeypatch.setenv(backends.GRAPH_MODE_ENV, "EVERY_STEP")
+    with pytest.raises(ValueError, match=r"the Warp graph mode \(COOPJAX_WARP_GRAPH_MODE\) must be one of \['NONE'"):
+        backends.graph_mode()
     with pytest.raises(ValueError, match=r"backend \(--backend\) must be one of"):
         backends.resolve("auto", np.float32, resumed={"backend": "bullet"})
 
