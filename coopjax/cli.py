@@ -44,6 +44,7 @@ from coopjax import backends
 from coopjax import laws as Lw
 from coopjax import plugins
 from coopjax import precision
+from coopjax._start import INTERRUPTED  # noqa: F401  (as cli.INTERRUPTED)
 from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
 
@@ -97,6 +98,11 @@ def _backend_parent() -> argparse.ArgumentParser:
                              "float32 runs without gradients where warp-lang and an NVIDIA GPU are there, else jax; "
                              "a resumed run keeps its own)")
     return parent
+
+
+def _folder_lock(args):
+    """The write lock of the run folder --out or --resume names (`outputs.writer_lock`)."""
+    return outputs.writer_lock(args.resume or args.out, "--resume" if args.resume else "--out")
 
 
 def _backend(args, dtype, differentiable: bool = False) -> str:
@@ -183,7 +189,7 @@ def cmd_experiments(args) -> int:
     names = {Path(g).stem if g.endswith(".json") else g: g for g in args.gains or ()}
     gains = {name: experiments.named_gains(g, dtype) for name, g in names.items()} or None  # None: the default runs
     controllers = {name: _controller(args, g) for name, g in names.items()}
-    with outputs.writer_lock(args.resume or args.out, "--resume" if args.resume else "--out"):
+    with _folder_lock(args):
         job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype,
                                    progress=not args.quiet, gains=gains, resume=bool(args.resume), variant=variant,
                                    controllers=controllers, backend=backend)
@@ -206,11 +212,10 @@ def cmd_montecarlo(args) -> int:
           f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, allocation {variant.allocation}, "
           f"law {variant.law}, effort limits x{variant.effort_scale:g}, physics on {backend}, "
           f"on {devices.describe(devices.batch_mesh())}")
-    folder = args.resume or args.out
-    lock = (outputs.writer_lock(folder, "--resume" if args.resume else "--out") if not args.distributed
-            else contextlib.nullcontext())  # the hosts of a distributed run share the folder: host 0 writes
-    with lock:
-        summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype, folder,
+    # the hosts of a distributed run share the folder (host 0 writes): no lock between them
+    with _folder_lock(args) if not args.distributed else contextlib.nullcontext():
+        summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
+                                      args.resume or args.out,
                                       progress=not args.quiet, resume=bool(args.resume), ranges=args.ranges,
                                       delay_ticks=args.delay_ticks, variant=variant, backend=backend)
     if "files" not in summary:  # not the writing host
@@ -239,7 +244,7 @@ def cmd_tune(args) -> int:
     config = tune_config(args, dtype.name)
     out = Path(args.resume or args.out)
     print(f"machine: {devices.machine_description()}")
-    with outputs.writer_lock(out, "--resume" if args.resume else "--out"):
+    with _folder_lock(args):
         state = tuning.tune(config, out, resume=bool(args.resume), progress=not args.quiet,
                             time_budget_s=args.time_budget)
     print((out / "summary.md").read_text())
@@ -389,7 +394,7 @@ def cmd_bench(args) -> int:
 def cmd_profile(args) -> int:
     from coopjax import profile
 
-    devices.configure("float32" if args.f32 else "float64", cache=not args.no_cache)
+    dtype = devices.configure("float32" if args.f32 else "float64", cache=not args.no_cache)
     sizes = _integers(args.batch, "--batch")
     names = tuple(v for v in args.backends.split(",") if v)
     if not sizes or not names:
@@ -398,7 +403,7 @@ def cmd_profile(args) -> int:
         backends.check_backend(name, "--backends")
     if args.out:
         outputs.output_file(args.out)  # refused now, not after the run
-    rows = [profile.profile_tick(n, "float32" if args.f32 else "float64", name, repeats=args.repeats)
+    rows = [profile.profile_tick(n, dtype.name, name, repeats=args.repeats)
             for name in names for n in sizes]
     report = {"machine": devices.machine_description(), "matmul_precision": precision.MATMUL_PRECISION, "rows": rows}
     print(f"{report['machine']}\n\n{profile.table(rows)}")
@@ -686,8 +691,6 @@ def main(argv=None) -> int:
         _exit_interrupted()
 
 
-#: Exit status of a run stopped by Ctrl-C (128 + SIGINT, as a shell reports it).
-INTERRUPTED = 128 + signal.SIGINT
 #: What a command has finished writing, whole (what an interrupt after it says is kept).
 FINISHED: list[str] = []
 #: Seconds a Ctrl-C may take to reach `main` before the process ends without it.

@@ -251,7 +251,7 @@ def allocation_maps(config: ControllerConfig, terms: ModelTerms, meas: Measureme
         raise ValueError(f"the {config.allocation} allocation needs torque_limit, the effort limits τ_max (N,)")
     try:
         maps = allocation.maps(config, terms, meas, torque_limit)
-    except (ValueError, TypeError, IndexError, KeyError, AttributeError, NotImplementedError, ArithmeticError) as err:
+    except USER_CODE_ERRORS as err:
         raise _user_error(allocation, "allocation", "maps", f"raised {type(err).__name__}: {err}") from err
     if not isinstance(maps, AllocationMaps):
         raise _user_error(allocation, "allocation", "maps", f"returned {type(maps).__name__}, not AllocationMaps")
@@ -380,9 +380,9 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     chi = step("weight", (), law.weight, inputs)
     h = chi * regressor(terms, model, meas.human_jacobian, step("adaptation_error", e_p.shape, law.adaptation_error,
                                                                  inputs), terms.human_ok)
-    d_dot, k_dot = step("rates", (state.d_hat.shape, state.k_hat.shape), law.rates, inputs, h)
+    d_dot, k_dot = step("rates", [state.d_hat.shape, state.k_hat.shape], law.rates, inputs, h)
     dt, adapt = config.dt, jnp.asarray(adaptive)
-    d_next, k_next = step("constrain", (state.d_hat.shape, state.k_hat.shape), law.constrain, inputs,
+    d_next, k_next = step("constrain", [state.d_hat.shape, state.k_hat.shape], law.constrain, inputs,
                           state.d_hat + dt * d_dot, state.k_hat + dt * k_dot)
     new = ControllerState(
         e_int=state.e_int + dt * (chi * e_p),
@@ -421,24 +421,29 @@ def _user_error(plugin, kind: str, step: str, what: str) -> ValueError:
     return ValueError(f"{kind} {plugin.name!r} ({_source(plugin)}): its {step} {what}")
 
 
+#: What a user's law or allocation may raise while the tick is traced, reported as its own.
+USER_CODE_ERRORS = (ValueError, TypeError, IndexError, KeyError, AttributeError, NotImplementedError, ArithmeticError)
+
+
 def _law_step(law, step: str, shapes, fn, *args):
     """``fn(*args)``, one step of the law's code, with its failure reported as the law's own
-    (naming the law, its file and the step) and its result's shapes checked (`shapes`: one
-    shape, a tuple of shapes for a pair, or None) while the tick is traced."""
+    (naming the law, its file and the step) and its result's shapes checked while the tick is
+    traced.  shapes: the result's shape, a list of shapes for a tuple of results, or None."""
     try:
         out = fn(*args)
-    except (ValueError, TypeError, IndexError, KeyError, AttributeError, ZeroDivisionError, NotImplementedError,
-            ArithmeticError) as err:
+    except USER_CODE_ERRORS as err:
         raise _user_error(law, "adaptive law", step, f"raised {type(err).__name__}: {err}") from err
     if shapes is None:
         return out
-    pair = isinstance(shapes, tuple) and bool(shapes) and isinstance(shapes[0], tuple)
-    got = tuple(jnp.shape(o) for o in out) if pair and isinstance(out, (tuple, list)) else (
-        None if pair else jnp.shape(out))
-    if got != (tuple(tuple(s) for s in shapes) if pair else tuple(shapes)):
-        want = " and ".join(str(tuple(s)) for s in shapes) if pair else str(tuple(shapes))
-        raise _user_error(law, "adaptive law", step, f"returned shape(s) {got if got is not None else type(out).__name__}"
-                                                     f"; the tick needs {want}")
+    if isinstance(shapes, list):
+        want = tuple(tuple(s) for s in shapes)
+        got = tuple(jnp.shape(o) for o in out) if isinstance(out, (tuple, list)) else type(out).__name__
+        need = " and ".join(map(str, want))
+    else:
+        want, got = tuple(shapes), jnp.shape(out)
+        need = str(want)
+    if got != want:
+        raise _user_error(law, "adaptive law", step, f"returned shape(s) {got}; the tick needs {need}")
     return out
 
 

@@ -247,6 +247,11 @@ MAX_LOAD_INERTIA_KG_M2 = 5.0
 RATED_PEAK_TORQUE_NM = (20.0, 38.0, 20.0, 2.5, 2.5, 2.5)
 
 
+def rated_torques(n_arms: int) -> np.ndarray:
+    """(6 n,) the rated peak torques of n HEBI A-2085-06 arms, arm after arm (N m)."""
+    return np.tile(RATED_PEAK_TORQUE_NM, n_arms)
+
+
 def _check_physics(constants: dict, n_arms: int) -> None:
     """The load and the effort limits inside what the arms can be (`MAX_LOAD_MASS_KG`,
     `MAX_LOAD_INERTIA_KG_M2`, principal moments that satisfy the triangle inequality, no
@@ -259,7 +264,7 @@ def _check_physics(constants: dict, n_arms: int) -> None:
         raise ExportError(f"{CONSTANTS}: inertia {moments.tolist()} kg m^2 is no rigid body's principal moments of at "
                           f"most {MAX_LOAD_INERTIA_KG_M2:g} kg m^2 (each below the sum of the other two)")
     limit = np.asarray(constants["torque_limit"], dtype=float).reshape(-1)
-    rated = np.tile(RATED_PEAK_TORQUE_NM, n_arms)
+    rated = rated_torques(n_arms)
     if limit.shape != rated.shape:
         raise ExportError(f"{CONSTANTS}: torque_limit has {limit.size} joints; the arms' rated torques are known for "
                           f"{n_arms} HEBI A-2085-06 arms of {len(RATED_PEAK_TORQUE_NM)} joints ({rated.size})")
@@ -582,7 +587,14 @@ def _check_parameters(values: dict, manifest: dict) -> None:
             value = np.asarray(np.nan)
         if not (np.all(np.isfinite(value)) and np.all(value > 0)):
             raise ExportError(f"{CONSTANTS}: {name} must be positive and finite, got {value.tolist()}")
-    _check_physics(constants, int(manifest["sizes"]["n_arms"]))
+    n_arms = int(manifest["sizes"]["n_arms"])
+    _check_physics(constants, n_arms)
+    effort = manifest["settings"].get("effort_scale")
+    if effort is not None:  # the scale the settings record must be the one the limits were built with
+        scaled, limit = rated_torques(n_arms) * float(effort), np.asarray(constants["torque_limit"], dtype=float)
+        if limit.shape != scaled.shape or not np.allclose(limit, scaled, rtol=1e-9, atol=0.0):
+            raise ExportError(f"{MANIFEST}: settings.effort_scale {effort!r} says effort limits of "
+                              f"{scaled[:6].tolist()}... N m; {CONSTANTS} holds {limit[:6].tolist()}...")
 
 
 def _parameter_vector(folder: Path, layout: tuple[Field, ...], manifest: dict) -> np.ndarray:
@@ -686,13 +698,6 @@ def load(folder, key: bytes | str | Path | None = None) -> Controller:
     if exported.fun_name != program_name(program_fixes(manifest)):
         raise ExportError(f"{folder / MANIFEST}: its settings, period or layout are not those {PROGRAM} was exported "
                           f"with (it carries {exported.fun_name!r}); export again")
-    effort = manifest["settings"].get("effort_scale")
-    if effort is not None:
-        rated = np.tile(RATED_PEAK_TORQUE_NM, int(manifest["sizes"]["n_arms"])) * float(effort)
-        limit = unflatten(parameters, layouts["parameters"])["constants"]["torque_limit"]
-        if np.shape(limit) != rated.shape or not np.allclose(limit, rated, rtol=1e-9, atol=0.0):
-            raise ExportError(f"{folder / MANIFEST}: settings.effort_scale {effort!r} says effort limits of "
-                              f"{rated[:6].tolist()}... N m; {CONSTANTS} holds {np.asarray(limit)[:6].tolist()}...")
     controller = Controller(folder, manifest, layouts, exported, parameters)
     controller.signed = signed
     return controller

@@ -22,6 +22,7 @@ library's tick computes (tested to 1e-12) and the hashes guard what it runs with
 from __future__ import annotations
 
 import dataclasses
+import errno
 import os
 import platform
 import shutil
@@ -261,7 +262,7 @@ def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | 
         except BaseException as err:
             shutil.rmtree(folder, ignore_errors=True)  # no half-written sibling is left
             if isinstance(err, outputs.NoSpace):
-                raise outputs.no_space(OSError(28, "No space left on device"), target.parent,
+                raise outputs.no_space(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), target.parent,
                                        len(serialized) + 2**16) from None
             raise
         if not force and target.exists() and any(target.iterdir()):  # the claim, checked again at the swap
@@ -302,7 +303,7 @@ def _write_folder(folder: Path, serialized: bytes, exported, program, config, fi
         "platforms": list(exported.platforms),
         "calling_convention_version": exported.calling_convention_version,
         "dtype": "float64",
-        "matmul_precision": ",".join(sorted(set(precision.dot_precisions(exported.mlir_module())))) or "none",
+        "matmul_precision": precision.module_precision(exported.mlir_module()),
         "batch": 1,
         **fixes,
         "gains_sha256": deploy.sha256(folder / deploy.GAINS),

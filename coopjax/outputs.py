@@ -11,11 +11,14 @@ floats (a statistic over no bounded scenario) into ``null``: the files stay JSON
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import math
 import os
 import re
+import shutil
+import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -120,9 +123,6 @@ class NoSpace(ValueError):
 def no_space(err: OSError, where, needs: int | None = None) -> NoSpace:
     """The one-line error of a full device at `where`: the folder, the space free there and,
     where known, what the write needed."""
-    import errno
-    import shutil
-
     folder = Path(where)
     folder = folder if folder.is_dir() else folder.parent
     try:
@@ -137,8 +137,6 @@ def no_space(err: OSError, where, needs: int | None = None) -> NoSpace:
 
 def is_no_space(err: BaseException) -> bool:
     """Whether `err` is a full device or quota."""
-    import errno
-
     return isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT)
 
 
@@ -176,7 +174,7 @@ def atomic_write(path, write: Callable[[io.IOBase], None], binary: bool = True, 
             write(f)
     except NoSpace as err:
         if needs:
-            raise no_space(OSError(28, "No space left on device"), path, needs) from None
+            raise no_space(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), path, needs) from None
         raise err from None
     return Path(path)
 
@@ -206,17 +204,12 @@ def load_npz(path) -> dict:
     """Every array of an ``.npz`` (a checkpoint) as a dict; a file that is not a regular file
     under `MAX_CHECKPOINT_BYTES`, or cannot be read as an npz, is refused, naming it
     (``--resume``)."""
-    import stat
-
     try:
-        info = Path(path).stat()
-    except OSError as err:
-        raise ValueError(f"--resume: {path} cannot be read: {err.strerror or err}") from None
-    if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_CHECKPOINT_BYTES:
-        raise ValueError(f"--resume: {path} is not a checkpoint this package wrote (not a regular file, or over "
-                         f"{MAX_CHECKPOINT_BYTES:,} bytes)")
+        data = read_input_bytes(path, "a checkpoint", limit=MAX_CHECKPOINT_BYTES)
+    except ValueError as err:
+        raise ValueError(f"--resume: {path} is not a checkpoint this package wrote: {err}") from None
     try:
-        with np.load(path) as z:
+        with np.load(io.BytesIO(data)) as z:
             return {k: z[k] for k in z.files}
     except Exception as err:  # noqa: BLE001 (a zip or npy error: the file is unusable)
         raise ValueError(f"--resume: {path} is corrupt or incomplete ({type(err).__name__}: {err})") from err
@@ -294,8 +287,6 @@ def read_input_bytes(path, what: str = "", limit: int = MAX_INPUT_BYTES) -> byte
         raise ValueError(f"{path} does not exist{suffix}") from None
     except OSError as err:
         raise ValueError(f"{path} cannot be read: {err.strerror or err}{suffix}") from None
-    import stat
-
     if stat.S_ISDIR(info.st_mode):
         raise ValueError(f"{path} is a folder; a file was expected{suffix}")
     if not stat.S_ISREG(info.st_mode):
@@ -410,13 +401,14 @@ def claim_run_folder(folder, command: str, settings: dict, resume: bool, flag: s
     parts done, so a kill right after the resume loses none of them.  Writes the manifest
     marked incomplete.  `settings` (JSON-able) identify the run."""
     path = Path(folder)
-    old = read_manifest(path, "--resume" if resume else flag)
+    flag = "--resume" if resume else flag
+    old = read_manifest(path, flag)
     if resume and old is None:
         raise ValueError(f"--resume {folder}: no run there ({MANIFEST} is missing)")
-    refuse_foreign(path, old, command, "--resume" if resume else flag, settings)
+    refuse_foreign(path, old, command, flag, settings)
     if old is not None:
-        refuse_other_version(path, old, "--resume" if resume else flag)
-    folder = output_dir(path, "--resume" if resume else flag)
+        refuse_other_version(path, old, flag)
+    folder = output_dir(path, flag)
     remove_temporaries(folder)
     if old is not None and not resume and not old.get("complete"):
         raise ValueError(f"{flag} {folder} holds an incomplete run of these settings: pass --resume {folder} "

@@ -70,12 +70,16 @@ def dot_precisions(stablehlo: str) -> list[str]:
     return out
 
 
+def module_precision(stablehlo: str) -> str:
+    """The one precision of every matrix product of a program's StableHLO text: "HIGHEST" when
+    they all carry it, else the distinct ones found, comma-separated ("none" for a program
+    without products)."""
+    return ",".join(sorted(set(dot_precisions(stablehlo)))) or "none"
+
+
 def lowered_precision(lowered) -> str:
-    """The one precision of every matrix product of a lowered program (``jax.jit(f).lower(...)``):
-    "HIGHEST" when they all carry it, else the distinct ones found, comma-separated ("none"
-    for a program without products)."""
-    found = sorted(set(dot_precisions(lowered.as_text())))
-    return ",".join(found) if found else "none"
+    """`module_precision` of a lowered program (``jax.jit(f).lower(...)``)."""
+    return module_precision(lowered.as_text())
 
 
 def record(dtype) -> dict:
