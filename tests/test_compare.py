@@ -1,7 +1,7 @@
 """`coopjax compare` (the tuning study's table): the rows are the Monte Carlo folders'
 numbers, entries of other people are refused, the cost figure is drawn from the runs.
-Reads the committed CPU tuning run (tuning/cpu_first) and its held-out Monte Carlo folders;
-no compile."""
+Reads a CPU tuning run and its held-out Monte Carlo folders kept as a fixture
+(tests/reference/compare: the run's gains and history, the two folders' reports); no compile."""
 
 from __future__ import annotations
 
@@ -16,13 +16,13 @@ from coopjax import gains as Gn
 from coopjax.cli import main
 from coopjax.plots import coincident_points
 
-RUN = Path(__file__).resolve().parent.parent / "tuning" / "cpu_first"
+RUN = Path(__file__).resolve().parent / "reference" / "compare"
 
 
 @pytest.fixture(autouse=True)
 def _in_the_repository(monkeypatch):
     """montecarlo.json names a gains file as the command was given it (relative to the root)."""
-    monkeypatch.chdir(RUN.parent.parent)
+    monkeypatch.chdir(RUN.parent.parent.parent)
 
 
 def test_the_table_holds_each_folders_numbers_and_the_tuners_costs(tmp_path):

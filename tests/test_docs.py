@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 #: Top-level folders of the repository: a backticked name that starts with one is a path here.
-TOP = ("docs/", "tuning/", "scenes/", "notebooks/", "tests/", "coopjax/", ".ci/")
+TOP = ("docs/", "studies/", "scenes/", "notebooks/", "tests/", "coopjax/", ".ci/")
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 CODE = re.compile(r"`([^`\s]+)`")
 
@@ -56,13 +56,13 @@ def test_the_readme_is_a_front_door():
 
 def test_the_checks_catch_a_missing_path_and_a_broken_link():
     """The checkers themselves: a named path that is not here is found, a placeholder is not."""
-    assert _named_paths("run `docs/nowhere.md` or `tuning/gpu_study.sh`, into `docs/<name>/` or `runs/x`") == [
-        "docs/nowhere.md", "tuning/gpu_study.sh"]
+    assert _named_paths("run `docs/nowhere.md` or `studies/gpu/session.sh`, into `docs/<name>/` or `runs/x`") == [
+        "docs/nowhere.md", "studies/gpu/session.sh"]
     assert LINK.findall("[a](saturation.md) and [b](https://example.org)") == ["saturation.md", "https://example.org"]
 
 
 #: What a user reads: the README, the docs, the studies' pages and the notebooks.
-USER_TEXT = PAGES + sorted((ROOT / "docs" / "results").rglob("*.md")) + sorted((ROOT / "tuning").rglob("*.md")) \
+USER_TEXT = PAGES + sorted((ROOT / "docs" / "results").rglob("*.md")) + sorted((ROOT / "studies").rglob("README.md")) \
     + NOTEBOOKS
 ISSUE_NUMBER = re.compile(r"\bissues? ?#?\d+|#\d{2,}\b", re.IGNORECASE)
 

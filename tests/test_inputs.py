@@ -76,16 +76,39 @@ def test_hostile_gains_files_are_refused_naming_the_file_and_the_field(tmp_path,
 
 
 def test_every_committed_gain_set_is_inside_the_physical_bounds():
-    """The fastest error pole of every shipped and every tuned set here is below the sampling
-    rate of the 100 Hz loop (the bound `gains.check_error_poles` applies), so the bound
-    refuses no set that ran."""
+    """The fastest error pole of every shipped set, the set each shipped one came from and the
+    tuned set of the test fixtures is below the sampling rate of the 100 Hz loop (the bound
+    `gains.check_error_poles` applies), so the bound refuses no set that ran."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent
-    files = sorted(root.glob("coopjax/gainsets/*.json")) + sorted(root.glob("tuning/**/gains.json"))
-    assert len(files) > 20
+    files = sorted(root.glob("coopjax/gainsets/**/*.json")) + sorted(root.glob("tests/reference/**/gains.json"))
+    files = [f for f in files if f.name != "config.json"]
+    assert len(files) >= 3
     for path in files:
         gains.load_gains(path, n_arms=2)
+
+
+def test_every_shipped_gain_set_keeps_the_run_that_made_it():
+    """Beside each shipped set, its provenance: the tuning run's configuration (readable as a
+    `TuneConfig`, the run's own allocation), its history and the set it found, whose gains the
+    shipped file holds number for number."""
+    from pathlib import Path
+
+    from coopjax import tuning
+
+    shipped = sorted((Path(gains.__file__).parent / "gainsets").glob("*.json"))
+    assert [p.stem for p in shipped] == sorted(experiments.SHIPPED_GAINS)
+    for path in shipped:
+        run = path.with_suffix("")
+        config = tuning.TuneConfig.from_json(json.loads((run / "config.json").read_text()))
+        history = (run / "history.csv").read_text().splitlines()
+        assert history[0].startswith("step,loss") and len(history) > 2
+        made, kept = json.loads((run / "gains.json").read_text()), json.loads(path.read_text())
+        assert config.variant.allocation == made["controller"]["allocation"] == kept["controller"]["allocation"]
+        assert {k: made[k] for k in kept if k in made and k != "controller"} == \
+            {k: kept[k] for k in kept if k in made and k != "controller"}
+        assert (run / "README.md").read_text().startswith(f"# Provenance of `{path.stem}`")
 
 
 def test_loop_counts_accept_numpy_integers_and_refuse_the_rest():
