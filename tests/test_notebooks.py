@@ -10,10 +10,17 @@ in this worker from its memory instead of tracing them again and loading them fr
 compile cache in a new process: the tuning notebook took 30 s after its group's tests
 against 153 s in a kernel process of its own from a warm cache (2-core CPU).  They run last
 in their groups (conftest).  Every kernel shares the suite's persistent compile cache
-(COOPJAX_JAX_CACHE, conftest)."""
+(COOPJAX_JAX_CACHE, conftest).
+
+The notebooks are committed with their outputs (`python notebooks/execute.py` makes them and
+stamps each with the hash of its code cells); the runs here start from a copy with the
+outputs cleared.  Two fast tests read the committed files: a notebook whose code changed after
+its outputs were made fails, naming the command that regenerates them, and so does one whose
+outputs were stripped."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -29,9 +36,25 @@ CELL_TIMEOUT = 1500
 
 
 def _read(name: str):
-    book = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
-    assert all(not c.get("outputs") for c in book.cells if c.cell_type == "code"), "commit notebooks stripped"
+    """The committed notebook, with its outputs."""
+    return nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+
+
+def _cleared(name: str):
+    """The committed notebook with its outputs and execution counts cleared, to run."""
+    book = _read(name)
+    for cell in book.cells:
+        if cell.cell_type == "code":
+            cell.outputs, cell.execution_count = [], None
     return book
+
+
+def _execute_script():
+    """notebooks/execute.py as a module: the one `code_sha256` that stamps and checks."""
+    spec = importlib.util.spec_from_file_location("notebooks_execute", NOTEBOOKS / "execute.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _execute_in_own_process(book) -> None:
@@ -91,7 +114,7 @@ def _execute_in_this_process(book, monkeypatch) -> None:
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_runs_top_to_bottom_and_draws(name, monkeypatch):
     assert os.environ.get("COOPJAX_JAX_CACHE")  # the suite's cache, which a kernel inherits (conftest)
-    book = _read(name)
+    book = _cleared(name)
     if name in OWN_PROCESS:
         _execute_in_own_process(book)
     else:
@@ -110,3 +133,37 @@ def test_every_notebook_imports_coopjax_first():
         first = next(c for c in _read(name).cells if c.cell_type == "code")
         code = [line for line in first.source.splitlines() if line.strip() and not line.lstrip().startswith("#")]
         assert code[0].split("#")[0].strip() == "import coopjax", (name, code[0])
+
+
+def test_the_script_names_the_notebooks_here():
+    assert _execute_script().NAMES == NAMES
+    assert sorted(p.stem for p in NOTEBOOKS.glob("*.ipynb")) == sorted(NAMES)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_committed_outputs_come_from_the_committed_code(name):
+    """The code cells hash to the stamp written when the outputs were made: a code change
+    without regenerated outputs fails (markdown edits do not count)."""
+    book = _read(name)
+    stamp = book.metadata.get("coopjax", {}).get("code_sha256")
+    fix = f"regenerate its outputs: python notebooks/execute.py {name}"
+    assert stamp, f"{name}.ipynb carries no stamp of the code its outputs came from; {fix}"
+    assert stamp == _execute_script().code_sha256(book), \
+        f"{name}.ipynb: its code cells changed after its outputs were made; {fix}"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_committed_outputs_are_there(name):
+    """Every code cell that printed or drew something when the outputs were made (the stamp
+    lists them) has its outputs committed, with no error among them, and the notebook
+    carries a figure: a stripped notebook fails."""
+    book = _read(name)
+    fix = f"regenerate its outputs: python notebooks/execute.py {name}"
+    code = {c.id: c for c in book.cells if c.cell_type == "code"}
+    listed = book.metadata.get("coopjax", {}).get("cells_with_outputs")
+    assert listed, f"{name}.ipynb lists no cell with outputs; {fix}"
+    missing = [i for i in listed if i not in code or not code[i].outputs]
+    assert not missing, f"{name}.ipynb: code cells {missing} have no outputs committed; {fix}"
+    outputs = [o for c in code.values() for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"], f"{name}.ipynb has an error output; {fix}"
+    assert [o for o in outputs if "image/png" in o.get("data", {})], f"{name}.ipynb holds no figure; {fix}"
