@@ -24,7 +24,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from coopjax import gains as Gn
+import coopjax.gains
 from coopjax.controller import ControllerState, Measurements, References, initial_state
 from coopjax.load_model import G0
 from coopjax.rollout import LoopConfig
@@ -89,17 +89,17 @@ def torque_weighted_wrench(jac, grasp, u_load, u_robot, torque_limit):
 
 def scheduled_gains(g: dict, ratio: float, dt: float) -> dict:
     """`coopjax.laws.schedule.scheduled_gains` (S1, S2) in NumPy on the dict of `_np(gains)`."""
-    sched, j = g["schedule"], Gn.N_HUMAN_JOINTS
+    sched, j = g["schedule"], coopjax.gains.N_HUMAN_JOINTS
     n = sched.shape[-1]
-    u = min(max(ratio, 0.0), Gn.SCHEDULE_R_MAX) * (n - 1) / Gn.SCHEDULE_R_MAX
+    u = min(max(ratio, 0.0), coopjax.gains.SCHEDULE_R_MAX) * (n - 1) / coopjax.gains.SCHEDULE_R_MAX
     b = min(int(np.floor(u)), n - 2)
     t = min(max(u - b, 0.0), 1.0)
     w = sched[:, b] + (sched[:, b + 1] - sched[:, b]) * t * t * (3.0 - 2.0 * t)
     sigma = float(g["sigma"]) * np.exp(w[0])
 
     def rate(gamma, offset):
-        rho0 = gamma * float(g["sigma"]) * dt / Gn.EULER_BOUND
-        return Gn.EULER_BOUND / (1.0 + np.exp(-(np.log(rho0 / (1.0 - rho0)) + offset))) / (sigma * dt)
+        rho0 = gamma * float(g["sigma"]) * dt / coopjax.gains.EULER_BOUND
+        return coopjax.gains.EULER_BOUND / (1.0 + np.exp(-(np.log(rho0 / (1.0 - rho0)) + offset))) / (sigma * dt)
 
     return {**g, "sigma": sigma, "gamma_d": rate(g["gamma_d"], w[1:1 + j]), "gamma_k": rate(g["gamma_k"], w[1 + j:])}
 

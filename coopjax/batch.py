@@ -38,7 +38,7 @@ from coopjax import devices
 from coopjax.plant import Plant
 from coopjax import precision
 from coopjax import references
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import Gains
 from coopjax.references import ReferenceTrajectory
@@ -84,7 +84,7 @@ class Setup:
     """
 
     plant: Plant
-    config: RO.LoopConfig
+    config: rollout.LoopConfig
     reference: ReferenceTrajectory
     gains: Gains
     dtype: np.dtype
@@ -100,11 +100,11 @@ class Study:
     """
 
     plant: Plant
-    config: RO.LoopConfig
+    config: rollout.LoopConfig
     reference: ReferenceTrajectory
     gains: Gains
     dtype: np.dtype
-    scenarios: RO.Scenario
+    scenarios: rollout.Scenario
     labels: tuple[Hashable, ...]
 
     def __post_init__(self):
@@ -114,7 +114,7 @@ class Study:
                              f"got {sorted(sizes)}")
 
     @classmethod
-    def of(cls, setup: Setup, scenarios: RO.Scenario, labels) -> Study:
+    def of(cls, setup: Setup, scenarios: rollout.Scenario, labels) -> Study:
         return cls(**{f.name: getattr(setup, f.name) for f in dataclasses.fields(Setup)}, scenarios=scenarios,
                    labels=tuple(labels))
 
@@ -123,12 +123,12 @@ class Study:
         return len(self.labels)
 
 
-def stack(scenarios) -> RO.Scenario:
+def stack(scenarios) -> rollout.Scenario:
     """Stack single scenarios into one batched `Scenario` (leading axis = batch)."""
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *scenarios)
 
 
-def concatenate(batches) -> RO.Scenario:
+def concatenate(batches) -> rollout.Scenario:
     """Concatenate batched scenarios along the batch axis."""
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *batches)
 
@@ -150,7 +150,7 @@ class ChunkProgram:
     plant: Plant
     mesh: Mesh
 
-    def __call__(self, gains, scenarios, reference, loops, ticks) -> tuple[RO.LoopState, RO.TickRecord]:
+    def __call__(self, gains, scenarios, reference, loops, ticks) -> tuple[rollout.LoopState, rollout.TickRecord]:
         return self.step(self.plant, gains, scenarios, reference, loops, ticks)
 
     def lower(self, gains, scenarios, reference, loops, ticks):
@@ -164,14 +164,15 @@ class ChunkProgram:
 
 
 @functools.lru_cache(maxsize=None)
-def _chunk_step(config: RO.LoopConfig, mesh: Mesh, donate: bool) -> Callable:
+def _chunk_step(config: rollout.LoopConfig, mesh: Mesh, donate: bool) -> Callable:
     """The jitted step of one loop config and mesh, shared by every `chunk_program` of those
     settings: the plant, gains, scenarios, reference, loops and ticks are its arguments, so a
     second study of the same shapes reuses the program without tracing it again."""
     batch, whole = devices.batch_sharding(mesh), devices.replicated(mesh)
 
     def run(plant, gains, scenarios, reference, loops, ticks):
-        return jax.vmap(lambda sc, lp: RO.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios, loops)
+        return jax.vmap(lambda sc, lp: rollout.advance(plant, config, gains, sc, reference, lp, ticks))(scenarios,
+                                                                                                         loops)
     return precision.jit(run, in_shardings=(whole, whole, batch, whole, batch, whole), out_shardings=batch,
                    donate_argnums=(4,) if donate else ())
 
@@ -194,9 +195,10 @@ def program_reference(reference: ReferenceTrajectory) -> ReferenceTrajectory:
     return references.held(reference, -(-reference.n_ticks // REFERENCE_BLOCK) * REFERENCE_BLOCK)
 
 
-def initial_loops(study: Study) -> RO.LoopState:
+def initial_loops(study: Study) -> rollout.LoopState:
     """(B, ...) `LoopState`s of the study's scenarios (NumPy, on the host)."""
-    init = precision.jit(jax.vmap(lambda sc: RO.initial_loop_state(study.plant, study.config, sc, study.reference.n_ticks)))
+    init = precision.jit(jax.vmap(lambda sc: rollout.initial_loop_state(study.plant, study.config, sc,
+                                                                        study.reference.n_ticks)))
     return jax.tree_util.tree_map(np.asarray, init(study.scenarios))
 
 
@@ -220,7 +222,7 @@ def batch_groups(size: int, mesh: Mesh, cpu_group: int = CPU_GROUP) -> tuple[lis
 
 
 def placed_batch(study: Study, mesh: Mesh, rows: range | None = None, per: int | None = None,
-                 loops: RO.LoopState | None = None) -> tuple[RO.Scenario, RO.LoopState]:
+                 loops: rollout.LoopState | None = None) -> tuple[rollout.Scenario, rollout.LoopState]:
     """The scenarios and initial `LoopState`s of `rows` (default: all) of a study, padded to
     `per` (default: the next multiple of the device count) and split over `mesh`.
     `loops`: the study's `initial_loops`, if already computed."""
@@ -243,8 +245,8 @@ class Chunk:
     rows: range
     first: int
     end: int
-    records: RO.TickRecord
-    loops: RO.LoopState
+    records: rollout.TickRecord
+    loops: rollout.LoopState
 
 
 def stream(study: Study, program: ChunkProgram, n_ticks: int, progress: bool = True, desc: str = "closed loop",
@@ -325,7 +327,7 @@ class RunningSums:
 def collect(study: Study, program: ChunkProgram | None = None, reduce: Callable | None = None,
             combine: Callable = concat_ticks, n_ticks: int | None = None, progress: bool = True,
             desc: str = "closed loop", cpu_group: int = CPU_GROUP, start: Progress | None = None,
-            on_chunk: Callable[[Progress], None] | None = None) -> tuple[Any, RO.LoopState]:
+            on_chunk: Callable[[Progress], None] | None = None) -> tuple[Any, rollout.LoopState]:
     """Run the study chunk by chunk and fold what each chunk leaves.
 
     reduce(records, t) -> part: applied to each chunk on the devices (records: the padded
@@ -363,10 +365,10 @@ def collect(study: Study, program: ChunkProgram | None = None, reduce: Callable 
 
 
 def run_study(study: Study, progress: bool = True, max_ticks: int | None = None, program: ChunkProgram | None = None,
-              cpu_group: int = CPU_GROUP) -> RO.Trajectory:
+              cpu_group: int = CPU_GROUP) -> rollout.Trajectory:
     """Every record of the study's first `max_ticks` ticks (default: all), as one batched
     `Trajectory` of NumPy arrays, leaves (B, T, ...)."""
     records, final = collect(study, program, n_ticks=max_ticks, progress=progress, cpu_group=cpu_group)
     n = records.x.shape[1]
     t = np.broadcast_to(np.asarray(study.reference.t)[:n], (study.size, n))
-    return RO.trajectory(t, final, records)
+    return rollout.trajectory(t, final, records)

@@ -41,12 +41,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from coopjax import backends as BK
-from coopjax import baseline as BL
-from coopjax import batch as B
+import coopjax.backends
+from coopjax import baseline
+import coopjax.batch
 from coopjax import devices
 from coopjax import experiments
-from coopjax import montecarlo as MC
+from coopjax import montecarlo
 from coopjax import outputs
 from coopjax import plant
 from coopjax import precision
@@ -104,20 +104,21 @@ def _compile_all(lowered: dict, parallel: int) -> dict:
         return dict(pool.map(one, lowered.items()))
 
 
-def _chunk_inputs(setup: B.Setup, n: int, ticks: int, seed: int = 0, variant: experiments.Variant | None = None,
-                  donate: bool = False):
+def _chunk_inputs(setup: coopjax.batch.Setup, n: int, ticks: int, seed: int = 0,
+                  variant: experiments.Variant | None = None, donate: bool = False):
     """The forward chunk program of n sampled people (adaptive laws on, σ = 500, the
     remedies' numbers of `variant`; the loop states donated with `donate`), its placed
     arguments (gains, scenarios, reference, loop states) and the first chunk's ticks, and
     the mesh."""
-    study = B.Study.of(setup, MC.sample_scenarios(seed, n, dtype=setup.dtype), (("sampled", True),) * n)
+    study = coopjax.batch.Study.of(setup, montecarlo.sample_scenarios(seed, n, dtype=setup.dtype),
+                                   (("sampled", True),) * n)
     mesh = devices.batch_mesh()
-    scenarios, loops = B.placed_batch(study, mesh)
+    scenarios, loops = coopjax.batch.placed_batch(study, mesh)
     gains = (variant or experiments.Variant()).apply(experiments.gain_sets(setup.dtype)["sigma_500"])
-    args = (devices.replicate(gains, mesh), scenarios, devices.replicate(B.program_reference(study.reference), mesh),
-            loops)
+    args = (devices.replicate(gains, mesh), scenarios,
+            devices.replicate(coopjax.batch.program_reference(study.reference), mesh), loops)
     ticks0 = devices.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
-    return B.chunk_program(study, mesh, donate=donate), args, ticks0, mesh
+    return coopjax.batch.chunk_program(study, mesh, donate=donate), args, ticks0, mesh
 
 
 def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None,
@@ -183,7 +184,7 @@ def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = N
     engine = tuning.Engine(setup, space, Objective(), mode=mode)
     ticks = min(grad_ticks, setup.reference.n_ticks)
     chunk = min(engine.chunk_ticks, ticks)
-    people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
+    people = montecarlo.sample_scenarios(0, batch, dtype=setup.dtype)
     theta = space.initial()
     out = {"mode": mode, "batch": batch, "ticks": ticks, "simulated_s": ticks * dt,
            "dtype": setup.dtype.name, "chunk_ticks": chunk, "tuned_numbers": space.size,
@@ -244,8 +245,8 @@ def baseline_rate(scenarios: int, ticks: int, seed: int = 0, variant: experiment
     # the process's precision; NumPy computes in float64
     setup = experiments.paper_setup(experiments.DURATION, variant=variant)
     gains = variant.apply(experiments.gain_sets(setup.dtype)["sigma_500"])
-    people = MC.sample_scenarios(seed, scenarios, dtype=setup.dtype)
-    loop = BL.CLoop(setup.config, effort_scale=variant.effort_scale)
+    people = montecarlo.sample_scenarios(seed, scenarios, dtype=setup.dtype)
+    loop = baseline.CLoop(setup.config, effort_scale=variant.effort_scale)
     pinned = hasattr(os, "sched_setaffinity")
     if pinned:
         cores = os.sched_getaffinity(0)
@@ -274,7 +275,7 @@ def plant_speed(steps: int = 1000, repeat: int = 3, timestep: float = scene.DEFA
         raise ValueError(f"--steps and --repeat must be >= 1, got {steps} and {repeat}")
     if not (np.isfinite(timestep) and timestep > 0):
         raise ValueError(f"timestep (--timestep) must be a positive number of seconds, got {timestep}")
-    dtype = B.float_dtype(dtype)
+    dtype = coopjax.batch.float_dtype(dtype)
     pl = plant.make_plant(timestep=timestep)
     s0 = plant.initial_state(pl)
     cmd = plant.initial_human_command(pl)
@@ -356,9 +357,9 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
         if d not in ("float32", "float64"):
             raise ValueError(f"dtypes must be float32 and/or float64, got {d!r}")
     if not backends:
-        raise ValueError(f"backends (--backends) must name at least one of {list(BK.BACKENDS)}")
+        raise ValueError(f"backends (--backends) must name at least one of {list(coopjax.backends.BACKENDS)}")
     for b in backends:
-        BK.check_backend(b, "--backends")
+        coopjax.backends.check_backend(b, "--backends")
     if any(n < 1 for n in sizes):
         raise ValueError(f"batch sizes must be >= 1, got {sizes}")
     unknown = [m for m in grad_modes if m not in tuning.MODES]

@@ -39,9 +39,9 @@ import mujoco
 import numpy as np
 
 from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tuning
-from coopjax import allocations as Al
+from coopjax import allocations
 from coopjax import backends
-from coopjax import laws as Lw
+from coopjax import laws
 from coopjax import plugins
 from coopjax import precision
 from coopjax._start import INTERRUPTED  # noqa: F401  (as cli.INTERRUPTED)
@@ -68,15 +68,15 @@ def _variant_parent() -> argparse.ArgumentParser:
     the plug-ins loaded)."""
     parent = argparse.ArgumentParser(add_help=False)
     g = parent.add_argument_group("actuator saturation")
-    g.add_argument("--allocation", choices=Al.names(), help="; ".join(
-        f"{a}: {Al.get(a).summary}" for a in Al.names()))
-    g.add_argument("--law", choices=Lw.names(), help="the adaptive law: " + "; ".join(
-        f"{name}: {Lw.get(name).summary}" for name in Lw.names()))
+    g.add_argument("--allocation", choices=allocations.names(), help="; ".join(
+        f"{a}: {allocations.get(a).summary}" for a in allocations.names()))
+    g.add_argument("--law", choices=laws.names(), help="the adaptive law: " + "; ".join(
+        f"{name}: {laws.get(name).summary}" for name in laws.names()))
     g.add_argument("--effort-scale", type=float, help="the arms' effort limits times this (default 1; 10: the "
                    "unsaturated reference)")
-    for name, number in Lw.all_numbers().items():
+    for name, number in laws.all_numbers().items():
         g.add_argument(number.flag, dest=name, type=float,
-                       help=f"{Lw.law_of_number(name)}: {number.doc} (default {number.default:g})")
+                       help=f"{laws.law_of_number(name)}: {number.doc} (default {number.default:g})")
     g.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
                    help="a .py file or module that registers allocations or laws (read before the other flags)")
     return parent
@@ -123,7 +123,7 @@ def _variant_flags(args) -> dict:
     """The controller variant's flags the user gave ({field: value}; the laws' numbers as
     {"numbers": {name: value}})."""
     given = {k: getattr(args, k) for k in ("allocation", "law", "effort_scale") if getattr(args, k, None) is not None}
-    numbers = {k: getattr(args, k) for k in Lw.all_numbers() if getattr(args, k, None) is not None}
+    numbers = {k: getattr(args, k) for k in laws.all_numbers() if getattr(args, k, None) is not None}
     return given | ({"numbers": numbers} if numbers else {})
 
 
@@ -232,10 +232,10 @@ def tune_config(args, dtype: str) -> tuning.TuneConfig:
     (`TuneConfig.from_flat`); the controller from the initial gains' record and the
     variant's flags."""
     flat = set(tuning.FLAT) | {f.name for f in dataclasses.fields(tuning.TuneConfig) if f.name not in tuning.PARTS}
-    settings = {k: v for k, v in vars(args).items() if k in flat - {"freeze", "dtype", *VARIANT_FIELDS}}
+    settings = {k: v for k, v in vars(args).items() if k in flat - {"fixed", "dtype", *VARIANT_FIELDS}}
     # values alone (CMA-ES, no margin term) may take the fast path; a gradient stays on JAX
     settings["backend"] = _backend(args, dtype, differentiable=args.method != "cmaes" or bool(args.val_margin))
-    return tuning.TuneConfig.from_flat(**settings, dtype=dtype, freeze=tuple(f for f in args.freeze.split(",") if f),
+    return tuning.TuneConfig.from_flat(**settings, dtype=dtype, fixed=tuple(f for f in args.fixed.split(",") if f),
                                        variant=experiments.controller_for(args.init, **_variant_flags(args)))
 
 
@@ -350,7 +350,7 @@ def _versus(text: str, variant: experiments.Variant | None) -> experiments.Varia
     if not sep:
         raise ValueError(f"--versus must be ALLOCATION,LAW (e.g. torque_weighted,freeze), got {text!r}")
     base = variant or experiments.Variant()
-    reads = {n.name for n in Lw.get(law.strip()).numbers}  # the numbers given for the first law that it reads too
+    reads = {n.name for n in laws.get(law.strip()).numbers}  # the numbers given for the first law that it reads too
     controller = dataclasses.replace(base.controller, allocation=allocation.strip(), law=law.strip())
     return experiments.Variant(controller, base.effort_scale, tuple((k, v) for k, v in base.numbers if k in reads))
 
@@ -574,7 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
                    ".json file (a file's recorded allocation and law too, unless flags set them)")
     p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
                    help="one scalar per block and axis group (default) or every entry (--no-tie)")
-    p.add_argument("--freeze", default="", help="comma-separated gain fields kept fixed (gamma1, ..., sigma, schedule)")
+    p.add_argument("--fixed", default="",
+                   help="comma-separated gain fields kept at their start values (gamma1, ..., sigma, schedule)")
     p.add_argument("--schedule", type=int, default=d.schedule,
                    help="knots of a gain schedule of sigma, gamma_d, gamma_k over the saturation ratio, tuned with the "
                         "gains from zero offsets (0: none, the default; 5 with --no-tie: 126 tuned numbers)")

@@ -26,11 +26,11 @@ import numpy as np
 
 from coopjax import batch
 from coopjax import experiments
-from coopjax import gains as Gn
-from coopjax import montecarlo as MC
+from coopjax import gains
+import coopjax.montecarlo
 from coopjax import outputs
 from coopjax import plots
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax import tuning
 
 #: Fields of montecarlo.json that say which people a folder holds and how they ran (the
@@ -132,10 +132,10 @@ def margin_people(report: dict, n: int, variant: experiments.Variant | None = No
     """The setup and the first n people of a report's Monte Carlo (its seed, ranges and
     delay) with the controller `variant`, for their stability margins, in `TABLE_DTYPE`."""
     dtype = TABLE_DTYPE
-    config = RO.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
+    config = rollout.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
     setup = experiments.paper_setup(experiments.DURATION, dtype, config=config, variant=variant)
-    ranges = MC.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
-    people = MC.sample_scenarios(report["seed"], report["n_people"], ranges, dtype=dtype)
+    ranges = coopjax.montecarlo.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
+    people = coopjax.montecarlo.sample_scenarios(report["seed"], report["n_people"], ranges, dtype=dtype)
     return setup, batch.take(people, range(min(n, report["n_people"])))
 
 
@@ -212,7 +212,7 @@ def gains_table(gain_sets: dict, dt: float = 0.01) -> str:
     head = ["gains"] + [f"poles {name} (rad/s)" for _, name in POLE_AXES] + ["σ", "Γ_d σ dt", "Γ_K σ dt"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for name, g in gain_sets.items():
-        poles = Gn.error_poles(g)
+        poles = gains.error_poles(g)
         sigma = float(np.asarray(g.sigma))
         cells = [name] + [", ".join(f"{p:.3g}" for p in poles[i]) for i, _ in POLE_AXES]
         cells += [f"{sigma:.4g}", f"{np.median(np.asarray(g.gamma_d)) * sigma * dt:.3f}",
@@ -232,12 +232,12 @@ def tradeoff_points(rows: list[dict]) -> list[tuple[str, float, float]]:
     return points
 
 
-def report_gains(name: str, report: dict) -> Gn.Gains:
+def report_gains(name: str, report: dict) -> gains.Gains:
     """The gain set a Monte Carlo report ran, in `TABLE_DTYPE`: the values it recorded
     (``gain_values``: they travel with the folder, e.g. from the GPU machine), else its
     ``gains`` (a name or file)."""
     if "gain_values" in report:
-        return Gn.gains_from_dict(report["gain_values"], n_arms=2, dtype=TABLE_DTYPE)
+        return gains.gains_from_dict(report["gain_values"], n_arms=2, dtype=TABLE_DTYPE)
     try:
         return experiments.named_gains(report["gains"], TABLE_DTYPE)
     except ValueError as err:  # `load_gains` names a missing or unreadable file in a ValueError
@@ -272,8 +272,8 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: experi
     radii = {}
     if margin_n:  # every entry holds the same people (checked above)
         setups = {v: margin_people(people, margin_n, v) for v in dict.fromkeys(variants.values())}
-        radii = {name: tuning.margins(setups[variants[name]][0], gains, setups[variants[name]][1])
-                 for name, gains in gain_sets.items()}
+        radii = {name: tuning.margins(setups[variants[name]][0], gain_set, setups[variants[name]][1])
+                 for name, gain_set in gain_sets.items()}
     rows = [row(name, rep, histories.get(name), radii.get(name), variants[name]) for name, rep in reports.items()]
     report = {"entries": [{"name": e.name, "montecarlo": str(e.montecarlo), "run": str(e.run) if e.run else None}
                           for e in entries], "rows": rows}

@@ -38,11 +38,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import allocations as Al
-from coopjax import laws as Lw
+from coopjax import allocations
+from coopjax import laws
 from coopjax import load_model
 from coopjax.allocations.base import task_inertia
-from coopjax.laws.base import adaptation_rates, backstepping_errors  # noqa: F401  (the paper's (10), as C.adaptation_rates)
+# the paper's (10), as controller.adaptation_rates:
+from coopjax.laws.base import adaptation_rates, backstepping_errors  # noqa: F401
 from coopjax.laws.schedule import saturation_ratio, scheduled_gains
 from coopjax.gains import N_HUMAN_JOINTS, Gains, compositions
 from coopjax.tick_types import (AllocationMaps, ControllerConfig, ControllerModel, ControllerState,  # noqa: F401
@@ -246,7 +247,7 @@ def allocation_maps(config: ControllerConfig, terms: ModelTerms, meas: Measureme
     """Q, R of f = Q u_L + R u_R (12) for `config.allocation` (`coopjax.allocations`), with
     its fallback to the paper's G^+ (``ok`` False) where it is not defined.
     torque_limit: (N,) τ_max (N m), needed by an allocation that reads it."""
-    allocation = Al.get(config.allocation)
+    allocation = allocations.get(config.allocation)
     if allocation.reads_torque_limit and torque_limit is None:
         raise ValueError(f"the {config.allocation} allocation needs torque_limit, the effort limits τ_max (N,)")
     try:
@@ -328,7 +329,7 @@ def initial_state(model: ControllerModel, law: str = "sigma") -> ControllerState
     s = 6 + 3 * model.n_arms
     dtype = model.mass.dtype
     return ControllerState(e_int=jnp.zeros(s, dtype), d_hat=model.disturbance_prior, k_hat=model.stiffness_prior,
-                           law_state=jnp.zeros(Lw.get(law).state_shape(s), dtype))
+                           law_state=jnp.zeros(laws.get(law).state_shape(s), dtype))
 
 
 def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gains, state: ControllerState,
@@ -352,7 +353,7 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     any law) adapt with σ, Γ_d and Γ_K at this tick's saturation ratio ((S1),
     `laws.schedule.scheduled_gains`).
     """
-    law = Lw.get(config.law)
+    law = laws.get(config.law)
     scheduled = gains.schedule.shape[-1] > 0
     if config.needs_torque_limit and torque_limit is None:
         raise ValueError(f"allocation {config.allocation!r} with law {config.law!r} needs torque_limit, the effort "
@@ -373,9 +374,10 @@ def controller_tick(config: ControllerConfig, model: ControllerModel, gains: Gai
     z1, z2 = backstepping_errors(feedback, state.e_int, e_p, e_d)
     limit = None if torque_limit is None else jnp.asarray(torque_limit, tau.dtype)
     ratio = None if limit is None else saturation_ratio(tau, limit)
-    inputs = Lw.LawInputs(gains=feedback, adapt_gains=scheduled_gains(gains, ratio, config.dt) if scheduled else gains,
-                          numbers=law.numbers_of(gains), model=model, state=state, terms=terms, meas=meas, maps=maps,
-                          e_p=e_p, e_d=e_d, z2=z2, tau=tau, torque_limit=limit, ratio=ratio, dt=config.dt)
+    inputs = laws.LawInputs(gains=feedback,
+                            adapt_gains=scheduled_gains(gains, ratio, config.dt) if scheduled else gains,
+                            numbers=law.numbers_of(gains), model=model, state=state, terms=terms, meas=meas, maps=maps,
+                            e_p=e_p, e_d=e_d, z2=z2, tau=tau, torque_limit=limit, ratio=ratio, dt=config.dt)
     step = functools.partial(_law_step, law)
     chi = step("weight", (), law.weight, inputs)
     h = chi * regressor(terms, model, meas.human_jacobian, step("adaptation_error", e_p.shape, law.adaptation_error,

@@ -550,23 +550,23 @@ def _check_parameters(values: dict, manifest: dict) -> None:
     finite, adaptation Euler factors below 1, error poles below the sampling rate 2π/dt), each law
     number inside the interval the law declares (recorded in the manifest), the load's mass
     and inertia and the arms' effort limits positive and finite."""
-    from coopjax import gains as Gn
+    from coopjax import gains
 
-    gains = values["gains"]
-    numbers = {k: v for k, v in gains.items() if k not in Gn.FIELDS}
+    gain_values = values["gains"]
+    numbers = {k: v for k, v in gain_values.items() if k not in gains.FIELDS}
     declared = manifest["numbers"]
     if set(numbers) != set(declared):
         raise ExportError(f"{GAINS}: the law's numbers {sorted(numbers)} are not the manifest's {sorted(declared)}")
     arrays = {}
-    for f in Gn.FIELDS:
+    for f in gains.FIELDS:
         try:
-            arrays[f] = np.asarray(gains[f], dtype=float)
+            arrays[f] = np.asarray(gain_values[f], dtype=float)
         except KeyError:
             raise ExportError(f"{GAINS} has no field {f!r}") from None
         except (TypeError, ValueError):
-            raise ExportError(f"{GAINS}: {f} must be numbers, got {gains[f]!r:.60}") from None
+            raise ExportError(f"{GAINS}: {f} must be numbers, got {gain_values[f]!r:.60}") from None
     try:
-        Gn.validate(Gn.Gains(**arrays, law={}), manifest["sizes"]["n_arms"], dt=manifest["period_s"])
+        gains.validate(gains.Gains(**arrays, law={}), manifest["sizes"]["n_arms"], dt=manifest["period_s"])
     except (TypeError, ValueError) as err:
         raise ExportError(f"{GAINS}: {err}") from None
     for name, value in numbers.items():

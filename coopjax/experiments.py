@@ -26,24 +26,24 @@ import numpy as np
 
 from coopjax import backends
 from coopjax import batch
-from coopjax import controller as C
-from coopjax import gains as Gn
+import coopjax.controller
+import coopjax.gains
 from coopjax import human
 from coopjax import laws
-from coopjax import metrics as Mt
+from coopjax import metrics
 from coopjax import outputs
 from coopjax.plant import make_plant
 from coopjax import plots
 from coopjax import precision
 from coopjax import references
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax.gains import Gains, load_gains, table_i
 from coopjax.scene import DEFAULT_LOAD_POS, check_effort_scale, load_scene
 
 #: Length of the paper's runs (s): the reference ends holding still from 16 s to 20 s.
 DURATION = 20.0
 #: Control ticks of a run of DURATION at the controller's period.
-DURATION_TICKS = round(DURATION / C.ControllerConfig.dt)
+DURATION_TICKS = round(DURATION / coopjax.controller.ControllerConfig.dt)
 
 _S0 = np.asarray(DEFAULT_LOAD_POS)
 PAPER_WAYPOINTS = references.Waypoints(
@@ -116,11 +116,11 @@ def recorded_controller(value: str) -> dict[str, str]:
     if value in PAPER_GAIN_SETS:
         return {}
     path = _gains_file(value)
-    record = Gn.load_controller(path)
+    record = coopjax.gains.load_controller(path)
     try:
         Variant.from_json(record)
     except ValueError as err:
-        raise ValueError(f"gains file {path}: {Gn.CONTROLLER_KEY}: {err}") from None
+        raise ValueError(f"gains file {path}: {coopjax.gains.CONTROLLER_KEY}: {err}") from None
     return record
 
 
@@ -149,12 +149,12 @@ class Variant:
     number the law does not read is refused.
     """
 
-    controller: C.ControllerConfig = C.ControllerConfig()
+    controller: coopjax.controller.ControllerConfig = coopjax.controller.ControllerConfig()
     effort_scale: float = 1.0
     numbers: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self):
-        if not isinstance(self.controller, C.ControllerConfig):
+        if not isinstance(self.controller, coopjax.controller.ControllerConfig):
             raise ValueError(f"Variant.controller must be a ControllerConfig, got {type(self.controller).__name__}")
         object.__setattr__(self, "effort_scale", check_effort_scale(self.effort_scale))
         checked = laws.get(self.law).check_numbers(dict(self.numbers))  # a dict or (name, value) pairs
@@ -165,7 +165,8 @@ class Variant:
            **controller) -> Variant:
         """The variant of this allocation and law (the rest of `ControllerConfig` from
         `controller`, else its defaults)."""
-        return cls(C.ControllerConfig(allocation=allocation, law=law, **controller), effort_scale, numbers)
+        return cls(coopjax.controller.ControllerConfig(allocation=allocation, law=law, **controller), effort_scale,
+                   numbers)
 
     @property
     def allocation(self) -> str:
@@ -179,9 +180,9 @@ class Variant:
     def overrides(self) -> dict[str, float]:
         return dict(self.numbers)
 
-    def loop_config(self, config: RO.LoopConfig | None = None) -> RO.LoopConfig:
+    def loop_config(self, config: rollout.LoopConfig | None = None) -> rollout.LoopConfig:
         """`config` (default `LoopConfig()`) running this variant's controller."""
-        return dataclasses.replace(config or RO.LoopConfig(), controller=self.controller)
+        return dataclasses.replace(config or rollout.LoopConfig(), controller=self.controller)
 
     def apply(self, gains: Gains) -> Gains:
         """`gains` with the numbers of this variant's law (`laws.AdaptiveLaw.complete`): this
@@ -192,7 +193,7 @@ class Variant:
         """What every output records: allocation, law, effort_scale, and the controller's
         other settings where they are not the defaults (the numbers are in the gains each
         output records)."""
-        default = C.ControllerConfig()
+        default = coopjax.controller.ControllerConfig()
         other = {f.name: getattr(self.controller, f.name) for f in dataclasses.fields(default)
                  if f.name not in ("allocation", "law") and getattr(self.controller, f.name) != getattr(default, f.name)}
         return {"allocation": self.allocation, "law": self.law, "effort_scale": self.effort_scale} | other
@@ -208,12 +209,12 @@ class Variant:
     def from_json(cls, record: dict) -> Variant:
         """The variant a record names (`to_json`, or the flags' {allocation, law,
         effort_scale, numbers}); an output without the record ran `Variant()`."""
-        known = {f.name for f in dataclasses.fields(C.ControllerConfig)} | {"effort_scale", "numbers"}
+        known = {f.name for f in dataclasses.fields(coopjax.controller.ControllerConfig)} | {"effort_scale", "numbers"}
         return cls.of(**{k: record[k] for k in known if k in record})
 
 
 def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = None,
-                config: RO.LoopConfig | None = None, variant: Variant | None = None,
+                config: rollout.LoopConfig | None = None, variant: Variant | None = None,
                 backend: str = "jax") -> batch.Setup:
     """The paper's setup (Section IV): the two-arm scene as the MJX plant, the loop
     settings (default `LoopConfig()`), the reference of `PAPER_WAYPOINTS` over `duration`
@@ -226,13 +227,14 @@ def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = No
     dtype = batch.float_dtype(dtype)
     if variant is None:
         variant = Variant(config.controller) if config else Variant()
-    elif config and config.controller not in (C.ControllerConfig(), variant.controller):
+    elif config and config.controller not in (coopjax.controller.ControllerConfig(), variant.controller):
         raise ValueError("paper_setup: config.controller and variant.controller differ; give the controller once, "
                          "as variant.controller")
     config = variant.loop_config(config)
     plant = make_plant(effort_scale=variant.effort_scale, backend=backend)
     mj_model, index = load_scene()
-    reference = references.sample(PAPER_WAYPOINTS, C.PAPER_GRASP_POINTS, C.PAPER_HUMAN_GRASP_POINT, duration,
+    reference = references.sample(PAPER_WAYPOINTS, coopjax.controller.PAPER_GRASP_POINTS,
+                                  coopjax.controller.PAPER_HUMAN_GRASP_POINT, duration,
                                   config.controller.dt, workspace=references.workspace_of_scene(mj_model, index),
                                   dtype=dtype)
     gains = variant.apply(table_i(2, dtype=dtype) if gains is None else gains)
@@ -240,7 +242,7 @@ def paper_setup(duration: float = DURATION, dtype=None, gains: Gains | None = No
 
 
 def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviours=BEHAVIOURS,
-                config: RO.LoopConfig | None = None, dtype=None, setup: batch.Setup | None = None) -> batch.Study:
+                config: rollout.LoopConfig | None = None, dtype=None, setup: batch.Setup | None = None) -> batch.Study:
     """The paper's behaviours x {without, with} adaptive laws as one batch on the paper's
     setup (`paper_setup(duration, dtype, gains, config)`, or `setup`); labels are
     (behaviour, adaptive)."""
@@ -249,22 +251,22 @@ def paper_study(duration: float = DURATION, gains: Gains | None = None, behaviou
     unknown = [b for b in behaviours if b not in people]
     if unknown:
         raise ValueError(f"unknown behaviour(s) {unknown}; allowed: {list(people)}")
-    model = C.paper_model(dtype=setup.dtype)
+    model = coopjax.controller.paper_model(dtype=setup.dtype)
     labels = [(b, adaptive) for b in behaviours for adaptive in (False, True)]
-    scenarios = batch.stack([RO.make_scenario(people[b], adaptive=a, model=model) for b, a in labels])
+    scenarios = batch.stack([rollout.make_scenario(people[b], adaptive=a, model=model) for b, a in labels])
     return batch.Study.of(setup, scenarios, labels)
 
 
-def summarize(study: batch.Study, traj: RO.Trajectory) -> dict:
+def summarize(study: batch.Study, traj: rollout.Trajectory) -> dict:
     """Table II pooled over the behaviours, a Table II per behaviour, and safety numbers."""
     without = [i for i, (_, a) in enumerate(study.labels) if not a]
     with_ = [i for i, (_, a) in enumerate(study.labels) if a]
-    result = {"table_ii": Mt.table_ii(batch.take(traj, without), batch.take(traj, with_)), "per_behaviour": {},
+    result = {"table_ii": metrics.table_ii(batch.take(traj, without), batch.take(traj, with_)), "per_behaviour": {},
               "cases": []}
     for b in dict.fromkeys(lbl[0] for lbl in study.labels):
         rows = [i for i, (bb, _) in enumerate(study.labels) if bb == b]
         off, on = [i for i in rows if not study.labels[i][1]], [i for i in rows if study.labels[i][1]]
-        result["per_behaviour"][b] = Mt.table_ii(batch.take(traj, off), batch.take(traj, on))
+        result["per_behaviour"][b] = metrics.table_ii(batch.take(traj, off), batch.take(traj, on))
     limit = np.asarray(study.plant.torque_limit)
     for i, (b, a) in enumerate(study.labels):
         result["cases"].append({
@@ -286,11 +288,11 @@ def summarize(study: batch.Study, traj: RO.Trajectory) -> dict:
 OUTPUT_FILES = ("table_ii.md", "results.json", "table_ii.csv", "trajectories.npz", "fig4.png")
 
 
-def write_outputs(study: batch.Study, traj: RO.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
+def write_outputs(study: batch.Study, traj: rollout.Trajectory, summary: dict, out_dir: Path) -> list[Path]:
     """table_ii.md, results.json, table_ii.csv, trajectories.npz and fig4.png in out_dir."""
     out_dir = outputs.output_dir(out_dir)
     paths = []
-    md = Mt.format_table_ii(summary["table_ii"])
+    md = metrics.format_table_ii(summary["table_ii"])
     outputs.write_text(out_dir / "table_ii.md", md + "\n")
     outputs.write_json(out_dir / "results.json", summary)
     t2 = summary["table_ii"]
@@ -314,8 +316,8 @@ def format_summary(name: str, summary: dict) -> str:
     controller = "" if variant == Variant() else (f", allocation {variant.allocation}, law {variant.law}, "
                                                   f"effort limits x{variant.effort_scale:g}")
     lines = [(f"gains {name} (σ = {summary['sigma']:g}{controller}); Table II analogue, RMSE [m, rad], pooled over "
-              "the non-diverged cases of the three behaviours:"), Mt.format_table_ii(summary["table_ii"])]
-    num = Mt.format_number  # "n/a" where a statistic has no value (NaN, or null read back from results.json)
+              "the non-diverged cases of the three behaviours:"), metrics.format_table_ii(summary["table_ii"])]
+    num = metrics.format_number  # "n/a" where a statistic has no value (NaN, or null read back from results.json)
 
     def scaled(v, k):
         return None if v is None else k * v
@@ -375,7 +377,7 @@ def main_job(out_dir="experiments_out", duration: float = DURATION, dtype=None, 
     studies = {v: paper_study(duration, setup=paper_setup(duration, dtype, variant=v, backend=backend))
                for v in dict.fromkeys(v for _, v in runs.values())}
     settings = {"duration": duration, "dtype": dtype.name,
-                "gains": {name: Gn.gains_to_dict(v.apply(g)) for name, (g, v) in runs.items()},
+                "gains": {name: coopjax.gains.gains_to_dict(v.apply(g)) for name, (g, v) in runs.items()},
                 "variants": {name: v.to_json() for name, (_, v) in runs.items()}} | backends.run_settings(backend)
     done = _done_gain_sets(Path(out_dir)) if resume else []  # before the claim rewrites the manifest
     out_dir = outputs.claim_run_folder(out_dir, "coopjax experiments", settings, resume)

@@ -36,8 +36,8 @@ import numpy as np
 
 from coopjax import controller
 from coopjax import deploy
-from coopjax import gains as Gn
-from coopjax import laws as Lw
+import coopjax.gains
+from coopjax import laws
 from coopjax import outputs
 from coopjax import precision
 
@@ -69,24 +69,27 @@ def _shapes(tree) -> dict[str, tuple[int, ...]]:
     return {f.name: tuple(np.shape(getattr(tree, f.name))) for f in dataclasses.fields(tree)}
 
 
-def canonical_gains(gains: Gn.Gains, n_arms: int) -> Gn.Gains:
+def canonical_gains(gains: coopjax.gains.Gains, n_arms: int) -> coopjax.gains.Gains:
     """`gains` with every field at its full shape: Γ1-Γ3 (S,), Γ_d and Γ_K (7,), the schedule
     (15, B), the rest ()."""
     s = 6 + 3 * n_arms
-    shapes = {"gamma1": (s,), "gamma2": (s,), "gamma3": (s,), "gamma_d": (Gn.N_HUMAN_JOINTS,),
-              "gamma_k": (Gn.N_HUMAN_JOINTS,), "schedule": np.shape(gains.schedule)}
-    return Gn.Gains(**{f: np.broadcast_to(np.asarray(getattr(gains, f), np.float64), shapes.get(f, ())).copy()
-                       for f in Gn.FIELDS}, law={k: np.asarray(v, np.float64) for k, v in sorted(gains.law.items())})
+    shapes = {"gamma1": (s,), "gamma2": (s,), "gamma3": (s,), "gamma_d": (coopjax.gains.N_HUMAN_JOINTS,),
+              "gamma_k": (coopjax.gains.N_HUMAN_JOINTS,), "schedule": np.shape(gains.schedule)}
+    return coopjax.gains.Gains(**{f: np.broadcast_to(np.asarray(getattr(gains, f), np.float64),
+                                                     shapes.get(f, ())).copy()
+                                  for f in coopjax.gains.FIELDS},
+                               law={k: np.asarray(v, np.float64) for k, v in sorted(gains.law.items())})
 
 
-def _gain_shapes(gains: Gn.Gains) -> dict[str, tuple[int, ...]]:
+def _gain_shapes(gains: coopjax.gains.Gains) -> dict[str, tuple[int, ...]]:
     """The gains' fields as the parameters' "gains" group lays them out: the paper's, the
     schedule, then the law's numbers by name."""
-    return {f: tuple(np.shape(getattr(gains, f))) for f in Gn.FIELDS} | {k: () for k in gains.law}
+    return {f: tuple(np.shape(getattr(gains, f))) for f in coopjax.gains.FIELDS} | {k: () for k in gains.law}
 
 
-def _gains_from_group(values: dict) -> Gn.Gains:
-    return Gn.Gains(**{f: values[f] for f in Gn.FIELDS}, law={k: v for k, v in values.items() if k not in Gn.FIELDS})
+def _gains_from_group(values: dict) -> coopjax.gains.Gains:
+    return coopjax.gains.Gains(**{f: values[f] for f in coopjax.gains.FIELDS},
+                               law={k: v for k, v in values.items() if k not in coopjax.gains.FIELDS})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,15 +108,16 @@ class TickProgram:
                 jax.ShapeDtypeStruct((deploy.layout_size(self.inputs),), jnp.float64))
 
 
-def tick_program(config: controller.ControllerConfig, model: controller.ControllerModel, gains: Gn.Gains, torque_limit,
-                 adaptive: bool = True) -> TickProgram:
+def tick_program(config: controller.ControllerConfig, model: controller.ControllerModel, gains: coopjax.gains.Gains,
+                 torque_limit, adaptive: bool = True) -> TickProgram:
     """The tick as f(parameters (P,), inputs (I,)) -> outputs (O,) on flat float64 vectors.
 
     parameters: the gains (`Gains` fields) and the constants (`ControllerModel` fields and
     torque_limit (N,) τ_max).  inputs: `Measurements`, `References`, `ControllerState`.
     outputs: τ (N,), the next `ControllerState`, the `Diagnostics` (flags as 0.0 / 1.0)."""
     model = controller.validate_model(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), model))
-    gains = canonical_gains(Lw.get(config.law).complete(Gn.validate(gains, model.n_arms, dt=config.dt)), model.n_arms)
+    gains = canonical_gains(laws.get(config.law).complete(coopjax.gains.validate(gains, model.n_arms, dt=config.dt)),
+                            model.n_arms)
     limit = np.asarray(torque_limit, np.float64).reshape(-1)
     constants = {**_shapes(model), "torque_limit": limit.shape}
     parameters = deploy.make_layout({"gains": _gain_shapes(gains), "constants": constants})
@@ -122,12 +126,12 @@ def tick_program(config: controller.ControllerConfig, model: controller.Controll
     meas_shapes = {"gamma_dot": (n_joints,), "robot_inertia": (n_joints, n_joints), "robot_bias": (n_joints,),
                    "ee_pos": (model.n_arms, 3), "robot_jacobian": (6 * model.n_arms, n_joints),
                    "robot_bias_acceleration": (6 * model.n_arms,), "load_pos": (3,), "load_rpy": (3,),
-                   "load_vel": (3,), "load_ang_vel": (3,), "human_delta": (Gn.N_HUMAN_JOINTS,),
-                   "human_jacobian": (6, Gn.N_HUMAN_JOINTS)}
+                   "load_vel": (3,), "load_ang_vel": (3,), "human_delta": (coopjax.gains.N_HUMAN_JOINTS,),
+                   "human_jacobian": (6, coopjax.gains.N_HUMAN_JOINTS)}
     state = controller.initial_state(model, config.law)
     inputs = deploy.make_layout({"measurements": meas_shapes, "references": {k: (s,) for k in ("x", "x_dot", "x_ddot")},
                                  "state": _shapes(state)})
-    gain_values = {f: getattr(gains, f) for f in Gn.FIELDS} | gains.law
+    gain_values = {f: getattr(gains, f) for f in coopjax.gains.FIELDS} | gains.law
     vector = np.concatenate([np.ravel(gain_values[f.name]) if f.group == "gains" else
                              np.ravel(limit if f.name == "torque_limit" else getattr(model, f.name))
                              for f in parameters])
@@ -212,7 +216,7 @@ def _exchange(a: Path, b: Path) -> bool:
     return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
 
 
-def export_tick(out_dir, gains: Gn.Gains, config: controller.ControllerConfig | None = None,
+def export_tick(out_dir, gains: coopjax.gains.Gains, config: controller.ControllerConfig | None = None,
                 model: controller.ControllerModel | None = None, torque_limit=None, adaptive: bool = True,
                 settings: dict | None = None, force: bool = False, key: bytes | None = None) -> Path:
     """Write the export folder of one tick (module docstring) into `out_dir` and return it.
@@ -311,7 +315,7 @@ def _write_folder(folder: Path, serialized: bytes, exported, program, config, fi
         "measurements": MEASUREMENT_DOCS,
         "references": REFERENCE_DOCS,
         "numbers": {n.name: {"low": n.low, "high": n.high if np.isfinite(n.high) else None, "low_open": n.low_open,
-                             "high_open": n.high_open} for n in Lw.get(config.law).numbers},
+                             "high_open": n.high_open} for n in laws.get(config.law).numbers},
     }
     manifest = outputs.strict_json(manifest)
     manifest["digest"] = deploy.bundle_digest(manifest)

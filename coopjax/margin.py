@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from coopjax.plant import Plant
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax._pytree import split_floats
 from coopjax.gains import Gains
 from coopjax.references import ReferenceTrajectory
@@ -43,7 +43,7 @@ NEUTRAL_TOL = 1e-4
 SETTLE_TICKS = 200
 
 
-def unforced(scenario: RO.Scenario) -> RO.Scenario:
+def unforced(scenario: rollout.Scenario) -> rollout.Scenario:
     """The scenario with its exogenous inputs off: no pulses, no shake, no sensor noise
     (the person's stiffness, following and assisting feedback stay)."""
     h = scenario.human
@@ -59,20 +59,21 @@ def held_reference(reference: ReferenceTrajectory) -> ReferenceTrajectory:
     return jax.tree_util.tree_map(lambda a: a[:1], reference)
 
 
-def tick_jacobian(plant: Plant, config: RO.LoopConfig, gains: Gains, scenario: RO.Scenario,
+def tick_jacobian(plant: Plant, config: rollout.LoopConfig, gains: Gains, scenario: rollout.Scenario,
                   reference: ReferenceTrajectory, settle_ticks: int = SETTLE_TICKS) -> tuple[jax.Array, jax.Array]:
     """(A, diverged): A = ∂Φ/∂z (n_z, n_z) of one tick at the settled grasp equilibrium,
     z the floating leaves of `LoopState` flattened (qpos, qvel, warm start, e_I, d̂, K̂, μ_f,
     delay line), and whether the settling run diverged (then A is of a frozen state)."""
     scenario = unforced(scenario)
     ref = held_reference(reference)
-    loop = RO.initial_loop_state(plant, config, scenario, 1)
-    settled, _ = RO.advance(plant, config, gains, scenario, ref, loop, jnp.zeros(settle_ticks, jnp.int32))
+    loop = rollout.initial_loop_state(plant, config, scenario, 1)
+    settled, _ = rollout.advance(plant, config, gains, scenario, ref, loop, jnp.zeros(settle_ticks, jnp.int32))
     floats, others, rebuild = split_floats(settled)
     z0, unravel = ravel_pytree(floats)
 
     def tick(z):
-        nxt, _ = RO.advance(plant, config, gains, scenario, ref, rebuild(unravel(z), others), jnp.zeros(1, jnp.int32))
+        nxt, _ = rollout.advance(plant, config, gains, scenario, ref, rebuild(unravel(z), others),
+                                 jnp.zeros(1, jnp.int32))
         return ravel_pytree(split_floats(nxt)[0])[0]
 
     return jax.jacfwd(tick)(z0), settled.diverged
@@ -87,7 +88,7 @@ def spectral_radius(a: jax.Array, neutral_tol: float = NEUTRAL_TOL) -> jax.Array
     return jnp.max(jnp.where(counted, mag, 0.0))
 
 
-def stability_margin(plant: Plant, config: RO.LoopConfig, gains: Gains, scenario: RO.Scenario,
+def stability_margin(plant: Plant, config: rollout.LoopConfig, gains: Gains, scenario: rollout.Scenario,
                      reference: ReferenceTrajectory, settle_ticks: int = SETTLE_TICKS) -> jax.Array:
     """The spectral radius of the linearised tick map at the grasp equilibrium (<1: locally
     stable); +inf where the settling run diverged."""

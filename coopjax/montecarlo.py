@@ -27,13 +27,13 @@ from coopjax import batch
 from coopjax import controller
 from coopjax import devices
 from coopjax import experiments
-from coopjax import gains as Gn
-from coopjax import human as H
-from coopjax import metrics as Mt
+import coopjax.gains
+from coopjax import human
+import coopjax.metrics
 from coopjax import outputs
 from coopjax import plots
 from coopjax import precision
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax._checks import is_real
 from coopjax.rollout import Scenario, SensorNoise
 
@@ -144,7 +144,7 @@ def sample_scenarios(seed: int, n: int, ranges: SamplerRanges = SamplerRanges(),
     assists = jax.random.uniform(next(keys), (n,)) < r.assist_share
     stiffness = jnp.concatenate([u(r.stiffness_shoulder_elbow, (4,)), u(r.stiffness_wrist, (3,))], axis=1)
     pulse_times = jnp.sort(u(r.pulse_time, (2,)), axis=1)
-    human = H.HumanParams(
+    human_params = human.HumanParams(
         holds=holds, stiffness=stiffness, damping_ratio=u(r.damping_ratio), follow_time=u(r.follow_time),
         assist_gain=jnp.where(assists, u(r.assist_gain), 0.0), assist_lead=u(r.assist_lead),
         max_force=u(r.max_force), pulse_times=pulse_times,
@@ -164,7 +164,7 @@ def sample_scenarios(seed: int, n: int, ranges: SamplerRanges = SamplerRanges(),
     scale = u(r.noise_scale)
     noise = SensorNoise(**{k: scale * v for k, v in NOMINAL_NOISE.items()})
     scenario_keys = jax.vmap(jax.random.key_data)(jax.random.split(next(keys), n))
-    return Scenario(human=H.validate(human), noise=noise, model=models, key=scenario_keys,
+    return Scenario(human=human.validate(human_params), noise=noise, model=models, key=scenario_keys,
                     adaptive=jnp.full(n, adaptive))
 
 
@@ -220,10 +220,10 @@ def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRange
 
 
 @precision.jit
-def _chunk_sums(records: RO.TickRecord, t: jax.Array, transient_end) -> batch.RunningSums:
+def _chunk_sums(records: rollout.TickRecord, t: jax.Array, transient_end) -> batch.RunningSums:
     """Per-scenario sums over one chunk of ticks: squared errors per component and of the
     norms in each regime, counts, and running maxima.  records: (B, T, ...); t: (T,)."""
-    e = Mt.tracking_error(records.x, records.x_ref)
+    e = coopjax.metrics.tracking_error(records.x, records.x_ref)
     sq = e**2
     norms = jnp.stack([jnp.sum(sq[..., :3], -1), jnp.sum(sq[..., 3:6], -1)], -1)
     steady = (t >= transient_end).astype(e.dtype)[None, :, None]
@@ -252,7 +252,7 @@ def run_montecarlo(study: batch.Study, progress: bool = True, program: batch.Chu
     which a run continues if it exists (the same result as a run never stopped)."""
     t_all = np.asarray(study.reference.t)
     if transient_end is None:
-        transient_end = Mt.transient_end_for(len(t_all) * study.config.controller.dt)
+        transient_end = coopjax.metrics.transient_end_for(len(t_all) * study.config.controller.dt)
     n = study.reference.n_ticks
     start = save = None
     if checkpoint is not None:
@@ -296,7 +296,7 @@ def save_progress(path: Path, progress: batch.Progress) -> None:
     outputs.write_npz(path, **arrays)
 
 
-def load_progress(path: Path, loops_template: RO.LoopState) -> batch.Progress:
+def load_progress(path: Path, loops_template: rollout.LoopState) -> batch.Progress:
     """The `batch.Progress` saved by `save_progress`; `loops_template` gives the LoopState
     structure (any batch size)."""
     data = outputs.load_npz(path)
@@ -472,7 +472,8 @@ def write_outputs(study: batch.Study, metrics: dict, summary: dict, out_dir) -> 
     out_dir = outputs.output_dir(out_dir)
     outputs.write_json(out_dir / "montecarlo.json", summary)
     outputs.write_text(out_dir / "montecarlo.md", format_summary(summary) + "\n")
-    people = {f"human_{k}": np.asarray(getattr(study.scenarios.human, k)) for k in H.HumanParams.__dataclass_fields__}
+    people = {f"human_{k}": np.asarray(getattr(study.scenarios.human, k))
+              for k in human.HumanParams.__dataclass_fields__}
     people |= {"model_mass": np.asarray(study.scenarios.model.mass),
                "model_inertia": np.asarray(study.scenarios.model.inertia),
                "noise_load_pos": np.asarray(study.scenarios.noise.load_pos)}
@@ -512,7 +513,8 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     out_dir = Path(out_dir)
     # Every input is checked in building the study (no compile yet), then the folder is claimed.
     setup = experiments.paper_setup(duration, dtype, experiments.named_gains(gains, dtype),
-                                    config=RO.LoopConfig(delay_ticks=delay_ticks), variant=variant, backend=backend)
+                                    config=rollout.LoopConfig(delay_ticks=delay_ticks), variant=variant,
+                                    backend=backend)
     study = montecarlo_study(n, seed, named_ranges(ranges), cases=cases, setup=setup)
     if first_host:  # refused now, not after the run
         outputs.claim_run_folder(out_dir, "coopjax montecarlo", settings, resume)
@@ -523,7 +525,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     summary = summarize(metrics, holds=study.scenarios.human.holds)
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
-                "gain_values": Gn.gains_to_dict(setup.gains), **precision.record(dtype),
+                "gain_values": coopjax.gains.gains_to_dict(setup.gains), **precision.record(dtype),
                 "ranges": ranges, "delay_ticks": delay_ticks, "backend": backend, **variant.to_json(),
                 "machine": devices.machine_description(), "devices": devices.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}

@@ -52,8 +52,8 @@ import math
 import jax
 import jax.numpy as jnp
 
-from coopjax import metrics as Mt
-from coopjax import rollout as RO
+from coopjax import metrics
+from coopjax import rollout
 
 AGGREGATES = ("mean", "cvar")
 #: How a diverged scenario is scored (module docstring): the constant ℓ_bound, or ℓ_bound
@@ -113,12 +113,12 @@ class Objective:
         """φ(r): 0 for r <= r0, 1 at the bound r = 1, C¹."""
         return (jnp.maximum(r - self.barrier_onset, 0.0) / (1.0 - self.barrier_onset)) ** 2
 
-    def chunk_terms(self, records: RO.TickRecord, t: jax.Array, transient_end, max_error: float) -> dict:
+    def chunk_terms(self, records: rollout.TickRecord, t: jax.Array, transient_end, max_error: float) -> dict:
         """Per-scenario sums over one chunk.  records: (B, T, ...) `TickRecord`; t: (T,) s.
         Returns {name: (B,)} for `TERMS`: the steady squared error norms (m², rad²), the
         torque excess (N m), the barrier's p-th powers and the squared error of the
         human-wrench estimate (N², N² m²), each summed over the chunk's ticks."""
-        e = Mt.tracking_error(records.x, records.x_ref)                      # (B, T, S)
+        e = metrics.tracking_error(records.x, records.x_ref)                      # (B, T, S)
         steady = (t >= transient_end).astype(e.dtype)[None, :]
         r = jnp.max(jnp.abs(e), axis=-1) / max_error                         # (B, T)
         return {"pos_sq": jnp.sum(steady * jnp.sum(e[..., :3] ** 2, -1), 1),

@@ -31,13 +31,13 @@ import numpy as np
 
 from coopjax import backends
 from coopjax import batch
-from coopjax import controller as C
+from coopjax import controller
 from coopjax import devices
 from coopjax import experiments
 from coopjax import montecarlo
-from coopjax import plant as P
+from coopjax import plant
 from coopjax import precision
-from coopjax import rollout as RO
+from coopjax import rollout
 
 #: The stages of a tick, in the order data flows through it.
 STAGES = ("measurements", "controller", "physics", "bookkeeping")
@@ -72,51 +72,51 @@ def stage_programs(setup: batch.Setup, repeats: int):
     ccfg = config.controller
 
     def per_person(fn):
-        def run(plant, gains, scenarios, reference, loops):
-            return jax.vmap(lambda sc, lp: fn(plant, gains, sc, reference, lp))(scenarios, loops)
+        def run(shared_plant, gains, scenarios, reference, loops):
+            return jax.vmap(lambda sc, lp: fn(shared_plant, gains, sc, reference, lp))(scenarios, loops)
         return precision.jit(run)
 
-    def first(plant, sc, lp):
-        pl = RO._person_plant(plant, sc)
-        meas, human, _ = RO.measure(pl, lp.plant, sc.noise, jax.random.PRNGKey(0))
+    def first(shared_plant, sc, lp):
+        pl = rollout._person_plant(shared_plant, sc)
+        meas, human, _ = rollout.measure(pl, lp.plant, sc.noise, jax.random.PRNGKey(0))
         return pl, meas, human
 
-    def measurements(plant, gains, sc, reference, lp):
-        pl = RO._person_plant(plant, sc)
+    def measurements(shared_plant, gains, sc, reference, lp):
+        pl = rollout._person_plant(shared_plant, sc)
 
         def body(state, k):
-            kin = P.kinematics(pl, state.qpos)
-            meas, _, x = RO.measure(pl, state, sc.noise, jax.random.PRNGKey(0), kin)
+            kin = plant.kinematics(pl, state.qpos)
+            meas, _, x = rollout.measure(pl, state, sc.noise, jax.random.PRNGKey(0), kin)
             return _nudge(state, 1e-30 * jnp.sum(meas.robot_inertia)), x[0]
         return jax.lax.scan(body, lp.plant, jnp.arange(repeats))[1]
 
-    def controller(plant, gains, sc, reference, lp):
-        _, meas, _ = first(plant, sc, lp)
+    def controller_stage(shared_plant, gains, sc, reference, lp):
+        _, meas, _ = first(shared_plant, sc, lp)
         ref = jax.tree_util.tree_map(lambda a: a[0], reference.refs)
-        limit = jnp.asarray(plant.torque_limit, lp.plant.qpos.dtype)
+        limit = jnp.asarray(shared_plant.torque_limit, lp.plant.qpos.dtype)
 
         def body(state, k):
-            tau, new, _ = C.controller_tick(ccfg, sc.model, gains, state, _nudge(meas, 1e-30 * k), ref, sc.adaptive,
-                                            torque_limit=limit)
+            tau, new, _ = controller.controller_tick(ccfg, sc.model, gains, state, _nudge(meas, 1e-30 * k), ref,
+                                                     sc.adaptive, torque_limit=limit)
             return new, tau[0]
         return jax.lax.scan(body, lp.controller, jnp.arange(repeats))[1]
 
-    def physics(plant, gains, sc, reference, lp):
-        pl, meas, human = first(plant, sc, lp)
-        tau = C.static_hold_torque(C.model_terms(ccfg, sc.model, meas), meas)
+    def physics(shared_plant, gains, sc, reference, lp):
+        pl, meas, human = first(shared_plant, sc, lp)
+        tau = controller.static_hold_torque(controller.model_terms(ccfg, sc.model, meas), meas)
         command = lp.follow
 
         def body(state, k):
-            new, f_h = P.simulate_with_human_wrench(pl, state, tau, command, sc.human.holds, config.substeps,
-                                                    fuse=config.fuse_substeps)
+            new, f_h = plant.simulate_with_human_wrench(pl, state, tau, command, sc.human.holds, config.substeps,
+                                                        fuse=config.fuse_substeps)
             return new, f_h[0]
         return jax.lax.scan(body, lp.plant, jnp.arange(repeats))[1]
 
-    def tick(plant, gains, sc, reference, lp):
-        new, rec = RO.advance(plant, config, gains, sc, reference, lp, jnp.arange(repeats, dtype=jnp.int32))
+    def tick(shared_plant, gains, sc, reference, lp):
+        new, rec = rollout.advance(shared_plant, config, gains, sc, reference, lp, jnp.arange(repeats, dtype=jnp.int32))
         return rec.x[:, 0]
 
-    return {"measurements": per_person(measurements), "controller": per_person(controller),
+    return {"measurements": per_person(measurements), "controller": per_person(controller_stage),
             "physics": per_person(physics), "tick": per_person(tick)}
 
 

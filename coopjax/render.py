@@ -31,10 +31,10 @@ import numpy as np
 from coopjax import batch
 from coopjax import experiments
 from coopjax import load_model
-from coopjax import montecarlo as MC
+from coopjax import montecarlo
 from coopjax import outputs
 from coopjax import precision
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax import scene
 
 #: Arrow length per newton of human force (m/N).
@@ -65,11 +65,11 @@ class Frames:
 @precision.jit(static_argnames=("config", "n_frames", "ticks_per_frame"))
 def _frames(config, n_frames, ticks_per_frame, plant, gains, scenarios, reference):
     def one(scenario):
-        loop = RO.initial_loop_state(plant, config, scenario, reference.n_ticks)
+        loop = rollout.initial_loop_state(plant, config, scenario, reference.n_ticks)
 
         def frame(lp, k):
             ticks = k * ticks_per_frame + jnp.arange(ticks_per_frame, dtype=jnp.int32)
-            new, rec = RO.advance(plant, config, gains, scenario, reference, lp, ticks)
+            new, rec = rollout.advance(plant, config, gains, scenario, reference, lp, ticks)
             return new, (lp.plant.qpos, rec.x_ref[0], rec.f_h[0], lp.diverged)
         return jax.lax.scan(frame, loop, jnp.arange(n_frames, dtype=jnp.int32))[1]
     return jax.vmap(one)(scenarios)
@@ -209,7 +209,7 @@ def case_study(case: str | None = None, person: int | None = None, seed: int = 0
         return batch.Study.of(setup, batch.take(paper.scenarios, rows), [paper.labels[r] for r in rows])
     if person < 0:
         raise ValueError(f"--person must be >= 0, got {person}")
-    one = batch.take(MC.sample_scenarios(seed, person + 1, dtype=setup.dtype), [person] * len(adaptive))
+    one = batch.take(montecarlo.sample_scenarios(seed, person + 1, dtype=setup.dtype), [person] * len(adaptive))
     one = dataclasses.replace(one, adaptive=np.asarray(adaptive))
     return batch.Study.of(setup, one, [(person, a) for a in adaptive])
 

@@ -26,10 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import controller as C
-from coopjax import human as H
+import coopjax.controller
+import coopjax.human
 from coopjax import load_model
-from coopjax import plant as P
+import coopjax.plant
 from coopjax._checks import is_integer, is_real
 from coopjax._pytree import pytree_dataclass
 from coopjax.gains import Gains
@@ -57,7 +57,7 @@ class LoopConfig:
     """
 
     substeps: int = 10
-    controller: C.ControllerConfig = C.ControllerConfig()
+    controller: coopjax.controller.ControllerConfig = coopjax.controller.ControllerConfig()
     delay_ticks: int = 0
     max_error: float = 1.0
     checkpoint: bool = True
@@ -123,18 +123,19 @@ class Scenario:
     adaptive: () bool, the adaptive laws (10) on or off (fixed estimates).
     """
 
-    human: H.HumanParams
+    human: coopjax.human.HumanParams
     noise: SensorNoise
-    model: C.ControllerModel
+    model: coopjax.controller.ControllerModel
     key: jax.Array
     adaptive: jax.Array
 
 
-def make_scenario(human: H.HumanParams, adaptive: bool = True, model: C.ControllerModel | None = None,
-                  noise: SensorNoise | None = None, seed: int = 0) -> Scenario:
+def make_scenario(human: coopjax.human.HumanParams, adaptive: bool = True,
+                  model: coopjax.controller.ControllerModel | None = None, noise: SensorNoise | None = None,
+                  seed: int = 0) -> Scenario:
     """A validated scenario; the defaults are the paper's controller model and no noise."""
-    H.validate(human)
-    model = C.validate_model(C.paper_model() if model is None else model)
+    coopjax.human.validate(human)
+    model = coopjax.controller.validate_model(coopjax.controller.paper_model() if model is None else model)
     return Scenario(human=human, noise=no_noise(model.mass.dtype) if noise is None else noise, model=model,
                     key=jax.random.key_data(jax.random.PRNGKey(seed)), adaptive=jnp.asarray(adaptive))
 
@@ -190,16 +191,17 @@ class LoopState:
     diverged: () bool.  diverged_tick: () first tick flagged (n_ticks where never).
     """
 
-    plant: P.PlantState
-    controller: C.ControllerState
+    plant: coopjax.plant.PlantState
+    controller: coopjax.controller.ControllerState
     follow: jax.Array
     queue: jax.Array
     diverged: jax.Array
     diverged_tick: jax.Array
 
 
-def measure(plant: P.Plant, state: P.PlantState, noise: SensorNoise, key: jax.Array,
-            kin: P.mjx.Data | None = None) -> tuple[C.Measurements, P.HumanTerms, jax.Array]:
+def measure(plant: coopjax.plant.Plant, state: coopjax.plant.PlantState, noise: SensorNoise, key: jax.Array,
+            kin: coopjax.plant.mjx.Data | None = None
+            ) -> tuple[coopjax.controller.Measurements, coopjax.plant.HumanTerms, jax.Array]:
     """The controller's measurements (spec §10) from the plant state, with sensor noise.
     Returns (Measurements, HumanTerms, the noise-free x (S,)).  `kin`: the plant's
     `kinematics` at state.qpos, if already computed (one pass serves every term).
@@ -207,13 +209,13 @@ def measure(plant: P.Plant, state: P.PlantState, noise: SensorNoise, key: jax.Ar
     δ is the true deflection η - μ (plus noise): the person's motor angles are taken as
     known (the spec's A4.1 approximation δ ≈ η - η(0) fails once the arm follows the load).
     """
-    kin = P.kinematics(plant, state.qpos) if kin is None else kin
-    robot = P.robot_terms(plant, state, kin)
-    load = P.load_terms(plant, state)
-    human = P.human_terms(plant, state, kin)
+    kin = coopjax.plant.kinematics(plant, state.qpos) if kin is None else kin
+    robot = coopjax.plant.robot_terms(plant, state, kin)
+    load = coopjax.plant.load_terms(plant, state)
+    human = coopjax.plant.human_terms(plant, state, kin)
     k = jax.random.split(key, 6)
     nrm = lambda i, shape: jax.random.normal(k[i], shape, state.qpos.dtype)  # noqa: E731
-    meas = C.Measurements(
+    meas = coopjax.controller.Measurements(
         gamma_dot=robot.gamma_dot + noise.joint_rate * nrm(0, robot.gamma_dot.shape),
         robot_inertia=robot.inertia, robot_bias=robot.bias, ee_pos=robot.ee_pos,
         robot_jacobian=robot.jacobian, robot_bias_acceleration=robot.jacobian_dot_qdot,
@@ -232,31 +234,33 @@ def _select(flag, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(flag, x, y), a, b)
 
 
-def _person_plant(plant: P.Plant, scenario: Scenario) -> P.Plant:
-    return P.with_human_stiffness(plant, scenario.human.stiffness, scenario.human.damping_ratio)
+def _person_plant(plant: coopjax.plant.Plant, scenario: Scenario) -> coopjax.plant.Plant:
+    return coopjax.plant.with_human_stiffness(plant, scenario.human.stiffness, scenario.human.damping_ratio)
 
 
-def initial_loop_state(plant: P.Plant, config: LoopConfig, scenario: Scenario, n_ticks: int) -> LoopState:
+def initial_loop_state(plant: coopjax.plant.Plant, config: LoopConfig, scenario: Scenario, n_ticks: int) -> LoopState:
     """The grasp keyframe at rest, zero controller errors and estimates at their priors, the
     person's μ_f at the link angles η = μ + δ, the delay line (if any) full of the static
     hold torque J_R^T G^+ b_L + b_R."""
     plant = _person_plant(plant, scenario)
-    state0 = P.initial_state(plant)
+    state0 = coopjax.plant.initial_state(plant)
     idx = plant.index
     eta0 = state0.qpos[np.asarray(idx.human_mu_qpos)] + state0.qpos[np.asarray(idx.human_delta_qpos)]
     n_joints = plant.robot_dofs.shape[0]
     if config.delay_ticks:
         meas0, _, _ = measure(plant, state0, no_noise(state0.qpos.dtype), jax.random.PRNGKey(0))
-        hold0 = C.static_hold_torque(C.model_terms(config.controller, scenario.model, meas0), meas0)
+        hold0 = coopjax.controller.static_hold_torque(
+            coopjax.controller.model_terms(config.controller, scenario.model, meas0), meas0)
         queue = jnp.tile(hold0, (config.delay_ticks, 1))
     else:
         queue = jnp.zeros((0, n_joints), state0.qpos.dtype)
-    return LoopState(plant=state0, controller=C.initial_state(scenario.model, config.controller.law), follow=eta0,
-                     queue=queue, diverged=jnp.asarray(False), diverged_tick=jnp.asarray(n_ticks, dtype=jnp.int32))
+    return LoopState(plant=state0, controller=coopjax.controller.initial_state(scenario.model, config.controller.law),
+                     follow=eta0, queue=queue, diverged=jnp.asarray(False),
+                     diverged_tick=jnp.asarray(n_ticks, dtype=jnp.int32))
 
 
-def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario, reference: ReferenceTrajectory,
-            loop: LoopState, ticks: jax.Array) -> tuple[LoopState, TickRecord]:
+def advance(plant: coopjax.plant.Plant, config: LoopConfig, gains: Gains, scenario: Scenario,
+            reference: ReferenceTrajectory, loop: LoopState, ticks: jax.Array) -> tuple[LoopState, TickRecord]:
     """Run the closed loop over the control ticks `ticks` (consecutive indices into the
     reference), from `loop`.  Returns (the `LoopState` after the last tick, the
     `TickRecord` of every tick, leaves (len(ticks), ...)).
@@ -277,23 +281,24 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
     def tick(carry: LoopState, k):
         t = reference.t[k]
         k_meas, k_force = jax.random.split(jax.random.fold_in(key, k))
-        kin = P.kinematics(plant, carry.plant.qpos)
+        kin = coopjax.plant.kinematics(plant, carry.plant.qpos)
         meas, human, x_true = measure(plant, carry.plant, scenario.noise, k_meas, kin)
         ref = jax.tree_util.tree_map(lambda a: a[k], reference.refs)
-        tau, ctrl, diag = C.controller_tick(ccfg, scenario.model, gains, carry.controller, meas, ref,
-                                            scenario.adaptive, torque_limit=limit)
+        tau, ctrl, diag = coopjax.controller.controller_tick(ccfg, scenario.model, gains, carry.controller, meas, ref,
+                                                             scenario.adaptive, torque_limit=limit)
         if config.delay_ticks:
             applied, queue = carry.queue[0], jnp.concatenate([carry.queue[1:], tau[None]], axis=0)
         else:
             applied, queue = tau, carry.queue
 
         ahead = reference.hand[jnp.clip(k + lead, 0, n_ticks - 1)]
-        force = H.intended_force(person, t, human.hand_pos, ahead, jax.random.normal(k_force, (3,), t.dtype))
-        command = H.motor_command(person, carry.follow, human.jacobian, force)
-        follow = H.follow_update(person, carry.follow, human.eta, dt)
+        force = coopjax.human.intended_force(person, t, human.hand_pos, ahead,
+                                             jax.random.normal(k_force, (3,), t.dtype))
+        command = coopjax.human.motor_command(person, carry.follow, human.jacobian, force)
+        follow = coopjax.human.follow_update(person, carry.follow, human.eta, dt)
 
-        state, f_h = P.simulate_with_human_wrench(plant, carry.plant, applied, command, person.holds,
-                                                  config.substeps, fuse=config.fuse_substeps)
+        state, f_h = coopjax.plant.simulate_with_human_wrench(plant, carry.plant, applied, command, person.holds,
+                                                              config.substeps, fuse=config.fuse_substeps)
 
         finite = jnp.all(jnp.isfinite(state.qpos)) & jnp.all(jnp.isfinite(state.qvel))
         bad = ~finite | ~diag.ok | (jnp.max(jnp.abs(diag.e_p)) > config.max_error)
@@ -303,7 +308,7 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
         new = LoopState(plant=state, controller=ctrl, follow=follow, queue=queue, diverged=stop,
                         diverged_tick=flagged.diverged_tick)
         new = _select(stop, flagged, new)
-        weld = P.weld_residuals(plant, carry.plant, kin)
+        weld = coopjax.plant.weld_residuals(plant, carry.plant, kin)
         weld = weld.at[-1].multiply(person.holds)  # the hand weld counts only while it is on
         out = TickRecord(x=x_true, x_ref=ref.x, tau=tau, saturation=jnp.max(jnp.maximum(jnp.abs(tau) - limit, 0.0)),
                          f_hat_h=diag.f_hat_h, f_h=f_h, weld=weld, lyapunov=diag.lyapunov, ok=diag.ok,
@@ -315,7 +320,7 @@ def advance(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario
     return jax.lax.scan(checkpointed(tick, config), loop, ticks)
 
 
-def rollout(plant: P.Plant, config: LoopConfig, gains: Gains, scenario: Scenario,
+def rollout(plant: coopjax.plant.Plant, config: LoopConfig, gains: Gains, scenario: Scenario,
             reference: ReferenceTrajectory) -> Trajectory:
     """Run the closed loop over all the reference's ticks from the grasp keyframe at rest.
 

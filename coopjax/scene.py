@@ -464,7 +464,7 @@ def _check_collisions(model: mujoco.MjModel) -> None:
     """Refuse geom pairs that could collide and that MJX has no collision function for
     (mjx.put_model refuses them even with contacts disabled)."""
     import_mjx()
-    from mujoco.mjx._src import collision_driver as mjx_driver
+    from mujoco.mjx._src import collision_driver
     from mujoco.mjx._src.types import GeomType
 
     live = [g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]]
@@ -475,7 +475,7 @@ def _check_collisions(model: mujoco.MjModel) -> None:
             if model.geom_bodyid[a] == model.geom_bodyid[b]:
                 continue
             t1, t2 = sorted((int(model.geom_type[a]), int(model.geom_type[b])))
-            if not mjx_driver.has_collision_fn(GeomType(t1), GeomType(t2)):
+            if not collision_driver.has_collision_fn(GeomType(t1), GeomType(t2)):
                 na = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, a) or f"#{a}"
                 nb = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, b) or f"#{b}"
                 raise SceneError(

@@ -20,12 +20,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from coopjax import baseline as BL
+from coopjax import baseline
 from coopjax import batch
 from coopjax import deploy
 from coopjax import devices
 from coopjax import experiments
-from coopjax import metrics as Mt
+from coopjax import metrics
 
 #: The latency percentiles a report gives.
 PERCENTILES = (50, 90, 99, 99.9)
@@ -148,7 +148,7 @@ def run(export_dir, case: str = "disturb", duration: float = experiments.DURATIO
     study = experiments.paper_study(setup=setup, behaviours=(case,))
     row = study.labels.index((case, adaptive))
     scenario = jax.tree_util.tree_map(lambda a: np.asarray(a[row]), study.scenarios)
-    loop = BL.CLoop(setup.config, effort_scale=float(controller.settings.get("effort_scale", 1.0)))
+    loop = baseline.CLoop(setup.config, effort_scale=float(controller.settings.get("effort_scale", 1.0)))
     timed = TimedTick(controller, record_every)
     with deploy.realtime() as quiet:  # no collection and no compile inside the loop
         out = loop.rollout(setup.gains, scenario, setup.reference, controller=timed)
@@ -156,7 +156,7 @@ def run(export_dir, case: str = "disturb", duration: float = experiments.DURATIO
     budget = controller.period
     n = len(out["x"])
     t = np.asarray(setup.reference.t)[:n]
-    traj = Mt.norm_rmse(_Track(t=t, x=out["x"], x_ref=out["x_ref"]), "steady", Mt.transient_end_for(duration))
+    traj = metrics.norm_rmse(_Track(t=t, x=out["x"], x_ref=out["x_ref"]), "steady", metrics.transient_end_for(duration))
     report = Report(case=case, duration_s=float(duration), machine=devices.machine_description(),
                     export=str(export_dir or controller.folder), settings=dict(controller.settings), latency_us=lat,
                     budget_s=budget, over_budget=tuple(int(i) for i in np.flatnonzero(lat > budget * 1e6)),

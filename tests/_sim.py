@@ -11,18 +11,18 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from coopjax import plant as P
+from coopjax import plant
 
 G0 = 9.81
 
 
-def pd_rollout(plant, state0, tau_ff, gamma_ref, kp, kd, human_command, human_holds, n_steps):
+def pd_rollout(mjx_plant, state0, tau_ff, gamma_ref, kp, kd, human_command, human_holds, n_steps):
     """MJX: tau = tau_ff + kp (gamma_ref - gamma) - kd gamma_dot, held for one physics step
     each.  Returns the final state and the (n_steps, nq), (n_steps, nv) trajectories."""
 
     def body(s, _):
-        tau = tau_ff + kp * (gamma_ref - s.qpos[plant.robot_qpos]) - kd * s.qvel[plant.robot_dofs]
-        s = P.step(plant, s, tau, human_command, human_holds)
+        tau = tau_ff + kp * (gamma_ref - s.qpos[mjx_plant.robot_qpos]) - kd * s.qvel[mjx_plant.robot_dofs]
+        s = plant.step(mjx_plant, s, tau, human_command, human_holds)
         return s, (s.qpos, s.qvel)
 
     return jax.lax.scan(body, state0, None, length=n_steps)

@@ -12,10 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import _virtual as V
+import _virtual
 from coopjax import controller
-from coopjax import gains as Gn
-from coopjax import baseline as NP
+from coopjax import gains
+from coopjax import baseline
 
 # The same float64 control law written two ways (closed-form vs numerical inverses, (14)
 # vs allocation): agreement to round-off, relative to the size of the torque.
@@ -26,13 +26,13 @@ CFG = controller.ControllerConfig()
 def _case(rng, joints_per_arm, diagonal):
     n = len(joints_per_arm)
     s = 6 + 3 * n
-    meas = V.random_measurements(rng, joints_per_arm)
+    meas = _virtual.random_measurements(rng, joints_per_arm)
     model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
     model = dataclasses.replace(model, disturbance_prior=jnp.asarray(rng.normal(size=7)),
                                 stiffness_prior=jnp.asarray(rng.normal(size=model.stiffness_prior.shape)))
-    gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.3, size=a.shape)),
-                                               Gn.to_log(Gn.table_i(n))))
-    return meas, model, gains, V.random_state(rng, s, diagonal), V.random_references(rng, s)
+    gain_set = gains.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.3, size=a.shape)),
+                                                     gains.to_log(gains.table_i(n))))
+    return meas, model, gain_set, _virtual.random_state(rng, s, diagonal), _virtual.random_references(rng, s)
 
 
 @pytest.fixture(scope="module")
@@ -45,9 +45,9 @@ def tick():
 def test_numpy_controller_gives_the_jax_torques_and_state(tick, joints_per_arm, diagonal, adaptive):
     rng = np.random.default_rng(3)
     for _ in range(5):
-        meas, model, gains, state, ref = _case(rng, joints_per_arm, diagonal)
-        tau, new, diag = tick(CFG, model, gains, state, meas, ref, adaptive)
-        tau_np, new_np, diag_np = NP.controller_tick(CFG, model, gains, state, meas, ref, adaptive)
+        meas, model, gain_set, state, ref = _case(rng, joints_per_arm, diagonal)
+        tau, new, diag = tick(CFG, model, gain_set, state, meas, ref, adaptive)
+        tau_np, new_np, diag_np = baseline.controller_tick(CFG, model, gain_set, state, meas, ref, adaptive)
         assert bool(diag.ok) and diag_np["ok"]
         scale = np.abs(np.asarray(tau)).max()
         np.testing.assert_allclose(tau_np, np.asarray(tau), rtol=0, atol=TORQUE_RTOL * scale)
@@ -61,10 +61,10 @@ def test_numpy_controller_gives_the_jax_torques_and_state(tick, joints_per_arm, 
 
 def test_numpy_controller_holds_statically_at_pitch_90_like_the_jax_tick(tick):
     rng = np.random.default_rng(5)
-    meas, model, gains, state, ref = _case(rng, (6, 6), False)
+    meas, model, gain_set, state, ref = _case(rng, (6, 6), False)
     meas = dataclasses.replace(meas, load_rpy=meas.load_rpy.at[1].set(np.pi / 2))
-    tau, _, diag = tick(CFG, model, gains, state, meas, ref, True)
-    tau_np, new_np, diag_np = NP.controller_tick(CFG, model, gains, state, meas, ref, True)
+    tau, _, diag = tick(CFG, model, gain_set, state, meas, ref, True)
+    tau_np, new_np, diag_np = baseline.controller_tick(CFG, model, gain_set, state, meas, ref, True)
     assert not bool(diag.ok) and not diag_np["ok"]
     np.testing.assert_allclose(tau_np, np.asarray(tau), rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(new_np[0], np.asarray(state.e_int))
@@ -77,6 +77,6 @@ def test_hand_derived_rate_derivative_matches_the_jvp():
     for _ in range(10):
         th, thd = rng.normal(size=3), rng.normal(size=3)
         rate_dot = load_model.rate_matrix_dot(jnp.asarray(th), jnp.asarray(thd))
-        np.testing.assert_allclose(NP.rate_matrix_dot(th, thd), np.asarray(rate_dot), atol=1e-12)
-        np.testing.assert_allclose(NP.rpy_rotation(th), np.asarray(load_model.rpy_rotation(jnp.asarray(th))),
+        np.testing.assert_allclose(baseline.rate_matrix_dot(th, thd), np.asarray(rate_dot), atol=1e-12)
+        np.testing.assert_allclose(baseline.rpy_rotation(th), np.asarray(load_model.rpy_rotation(jnp.asarray(th))),
                                    atol=1e-12)

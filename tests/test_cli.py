@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from coopjax import cli, montecarlo, scene, tuning
-from coopjax import experiments as E
-from coopjax import gains as Gn
+from coopjax import experiments
+from coopjax import gains
 
 
 def test_scene_summary(capsys):
@@ -56,8 +56,8 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     assert "Table II analogue" in printed and "| steady state (t >= 5 s) | variation (%) |" in printed
     from matplotlib.image import imread
 
-    for gains in ("table_i", "sigma_500"):
-        folder = out_dir / gains
+    for gain_set_name in ("table_i", "sigma_500"):
+        folder = out_dir / gain_set_name
         for name in ("table_ii.md", "table_ii.csv", "results.json", "trajectories.npz", "fig4.png"):
             assert (folder / name).stat().st_size > 0, name
         results = json.loads((folder / "results.json").read_text())
@@ -80,7 +80,7 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     robust = json.loads((out_dir / "robust" / "results.json").read_text())
     assert (robust["allocation"], robust["law"]) == ("torque_weighted", "yielding")
     assert not any(c["diverged"] for c in robust["cases"]) and "allocation torque_weighted, law yielding" in printed
-    assert manifest["settings"]["gains"]["robust"] == Gn.gains_to_dict(E.named_gains("robust", np.float64))
+    assert manifest["settings"]["gains"]["robust"] == gains.gains_to_dict(experiments.named_gains("robust", np.float64))
 
 
 def test_a_short_experiments_run_resumes_and_prints_its_missing_statistics(tmp_path, capsys):
@@ -130,7 +130,8 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
     summary = json.loads((out_dir / "montecarlo.json").read_text())
     assert set(summary["cases"]) == {"without", "with"} and summary["seed"] == 4
     assert summary["gains"] == "sigma_500"  # the default
-    assert summary["gain_values"] == Gn.gains_to_dict(E.named_gains("sigma_500", np.float64))  # the folder carries them
+    assert summary["gain_values"] == gains.gains_to_dict(
+        experiments.named_gains("sigma_500", np.float64))  # the folder carries them
     assert summary["scenarios"] == 6 and summary["nonfinite_scenarios"] == 0  # a divergence is flagged, never NaN
     assert summary["backend"] == "jax"  # the settings of a JAX run carry no backend: earlier folders resume
     assert "backend" not in json.loads((out_dir / "manifest.json").read_text())["settings"]
@@ -154,8 +155,8 @@ def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
     job's torque-aware run (its compiled program); montecarlo.json records the controller."""
 
     gains_file = tmp_path / "tuned.json"
-    Gn.save_gains(E.named_gains("sigma_500", np.float64), gains_file,
-                  controller={"allocation": "torque_weighted", "law": "freeze"})
+    gains.save_gains(experiments.named_gains("sigma_500", np.float64), gains_file,
+                     controller={"allocation": "torque_weighted", "law": "freeze"})
     out_dir = tmp_path / "mc"
     assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--duration", str(MC_DURATION), "--gains",
                      str(gains_file), "--law", "sigma", "--out", str(out_dir), "--quiet"]) == 0
@@ -224,11 +225,11 @@ def test_every_tune_flag_reaches_its_part_of_the_settings():
              "person_clip": 4.0, "zo_pairs": 3, "zo_scale": 0.1, "es_sigma": 0.4, "val_every": 3, "val_n": 5,
              "val_horizon": 2.0, "val_seed": 9, "val_margin": 1, "allocation": "torque_weighted", "law": "freeze",
              "r_on": 0.7}
-    argv = ["tune", "--no-tie", "--freeze", "gamma1,sigma", "--popsize", "6"]
+    argv = ["tune", "--no-tie", "--fixed", "gamma1,sigma", "--popsize", "6"]
     for name, value in given.items():
         argv += [f"--{name.replace('_', '-')}", str(value)]
     config = cli.tune_config(cli.build_parser().parse_args(argv), "float64")
-    expected = tuning.TuneConfig.from_flat(**given, tie=False, freeze=("gamma1", "sigma"), popsize=6)
+    expected = tuning.TuneConfig.from_flat(**given, tie=False, fixed=("gamma1", "sigma"), popsize=6)
     assert config == expected
     assert (config.search.lr, config.validation.n, config.objective.aggregate, config.variant.overrides) == (
         0.2, 5, "cvar", {"r_on": 0.7})
@@ -279,9 +280,6 @@ def test_tune_runs_the_zeroth_order_estimator(tmp_path, capsys):
 def test_experiments_runs_a_gains_file(tmp_path, capsys):
     """`coopjax experiments --gains FILE` (the tuner's gains.json): the six cases with those
     gains, in a folder named after the file (1 s, through the main job's compiled program)."""
-
-    from coopjax import experiments, gains
-
     path = tmp_path / "tuned.json"
     gains.save_gains(experiments.gain_sets()["sigma_500"], path)
     argv = ["experiments", "--duration", "1", "--gains", str(path), "--out", str(tmp_path / "exp"), "--quiet"]
@@ -297,8 +295,6 @@ def test_experiments_runs_a_scheduled_gains_file(tmp_path, capsys):
     runs the six cases (1 s): its adaptive cases differ from the same set with zero offsets,
     its cases without adaptation do not, and the results record the schedule."""
     import dataclasses
-
-    from coopjax import experiments, gains
 
     flat = gains.with_schedule(experiments.gain_sets()["sigma_500"], 3)
     gains.save_gains(flat, tmp_path / "flat.json")
@@ -326,8 +322,9 @@ def test_the_main_job_splits_its_scenarios_over_the_cores_before_jax_starts():
     Called from Python (`cli.main([...])`, as these tests do) it leaves the process alone."""
     import os
 
-    code = ("import os, jax; from coopjax._xla import set_cpu_flags_for_short_jobs as s; a = s({n}); "
-            "print(a, len(jax.devices()), os.environ['XLA_FLAGS'], s({n}))")
+    code = ("import os, jax; from coopjax._xla import set_cpu_flags_for_short_jobs; "
+            "a = set_cpu_flags_for_short_jobs({n}); "
+            "print(a, len(jax.devices()), os.environ['XLA_FLAGS'], set_cpu_flags_for_short_jobs({n}))")
     env = dict(os.environ, XLA_FLAGS="")
     cores = len(os.sched_getaffinity(0))
     out = subprocess.run([sys.executable, "-c", code.format(n=6)], capture_output=True, text=True, env=env,

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from coopjax import compare
-from coopjax import gains as Gn
+from coopjax import gains
 from coopjax.cli import main
 from coopjax.plots import coincident_points
 
@@ -102,9 +102,9 @@ def test_a_moved_folder_is_read_with_the_gains_it_recorded(tmp_path):
     moved = tmp_path / "moved"
     shutil.copytree(RUN / "heldout_tuned", moved)
     mc = json.loads((moved / "montecarlo.json").read_text())
-    tuned = Gn.load_gains(mc["gains"], n_arms=2)
+    tuned = gains.load_gains(mc["gains"], n_arms=2)
     gone = {"gains": "/elsewhere/gains.json"}
-    (moved / "montecarlo.json").write_text(json.dumps(mc | gone | {"gain_values": Gn.gains_to_dict(tuned)}))
+    (moved / "montecarlo.json").write_text(json.dumps(mc | gone | {"gain_values": gains.gains_to_dict(tuned)}))
     here = compare.main_job([compare.Entry.parse(f"tuned={RUN / 'heldout_tuned'}")], tmp_path / "here")
     there = compare.main_job([compare.Entry.parse(f"tuned={moved}")], tmp_path / "there")
     assert [r | {"gains": None} for r in there["rows"]] == [r | {"gains": None} for r in here["rows"]]

@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import _virtual as V
+import _virtual
 from coopjax import controller
-from coopjax import gains as Gn
+from coopjax import gains
 
 ROUND_OFF = 1e-10       # the same float64 linear algebra evaluated two ways
 # V_A balance |V_A(T) - V_A(0) - ∫ claimed V̇_A| after RK4 with dt 0.5 ms over 2 s: the
@@ -40,12 +40,12 @@ def rng():
 def _case(rng, joints_per_arm=(6, 6), diagonal=False):
     n = len(joints_per_arm)
     s = 6 + 3 * n
-    meas = V.random_measurements(rng, joints_per_arm)
+    meas = _virtual.random_measurements(rng, joints_per_arm)
     model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
-    base = Gn.table_i(n)
-    gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.3, size=a.shape)),
-                                               Gn.to_log(base)))
-    return meas, model, gains, V.random_state(rng, s, diagonal), V.random_references(rng, s)
+    base = gains.table_i(n)
+    gain_set = gains.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.3, size=a.shape)),
+                                                     gains.to_log(base)))
+    return meas, model, gain_set, _virtual.random_state(rng, s, diagonal), _virtual.random_references(rng, s)
 
 
 @pytest.fixture(scope="module")
@@ -60,18 +60,18 @@ def test_allocation_equals_closed_form_14(rng, joints_per_arm):
     """f = G^+ u_L, τ = J_R^T f + u_R (12)-(13) equals τ = Λ y + J_R^T G^+ (b_L - G_H f̂_H) + b_R (14),
     for n = 2 and n = 3 arms with N_i = 3, 6, 4 joints."""
     for _ in range(5):
-        meas, model, gains, state, ref = _case(rng, joints_per_arm)
+        meas, model, gain_set, state, ref = _case(rng, joints_per_arm)
         terms = controller.model_terms(CFG, model, meas, ref.x[3:6])
         e_p, e_d = controller.tracking_errors(ref, terms.x, terms.x_dot)
         f_hat = controller.human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat)
-        y = controller.virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
+        y = controller.virtual_control(gain_set, ref, terms.w_dot_v, state.e_int, e_p, e_d)
         wrench, tau = controller.allocate(terms, meas, controller.virtual_input(terms, meas, y, f_hat))
         np.testing.assert_allclose(tau, controller.joint_torque_closed_form(terms, meas, y, f_hat),
                                    atol=ROUND_OFF * np.abs(tau).max())
         # The allocated wrenches deliver u_L on the load: G f = u_L (G has full row rank).
         u = controller.virtual_input(terms, meas, y, f_hat)
         np.testing.assert_allclose(terms.grasp @ wrench, u[:6], atol=ROUND_OFF * np.abs(u).max())
-        tau_tick, _, diag = controller.controller_tick(CFG, model, gains, state, meas, ref)
+        tau_tick, _, diag = controller.controller_tick(CFG, model, gain_set, state, meas, ref)
         assert bool(diag.ok)
         np.testing.assert_allclose(tau_tick, tau, atol=ROUND_OFF * np.abs(tau).max())
 
@@ -123,12 +123,12 @@ def test_human_wrench_estimate_recovers_the_human_wrench(rng, diagonal):
 
 @pytest.fixture(scope="module")
 def virtual_run():
-    return jax.jit(lambda X, p: V.integrate_virtual_model(X, p, VIRTUAL_DT, VIRTUAL_STEPS))
+    return jax.jit(lambda X, p: _virtual.integrate_virtual_model(X, p, VIRTUAL_DT, VIRTUAL_STEPS))
 
 
 @pytest.fixture(scope="module")
 def virtual_full():
-    return V.virtual_setup(np.random.default_rng(0))
+    return _virtual.virtual_setup(np.random.default_rng(0))
 
 
 def _balance(v, claimed):
@@ -160,7 +160,7 @@ def test_printed_10b_breaks_the_lyapunov_identity(virtual_run, virtual_full):
 
 def test_lyapunov_identity_with_diagonal_stiffness_estimate(virtual_run):
     """The diagonal-K̂ law k̂̇ = Γ_K (h ⊙ δ) is exact when the true K is diagonal (spec §7)."""
-    X0, p = V.virtual_setup(np.random.default_rng(1), diagonal=True)
+    X0, p = _virtual.virtual_setup(np.random.default_rng(1), diagonal=True)
     err, v, claimed = _balance(*virtual_run(X0, dict(p, law_weights=jnp.array([1.0, 0.0]))))
     print(f"\ndiagonal K̂: balance error {err:.2e} against ∫ claimed {claimed[-1]:.3f}")
     assert abs(claimed[-1]) > 10.0
@@ -173,23 +173,24 @@ def test_lyapunov_identity_with_diagonal_stiffness_estimate(virtual_run):
 def test_adaptation_rates_and_switch(rng, tick):
     """σ-modification in the Ioannou form, the diagonal variant is the diagonal of the full
     law, and `adaptive=False` keeps d̂, K̂ (the paper's "without adaptive")."""
-    meas, model, gains, state, ref = _case(rng)
+    meas, model, gain_set, state, ref = _case(rng)
     h, delta = jnp.asarray(rng.normal(size=7)), meas.human_delta
-    d_dot, k_dot = controller.adaptation_rates(gains, model, h, delta, state.d_hat, state.k_hat)
-    np.testing.assert_allclose(d_dot, -gains.gamma_d * (h + gains.sigma * state.d_hat), atol=ROUND_OFF)
-    np.testing.assert_allclose(k_dot, np.diag(gains.gamma_k) @ (np.outer(h, delta) - gains.sigma * state.k_hat),
+    d_dot, k_dot = controller.adaptation_rates(gain_set, model, h, delta, state.d_hat, state.k_hat)
+    np.testing.assert_allclose(d_dot, -gain_set.gamma_d * (h + gain_set.sigma * state.d_hat), atol=ROUND_OFF)
+    np.testing.assert_allclose(k_dot, np.diag(gain_set.gamma_k) @ (np.outer(h, delta) - gain_set.sigma * state.k_hat),
                                atol=ROUND_OFF * 1e3)
     diag_model = controller.paper_model(grasp_points=model.grasp_points, diagonal_stiffness=True)
-    _, k_dot_diag = controller.adaptation_rates(gains, diag_model, h, delta, state.d_hat, jnp.diag(state.k_hat))
-    diag_of_full = controller.adaptation_rates(gains, model, h, delta, state.d_hat, jnp.diag(jnp.diag(state.k_hat)))[1]
+    _, k_dot_diag = controller.adaptation_rates(gain_set, diag_model, h, delta, state.d_hat, jnp.diag(state.k_hat))
+    diag_of_full = controller.adaptation_rates(gain_set, model, h, delta, state.d_hat,
+                                               jnp.diag(jnp.diag(state.k_hat)))[1]
     np.testing.assert_allclose(k_dot_diag, jnp.diag(diag_of_full), atol=ROUND_OFF * 1e3)
 
-    _, on, diag = tick(CFG, model, gains, state, meas, ref, True)
+    _, on, diag = tick(CFG, model, gain_set, state, meas, ref, True)
     np.testing.assert_allclose(on.e_int, state.e_int + CFG.dt * diag.e_p, atol=ROUND_OFF)
-    d_dot, k_dot = controller.adaptation_rates(gains, model, diag.h, meas.human_delta, state.d_hat, state.k_hat)
+    d_dot, k_dot = controller.adaptation_rates(gain_set, model, diag.h, meas.human_delta, state.d_hat, state.k_hat)
     np.testing.assert_allclose(on.d_hat, state.d_hat + CFG.dt * d_dot, atol=ROUND_OFF)
     np.testing.assert_allclose(on.k_hat, state.k_hat + CFG.dt * k_dot, atol=ROUND_OFF)
-    _, off, _ = tick(CFG, model, gains, state, meas, ref, False)
+    _, off, _ = tick(CFG, model, gain_set, state, meas, ref, False)
     np.testing.assert_array_equal(off.d_hat, state.d_hat)
     np.testing.assert_array_equal(off.k_hat, state.k_hat)
     np.testing.assert_allclose(off.e_int, on.e_int, atol=0)
@@ -198,7 +199,7 @@ def test_adaptation_rates_and_switch(rng, tick):
 def test_regressor_is_the_gradient_of_the_human_term(rng):
     """h is defined so that z2^T W B^-1 [G_H f̃_H; 0] = h^T (d̃ - K̃ δ) (spec §8): check the
     identity on random inputs, which pins h = J_H^+ G_H^T M^-1 𝕋_L^-T z2[0:6] (slip 14)."""
-    meas, model, gains, state, ref = _case(rng)
+    meas, model, gain_set, state, ref = _case(rng)
     terms = controller.model_terms(CFG, model, meas)
     z2 = jnp.asarray(rng.normal(size=12))
     h = controller.regressor(terms, model, meas.human_jacobian, z2)
@@ -213,13 +214,13 @@ def test_regressor_is_the_gradient_of_the_human_term(rng):
 
 def test_tick_vmaps_over_a_batch(rng, tick):
     cases = [_case(rng) for _ in range(4)]
-    model, gains = cases[0][1], cases[0][2]
+    model, gain_set = cases[0][1], cases[0][2]
     stack = lambda items: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *items)  # noqa: E731
     states, meas, refs = (stack([c[i] for c in cases]) for i in (3, 0, 4))
     batched = jax.jit(jax.vmap(controller.controller_tick, in_axes=(None, None, None, 0, 0, 0)), static_argnums=0)
-    tau_b, state_b, diag_b = batched(CFG, model, gains, states, meas, refs)
+    tau_b, state_b, diag_b = batched(CFG, model, gain_set, states, meas, refs)
     for k, c in enumerate(cases):
-        tau, state, _ = tick(CFG, model, gains, c[3], c[0], c[4])
+        tau, state, _ = tick(CFG, model, gain_set, c[3], c[0], c[4])
         np.testing.assert_allclose(tau_b[k], tau, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(state_b.k_hat[k], state.k_hat, rtol=1e-12, atol=1e-12)
     assert bool(jnp.all(diag_b.ok))
@@ -227,18 +228,18 @@ def test_tick_vmaps_over_a_batch(rng, tick):
 
 def test_gradient_of_torque_wrt_gains_matches_finite_differences(rng):
     """d τ_j / d log Γ for every gain field, against central differences."""
-    meas, model, gains, state, ref = _case(rng)
-    log_gains = Gn.to_log(gains)
+    meas, model, gain_set, state, ref = _case(rng)
+    log_gains = gains.to_log(gain_set)
 
     def torque(lg, j):
-        tau, new, _ = controller.controller_tick(CFG, model, Gn.from_log(lg), state, meas, ref)
+        tau, new, _ = controller.controller_tick(CFG, model, gains.from_log(lg), state, meas, ref)
         return tau[j] + new.d_hat @ new.d_hat  # the state update depends on Γ_d, Γ_K, σ too
 
     grad = jax.jit(jax.grad(torque), static_argnums=1)
     f = jax.jit(torque, static_argnums=1)
     for j in (0, 7):
         g = grad(log_gains, j)
-        for field in Gn.FIELDS:
+        for field in gains.FIELDS:
             value = getattr(log_gains, field)
             for k in ([()] if value.ndim == 0 else (0, value.shape[0] - 1)):
                 bump = lambda e: dataclasses.replace(log_gains, **{field: value.at[k].add(e)})  # noqa: E731
@@ -250,7 +251,7 @@ def test_gradient_of_torque_wrt_gains_matches_finite_differences(rng):
 # ------------------------------------------------------------------ singularities
 
 def test_singular_attitude_and_jacobians_are_flagged_not_nan(rng, tick):
-    meas, model, gains, state, ref = _case(rng)
+    meas, model, gain_set, state, ref = _case(rng)
     cases = {
         "measured pitch 90°": (dataclasses.replace(meas, load_rpy=meas.load_rpy.at[1].set(np.pi / 2)), ref,
                                "attitude_ok"),
@@ -262,11 +263,11 @@ def test_singular_attitude_and_jacobians_are_flagged_not_nan(rng, tick):
     }
     grad = jax.jit(jax.grad(lambda g, m, r: controller.controller_tick(CFG, model, g, state, m, r)[0].sum()))
     for name, (m, r, flag) in cases.items():
-        tau, new, diag = tick(CFG, model, gains, state, m, r)
+        tau, new, diag = tick(CFG, model, gain_set, state, m, r)
         assert not bool(getattr(diag, flag)), name
         assert np.all(np.isfinite(tau)), name
         assert all(np.all(np.isfinite(a)) for a in jax.tree_util.tree_leaves((new, diag))), name
-        assert all(np.all(np.isfinite(a)) for a in jax.tree_util.tree_leaves(grad(gains, m, r))), name
+        assert all(np.all(np.isfinite(a)) for a in jax.tree_util.tree_leaves(grad(gain_set, m, r))), name
         if flag == "human_ok":  # the robots keep tracking, without the human estimate
             assert bool(diag.ok)
             np.testing.assert_array_equal(diag.f_hat_h, 0.0)
@@ -280,10 +281,10 @@ def test_singular_attitude_and_jacobians_are_flagged_not_nan(rng, tick):
 
 
 def test_non_finite_measurements_give_a_flag_and_zero_torque(rng, tick):
-    meas, model, gains, state, ref = _case(rng)
+    meas, model, gain_set, state, ref = _case(rng)
     bad = dataclasses.replace(meas, gamma_dot=meas.gamma_dot.at[3].set(jnp.nan),
                               robot_bias=meas.robot_bias.at[0].set(jnp.nan))
-    tau, new, diag = tick(CFG, model, gains, state, bad, ref)
+    tau, new, diag = tick(CFG, model, gain_set, state, bad, ref)
     assert not bool(diag.finite) and not bool(diag.ok)
     np.testing.assert_array_equal(tau, 0.0)
     np.testing.assert_array_equal(new.e_int, state.e_int)

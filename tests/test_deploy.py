@@ -14,7 +14,7 @@ import shutil
 import subprocess
 import sys
 
-import _virtual as V
+import _virtual
 from _disk import FullDevice
 from _processes import sigkill, wait_for
 import jax
@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 
 from coopjax import cli
-from coopjax import controller as C
+import coopjax.controller
 from coopjax import deploy
 from coopjax import experiments
 from coopjax import export
-from coopjax import gains as Gn
+from coopjax import gains
 
 # The exported program is the library's tick traced again on the same backend: agreement to
 # round-off (measured 0 on the paper's configuration), relative to the size of each output.
@@ -57,7 +57,7 @@ def controller(paper_export):
 
 def _inputs(seed=0):
     rng = np.random.default_rng(seed)
-    return _fields(V.random_measurements(rng, (6, 6))), _fields(V.random_references(rng, 12))
+    return _fields(_virtual.random_measurements(rng, (6, 6))), _fields(_virtual.random_references(rng, 12))
 
 
 def assert_tick_equal(out: deploy.Tick, tau, new, diag, limit):
@@ -87,21 +87,21 @@ def assert_tick_equal(out: deploy.Tick, tau, new, diag, limit):
 def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law, adaptive, scheduled):
     """Every allocation and law family, with and without adaptation, and a gain schedule, on
     random inputs over a few ticks of its own state."""
-    config = C.ControllerConfig(allocation=allocation, law=law)
-    gains, model = experiments.gain_sets()["sigma_500"], C.paper_model()
+    config = coopjax.controller.ControllerConfig(allocation=allocation, law=law)
+    gain_set, model = experiments.gain_sets()["sigma_500"], coopjax.controller.paper_model()
     if scheduled:
-        offsets = np.random.default_rng(9).normal(scale=0.5, size=(Gn.SCHEDULE_ROWS, 4))
-        gains = dataclasses.replace(gains, schedule=jnp.asarray(offsets))
-    ctl = deploy.load(export.export_tick(tmp_path / "x", gains, config, model, limit, adaptive=adaptive))
+        offsets = np.random.default_rng(9).normal(scale=0.5, size=(gains.SCHEDULE_ROWS, 4))
+        gain_set = dataclasses.replace(gain_set, schedule=jnp.asarray(offsets))
+    ctl = deploy.load(export.export_tick(tmp_path / "x", gain_set, config, model, limit, adaptive=adaptive))
     assert ctl.settings["allocation"] == allocation and ctl.settings["law"] == law
-    tick = jax.jit(C.controller_tick, static_argnums=0)
-    state, lib_state = ctl.initial_state(), C.initial_state(model, law)
+    tick = jax.jit(coopjax.controller.controller_tick, static_argnums=0)
+    state, lib_state = ctl.initial_state(), coopjax.controller.initial_state(model, law)
     for seed in range(3):
         meas, ref = _inputs(seed)
         meas["gamma_dot"] = meas["gamma_dot"] * 20.0  # large enough to saturate some wrists
         out = ctl(meas, ref, state)
-        tau, new, diag = tick(config, model, gains, lib_state, C.Measurements(**meas), C.References(**ref), adaptive,
-                              jnp.asarray(limit))
+        tau, new, diag = tick(config, model, gain_set, lib_state, coopjax.controller.Measurements(**meas),
+                              coopjax.controller.References(**ref), adaptive, jnp.asarray(limit))
         assert_tick_equal(out, tau, new, diag, np.asarray(limit))
         state, lib_state = out.state, new
 
@@ -115,8 +115,8 @@ def test_deploy_loads_and_runs_with_mujoco_and_mjx_blocked(paper_export):
     script = (
         "import sys\n"
         "sys.modules['mujoco'] = None\nsys.modules['mujoco.mjx'] = None\nsys.modules['mujoco_mjx'] = None\n"
-        "import numpy as np\nimport coopjax.deploy as d\n"
-        "c = d.load(sys.argv[1])\nz = np.load(sys.argv[2])\n"
+        "import numpy as np\nimport coopjax.deploy\n"
+        "c = coopjax.deploy.load(sys.argv[1])\nz = np.load(sys.argv[2])\n"
         "m = {k[2:]: z[k] for k in z.files if k[0] == 'm'}\nr = {k[2:]: z[k] for k in z.files if k[0] == 'r'}\n"
         "out = c(m, r, c.initial_state())\n"
         "assert out.diagnostics['ok'] and np.isfinite(out.torque).all()\n"
@@ -245,7 +245,7 @@ def test_a_forged_export_whose_hashes_match_is_refused_by_its_values(tmp_path, p
 
 
 def test_a_forged_freeze_export_refuses_its_law_number_outside_its_interval(tmp_path, limit):
-    config = C.ControllerConfig(allocation="torque_weighted", law="freeze")
+    config = coopjax.controller.ControllerConfig(allocation="torque_weighted", law="freeze")
     folder = export.export_tick(tmp_path / "f", experiments.gain_sets()["sigma_500"], config, torque_limit=limit)
     assert json.loads((folder / "manifest.json").read_text())["numbers"]["r_on"]["high"] == 1.0
     deploy.load(folder)
@@ -313,7 +313,7 @@ def test_export_and_sil_commands(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["settings"]["allocation"] == "torque_weighted" and manifest["period_s"] == 0.01
-    assert set(manifest["measurements"]) == {f.name for f in dataclasses.fields(C.Measurements)}
+    assert set(manifest["measurements"]) == {f.name for f in dataclasses.fields(coopjax.controller.Measurements)}
     report = tmp_path / "sil.json"
     status = cli.main(["sil", "--export", str(out), "--case", "disturb", "--duration", "2", "--out", str(report)])
     captured = capsys.readouterr()
@@ -342,8 +342,8 @@ def test_sil_pins_itself_to_a_core_before_jax_starts(paper_export, tmp_path):
     can still set XLA's flags and its cores), and `coopjax sil --cpu 0` runs on core 0 only.
     Once JAX has started, pinning is refused (XLA has sized its thread pool)."""
     report = tmp_path / "sil.json"
-    script = ("import sys\nfrom jax._src import xla_bridge as xb\nfrom coopjax import cli\ncli.build_parser()\n"
-              "print('STARTED', xb.backends_are_initialized())\n"
+    script = ("import sys\nfrom jax._src import xla_bridge\nfrom coopjax import cli\ncli.build_parser()\n"
+              "print('STARTED', xla_bridge.backends_are_initialized())\n"
               "sys.exit(cli.main(['sil', '--export', sys.argv[1], '--cpu', '0', '--duration', '0.5', '--out', "
               "sys.argv[2]]))\n")
     proc = subprocess.run([sys.executable, "-c", script, str(paper_export), str(report)], check=False,
@@ -371,7 +371,7 @@ def test_export_never_writes_over_another_run_and_replaces_an_export_only_with_f
     outputs.write_manifest(mc, "coopjax montecarlo", {"n": 2}, complete=True, files=[mc / "montecarlo.json"])
     tuned = tmp_path / "tuned"
     tuned.mkdir()
-    Gn.save_gains(Gn.table_i(2), tuned / "gains.json")
+    gains.save_gains(gains.table_i(2), tuned / "gains.json")
     outputs.write_manifest(tuned, "coopjax tune", {}, complete=True)
     before = {p: p.read_bytes() for folder in (mc, tuned) for p in folder.iterdir()}
     for folder, command in ((mc, "coopjax montecarlo"), (tuned, "coopjax tune")):

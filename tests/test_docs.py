@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,33 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 #: Top-level folders of the repository: a backticked name that starts with one is a path here.
 TOP = ("docs/", "studies/", "scenes/", "notebooks/", "tests/", "coopjax/", ".ci/")
+
+
+def _tracked() -> set[str] | None:
+    """The repository's files and folders as git holds them (None outside a git checkout): a
+    page may name only what a fresh clone has, not a run's output left in this checkout."""
+    try:
+        names = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
+                               text=True, check=True).stdout.split("\n")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    found = set()
+    for name in filter(None, names):
+        parts = name.split("/")
+        found.update("/".join(parts[:i]) for i in range(1, len(parts) + 1))
+    return found
+
+
+TRACKED = _tracked()
+
+
+def _exists(path: Path) -> bool:
+    path = path.resolve()
+    if TRACKED is None or not path.is_relative_to(ROOT):
+        return path.exists()
+    return path == ROOT or str(path.relative_to(ROOT)) in TRACKED
+
+
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 CODE = re.compile(r"`([^`\s]+)`")
 
@@ -33,7 +61,7 @@ def _named_paths(text: str) -> list[str]:
 def test_every_relative_link_resolves(page):
     text = page.read_text()
     broken = [t for t in LINK.findall(text) if not re.match(r"[a-z]+:|#", t)
-              and not (page.parent / t.split("#")[0]).exists()]
+              and not _exists(page.parent / t.split("#")[0])]
     assert not broken, f"{page.relative_to(ROOT)} links to missing {broken}"
 
 
@@ -43,7 +71,7 @@ def test_every_path_named_exists(source):
         text = "\n".join("".join(c["source"]) for c in json.loads(source.read_text())["cells"])
     else:
         text = source.read_text()
-    missing = [p for p in _named_paths(text) if not (ROOT / p).exists()]
+    missing = [p for p in _named_paths(text) if not _exists(ROOT / p)]
     assert not missing, f"{source.relative_to(ROOT)} names missing {missing}"
     assert "shared/" not in text, f"{source.relative_to(ROOT)} points outside the repository"
 

@@ -12,10 +12,10 @@ import pytest
 
 from coopjax import batch
 from coopjax import experiments
-from coopjax import gains as Gn
+from coopjax import gains
 from coopjax import human
-from coopjax import metrics as Mt
-from coopjax import rollout as RO
+from coopjax import metrics
+from coopjax import rollout
 
 # Bounds on the no-interaction case (justified in README "Main job"): while the reference
 # moves (5-16 s) the load lags by about a centimetre and a few degrees in yaw, and once it
@@ -42,8 +42,8 @@ def program(study):  # noqa: D103 (one compiled chunk program for the whole modu
 def results(study, program):
     """{gain set: (trajectory, summary)} for Table I and Table I with σ = 500."""
     out, sizes = {}, []
-    for name, gains in experiments.gain_sets().items():
-        s = dataclasses.replace(study, gains=gains)
+    for name, gain_set in experiments.gain_sets().items():
+        s = dataclasses.replace(study, gains=gain_set)
         traj = batch.run_study(s, progress=False, program=program)
         out[name] = (traj, experiments.summarize(s, traj))
         sizes.append(program.compiled_count())
@@ -79,7 +79,7 @@ def _case(study, behaviour, adaptive):
 
 
 def _errors(traj, i):
-    e = np.asarray(Mt.tracking_error(jnp.asarray(traj.x[i]), jnp.asarray(traj.x_ref[i])))
+    e = np.asarray(metrics.tracking_error(jnp.asarray(traj.x[i]), jnp.asarray(traj.x_ref[i])))
     return np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:6], axis=1)
 
 
@@ -91,7 +91,7 @@ def test_no_interaction_tracking_converges(study, results, gain_set):
         i = _case(study, "no interaction", adaptive)
         assert not traj.diverged[i]
         pos, att = _errors(traj, i)
-        ss, rest = t >= Mt.TRANSIENT_END, t >= 18.0
+        ss, rest = t >= metrics.TRANSIENT_END, t >= 18.0
         print(f"\n{gain_set}, no interaction, adaptive {adaptive}: steady RMSE |e_s| "
               f"{np.sqrt(np.mean(pos[ss]**2)):.4f} m, |e_Θ| {np.sqrt(np.mean(att[ss]**2)):.4f} rad; "
               f"at rest max {pos[rest].max():.4f} m, {att[rest].max():.4f} rad")
@@ -174,9 +174,9 @@ def test_sensor_noise_is_seeded_per_scenario(study, program, results):
     def noisy(seed):
         n = len(study.labels)
         full = lambda v: jnp.full(n, v, dtype=study.gains.sigma.dtype)  # noqa: E731
-        noise = RO.SensorNoise(load_pos=full(1e-3), load_rpy=full(2e-3), load_vel=full(5e-3),
-                               load_ang_vel=full(1e-2), joint_rate=full(1e-3),
-                               deflection=full(1e-3))
+        noise = rollout.SensorNoise(load_pos=full(1e-3), load_rpy=full(2e-3), load_vel=full(5e-3),
+                                    load_ang_vel=full(1e-2), joint_rate=full(1e-3),
+                                    deflection=full(1e-3))
         keys = jnp.stack([jax.random.key_data(jax.random.PRNGKey(seed + i)) for i in range(n)])
         sc = dataclasses.replace(study.scenarios, noise=noise, key=keys)
         return batch.run_study(dataclasses.replace(study, scenarios=sc), progress=False, max_ticks=200, program=program)
@@ -195,9 +195,9 @@ def test_sensor_noise_is_seeded_per_scenario(study, program, results):
 def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
     """Monte Carlo scenarios (`coopjax.montecarlo`) of the same batch size reuse the compiled
     program, through a second `chunk_program` too: only values change.  Each diverged scenario is flagged, never NaN."""
-    from coopjax import montecarlo as MC
+    from coopjax import montecarlo
 
-    sampled = MC.sample_scenarios(11, len(study.labels))
+    sampled = montecarlo.sample_scenarios(11, len(study.labels))
     before = program.compiled_count()
     fresh = batch.chunk_program(study)  # a second program of the same settings shares the jitted step
     assert fresh.step is program.step
@@ -205,19 +205,19 @@ def test_a_sampled_batch_runs_through_the_same_program(study, program, results):
                            program=fresh)
     assert program.compiled_count() == before
     assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(traj))
-    stats = MC.batch_statistics(np.asarray(Mt.norm_rmse(traj, "all"))[:, 1], traj.diverged)
+    stats = montecarlo.batch_statistics(np.asarray(metrics.norm_rmse(traj, "all"))[:, 1], traj.diverged)
     print(f"\nsampled batch, attitude-norm RMSE over 2 s: {stats}")
     assert stats["count"] + round(stats["diverged_share"] * len(study.labels)) == len(study.labels)
 
 
 def test_bad_behaviour_and_loop_settings_are_refused(study):
     with pytest.raises(ValueError, match="human.follow_time must be > 0 s"):
-        RO.make_scenario(human.assist(follow_time=-1.0))
+        rollout.make_scenario(human.assist(follow_time=-1.0))
     with pytest.raises(ValueError, match="LoopConfig.substeps must be an integer >= 1"):
-        RO.LoopConfig(substeps=0)
+        rollout.LoopConfig(substeps=0)
     with pytest.raises(ValueError, match=r"substeps x plant timestep = 5 x 0.001 s must equal the control period"):
-        RO.advance(study.plant, RO.LoopConfig(substeps=5), study.gains,
-                   jax.tree_util.tree_map(lambda a: a[0], study.scenarios), study.reference, None, jnp.arange(1))
+        rollout.advance(study.plant, rollout.LoopConfig(substeps=5), study.gains,
+                        jax.tree_util.tree_map(lambda a: a[0], study.scenarios), study.reference, None, jnp.arange(1))
     with pytest.raises(ValueError, match="unknown behaviour"):
         experiments.paper_study(duration=1.0, behaviours=("dance",))
 
@@ -239,12 +239,12 @@ def test_gradient_of_steady_state_rmse_wrt_gains_matches_finite_differences(stud
                                                                        shake_force=jnp.asarray(20.0)))
 
     def loss(log_gains):
-        traj = RO.rollout(study.plant, study.config, Gn.from_log(log_gains), scenario, reference)
-        norms = Mt.norm_rmse(traj, "steady", transient_end=GRAD_SPLIT)
+        traj = rollout.rollout(study.plant, study.config, gains.from_log(log_gains), scenario, reference)
+        norms = metrics.norm_rmse(traj, "steady", transient_end=GRAD_SPLIT)
         return norms[0] + norms[1]
 
     value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=few_runs_options)  # it runs 11 times
-    lg = Gn.to_log(study.gains)
+    lg = gains.to_log(study.gains)
     value, grad = value_and_grad(lg)
     assert np.isfinite(float(value)) and float(value) > 0
     assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(grad))
@@ -263,10 +263,10 @@ def test_a_one_tick_measurement_delay_keeps_the_loop_stable():
     """`delay_ticks`: the torque of tick k acts during tick k + 1 (a static setting: its own
     compiled program, hence slow).  The no-interaction case still tracks, and differs from
     the undelayed run."""
-    st = experiments.paper_study(duration=6.0, behaviours=("no interaction",), config=RO.LoopConfig(delay_ticks=1))
+    st = experiments.paper_study(duration=6.0, behaviours=("no interaction",), config=rollout.LoopConfig(delay_ticks=1))
     st = dataclasses.replace(st, gains=experiments.gain_sets()["sigma_500"])
     traj = batch.run_study(st, progress=False)
-    ref = dataclasses.replace(st, config=RO.LoopConfig())
+    ref = dataclasses.replace(st, config=rollout.LoopConfig())
     undelayed = batch.run_study(ref, progress=False)
     assert not traj.diverged.any()
     pos, att = _errors(traj, 0)
@@ -284,18 +284,18 @@ os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_p
 import coopjax, dataclasses, jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", sys.argv[2])
-from coopjax import batch as B, devices as D, experiments as E
+from coopjax import batch, devices, experiments
 assert jax.device_count() == 2, jax.devices()
 rows = {rows}
-st = E.paper_study()
-st = dataclasses.replace(st, gains=E.gain_sets()["sigma_500"], labels=tuple(st.labels[i] for i in rows),
+st = experiments.paper_study()
+st = dataclasses.replace(st, gains=experiments.gain_sets()["sigma_500"], labels=tuple(st.labels[i] for i in rows),
                          scenarios=jax.tree_util.tree_map(lambda a: a[np.asarray(rows)], st.scenarios))
-program = B.chunk_program(st)
-assert program.mesh.devices.size == 2 and D.padded_size(len(rows), program.mesh) == 4
+program = batch.chunk_program(st)
+assert program.mesh.devices.size == 2 and devices.padded_size(len(rows), program.mesh) == 4
 # groups of one scenario per device: rows [0, 1] and [2] (padded)
-groups, per = B.batch_groups(len(rows), program.mesh, cpu_group=1)
+groups, per = batch.batch_groups(len(rows), program.mesh, cpu_group=1)
 assert [list(g) for g in groups] == [[0, 1], [2]] and per == 2, (groups, per)
-traj = B.run_study(st, progress=False, max_ticks={ticks}, program=program, cpu_group=1)
+traj = batch.run_study(st, progress=False, max_ticks={ticks}, program=program, cpu_group=1)
 np.savez(sys.argv[1], x=traj.x, tau=traj.tau, diverged=traj.diverged, f_hat_h=traj.f_hat_h)
 """
 
@@ -333,14 +333,14 @@ def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
     """`coopjax.baseline.CLoop` (mj_step, the NumPy controller, MuJoCo C's own
     Jacobians, inertia and bias) over the six paper cases for 20 s against the MJX loop:
     an independent check of the plant interface, the measurements and the tick."""
-    from coopjax import baseline as NP
+    from coopjax import baseline
 
     traj = results["sigma_500"][0]
-    loop = NP.CLoop(study.config)
-    gains = experiments.gain_sets()["sigma_500"]
+    loop = baseline.CLoop(study.config)
+    gain_set = experiments.gain_sets()["sigma_500"]
     for i, label in enumerate(study.labels):
         sc = jax.tree_util.tree_map(lambda a: a[i], study.scenarios)
-        out = loop.rollout(gains, sc, study.reference)
+        out = loop.rollout(gain_set, sc, study.reference)
         assert not out["diverged"] and out["ok"].all(), label
         dx = np.abs(out["x"] - traj.x[i]).max()
         dtau = np.abs(out["tau"] - traj.tau[i]).max()
@@ -355,23 +355,23 @@ def test_a_shorter_run_goes_through_the_same_program_and_is_the_start_of_the_lon
     assisting person's 0.5 s look-ahead passes the end of the 1 s reference (the 20 s one
     starts to move at 1 s); there the held last sample is what the C + NumPy loop's own
     look-ahead, clipped to the last tick, reads."""
-    from coopjax import baseline as NP
+    from coopjax import baseline
 
-    gains = experiments.gain_sets()["sigma_500"]
-    short = dataclasses.replace(experiments.paper_study(duration=1.0), gains=gains)
+    gain_set = experiments.gain_sets()["sigma_500"]
+    short = dataclasses.replace(experiments.paper_study(duration=1.0), gains=gain_set)
     n = short.reference.n_ticks
     compiled = program.compiled_count()
     traj = batch.run_study(short, progress=False, program=program)
     assert program.compiled_count() == compiled
     longer = results["sigma_500"][0]
-    loop = NP.CLoop(short.config)
+    loop = baseline.CLoop(short.config)
     for i, (behaviour, adaptive) in enumerate(short.labels):
         lead = int(round(float(short.scenarios.human.assist_lead[i]) / short.config.controller.dt))
         same = n - lead if behaviour == "assist" else n
         for name in ("x", "tau", "f_h", "f_hat_h"):
             np.testing.assert_array_equal(getattr(traj, name)[i, :same], getattr(longer, name)[i, :same], err_msg=name)
         if behaviour == "assist":
-            out = loop.rollout(gains, jax.tree_util.tree_map(lambda a: a[i], short.scenarios), short.reference)
+            out = loop.rollout(gain_set, jax.tree_util.tree_map(lambda a: a[i], short.scenarios), short.reference)
             dx, dtau = np.abs(out["x"] - traj.x[i]).max(), np.abs(out["tau"] - traj.tau[i]).max()
             print(f"\n1 s, assist, adaptive {adaptive}: same as the 20 s run for {same} of {n} ticks; "
                   f"max |x_C - x_MJX| {dx:.2e}, max |τ_C - τ_MJX| {dtau:.2e} N m")
@@ -389,8 +389,8 @@ def test_exported_tick_drives_mujoco_c_like_the_mjx_loop_and_equals_the_library_
     from coopjax import export
     from coopjax import sil
 
-    gains = experiments.gain_sets()["sigma_500"]
-    folder = export.export_tick(tmp_path / "export", gains, torque_limit=study.plant.torque_limit)
+    gain_set = experiments.gain_sets()["sigma_500"]
+    folder = export.export_tick(tmp_path / "export", gain_set, torque_limit=study.plant.torque_limit)
     report, timed = sil.run(folder, "disturb", record_every=10)
     traj = results["sigma_500"][0]
     row = study.labels.index(("disturb", True))
@@ -405,7 +405,7 @@ def test_exported_tick_drives_mujoco_c_like_the_mjx_loop_and_equals_the_library_
     model, limit = controller.paper_model(), jnp.asarray(study.plant.torque_limit)
     assert len(timed.records) == experiments.DURATION_TICKS // 10
     for meas, ref, state, got in timed.records:
-        want = tick(controller.ControllerConfig(), model, gains, controller.ControllerState(**state),
+        want = tick(controller.ControllerConfig(), model, gain_set, controller.ControllerState(**state),
                     controller.Measurements(**meas), controller.References(**ref), True, limit)
         assert_tick_equal(got, *want, np.asarray(limit))
 

@@ -19,11 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import _virtual as V
-from coopjax import allocations as Al
+import _virtual
+from coopjax import allocations
 from coopjax import controller
-from coopjax import gains as Gn
-from coopjax import laws as Lw
+from coopjax import gains
+from coopjax import laws
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "extending.md"
@@ -51,36 +51,36 @@ def test_the_registries_refuse_what_would_be_ambiguous():
     taken name declared otherwise, or named like a gain, is refused; re-registering the same
     object is allowed."""
     with pytest.raises(ValueError, match=r"law \(--law\) must be one of \['sigma', 'freeze', 'projection'"):
-        Lw.get("clamp")
+        laws.get("clamp")
     with pytest.raises(ValueError, match=r"allocation \(--allocation\) must be one of \['pinv', 'torque_weighted'"):
-        Al.get("weighted")
+        allocations.get("weighted")
 
     @dataclasses.dataclass(frozen=True)
-    class Other(Lw.AdaptiveLaw):
+    class Other(laws.AdaptiveLaw):
         name = "freeze"
 
     with pytest.raises(ValueError, match="an adaptive law named 'freeze' is registered already"):
-        Lw.register(Other())
-    assert Lw.register(Lw.get("freeze")) is Lw.get("freeze")
+        laws.register(Other())
+    assert laws.register(laws.get("freeze")) is laws.get("freeze")
 
     @dataclasses.dataclass(frozen=True)
-    class Clash(Lw.AdaptiveLaw):
+    class Clash(laws.AdaptiveLaw):
         name = "clash_probe"
-        numbers = (Lw.Number("r_on", 0.5, 0.0, 1.0, tuner="logit"),)
+        numbers = (laws.Number("r_on", 0.5, 0.0, 1.0, tuner="logit"),)
 
     with pytest.raises(ValueError, match="the number 'r_on' is declared differently by law 'freeze'"):
-        Lw.register(Clash())
+        laws.register(Clash())
 
     @dataclasses.dataclass(frozen=True)
-    class Gain(Lw.AdaptiveLaw):
+    class Gain(laws.AdaptiveLaw):
         name = "gain_probe"
-        numbers = (Lw.Number("sigma", 1.0, 0.0),)
+        numbers = (laws.Number("sigma", 1.0, 0.0),)
 
     with pytest.raises(ValueError, match="has the name of a field of every gain set"):
-        Lw.register(Gain())
-    assert "clash_probe" not in Lw.names() and "gain_probe" not in Lw.names()
+        laws.register(Gain())
+    assert "clash_probe" not in laws.names() and "gain_probe" not in laws.names()
     with pytest.raises(ValueError, match=r"default.*must be in \(0, inf\)|nu \(--nu\) must be in"):
-        Lw.Number("nu", -1.0, 0.0)
+        laws.Number("nu", -1.0, 0.0)
 
 
 def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_form():
@@ -90,7 +90,7 @@ def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_fo
     (_, _, code), = [b for b in _blocks() if b[1] == "my_controllers.py"]
     exec(compile(code, "my_controllers.py", "exec"), namespace)  # registers e_mod and force_first (idempotent)
     rng = np.random.default_rng(3)
-    meas = V.random_measurements(rng)
+    meas = _virtual.random_measurements(rng)
     model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(2, 3)))
     cfg = controller.ControllerConfig(allocation="force_first")
     terms = controller.model_terms(cfg, model, meas)
@@ -98,8 +98,8 @@ def test_the_pages_allocation_gives_the_load_its_wrench_and_its_law_is_sigmas_fo
     u_load = jnp.asarray(rng.normal(size=6))
     np.testing.assert_allclose(terms.grasp @ (maps.load @ u_load), u_load, rtol=0, atol=1e-12)
     assert not np.allclose(maps.load, terms.grasp_pinv)  # another split than G^+
-    state, ref = V.random_state(rng, 12), V.random_references(rng, 12)
-    g = Gn.table_i(2)
+    state, ref = _virtual.random_state(rng, 12), _virtual.random_references(rng, 12)
+    g = gains.table_i(2)
     _, _, diag = controller.controller_tick(controller.ControllerConfig(), model, g, state, meas, ref)
     z2 = np.asarray(diag.z2)
     nu = 200.0 / np.sqrt(z2 @ z2 + 1e-12)  # the e-modification's leakage equals σ = 200 at this tick
@@ -128,10 +128,10 @@ def page_run(tmp_path_factory, few_runs_options):
         assert argv[0] == "coopjax"
         argvs.append(argv[1:])
     script = session + textwrap.dedent(f"""
-        import json as _json
-        from coopjax import cli as _cli
+        import json
+        from coopjax import cli
         print("---- command lines ----")
-        print(_json.dumps([_cli.main(argv) for argv in {argvs!r}]))
+        print(json.dumps([cli.main(argv) for argv in {argvs!r}]))
         """)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")]))
     if few_runs_options:  # the page's programs run a few 10-tick chunks
@@ -170,9 +170,9 @@ def test_the_pages_command_lines_run_the_same_through_the_plugin_flag(page_run):
     cli_tuned = json.loads((folder / "tune_e_mod_cli" / "gains.json").read_text())
     assert cli_tuned == json.loads((folder / "tune_e_mod" / "gains.json").read_text())
     assert history and len(python_losses) == 2
-    from coopjax import cli as command_line
+    from coopjax import cli
 
-    assert command_line.main(["--plugin", str(folder / "nowhere.py"), "montecarlo"]) == 2
+    assert cli.main(["--plugin", str(folder / "nowhere.py"), "montecarlo"]) == 2
 
 
 BAD_LAW = '''
@@ -235,15 +235,15 @@ def test_a_plug_ins_failure_is_reported_as_its_own_naming_the_file_and_the_law(t
 
 def _run_the_bad_laws(bad):
     rng = np.random.default_rng(0)
-    meas = V.random_measurements(rng, (6, 6))
+    meas = _virtual.random_measurements(rng, (6, 6))
     model = controller.paper_model()
-    state = V.random_state(rng, 12, False)
-    ref = V.random_references(rng, 12)
+    state = _virtual.random_state(rng, 12, False)
+    ref = _virtual.random_references(rng, 12)
     limits = jnp.full(12, 20.0)
     for law, message in (("short_rates", r"its rates returned shape\(s\) \(\(3,\), \(7, 7\)\); the tick needs "
                                          r"\(7,\) and \(7, 7\)"),
                          ("broken_weight", r"its weight raised AttributeError: .*no_such_field")):
         config = controller.ControllerConfig(law=law)
-        state = dataclasses.replace(state, law_state=jnp.zeros(Lw.get(law).state_shape(12)))
+        state = dataclasses.replace(state, law_state=jnp.zeros(laws.get(law).state_shape(12)))
         with pytest.raises(ValueError, match=rf"adaptive law '{law}' \({re.escape(str(bad))}\): {message}"):
-            controller.controller_tick(config, model, Gn.table_i(2), state, meas, ref, True, limits)
+            controller.controller_tick(config, model, gains.table_i(2), state, meas, ref, True, limits)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from coopjax import cli, experiments, gains, references
-from coopjax import rollout as RO
+from coopjax import rollout
 
 
 def test_gains_files_that_are_missing_or_not_numbers_are_refused(tmp_path):
@@ -112,11 +112,11 @@ def test_every_shipped_gain_set_keeps_the_run_that_made_it():
 
 
 def test_loop_counts_accept_numpy_integers_and_refuse_the_rest():
-    assert RO.LoopConfig(substeps=np.int64(10)) == RO.LoopConfig()
-    assert hash(RO.LoopConfig(substeps=np.int64(10))) == hash(RO.LoopConfig())
+    assert rollout.LoopConfig(substeps=np.int64(10)) == rollout.LoopConfig()
+    assert hash(rollout.LoopConfig(substeps=np.int64(10))) == hash(rollout.LoopConfig())
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="LoopConfig.substeps must be an integer >= 1"):
-            RO.LoopConfig(substeps=bad)
+            rollout.LoopConfig(substeps=bad)
 
 
 def test_the_checkpoint_policy_is_named_from_the_allowed_ones_and_leaves_the_gradient_unchanged():
@@ -124,23 +124,23 @@ def test_the_checkpoint_policy_is_named_from_the_allowed_ones_and_leaves_the_gra
     puts it on the tick's checkpoint, and every policy (and no checkpoint) gives the same
     gradient of a scanned tick with a matrix product in it."""
     with pytest.raises(ValueError, match=r"LoopConfig.checkpoint_policy must be '' or one of \('dots_saveable'"):
-        RO.LoopConfig(checkpoint_policy="dots")
+        rollout.LoopConfig(checkpoint_policy="dots")
     a = jnp.array([[0.9, 0.2], [-0.3, 1.1]])
 
     def tick(x, _):
         return jnp.sin(a @ x) + 0.1 * x, jnp.sum(x ** 2)
 
     def loss(x, config):
-        return jnp.sum(jax.lax.scan(RO.checkpointed(tick, config), x, None, length=5)[1])
+        return jnp.sum(jax.lax.scan(rollout.checkpointed(tick, config), x, None, length=5)[1])
 
     x0 = jnp.array([0.3, -0.7])
-    configs = [RO.LoopConfig(checkpoint=False), RO.LoopConfig()] + [RO.LoopConfig(checkpoint_policy=p)
-                                                                     for p in RO.CHECKPOINT_POLICIES]
+    configs = [rollout.LoopConfig(checkpoint=False), rollout.LoopConfig()] + [rollout.LoopConfig(checkpoint_policy=p)
+                                                                     for p in rollout.CHECKPOINT_POLICIES]
     grads = [jax.grad(loss)(x0, c) for c in configs]
     for g in grads[1:]:
         np.testing.assert_allclose(g, grads[0], rtol=1e-14)
     for c in configs[2:]:
-        remat = [e for e in jax.make_jaxpr(RO.checkpointed(tick, c))(x0, None).eqns if "policy" in e.params]
+        remat = [e for e in jax.make_jaxpr(rollout.checkpointed(tick, c))(x0, None).eqns if "policy" in e.params]
         assert remat and remat[0].params["policy"] is getattr(jax.checkpoint_policies, c.checkpoint_policy)
 
 
@@ -227,8 +227,8 @@ def test_api_settings_of_the_wrong_kind_are_refused_naming_the_field():
         human.validate(dataclasses.replace(human.assist(), holds=jnp.asarray(0.3)))
     for bad in (float("inf"), float("nan"), "1", None, True, 0.0):
         with pytest.raises(ValueError, match=r"LoopConfig.max_error must be a finite number > 0"):
-            RO.LoopConfig(max_error=bad)
-    assert RO.LoopConfig(max_error=2).max_error == 2
+            rollout.LoopConfig(max_error=bad)
+    assert rollout.LoopConfig(max_error=2).max_error == 2
     with pytest.raises(ValueError, match=r"SamplerRanges.damping_ratio must be a pair of numbers \(low, high\), got 0.1"):
         montecarlo.SamplerRanges(damping_ratio=0.1)
     with pytest.raises(ValueError, match=r"SamplerRanges.follow_time must be a pair of numbers \(low, high\), got 'ab'"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coopjax import metrics as Mt
+from coopjax import metrics
 from coopjax.rollout import Trajectory
 
 
@@ -28,12 +28,12 @@ def test_rmse_per_component_and_norms_have_their_closed_forms():
     e[:, 4] = np.where(t < 5, 0.0, 0.1)           # pitch
     e[:, 5] = 2 * np.pi + 0.05                    # yaw: wrapped to 0.05
     tr = _traj(e)
-    ss, trn = np.asarray(Mt.rmse(tr, "steady")), np.asarray(Mt.rmse(tr, "transient"))
+    ss, trn = np.asarray(metrics.rmse(tr, "steady")), np.asarray(metrics.rmse(tr, "transient"))
     assert ss[0] == pytest.approx(0.02) and trn[0] == pytest.approx(0.3)
     assert ss[1] == pytest.approx(0.01 / np.sqrt(2), rel=1e-3)
     assert ss[4] == pytest.approx(0.1) and trn[4] == pytest.approx(0.0, abs=1e-15)
     assert ss[5] == pytest.approx(0.05)
-    norms = np.asarray(Mt.norm_rmse(tr, "steady"))
+    norms = np.asarray(metrics.norm_rmse(tr, "steady"))
     assert norms[0] == pytest.approx(np.sqrt(0.02**2 + 0.01**2 / 2), rel=1e-3)
     assert norms[1] == pytest.approx(np.sqrt(0.1**2 + 0.05**2))
 
@@ -44,17 +44,17 @@ def test_table_ii_variation_and_diverged_runs_are_excluded():
     b = _traj(0.5 * base)
     bad = _traj(np.full((1000, 12), 1e3), diverged=True)
     stack = lambda *ts: Trajectory(**{k: np.stack([getattr(t, k) for t in ts]) for k in Trajectory.__dataclass_fields__})  # noqa: E731,E501
-    table = Mt.table_ii(stack(a, bad), stack(b, b))
+    table = metrics.table_ii(stack(a, bad), stack(b, b))
     assert table["diverged_without"] == 1 and table["diverged_with"] == 0
     np.testing.assert_allclose(table["steady_without"], 0.02)
     np.testing.assert_allclose(table["steady_variation_pct"], -50.0)
-    md = Mt.format_table_ii(table)
+    md = metrics.format_table_ii(table)
     assert "| steady state (t >= 5 s) | variation (%) | -50.0 |" in md
     with pytest.raises(ValueError, match="regime must be"):
-        Mt.rmse(a, "late")
+        metrics.rmse(a, "late")
 
 
 def test_transient_end_is_the_papers_split_or_half_a_short_run():
-    assert Mt.transient_end_for(20.0) == Mt.TRANSIENT_END
-    assert Mt.transient_end_for(10.0) == Mt.TRANSIENT_END
-    assert Mt.transient_end_for(4.0) == 2.0
+    assert metrics.transient_end_for(20.0) == metrics.TRANSIENT_END
+    assert metrics.transient_end_for(10.0) == metrics.TRANSIENT_END
+    assert metrics.transient_end_for(4.0) == 2.0

@@ -10,8 +10,8 @@ import pytest
 
 import _sim
 from coopjax import controller
-from coopjax import plant as P
-from coopjax import _quaternions as quaternions
+import coopjax.plant
+from coopjax import _quaternions
 
 # Kinematics and dynamics are the same computations in MJX and C: round-off only.
 DYNAMICS_TOL = 1e-9
@@ -59,7 +59,7 @@ def grasp(plant, mj_scene):
         cmd0=model.key_ctrl[idx.grasp_key][list(idx.human_actuators)].copy(),
         tau_hold=_sim.gravity_hold_torque(model, idx, q0),
         zeros=np.zeros(len(plant.robot_dofs)),
-        s0=P.initial_state(plant),
+        s0=coopjax.plant.initial_state(plant),
     )
 
 
@@ -73,7 +73,8 @@ def _stiff_pd(n_arms):
 
 def test_terms_match_mujoco_c(plant, mj_scene):
     model, idx = mj_scene
-    terms = jax.jit(lambda pl, s: (P.robot_terms(pl, s), P.human_terms(pl, s), P.load_terms(pl, s)))
+    terms = jax.jit(lambda pl, s: (coopjax.plant.robot_terms(pl, s), coopjax.plant.human_terms(pl, s),
+                                   coopjax.plant.load_terms(pl, s)))
     rng = np.random.default_rng(0)
     data = mujoco.MjData(model)
     dofs, qadr = plant.robot_dofs, plant.robot_qpos
@@ -83,7 +84,7 @@ def test_terms_match_mujoco_c(plant, mj_scene):
         qvel = rng.normal(0, 1.0, model.nv)
         data.qpos[:], data.qvel[:] = qpos, qvel
         mujoco.mj_forward(model, data)
-        r, h, ld = terms(plant, P.PlantState(jnp.asarray(qpos), jnp.asarray(qvel), jnp.zeros(model.nv)))
+        r, h, ld = terms(plant, coopjax.plant.PlantState(jnp.asarray(qpos), jnp.asarray(qvel), jnp.zeros(model.nv)))
 
         full = np.zeros((model.nv, model.nv))
         mujoco.mj_fullM(model, data, full)
@@ -187,7 +188,7 @@ def test_human_springs_transmit_the_predicted_wrench(plant, mj_scene, rollout, g
                                                  v[plant.robot_dofs])
     ctrl[list(idx.human_actuators)] = cmd
     f_H = _sim.human_wrench_on_load(model, idx, q, v, ctrl)
-    human = P.human_terms(plant, final)
+    human = coopjax.plant.human_terms(plant, final)
     K = model.jnt_stiffness[model.dof_jntid[list(idx.human_delta_dofs)]]
     lhs = K * np.asarray(human.delta)
     rhs = -np.asarray(human.jacobian).T @ f_H
@@ -221,17 +222,17 @@ def test_torques_beyond_effort_limits_are_clipped(plant, mj_scene, rollout, gras
     _, (q_over, _) = rollout(plant, grasp["s0"], over, grasp["gamma0"], z, z, grasp["cmd0"], False)
     _, (q_lim, _) = rollout(plant, grasp["s0"], limit, grasp["gamma0"], z, z, grasp["cmd0"], False)
     np.testing.assert_array_equal(np.asarray(q_over), np.asarray(q_lim))
-    np.testing.assert_allclose(P.torque_saturation(plant, over), 9.0 * limit)
-    assert float(jnp.abs(P.torque_saturation(plant, 0.5 * limit)).max()) == 0.0
+    np.testing.assert_allclose(coopjax.plant.torque_saturation(plant, over), 9.0 * limit)
+    assert float(jnp.abs(coopjax.plant.torque_saturation(plant, 0.5 * limit)).max()) == 0.0
 
 
 def test_physics_rate_is_configurable_and_checked():
-    fast = P.make_plant(timestep=5e-4)
+    fast = coopjax.plant.make_plant(timestep=5e-4)
     assert float(fast.model.opt.timestep) == 5e-4
     with pytest.raises(ValueError, match="too coarse for the weld time constant"):
-        P.make_plant(timestep=0.008)
+        coopjax.plant.make_plant(timestep=0.008)
     with pytest.raises(ValueError, match="timestep must be > 0"):
-        P.make_plant(timestep=0.0)
+        coopjax.plant.make_plant(timestep=0.0)
 
 
 FUSED_STEPS = 2   # the fewest steps that have a loop to unroll (each copy adds a step's compile)
@@ -246,7 +247,8 @@ def test_fused_physics_steps_equal_the_loop(plant, grasp):
     cmd = jnp.asarray(grasp["cmd0"]) + 0.05
 
     def program(fuse):
-        return jax.jit(lambda pl, s, t, c: P.simulate_with_human_wrench(pl, s, t, c, True, FUSED_STEPS, fuse=fuse))
+        return jax.jit(lambda pl, s, t, c: coopjax.plant.simulate_with_human_wrench(pl, s, t, c, True, FUSED_STEPS,
+                                                                                    fuse=fuse))
 
     loops = {fuse: program(fuse).lower(plant, s0, tau, cmd).as_text().count("stablehlo.while")
              for fuse in (False, True)}
@@ -268,13 +270,13 @@ def test_compact_quaternion_helpers_equal_mjxs_own(dtype, tol):
         cases = {"quat_mul": (u, v), "quat_to_mat": (u / jnp.linalg.norm(u),), "rotate": (x, u),
                  "axis_angle_to_quat": (x / jnp.linalg.norm(x), angle)}
         for name, args in cases.items():
-            ours, theirs = quaternions.COMPACT[name](*args), quaternions.MJX_OWN[name](*args)
+            ours, theirs = _quaternions.COMPACT[name](*args), _quaternions.MJX_OWN[name](*args)
             assert ours.dtype == theirs.dtype == dtype and ours.shape == theirs.shape, name
             np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=0, atol=tol * 10, err_msg=name)
 
 
 def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant, grasp, monkeypatch):
-    """`P.step` (the compact helpers in MJX's place) against `mjx.step` with MJX's own: the
+    """`coopjax.plant.step` (the compact helpers in MJX's place) against `mjx.step` with MJX's own: the
     same state to round-off, from a trace of at most 70% of the operations; MJX's helpers
     are back after the call, and the choice is checked."""
     from jax.extend.core import jaxprs_in_params
@@ -282,8 +284,9 @@ def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant
 
     s0 = grasp["s0"]
     tau, cmd = jnp.asarray(grasp["tau_hold"]) + 0.5, jnp.asarray(grasp["cmd0"]) + 0.05
-    ours = jax.jit(lambda pl, s: P.step(pl, s, tau, cmd, True))
-    theirs = jax.jit(lambda pl, s: P._state(P.mjx.step(pl.model, P.step_input(pl, s, tau, cmd, True)), s.qpos.dtype))
+    ours = jax.jit(lambda pl, s: coopjax.plant.step(pl, s, tau, cmd, True))
+    theirs = jax.jit(lambda pl, s: coopjax.plant._state(
+        coopjax.plant.mjx.step(pl.model, coopjax.plant.step_input(pl, s, tau, cmd, True)), s.qpos.dtype))
     a, b = ours(plant, s0), theirs(plant, s0)
     assert np.abs(np.asarray(a.qvel - s0.qvel)).max() > 1e-6
     for x, y in ((a.qpos, b.qpos), (a.qvel, b.qvel)):
@@ -293,20 +296,20 @@ def test_the_plant_steps_with_compact_quaternions_as_mjx_does_with_its_own(plant
         def count(jaxpr):
             return sum(1 + sum(count(j) for j in jaxprs_in_params(e.params)) for e in jaxpr.eqns)
         return count(jax.make_jaxpr(fn)(plant, s0).jaxpr)
-    compact, own = n_ops(lambda pl, s: P.step(pl, s, tau, cmd, True)), n_ops(theirs)
+    compact, own = n_ops(lambda pl, s: coopjax.plant.step(pl, s, tau, cmd, True)), n_ops(theirs)
     print(f"\none physics step traces to {compact} operations with the compact helpers, {own} with MJX's own")
     assert compact <= 0.7 * own
-    assert all(getattr(mjx_math, name) is fn for name, fn in quaternions.MJX_OWN.items())
-    with quaternions.compact_quaternions():
-        with quaternions.compact_quaternions():
-            assert mjx_math.quat_mul is quaternions.quat_mul
-        assert mjx_math.quat_mul is quaternions.quat_mul  # until the outermost use ends
-    assert mjx_math.quat_mul is quaternions.MJX_OWN["quat_mul"]
+    assert all(getattr(mjx_math, name) is fn for name, fn in _quaternions.MJX_OWN.items())
+    with _quaternions.compact_quaternions():
+        with _quaternions.compact_quaternions():
+            assert mjx_math.quat_mul is _quaternions.quat_mul
+        assert mjx_math.quat_mul is _quaternions.quat_mul  # until the outermost use ends
+    assert mjx_math.quat_mul is _quaternions.MJX_OWN["quat_mul"]
     monkeypatch.setenv("COOPJAX_MJX_QUATERNIONS", "mjx")  # MJX's own, for a side-by-side measurement
-    assert n_ops(lambda pl, s: P.step(pl, s, tau, cmd, True)) > compact / 0.7
+    assert n_ops(lambda pl, s: coopjax.plant.step(pl, s, tau, cmd, True)) > compact / 0.7
     monkeypatch.setenv("COOPJAX_MJX_QUATERNIONS", "fast")
     with pytest.raises(ValueError, match="COOPJAX_MJX_QUATERNIONS must be 'compact' or 'mjx', got 'fast'"):
-        P.step(plant, s0, tau, cmd, True)
+        coopjax.plant.step(plant, s0, tau, cmd, True)
 
 
 # ------------------------------------------------------------------ gradients
@@ -328,7 +331,7 @@ def test_gradient_through_rollout_matches_finite_differences(plant, grasp, few_r
                              data=plant.data, index=plant.index)
         final, _ = _sim.pd_rollout(pl, grasp["s0"], jnp.asarray(grasp["tau_hold"]), gamma_ref, gain * kp0, gain * kd0,
                                    cmd, True, GRAD_STEPS)
-        load = P.load_terms(pl, final)
+        load = coopjax.plant.load_terms(pl, final)
         return 1e3 * load.pos[2] + jnp.sum(final.qvel[plant.robot_dofs] ** 2)
 
     theta = jnp.array([1.0, 0.5])

@@ -13,18 +13,18 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-import _virtual as V
-from coopjax import allocations as Al
-from coopjax import baseline as NP
+import _virtual
+from coopjax import allocations
+from coopjax import baseline
 from coopjax import controller
-from coopjax import gains as Gn
-from coopjax import laws as Lw
+from coopjax import gains
+from coopjax import laws
 from coopjax._pytree import split_floats
-from coopjax.laws import augmented as Au
-from coopjax.laws import freeze as Fz
-from coopjax.laws import projection as Pj
-from coopjax.laws import schedule as Sch
-from coopjax.laws import yielding as Yd
+from coopjax.laws import augmented
+from coopjax.laws import freeze
+from coopjax.laws import projection
+from coopjax.laws import schedule
+from coopjax.laws import yielding
 
 ROUND_OFF = 1e-12        # the same float64 expression evaluated two ways, relative to its size
 SAME_TICK = 1e-12        # a remedy that is inactive gives the "sigma" tick (issue's bound)
@@ -44,17 +44,17 @@ EPS_INTEGRATION_TOL = 1e-8
 HEBI_LIMITS = np.array([20.0, 38.0, 20.0, 2.5, 2.5, 2.5] * 2)   # N m, the scene's arms
 UNLIMITED = np.full(12, 1e9)                                      # nothing saturates
 
-LAWS = tuple(Lw.names())
-ALLOCATIONS = tuple(Al.names())
+LAWS = tuple(laws.names())
+ALLOCATIONS = tuple(allocations.names())
 
 
 def _cfg(allocation="pinv", law="sigma"):
     return controller.ControllerConfig(allocation=allocation, law=law)
 
 
-def _with(gains, **numbers):
+def _with(gain_set, **numbers):
     """`gains` with these numbers of the laws (`Gains.law`) set."""
-    return dataclasses.replace(gains, law={**gains.law, **{k: jnp.asarray(v) for k, v in numbers.items()}})
+    return dataclasses.replace(gain_set, law={**gain_set.law, **{k: jnp.asarray(v) for k, v in numbers.items()}})
 
 
 @pytest.fixture(scope="module")
@@ -68,15 +68,15 @@ def _case(seed=0, joints_per_arm=(6, 6), diagonal=False, torque_scale=1.0):
     rng = np.random.default_rng(seed)
     n = len(joints_per_arm)
     s = 6 + 3 * n
-    meas = V.random_measurements(rng, joints_per_arm)
+    meas = _virtual.random_measurements(rng, joints_per_arm)
     model = controller.paper_model(grasp_points=rng.normal(scale=0.15, size=(n, 3)), diagonal_stiffness=diagonal)
-    gains = Gn.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.2, size=a.shape)),
-                                               Gn.to_log(Gn.table_i(n))))
-    gains = _with(gains, **{k: n.default for k, n in Lw.all_numbers().items()})  # each law reads its own
-    state = V.random_state(rng, s, diagonal)
-    ref = V.random_references(rng, s)
+    gain_set = gains.from_log(jax.tree_util.tree_map(lambda a: a + jnp.asarray(rng.normal(scale=0.2, size=a.shape)),
+                                                     gains.to_log(gains.table_i(n))))
+    gain_set = _with(gain_set, **{k: n.default for k, n in laws.all_numbers().items()})  # each law reads its own
+    state = _virtual.random_state(rng, s, diagonal)
+    ref = _virtual.random_references(rng, s)
     ref = dataclasses.replace(ref, x_ddot=ref.x_ddot * torque_scale)
-    return meas, model, gains, state, ref
+    return meas, model, gain_set, state, ref
 
 
 def _allocation_round_off(meas, limits=HEBI_LIMITS):
@@ -88,12 +88,12 @@ def _allocation_round_off(meas, limits=HEBI_LIMITS):
 
 
 def _maps_and_u(case, allocation, limits):
-    meas, model, gains, state, ref = case
+    meas, model, gain_set, state, ref = case
     cfg = _cfg(allocation)
     terms = controller.model_terms(cfg, model, meas)
     e_p, e_d = controller.tracking_errors(ref, terms.x, terms.x_dot)
     f_hat = controller.human_wrench_estimate(meas.human_jacobian, meas.human_delta, state.d_hat, state.k_hat)
-    y = controller.virtual_control(gains, ref, terms.w_dot_v, state.e_int, e_p, e_d)
+    y = controller.virtual_control(gain_set, ref, terms.w_dot_v, state.e_int, e_p, e_d)
     u = controller.virtual_input(terms, meas, y, f_hat)
     return terms, controller.allocation_maps(cfg, terms, meas, jnp.asarray(limits)), u, y, f_hat
 
@@ -165,17 +165,18 @@ def test_torque_weighted_allocation_falls_back_at_a_wrist_singularity_and_the_ti
     only the allocation sees the singularity.  It falls back to G^+ (the paper's torque, to
     round-off), the tick stays ok and reports allocation_ok False, as the NumPy tick does."""
     gamma = jnp.array([0.3, -0.6, 1.1, 0.4, 0.0, -0.7])
-    jac_0 = np.asarray(V.arm_jacobian(gamma, np.zeros(3)))
+    jac_0 = np.asarray(_virtual.arm_jacobian(gamma, np.zeros(3)))
     sv = np.linalg.svd(jac_0, compute_uv=False)
     assert sv[-1] < 1e-12 and np.linalg.svd(jac_0[:3], compute_uv=False)[-1] > 1e-2
-    meas, model, gains, state, ref = _with_arm_jacobian(_case(3), jac_0)
+    meas, model, gain_set, state, ref = _with_arm_jacobian(_case(3), jac_0)
     limits = jnp.asarray(HEBI_LIMITS)
-    tau, _, diag = tick(_cfg("torque_weighted"), model, gains, state, meas, ref, True, limits)
+    tau, _, diag = tick(_cfg("torque_weighted"), model, gain_set, state, meas, ref, True, limits)
     assert bool(diag.arm_ok) and bool(diag.ok) and not bool(diag.allocation_ok)
-    tau_paper, _, diag_paper = tick(_cfg("pinv"), model, gains, state, meas, ref, True, limits)
+    tau_paper, _, diag_paper = tick(_cfg("pinv"), model, gain_set, state, meas, ref, True, limits)
     assert bool(diag_paper.allocation_ok)
     np.testing.assert_allclose(tau, tau_paper, rtol=0, atol=ROUND_OFF * np.abs(np.asarray(tau_paper)).max())
-    tau_np, _, diag_np = NP.controller_tick(_cfg("torque_weighted"), model, gains, state, meas, ref, True, HEBI_LIMITS)
+    tau_np, _, diag_np = baseline.controller_tick(_cfg("torque_weighted"), model, gain_set, state, meas, ref, True,
+                                                  HEBI_LIMITS)
     assert diag_np["ok"] and not diag_np["allocation_ok"]
     np.testing.assert_allclose(tau_np, np.asarray(tau), rtol=0, atol=1e-9 * np.abs(tau_np).max())
 
@@ -190,15 +191,15 @@ def test_torque_weighted_allocation_tests_the_smallest_singular_value_of_each_ar
     u, _, vt = np.linalg.svd(rng.normal(size=(6, 6)))
     threshold = controller.ControllerConfig().min_singular_value
     jac_0 = u @ np.diag([1.2, 0.9, 0.7, 0.5, 0.3, factor * threshold]) @ vt
-    meas, model, gains, state, ref = _with_arm_jacobian(_case(4), jac_0)
+    meas, model, gain_set, state, ref = _with_arm_jacobian(_case(4), jac_0)
     assert np.linalg.svd(jac_0[:3], compute_uv=False)[-1] > 10 * threshold  # the arm check passes
     cfg = _cfg("torque_weighted")
     terms = controller.model_terms(cfg, model, meas)
     for limits in (HEBI_LIMITS, 100 * HEBI_LIMITS):
         maps = controller.allocation_maps(cfg, terms, meas, jnp.asarray(limits))
         assert bool(maps.ok) == (factor > 1)
-        _, _, diag = tick(cfg, model, gains, state, meas, ref, True, jnp.asarray(limits))
-        _, _, diag_np = NP.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
+        _, _, diag = tick(cfg, model, gain_set, state, meas, ref, True, jnp.asarray(limits))
+        _, _, diag_np = baseline.controller_tick(cfg, model, gain_set, state, meas, ref, True, limits)
         assert bool(diag.allocation_ok) == diag_np["allocation_ok"] == (factor > 1) and bool(diag.ok)
 
 
@@ -208,9 +209,10 @@ def test_numpy_baseline_gives_the_torque_weighted_tick(tick, adaptive):
     closed form: the same τ, state and wrench."""
     cfg = _cfg("torque_weighted")
     for seed in range(3):
-        meas, model, gains, state, ref = _case(10 + seed)
-        tau, new, diag = tick(cfg, model, gains, state, meas, ref, adaptive, jnp.asarray(HEBI_LIMITS))
-        tau_np, new_np, diag_np = NP.controller_tick(cfg, model, gains, state, meas, ref, adaptive, HEBI_LIMITS)
+        meas, model, gain_set, state, ref = _case(10 + seed)
+        tau, new, diag = tick(cfg, model, gain_set, state, meas, ref, adaptive, jnp.asarray(HEBI_LIMITS))
+        tau_np, new_np, diag_np = baseline.controller_tick(cfg, model, gain_set, state, meas, ref, adaptive,
+                                                           HEBI_LIMITS)
         assert bool(diag.ok) and diag_np["ok"]
         scale, tol = np.abs(np.asarray(tau)).max(), _allocation_round_off(meas)
         np.testing.assert_allclose(tau_np, np.asarray(tau), rtol=0, atol=tol * scale)
@@ -230,20 +232,20 @@ def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation
     every other law (freeze, projection, augmented, yielding) gives the "sigma" tick to 1e-12."""
     limits = jnp.asarray(UNLIMITED)
     for seed in range(3):
-        meas, model, gains, state, ref = _case(20 + seed, diagonal=diagonal)
+        meas, model, gain_set, state, ref = _case(20 + seed, diagonal=diagonal)
         # random errors make h large: bounds that the "sigma" step stays well inside of
-        gains = _with(gains, d_max=1e4, k_max=1e4)
-        want_tau, want, _ = tick(_cfg(allocation, "sigma"), model, gains, state, meas, ref, True, limits)
+        gain_set = _with(gain_set, d_max=1e4, k_max=1e4)
+        want_tau, want, _ = tick(_cfg(allocation, "sigma"), model, gain_set, state, meas, ref, True, limits)
         for law in LAWS[1:]:
-            tau, new, diag = tick(_cfg(allocation, law), model, gains, state, meas, ref, True, limits)
+            tau, new, diag = tick(_cfg(allocation, law), model, gain_set, state, meas, ref, True, limits)
             assert bool(diag.ok)
             np.testing.assert_allclose(tau, want_tau, rtol=0, atol=SAME_TICK * np.abs(np.asarray(want_tau)).max())
             for f in ("e_int", "d_hat", "k_hat"):
                 a, b = np.asarray(getattr(new, f)), np.asarray(getattr(want, f))
                 np.testing.assert_allclose(a, b, rtol=0, atol=SAME_TICK * max(1.0, np.abs(b).max()), err_msg=law)
             np.testing.assert_array_equal(new.law_state, 0.0)
-        for est, bound in ((want.d_hat, gains.law["d_max"]), (want.k_hat, gains.law["k_max"])):
-            assert float(jnp.sum(est ** 2)) < float(bound) ** 2 / (1 + float(gains.law["proj_tol"]))
+        for est, bound in ((want.d_hat, gain_set.law["d_max"]), (want.k_hat, gain_set.law["k_max"])):
+            assert float(jnp.sum(est ** 2)) < float(bound) ** 2 / (1 + float(gain_set.law["proj_tol"]))
 
 
 # ------------------------------------------------------------------ A: the smooth freeze
@@ -251,24 +253,24 @@ def test_every_remedy_is_the_sigma_tick_while_nothing_saturates(tick, allocation
 
 def test_freeze_factor_is_a_smooth_step_from_r_on_to_the_limit():
     r_on = jnp.asarray(0.8)
-    chi = jax.vmap(lambda r: Fz.freeze_factor(r, r_on))(jnp.array([0.0, 0.8, 0.9, 1.0, 1.5]))
+    chi = jax.vmap(lambda r: freeze.freeze_factor(r, r_on))(jnp.array([0.0, 0.8, 0.9, 1.0, 1.5]))
     np.testing.assert_allclose(chi, [1.0, 1.0, 0.5, 0.0, 0.0], atol=1e-15)
-    slope = jax.grad(Fz.freeze_factor)(jnp.asarray(0.9), r_on)
+    slope = jax.grad(freeze.freeze_factor)(jnp.asarray(0.9), r_on)
     np.testing.assert_allclose(slope, -1.5 / 0.2, rtol=1e-12)  # S'(1/2) = 3/2, over 1 - r_on
 
 
 def test_freeze_stops_integration_and_adaptation_once_a_joint_saturates(tick):
     """With a joint past its limit χ = 0: e_I keeps its value, d̂ and K̂ only leak
     (d̂̇ = -Γ_d σ (d̂ - d_0)), and the torque is the "sigma" tick's."""
-    meas, model, gains, state, ref = _case(30, torque_scale=50.0)
+    meas, model, gain_set, state, ref = _case(30, torque_scale=50.0)
     limits = jnp.asarray(HEBI_LIMITS)
-    tau, new, diag = tick(_cfg("pinv", "freeze"), model, gains, state, meas, ref, True, limits)
-    assert float(Sch.saturation_ratio(tau, limits)) > 1.0
+    tau, new, diag = tick(_cfg("pinv", "freeze"), model, gain_set, state, meas, ref, True, limits)
+    assert float(schedule.saturation_ratio(tau, limits)) > 1.0
     assert float(diag.adaptation_weight) == 0.0
     np.testing.assert_array_equal(new.e_int, state.e_int)
-    np.testing.assert_allclose(new.d_hat, state.d_hat - CFG_DT * gains.gamma_d * gains.sigma * state.d_hat,
+    np.testing.assert_allclose(new.d_hat, state.d_hat - CFG_DT * gain_set.gamma_d * gain_set.sigma * state.d_hat,
                                rtol=1e-13, atol=1e-15)
-    want_tau, _, _ = tick(_cfg("pinv", "sigma"), model, gains, state, meas, ref, True, limits)
+    want_tau, _, _ = tick(_cfg("pinv", "sigma"), model, gain_set, state, meas, ref, True, limits)
     np.testing.assert_allclose(tau, want_tau, rtol=1e-14, atol=1e-12)
 
 
@@ -285,15 +287,15 @@ def test_yield_share_is_a_first_order_filter_of_the_saturation_and_scales_the_tr
     dt, t_y = CFG_DT, jnp.asarray(0.05)
     share, chi0 = jnp.zeros(1), jnp.asarray(0.0)
     for k in range(1, 8):
-        share = Yd.yield_step(share, chi0, t_y, dt)
+        share = yielding.yield_step(share, chi0, t_y, dt)
         np.testing.assert_allclose(share, 1.0 - (1.0 - dt / 0.05) ** k, rtol=1e-14)
     rng = np.random.default_rng(5)
     for chi in rng.uniform(0.0, 1.0, 50):
-        share = Yd.yield_step(share, jnp.asarray(chi), jnp.asarray(1e-3), dt)  # dt / T > 1: a = 1, no overshoot
+        share = yielding.yield_step(share, jnp.asarray(chi), jnp.asarray(1e-3), dt)  # dt / T > 1: a = 1, no overshoot
         assert 0.0 <= float(share[0]) <= 1.0
     np.testing.assert_allclose(share, 1.0 - chi, rtol=1e-14)
-    g = Gn.table_i(2)
-    y = Yd.yielded_gains(g, jnp.asarray(0.5), jnp.asarray(0.2))
+    g = gains.table_i(2)
+    y = yielding.yielded_gains(g, jnp.asarray(0.5), jnp.asarray(0.2))
     for f in ("gamma1", "gamma2", "gamma3"):
         np.testing.assert_allclose(getattr(y, f)[:3], 0.6 * getattr(g, f)[:3], rtol=1e-15)
         np.testing.assert_array_equal(getattr(y, f)[3:], getattr(g, f)[3:])
@@ -305,20 +307,20 @@ def test_the_yielding_tick_is_the_freeze_tick_on_the_yielded_gains(tick):
     """A saturated tick (χ = 0): with s̄ = 0 the torque and estimates are the freeze law's and
     s̄ advances by dt / T_y; with s̄ = 0.6 they are the freeze law's on the gains of (Y2), and
     differ from those on the unyielded gains."""
-    meas, model, gains, state, ref = _case(30, torque_scale=50.0)
+    meas, model, gain_set, state, ref = _case(30, torque_scale=50.0)
     limits = jnp.asarray(HEBI_LIMITS)
-    gains = _with(gains, yield_time=0.25, yield_floor=0.2)
+    gain_set = _with(gain_set, yield_time=0.25, yield_floor=0.2)
     for share in (0.0, 0.6):
         st = dataclasses.replace(state, law_state=jnp.full(1, share))
-        tau, new, diag = tick(_cfg("torque_weighted", "yielding"), model, gains, st, meas, ref, True, limits)
+        tau, new, diag = tick(_cfg("torque_weighted", "yielding"), model, gain_set, st, meas, ref, True, limits)
         assert float(diag.adaptation_weight) == 0.0
         np.testing.assert_allclose(new.law_state, share + CFG_DT / 0.25 * (1.0 - share), rtol=1e-14)
-        yielded = Yd.yielded_gains(gains, jnp.asarray(share), jnp.asarray(0.2))
+        yielded = yielding.yielded_gains(gain_set, jnp.asarray(share), jnp.asarray(0.2))
         want_tau, want, _ = tick(_cfg("torque_weighted", "freeze"), model, yielded, state, meas, ref, True, limits)
         np.testing.assert_allclose(tau, want_tau, rtol=0, atol=SAME_TICK * np.abs(np.asarray(want_tau)).max())
         for f in ("e_int", "d_hat", "k_hat"):
             np.testing.assert_allclose(getattr(new, f), getattr(want, f), rtol=0, atol=1e-12)
-    stiff_tau, _, _ = tick(_cfg("torque_weighted", "freeze"), model, gains, state, meas, ref, True, limits)
+    stiff_tau, _, _ = tick(_cfg("torque_weighted", "freeze"), model, gain_set, state, meas, ref, True, limits)
     assert np.abs(np.asarray(tau - stiff_tau)).max() > 1e-3 * np.abs(np.asarray(stiff_tau)).max()
 
 
@@ -328,22 +330,22 @@ def test_the_yielding_tick_is_the_freeze_tick_on_the_yielded_gains(tick):
 def test_projection_keeps_both_estimates_in_their_balls_at_every_tick(tick):
     """300 ticks of large tracking errors (huge h) from estimates on the inner ball: |d̂| <=
     d_max and |K̂|_F <= k_max after every tick, while the "sigma" law leaves them."""
-    meas, model, gains, state, ref = _case(40, torque_scale=30.0)
-    gains = _with(dataclasses.replace(gains, gamma_d=gains.gamma_d * 50, gamma_k=gains.gamma_k * 50,
-                                      sigma=jnp.asarray(0.0)), d_max=2.0, k_max=3.0)
+    meas, model, gain_set, state, ref = _case(40, torque_scale=30.0)
+    gain_set = _with(dataclasses.replace(gain_set, gamma_d=gain_set.gamma_d * 50, gamma_k=gain_set.gamma_k * 50,
+                                         sigma=jnp.asarray(0.0)), d_max=2.0, k_max=3.0)
     state = dataclasses.replace(state, d_hat=state.d_hat / jnp.linalg.norm(state.d_hat) * 1.9,
                                 k_hat=state.k_hat / jnp.linalg.norm(state.k_hat) * 2.9)
     limits = jnp.asarray(UNLIMITED)
     proj, free = state, state
     reached = 0.0
     for _ in range(300):
-        _, proj, _ = tick(_cfg("pinv", "projection"), model, gains, proj, meas, ref, True, limits)
-        _, free, _ = tick(_cfg("pinv", "sigma"), model, gains, free, meas, ref, True, limits)
+        _, proj, _ = tick(_cfg("pinv", "projection"), model, gain_set, proj, meas, ref, True, limits)
+        _, free, _ = tick(_cfg("pinv", "sigma"), model, gain_set, free, meas, ref, True, limits)
         d, k = float(jnp.linalg.norm(proj.d_hat)), float(jnp.linalg.norm(proj.k_hat))
-        assert d <= float(gains.law["d_max"]) * (1 + 1e-12) and k <= float(gains.law["k_max"]) * (1 + 1e-12)
-        reached = max(reached, d / float(gains.law["d_max"]))
+        assert d <= float(gain_set.law["d_max"]) * (1 + 1e-12) and k <= float(gain_set.law["k_max"]) * (1 + 1e-12)
+        reached = max(reached, d / float(gain_set.law["d_max"]))
     assert reached > 0.999  # the bound was met, not avoided
-    assert float(jnp.linalg.norm(free.d_hat)) > 3 * float(gains.law["d_max"])
+    assert float(jnp.linalg.norm(free.d_hat)) > 3 * float(gain_set.law["d_max"])
 
 
 def test_projection_operator_is_the_lavretsky_gibson_formula():
@@ -354,26 +356,26 @@ def test_projection_operator_is_the_lavretsky_gibson_formula():
     inner = jnp.asarray(rng.normal(size=7))
     inner = inner / jnp.linalg.norm(inner) * 0.8 / np.sqrt(1.2)
     rate = jnp.asarray(rng.normal(size=7))
-    np.testing.assert_array_equal(Pj.project_rate(inner, rate, gamma, tmax, tol), rate)
+    np.testing.assert_array_equal(projection.project_rate(inner, rate, gamma, tmax, tol), rate)
     band = inner / jnp.linalg.norm(inner) * 0.97
     grad_f = 2 * 1.2 * band / (0.2 * 1.0)
     f = (1.2 * band @ band - 1.0) / 0.2
     assert 0 < float(f) < 1
     outward = rate + grad_f * (2.0 - (grad_f @ rate) / (grad_f @ grad_f))
     assert float(grad_f @ outward) > 0
-    projected = Pj.project_rate(band, outward, gamma, tmax, tol)
+    projected = projection.project_rate(band, outward, gamma, tmax, tol)
     np.testing.assert_allclose(grad_f @ projected, (1 - f) * (grad_f @ outward), rtol=1e-12)
     inward = -outward
-    np.testing.assert_array_equal(Pj.project_rate(band, inward, gamma, tmax, tol), inward)
+    np.testing.assert_array_equal(projection.project_rate(band, inward, gamma, tmax, tol), inward)
 
 
 # ------------------------------------------------------------------ C: the augmented error
 
 
-def _integrate_eps(gains, dys, dt, sign=-1.0):
+def _integrate_eps(gain_set, dys, dt, sign=-1.0):
     """ε of ε̇_I = ε_P, ε̇_P = ε_D, ε̇_D = -Γ_I ε_I - Γ_P ε_P - Γ_D ε_D + sign Δy, with Δy held
     over each tick, integrated by RK45 (scipy): the independent check of the ZOH map."""
-    g_i, g_p, g_d = (np.asarray(a) for a in Gn.compositions(gains))
+    g_i, g_p, g_d = (np.asarray(a) for a in gains.compositions(gain_set))
     s = g_i.shape[0]
     eps = np.zeros(3 * s)
     out = []
@@ -390,18 +392,18 @@ def test_augmented_error_follows_an_independent_integration_and_a_wrong_sign_doe
     """The zero-order-hold map of ε over 50 ticks of a recorded Δy sequence against RK45; the
     mutant with +Δy (the wrong sign of the deficit) misses by orders of magnitude."""
     rng = np.random.default_rng(1)
-    gains = Gn.table_i(2)
+    gain_set = gains.table_i(2)
     dys = rng.normal(scale=2.0, size=(50, 12))
     eps = jnp.zeros((3, 12))
-    step = jax.jit(Au.augmented_error_step, static_argnums=3)
+    step = jax.jit(augmented.augmented_error_step, static_argnums=3)
     ours = []
     for dy in dys:
-        eps = step(gains, eps, jnp.asarray(dy), CFG_DT)
+        eps = step(gain_set, eps, jnp.asarray(dy), CFG_DT)
         ours.append(np.asarray(eps))
     ours = np.array(ours)
     scale = np.abs(ours).max()
-    np.testing.assert_allclose(ours, _integrate_eps(gains, dys, CFG_DT), rtol=0, atol=EPS_INTEGRATION_TOL * scale)
-    mutant = _integrate_eps(gains, dys, CFG_DT, sign=+1.0)
+    np.testing.assert_allclose(ours, _integrate_eps(gain_set, dys, CFG_DT), rtol=0, atol=EPS_INTEGRATION_TOL * scale)
+    mutant = _integrate_eps(gain_set, dys, CFG_DT, sign=+1.0)
     assert np.abs(ours - mutant).max() > 1e3 * EPS_INTEGRATION_TOL * scale
 
 
@@ -410,15 +412,15 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
     tick is the ZOH step of that Δy, and the laws adapt on ẽ = e - ε."""
     limits = jnp.asarray(HEBI_LIMITS)
     for allocation in ALLOCATIONS:
-        meas, model, gains, state, ref = _case(50, torque_scale=50.0)
+        meas, model, gain_set, state, ref = _case(50, torque_scale=50.0)
         cfg = _cfg(allocation, "augmented")
         eps0 = jnp.asarray(np.random.default_rng(2).normal(scale=1e-3, size=(3, 12)))
         state = dataclasses.replace(state, law_state=eps0)
-        tau, new, diag = tick(cfg, model, gains, state, meas, ref, True, limits)
+        tau, new, diag = tick(cfg, model, gain_set, state, meas, ref, True, limits)
         deficit = jnp.clip(tau, -limits, limits) - tau
         assert float(jnp.abs(deficit).max()) > 1.0
-        terms, maps, _, _, _ = _maps_and_u((meas, model, gains, state, ref), allocation, HEBI_LIMITS)
-        dy = Au.deficit_acceleration(terms, meas, maps, deficit)
+        terms, maps, _, _, _ = _maps_and_u((meas, model, gain_set, state, ref), allocation, HEBI_LIMITS)
+        dy = augmented.deficit_acceleration(terms, meas, maps, deficit)
         lam = controller.task_inertia(terms, meas, maps)
         if allocation == "pinv":  # square and invertible: Λ Δy = Δτ
             np.testing.assert_allclose(lam @ dy, deficit, rtol=0, atol=1e-9 * float(jnp.abs(deficit).max()))
@@ -426,13 +428,13 @@ def test_augmented_deficit_is_the_task_acceleration_the_clip_took_away(tick):
             residual = lam.T @ (lam @ dy - deficit)
             assert float(jnp.abs(residual).max()) < 1e-6 * float(jnp.abs(lam.T @ deficit).max())
             assert np.linalg.matrix_rank(np.asarray(lam), tol=1e-9 * float(jnp.abs(lam).max())) == 6
-        want = Au.augmented_error_step(gains, eps0, dy, CFG_DT)
+        want = augmented.augmented_error_step(gain_set, eps0, dy, CFG_DT)
         np.testing.assert_allclose(new.law_state, want, rtol=0, atol=1e-12 * float(jnp.abs(want).max()))
         if allocation == "torque_weighted":  # the least-norm solution: Δy lies in the row space of Λ
             np.testing.assert_allclose(dy, np.linalg.pinv(np.asarray(lam), rcond=1e-10) @ np.asarray(deficit),
                                        rtol=0, atol=1e-9 * float(jnp.abs(dy).max()))
         e_p, e_d = diag.e_p, diag.e_d
-        _, z2t = controller.backstepping_errors(gains, state.e_int - eps0[0], e_p - eps0[1], e_d - eps0[2])
+        _, z2t = controller.backstepping_errors(gain_set, state.e_int - eps0[0], e_p - eps0[1], e_d - eps0[2])
         np.testing.assert_allclose(diag.h, controller.regressor(terms, model, meas.human_jacobian, z2t), atol=1e-12)
 
 
@@ -478,7 +480,7 @@ def test_augmented_deficit_is_the_least_norm_least_squares_solution(allocation, 
         sv = np.linalg.svd(lam_np, compute_uv=False)
         assert int(np.sum(sv > 1e-9 * sv[0])) == rank
         want = np.linalg.pinv(lam_np, rcond=1e-9) @ np.asarray(deficit)
-        dy = np.asarray(Au.deficit_acceleration(terms, meas, maps, deficit))
+        dy = np.asarray(augmented.deficit_acceleration(terms, meas, maps, deficit))
         np.testing.assert_allclose(dy, want, rtol=0, atol=DEFICIT_TOL * np.abs(want).max())
 
 
@@ -490,7 +492,7 @@ def test_augmented_deficit_in_float32_cuts_the_round_off_singular_values(allocat
     Λ are round-off (up to 3e-5 of the largest), not zero, so the cut scales with the dtype and
     Δy is the pseudo-inverse with that cut of the Λ the tick computed, to float32 accuracy (a
     float64 cut keeps them and divides by them: Δy off by 1e2 to 1e7).  float64 keeps its cut."""
-    cut = Au.deficit_rtol(jnp.float32)
+    cut = augmented.deficit_rtol(jnp.float32)
 
     def to32(tree):
         floats, others, rebuild = split_floats(tree)
@@ -503,10 +505,10 @@ def test_augmented_deficit_in_float32_cuts_the_round_off_singular_values(allocat
         deficit = np.random.default_rng(seed + 100).normal(scale=5.0, size=sum(joints_per_arm)).astype(np.float32)
         lam = np.asarray(controller.task_inertia(terms, case[0], maps), dtype=np.float64)
         want = np.linalg.pinv(lam, rcond=cut) @ deficit.astype(np.float64)
-        dy = np.asarray(Au.deficit_acceleration(terms, case[0], maps, jnp.asarray(deficit)))
+        dy = np.asarray(augmented.deficit_acceleration(terms, case[0], maps, jnp.asarray(deficit)))
         assert dy.dtype == np.float32
         np.testing.assert_allclose(dy, want, rtol=0, atol=1e-3 * np.abs(want).max())
-    assert Au.deficit_rtol(jnp.float64) == Au.DEFICIT_RTOL
+    assert augmented.deficit_rtol(jnp.float64) == augmented.DEFICIT_RTOL
 
 
 def test_augmented_deficit_in_the_allocations_fallback_uses_the_fallbacks_task_inertia(tick):
@@ -515,12 +517,12 @@ def test_augmented_deficit_in_the_allocations_fallback_uses_the_fallbacks_task_i
     paper-allocation tick's, whose torque is the same."""
     terms, meas, maps, lam, deficit = _deficit_case("torque_weighted", (6, 6), 63, singular_wrist=True)
     assert not bool(maps.ok)
-    dy = Au.deficit_acceleration(terms, meas, maps, deficit)
+    dy = augmented.deficit_acceleration(terms, meas, maps, deficit)
     assert float(jnp.linalg.norm(lam @ dy - deficit)) < 1e-12 * float(jnp.linalg.norm(deficit))
-    meas, model, gains, state, ref = _singular_wrist(_case(63, (6, 6), torque_scale=50.0))
+    meas, model, gain_set, state, ref = _singular_wrist(_case(63, (6, 6), torque_scale=50.0))
     limits = jnp.asarray(HEBI_LIMITS)
-    tau_w, new_w, diag_w = tick(_cfg("torque_weighted", "augmented"), model, gains, state, meas, ref, True, limits)
-    tau_p, new_p, _ = tick(_cfg("pinv", "augmented"), model, gains, state, meas, ref, True, limits)
+    tau_w, new_w, diag_w = tick(_cfg("torque_weighted", "augmented"), model, gain_set, state, meas, ref, True, limits)
+    tau_p, new_p, _ = tick(_cfg("pinv", "augmented"), model, gain_set, state, meas, ref, True, limits)
     assert not bool(diag_w.allocation_ok) and bool(diag_w.ok)
     assert float(jnp.abs(jnp.clip(tau_p, -limits, limits) - tau_p).max()) > 1.0
     np.testing.assert_allclose(tau_w, tau_p, rtol=0, atol=ROUND_OFF * float(jnp.abs(tau_p).max()))
@@ -538,7 +540,7 @@ def test_augmented_deficit_derivative_matches_finite_differences():
 
     def dy_of(t):
         m = dataclasses.replace(meas, robot_inertia=meas.robot_inertia + t * direction)
-        return Au.deficit_acceleration(terms, m, maps, deficit)
+        return augmented.deficit_acceleration(terms, m, maps, deficit)
 
     _, tangent = jax.jvp(dy_of, (0.0,), (1.0,))
     h = 1e-6
@@ -553,25 +555,25 @@ def test_augmented_deficit_derivative_matches_finite_differences():
 def _scheduled_case(seed, ratio, n_knots=5, scale=0.5):
     """A tick, the limits that put its saturation ratio at `ratio` (pinv allocation), and its
     gains with random offsets at `n_knots` knots."""
-    meas, model, gains, state, ref = _case(seed, torque_scale=4.0)
-    tau0, _, _ = controller.controller_tick(_cfg(), model, gains, state, meas, ref, True, jnp.asarray(HEBI_LIMITS))
-    limits = HEBI_LIMITS * float(Sch.saturation_ratio(tau0, jnp.asarray(HEBI_LIMITS))) / ratio
-    offsets = np.random.default_rng(seed + 1).normal(scale=scale, size=(Gn.SCHEDULE_ROWS, n_knots))
-    return (meas, model, dataclasses.replace(gains, schedule=jnp.asarray(offsets)), state, ref), limits
+    meas, model, gain_set, state, ref = _case(seed, torque_scale=4.0)
+    tau0, _, _ = controller.controller_tick(_cfg(), model, gain_set, state, meas, ref, True, jnp.asarray(HEBI_LIMITS))
+    limits = HEBI_LIMITS * float(schedule.saturation_ratio(tau0, jnp.asarray(HEBI_LIMITS))) / ratio
+    offsets = np.random.default_rng(seed + 1).normal(scale=scale, size=(gains.SCHEDULE_ROWS, n_knots))
+    return (meas, model, dataclasses.replace(gain_set, schedule=jnp.asarray(offsets)), state, ref), limits
 
 
 def test_schedule_offsets_take_the_knots_values_and_join_them_by_the_smooth_step():
     """(S2): w(r_b) = w_b at every knot, the smooth step between two knots, the last value
     beyond R_MAX, zero slope at the knots (C¹)."""
-    sched = jnp.asarray(np.random.default_rng(3).normal(size=(Gn.SCHEDULE_ROWS, 5)))
-    at = Gn.schedule_knots(5)
+    sched = jnp.asarray(np.random.default_rng(3).normal(size=(gains.SCHEDULE_ROWS, 5)))
+    at = gains.schedule_knots(5)
     for b, r in enumerate(at):
-        np.testing.assert_allclose(Sch.schedule_offsets(sched, jnp.asarray(r)), sched[:, b], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(schedule.schedule_offsets(sched, jnp.asarray(r)), sched[:, b], rtol=0, atol=1e-15)
     r, t = 0.85, 0.7  # 70% of the way from the knot r = 0.5 to r = 1.0
     want = sched[:, 1] + (sched[:, 2] - sched[:, 1]) * (3 * t**2 - 2 * t**3)
-    np.testing.assert_allclose(Sch.schedule_offsets(sched, jnp.asarray(r)), want, rtol=1e-14)
-    np.testing.assert_allclose(Sch.schedule_offsets(sched, jnp.asarray(7.0)), sched[:, -1], rtol=0, atol=1e-15)
-    slope = jax.jacfwd(Sch.schedule_offsets, argnums=1)
+    np.testing.assert_allclose(schedule.schedule_offsets(sched, jnp.asarray(r)), want, rtol=1e-14)
+    np.testing.assert_allclose(schedule.schedule_offsets(sched, jnp.asarray(7.0)), sched[:, -1], rtol=0, atol=1e-15)
+    slope = jax.jacfwd(schedule.schedule_offsets, argnums=1)
     for r in at[1:-1]:
         assert np.abs(np.asarray(slope(sched, jnp.asarray(r)))).max() < 1e-12
 
@@ -580,26 +582,28 @@ def test_a_schedule_keeps_every_euler_factor_inside_its_bound_and_zero_offsets_a
     """(S1) under offsets of ±30 (far past any tuner's step): every Γ_j σ dt in (0, 1); zero
     offsets give the unscheduled gains; equal offsets at every knot are a constant shift:
     σ e^c and Γ_j with logit(Γ_j σ dt) + c_j."""
-    gains = Gn.table_i(2)
+    gain_set = gains.table_i(2)
     dt = CFG_DT
     for offset in (-30.0, 30.0):
-        g = dataclasses.replace(gains, schedule=jnp.full((Gn.SCHEDULE_ROWS, 4), offset))
+        g = dataclasses.replace(gain_set, schedule=jnp.full((gains.SCHEDULE_ROWS, 4), offset))
         for r in (0.0, 0.8, 1.7, 5.0):
-            s = Sch.scheduled_gains(g, jnp.asarray(r), dt)
+            s = schedule.scheduled_gains(g, jnp.asarray(r), dt)
             for f in ("gamma_d", "gamma_k"):
                 rho = np.asarray(getattr(s, f)) * float(s.sigma) * dt
-                assert np.all((rho > 0) & (rho < Gn.EULER_BOUND)), (offset, r, f)
-    zero = Sch.scheduled_gains(dataclasses.replace(gains, schedule=jnp.zeros((Gn.SCHEDULE_ROWS, 3))), 1.2, dt)
+                assert np.all((rho > 0) & (rho < gains.EULER_BOUND)), (offset, r, f)
+    zero = schedule.scheduled_gains(dataclasses.replace(gain_set, schedule=jnp.zeros((gains.SCHEDULE_ROWS, 3))), 1.2,
+                                    dt)
     for f in ("sigma", "gamma_d", "gamma_k"):
-        np.testing.assert_allclose(getattr(zero, f), getattr(gains, f), rtol=1e-13)
-    c = np.random.default_rng(4).normal(size=Gn.SCHEDULE_ROWS)
-    shifted = Sch.scheduled_gains(dataclasses.replace(gains, schedule=jnp.asarray(np.tile(c[:, None], 3))), 0.7, dt)
-    sigma = float(gains.sigma) * np.exp(c[0])
-    rho0 = np.asarray(gains.gamma_d) * float(gains.sigma) * dt
+        np.testing.assert_allclose(getattr(zero, f), getattr(gain_set, f), rtol=1e-13)
+    c = np.random.default_rng(4).normal(size=gains.SCHEDULE_ROWS)
+    shifted = schedule.scheduled_gains(dataclasses.replace(gain_set, schedule=jnp.asarray(np.tile(c[:, None], 3))),
+                                       0.7, dt)
+    sigma = float(gain_set.sigma) * np.exp(c[0])
+    rho0 = np.asarray(gain_set.gamma_d) * float(gain_set.sigma) * dt
     rho = 1.0 / (1.0 + np.exp(-(np.log(rho0 / (1 - rho0)) + c[1:8])))
     np.testing.assert_allclose(shifted.sigma, sigma, rtol=1e-14)
     np.testing.assert_allclose(shifted.gamma_d, rho / (sigma * dt), rtol=1e-12)
-    assert Sch.scheduled_gains(gains, 1.0, dt) is gains  # no schedule: the gains as they are
+    assert schedule.scheduled_gains(gain_set, 1.0, dt) is gain_set  # no schedule: the gains as they are
 
 
 @pytest.mark.parametrize("ratio", [0.6, 1.3, 2.4])
@@ -609,43 +613,44 @@ def test_a_scheduled_tick_adapts_with_the_gains_at_its_saturation_ratio(tick, ra
     with the same schedule (an independent evaluation of (S1, S2)); zero offsets are the
     unscheduled tick."""
     case, limits = _scheduled_case(70, ratio)
-    meas, model, gains, state, ref = case
+    meas, model, gain_set, state, ref = case
     lim = jnp.asarray(limits)
-    tau, new, _ = tick(_cfg(), model, gains, state, meas, ref, True, lim)
-    assert float(Sch.saturation_ratio(tau, lim)) == pytest.approx(ratio, rel=1e-12)
-    at_ratio = dataclasses.replace(Sch.scheduled_gains(gains, jnp.asarray(ratio), CFG_DT), schedule=Gn.no_schedule())
+    tau, new, _ = tick(_cfg(), model, gain_set, state, meas, ref, True, lim)
+    assert float(schedule.saturation_ratio(tau, lim)) == pytest.approx(ratio, rel=1e-12)
+    at_ratio = dataclasses.replace(schedule.scheduled_gains(gain_set, jnp.asarray(ratio), CFG_DT),
+                                   schedule=gains.no_schedule())
     tau_w, want, _ = tick(_cfg(), model, at_ratio, state, meas, ref, True, lim)
     np.testing.assert_array_equal(tau, tau_w)
     for f in ("e_int", "d_hat", "k_hat"):
         np.testing.assert_allclose(getattr(new, f), getattr(want, f), rtol=1e-12, atol=1e-14)
-    _, unscheduled, _ = tick(_cfg(), model, dataclasses.replace(gains, schedule=Gn.no_schedule()), state, meas, ref,
-                             True, lim)
+    _, unscheduled, _ = tick(_cfg(), model, dataclasses.replace(gain_set, schedule=gains.no_schedule()), state, meas,
+                             ref, True, lim)
     assert np.abs(np.asarray(new.d_hat - unscheduled.d_hat)).max() > 1e-9  # the schedule acts
-    _, new_np, _ = NP.controller_tick(_cfg(), model, gains, state, meas, ref, True, limits)
+    _, new_np, _ = baseline.controller_tick(_cfg(), model, gain_set, state, meas, ref, True, limits)
     for a, b in zip(new_np, (new.e_int, new.d_hat, new.k_hat)):
         np.testing.assert_allclose(a, np.asarray(b), rtol=1e-9, atol=1e-12)
-    flat = dataclasses.replace(gains, schedule=jnp.zeros_like(gains.schedule))
+    flat = dataclasses.replace(gain_set, schedule=jnp.zeros_like(gain_set.schedule))
     _, same, _ = tick(_cfg(), model, flat, state, meas, ref, True, lim)
     for f in ("d_hat", "k_hat"):
         np.testing.assert_allclose(getattr(same, f), getattr(unscheduled, f), rtol=1e-12, atol=1e-14)
     with pytest.raises(ValueError, match="gains with a schedule need torque_limit"):
-        controller.controller_tick(_cfg(), model, gains, state, meas, ref, True)
+        controller.controller_tick(_cfg(), model, gain_set, state, meas, ref, True)
 
 
 def test_a_scheduled_gain_set_round_trips_through_its_json_and_bad_ones_are_refused(tmp_path):
     """The JSON form names the knots and each gain's offsets; a file without a schedule has
     none; each malformed schedule is refused naming what is wrong."""
-    g = dataclasses.replace(Gn.table_i(2), schedule=jnp.asarray(
-        np.random.default_rng(5).normal(size=(Gn.SCHEDULE_ROWS, 4))))
+    g = dataclasses.replace(gains.table_i(2), schedule=jnp.asarray(
+        np.random.default_rng(5).normal(size=(gains.SCHEDULE_ROWS, 4))))
     path = tmp_path / "scheduled.json"
-    Gn.save_gains(g, path)
+    gains.save_gains(g, path)
     form = json.loads(path.read_text())["schedule"]
-    assert form["knots"] == Gn.schedule_knots(4).tolist() and np.shape(form["gamma_k"]) == (7, 4)
-    back = Gn.load_gains(path, n_arms=2)
+    assert form["knots"] == gains.schedule_knots(4).tolist() and np.shape(form["gamma_k"]) == (7, 4)
+    back = gains.load_gains(path, n_arms=2)
     np.testing.assert_array_equal(back.schedule, g.schedule)
-    assert "schedule" not in Gn.gains_to_dict(Gn.table_i(2))
-    assert Gn.gains_from_dict(Gn.gains_to_dict(Gn.table_i(2))).schedule.shape == (Gn.SCHEDULE_ROWS, 0)
-    good = Gn.gains_to_dict(g)
+    assert "schedule" not in gains.gains_to_dict(gains.table_i(2))
+    assert gains.gains_from_dict(gains.gains_to_dict(gains.table_i(2))).schedule.shape == (gains.SCHEDULE_ROWS, 0)
+    good = gains.gains_to_dict(g)
     bad = {
         r"an object with keys \['knots', 'sigma', 'gamma_d', 'gamma_k'\], got \['gamma_d', 'gamma_k', 'knots'\]": {k: v for k, v in good["schedule"].items() if k != "sigma"},
         r"knots must be B >= 2 saturation ratios evenly spread over \[0, 2\]": good["schedule"] | {"knots": [0, 1, 3, 4]},
@@ -655,11 +660,11 @@ def test_a_scheduled_gain_set_round_trips_through_its_json_and_bad_ones_are_refu
         "entries must be numbers": good["schedule"] | {"sigma": ["a", 0, 0, 0]},
         "must be an object": [[0.0]],
     }
-    for message, schedule in bad.items():
+    for message, bad_schedule in bad.items():
         with pytest.raises(ValueError, match=message):
-            Gn.gains_from_dict(good | {"schedule": schedule})
+            gains.gains_from_dict(good | {"schedule": bad_schedule})
     with pytest.raises(ValueError, match=r"gains.schedule must have shape \(15, B\) with B = 0"):
-        Gn.validate(dataclasses.replace(g, schedule=jnp.zeros((15, 1))))
+        gains.validate(dataclasses.replace(g, schedule=jnp.zeros((15, 1))))
 
 
 # ------------------------------------------------------------------ gradients
@@ -672,28 +677,28 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     """d (τ_j + |d̂'|² + |K̂'|² + |ε'|²) / d log(gains) for every gain field and every offset
     of a gain schedule, in a saturated tick (the freeze factor strictly between 0 and 1; the
     projection active; the saturation ratio between two knots of the schedule)."""
-    meas, model, gains, state, ref = _case(60, torque_scale=4.0)
+    meas, model, gain_set, state, ref = _case(60, torque_scale=4.0)
     cfg = _cfg(allocation, law)
     if law == "yielding":  # halfway yielded, so that κ moves the torque
         state = dataclasses.replace(state, law_state=jnp.full(1, 0.5))
     limits = jnp.asarray(HEBI_LIMITS)
-    tau0, _, _ = controller.controller_tick(cfg, model, gains, state, meas, ref, True, limits)
+    tau0, _, _ = controller.controller_tick(cfg, model, gain_set, state, meas, ref, True, limits)
     ratio = 0.95 if law in ("freeze", "yielding") else 1.3  # freeze: inside the smooth step; else saturated, between knots
-    limits = limits * float(Sch.saturation_ratio(tau0, limits)) / ratio
-    schedule = np.random.default_rng(61).normal(scale=0.3, size=(Gn.SCHEDULE_ROWS, 3))
-    gains = dataclasses.replace(gains, schedule=jnp.asarray(schedule))
-    gains = dataclasses.replace(gains, law={})  # the law's own numbers only, as a run gives them
+    limits = limits * float(schedule.saturation_ratio(tau0, limits)) / ratio
+    offsets = np.random.default_rng(61).normal(scale=0.3, size=(gains.SCHEDULE_ROWS, 3))
+    gain_set = dataclasses.replace(gain_set, schedule=jnp.asarray(offsets))
+    gain_set = dataclasses.replace(gain_set, law={})  # the law's own numbers only, as a run gives them
     if law == "freeze":
-        gains = _with(gains, r_on=0.9)
+        gain_set = _with(gain_set, r_on=0.9)
     if law == "projection":
-        gains = _with(gains, d_max=jnp.linalg.norm(state.d_hat) * 1.01, k_max=jnp.linalg.norm(state.k_hat) * 1.01,
-                      proj_tol=0.1)
+        gain_set = _with(gain_set, d_max=jnp.linalg.norm(state.d_hat) * 1.01, k_max=jnp.linalg.norm(state.k_hat) * 1.01,
+                         proj_tol=0.1)
     if law == "yielding":
-        gains = _with(gains, r_on=0.9, yield_time=0.3, yield_floor=0.3)
-    log_gains = Gn.to_log(gains)
+        gain_set = _with(gain_set, r_on=0.9, yield_time=0.3, yield_floor=0.3)
+    log_gains = gains.to_log(gain_set)
 
     def score(lg, j):
-        tau, new, diag = controller.controller_tick(cfg, model, Gn.from_log(lg), state, meas, ref, True, limits)
+        tau, new, diag = controller.controller_tick(cfg, model, gains.from_log(lg), state, meas, ref, True, limits)
         return tau[j] + new.d_hat @ new.d_hat + jnp.sum(new.k_hat ** 2) + 1e3 * jnp.sum(new.law_state ** 2)
 
     grad = jax.jit(jax.grad(score), static_argnums=1)
@@ -701,28 +706,28 @@ def test_gradients_through_every_variant_match_central_differences(allocation, l
     checked = 0
     for j in (0, 4):
         g = grad(log_gains, j)
-        for field in Gn.FIELDS + tuple(log_gains.law):  # the array fields, then the law's numbers
-            value = getattr(log_gains, field) if field in Gn.FIELDS else log_gains.law[field]
+        for field in gains.FIELDS + tuple(log_gains.law):  # the array fields, then the law's numbers
+            value = getattr(log_gains, field) if field in gains.FIELDS else log_gains.law[field]
             for k in ([()] if value.ndim == 0 else (0, value.shape[0] - 1) if value.ndim == 1
                       else np.ndindex(value.shape)):
                 bump = lambda e: _bump_log(log_gains, field, k, e)  # noqa: E731
                 fd = (f(bump(FD_EPS_VARIANTS), j) - f(bump(-FD_EPS_VARIANTS), j)) / (2 * FD_EPS_VARIANTS)
-                got = (getattr(g, field) if field in Gn.FIELDS else g.law[field])[k]
+                got = (getattr(g, field) if field in gains.FIELDS else g.law[field])[k]
                 assert np.isfinite(got)
                 np.testing.assert_allclose(got, fd, rtol=FD_TOL, atol=FD_TOL * max(1.0, abs(float(fd))),
                                            err_msg=f"{allocation}/{law}: d score[{j}] / d {field}[{k}]")
                 checked += abs(float(fd)) > 1e-8
     assert checked > 10
-    knot = int(ratio * (schedule.shape[1] - 1) / Gn.SCHEDULE_R_MAX)  # the knots either side of r move the laws
+    knot = int(ratio * (offsets.shape[1] - 1) / gains.SCHEDULE_R_MAX)  # the knots either side of r move the laws
     assert np.all(np.abs(np.asarray(grad(log_gains, 0).schedule)[:, [knot, knot + 1]]).max(axis=0) > 1e-9)
     if law in ("freeze", "projection", "yielding"):
-        law_fields = [n.name for n in Lw.get(law).numbers]
+        law_fields = [n.name for n in laws.get(law).numbers]
         assert any(abs(float(np.asarray(grad(log_gains, 0).law[f]))) > 1e-9 for f in law_fields)
 
 
 def _bump_log(log_gains, field, k, e):
     """`log_gains` with entry k of `field` (an array field or a law's number) moved by e."""
-    if field in Gn.FIELDS:
+    if field in gains.FIELDS:
         return dataclasses.replace(log_gains, **{field: getattr(log_gains, field).at[k].add(e)})
     return dataclasses.replace(log_gains, law={**log_gains.law, field: log_gains.law[field] + e})
 
@@ -735,11 +740,11 @@ def test_unknown_variants_and_missing_limits_are_refused():
         controller.ControllerConfig(allocation="weighted")
     with pytest.raises(ValueError, match=r"law \(--law\) must be one of"):
         controller.ControllerConfig(law="clamp")
-    meas, model, gains, state, ref = _case(0)
+    meas, model, gain_set, state, ref = _case(0)
     for cfg in (_cfg("torque_weighted"), _cfg("pinv", "freeze"), _cfg("pinv", "augmented")):
         with pytest.raises(ValueError, match="needs torque_limit"):
-            controller.controller_tick(cfg, model, gains, state, meas, ref)
-    controller.controller_tick(_cfg("pinv", "projection"), model, gains, state, meas, ref)  # reads no limit
+            controller.controller_tick(cfg, model, gain_set, state, meas, ref)
+    controller.controller_tick(_cfg("pinv", "projection"), model, gain_set, state, meas, ref)  # reads no limit
 
 
 @pytest.mark.parametrize("field,value,message", [
@@ -749,20 +754,20 @@ def test_unknown_variants_and_missing_limits_are_refused():
     ("d_max", 0.0, r"d_max \(--d-max\) must be in \(0, inf\)"),
     ("k_max", -1.0, r"k_max \(--k-max\) must be in \(0, inf\)")])
 def test_bad_remedy_numbers_are_refused_naming_the_field(field, value, message):
-    values = Gn.gains_to_dict(Gn.table_i(2)) | {field: value}
+    values = gains.gains_to_dict(gains.table_i(2)) | {field: value}
     with pytest.raises(ValueError, match=message):
-        Gn.gains_from_dict(values)
+        gains.gains_from_dict(values)
 
 
 def test_a_gains_file_of_the_paper_fields_alone_gets_the_remedies_defaults():
-    values = {f: v for f, v in Gn.gains_to_dict(Gn.table_i(2)).items() if f in Gn.PAPER_FIELDS}
-    g = Gn.gains_from_dict(values)
+    values = {f: v for f, v in gains.gains_to_dict(gains.table_i(2)).items() if f in gains.PAPER_FIELDS}
+    g = gains.gains_from_dict(values)
     assert g.law == {}
-    for name in Lw.names():  # each law then runs with its defaults
-        law = Lw.get(name)
+    for name in laws.names():  # each law then runs with its defaults
+        law = laws.get(name)
         assert {k: float(v) for k, v in law.complete(g).law.items()} == {n.name: n.default for n in law.numbers}
-    back = Gn.from_log(Gn.to_log(g))
-    for f in Gn.FIELDS:
+    back = gains.from_log(gains.to_log(g))
+    for f in gains.FIELDS:
         np.testing.assert_allclose(getattr(back, f), getattr(g, f), rtol=1e-14)
 
 
@@ -803,23 +808,23 @@ def test_the_tuner_tunes_the_numbers_of_the_law_in_use():
     them; r_on and ε stay in (0, 1) and the bounds positive under any step."""
     from coopjax import tuning
 
-    base = Gn.table_i(2)
+    base = gains.table_i(2)
     base = dataclasses.replace(base, sigma=jnp.asarray(500.0))
-    numbers = set(Lw.all_numbers())
+    numbers = set(laws.all_numbers())
     assert not numbers & set(tuning.GainSpace(base, CFG_DT, tie=True).fields)
     tied = tuning.GainSpace(base, CFG_DT, tie=True)
     assert tuning.GainSpace(base, CFG_DT, tie=True, law="freeze").size == tied.size + 1
     space = tuning.GainSpace(base, CFG_DT, tie=True, law="projection")
-    assert {n.name for n in Lw.get("projection").numbers} <= set(space.fields)
+    assert {n.name for n in laws.get("projection").numbers} <= set(space.fields)
     for step in (-20.0, 20.0):  # e^20: far past any optimizer step; the logistic keeps float64's margin
         theta = {f: jnp.full_like(v, step) for f, v in space.initial().items()}
         g = space.gains(theta).law
         assert 0 < float(g["proj_tol"]) < 1 and float(g["d_max"]) > 0 and float(g["k_max"]) > 0
     g0 = space.gains(space.initial())
-    for f in Gn.FIELDS:
+    for f in gains.FIELDS:
         np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)
-    freeze = tuning.GainSpace(base, CFG_DT, tie=True, law="freeze", freeze=Gn.PAPER_FIELDS)
-    assert freeze.fields == ("r_on",)
+    freeze_space = tuning.GainSpace(base, CFG_DT, tie=True, law="freeze", fixed=gains.PAPER_FIELDS)
+    assert freeze_space.fields == ("r_on",)
     with pytest.raises(ValueError, match=r"law \(--law\) must be one of"):
         tuning.GainSpace(base, CFG_DT, law="clamp")
 
@@ -834,14 +839,14 @@ def test_the_tuner_tunes_a_schedule_from_zero_offsets():
     assert space.size == 126 and "a gain schedule of 5 knots" in space.describe()
     tied = tuning.gain_space(tuning.TuneConfig(schedule=5), CFG_DT, jnp.float64)
     assert tied.size == 12 + 15 and tied.initial()["schedule"].shape == (15,)
-    np.testing.assert_array_equal(tied.gains(tied.initial()).schedule, np.zeros((Gn.SCHEDULE_ROWS, 5)))
+    np.testing.assert_array_equal(tied.gains(tied.initial()).schedule, np.zeros((gains.SCHEDULE_ROWS, 5)))
     theta = tied.initial() | {"schedule": jnp.arange(15.0)}
     sched = np.asarray(tied.gains(theta).schedule)
     np.testing.assert_array_equal(sched[0], np.arange(5.0))
     np.testing.assert_array_equal(sched[1:8], np.tile(np.arange(5.0, 10.0), (7, 1)))
     np.testing.assert_array_equal(sched[8:], np.tile(np.arange(10.0, 15.0), (7, 1)))
-    assert tuning.gain_space(tuning.TuneConfig(schedule=5, freeze=("schedule",)), CFG_DT, jnp.float64).size == 12
+    assert tuning.gain_space(tuning.TuneConfig(schedule=5, fixed=("schedule",)), CFG_DT, jnp.float64).size == 12
     with pytest.raises(ValueError, match=r"schedule \(--schedule\) must be 0 \(no schedule\) or an integer >= 2"):
         tuning.TuneConfig(schedule=1)
     with pytest.raises(ValueError, match="the initial gains have a schedule of 5 knots; --schedule 3 asks for 3"):
-        Gn.with_schedule(space.base, 3)
+        gains.with_schedule(space.base, 3)

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from coopjax import experiments
-from coopjax import gains as Gn
-from coopjax import montecarlo as MC
+from coopjax import gains
+from coopjax import montecarlo
 from coopjax import tuning
 from coopjax.objective import Objective
 
@@ -40,7 +40,7 @@ def space():
 def people():
     """Two sampled people who hold the load, one assisting and one disturbing; a shake makes
     the short horizon informative."""
-    p = MC.sample_scenarios(5, GROUP)
+    p = montecarlo.sample_scenarios(5, GROUP)
     h = dataclasses.replace(p.human, holds=jnp.ones(GROUP, bool), shake_force=jnp.full(GROUP, 20.0),
                             shake_frequency=jnp.full(GROUP, 5.0))
     return dataclasses.replace(p, human=h)
@@ -63,23 +63,23 @@ def _bump(theta, field, i, eps):
 def test_gain_space_starts_at_the_initial_gains_and_keeps_every_euler_factor_bounded(space):
     base = experiments.gain_sets()["sigma_500"]
     g0 = space.gains(space.initial())
-    for f in Gn.FIELDS:
+    for f in gains.FIELDS:
         np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)
     assert space.size == 12 and tuning.GainSpace(base, 0.01).size == 51
-    frozen = tuning.GainSpace(base, 0.01, freeze=("gamma1", "sigma"))
-    assert set(frozen.initial()) == {"gamma2", "gamma3", "gamma_d", "gamma_k"} and frozen.size == 51 - 13
+    fixed = tuning.GainSpace(base, 0.01, fixed=("gamma1", "sigma"))
+    assert set(fixed.initial()) == {"gamma2", "gamma3", "gamma_d", "gamma_k"} and fixed.size == 51 - 13
     rng = np.random.default_rng(0)
     for scale in (1.0, 10.0, 60.0):  # any θ, however far: positive gains, factors inside the bound
         theta = {k: jnp.asarray(rng.normal(scale=scale, size=v.shape)) for k, v in space.initial().items()}
         g = space.gains(theta)
-        assert all(np.all(np.asarray(getattr(g, f)) > 0) for f in Gn.FIELDS)
+        assert all(np.all(np.asarray(getattr(g, f)) > 0) for f in gains.FIELDS)
         for f in tuning.ADAPTIVE_FIELDS:
             rho = np.asarray(getattr(g, f)) * float(g.sigma) * 0.01
             assert np.all(rho < tuning.EULER_BOUND), (scale, f, rho)
     with pytest.raises(ValueError, match=r"gains.gamma_d x sigma x dt = 3 must be < 1"):
         tuning.GainSpace(dataclasses.replace(base, gamma_d=jnp.full(7, 0.6)), 0.01)
-    with pytest.raises(ValueError, match=r"freeze \(--freeze\) names unknown field"):
-        tuning.GainSpace(base, 0.01, freeze=("gamma9",))
+    with pytest.raises(ValueError, match=r"fixed \(--fixed\) names unknown field"):
+        tuning.GainSpace(base, 0.01, fixed=("gamma9",))
 
 
 # ------------------------------------------------------------------ the objective
@@ -90,7 +90,7 @@ def test_the_objective_rises_as_a_person_pushes_the_loop_towards_divergence(setu
     rises with the push while the run stays bounded (the barrier and the errors), and the
     pushes that diverge the run score exactly the bound, which no bounded run exceeds."""
     forces = np.array([0.0, 60.0, 120.0, 5000.0])  # 150 N already diverges within the 0.2 s
-    p = MC.sample_scenarios(2, len(forces))
+    p = montecarlo.sample_scenarios(2, len(forces))
     one = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), p)
     h = dataclasses.replace(one.human, holds=jnp.ones(len(forces), bool), pulse_times=jnp.full((len(forces), 2), 0.05),
                             pulse_width=jnp.full(len(forces), 0.3), pulse_forces=jnp.stack([forces, forces], 1),
@@ -189,7 +189,7 @@ def test_a_diverged_person_scored_by_its_approach_adds_the_gradient_of_its_bound
     of the gradient is that score's gradient (central differences), where the constant score
     gives it none; a bounded person (120 N) scores and shares exactly as before."""
     forces = np.array([120.0, 5000.0])
-    one = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), MC.sample_scenarios(2, GROUP))
+    one = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[0], a.shape), montecarlo.sample_scenarios(2, GROUP))
     h = dataclasses.replace(one.human, holds=jnp.ones(GROUP, bool), pulse_times=jnp.full((GROUP, 2), 0.05),
                             pulse_width=jnp.full(GROUP, 0.3), pulse_forces=jnp.stack([forces, forces], 1),
                             assist_gain=jnp.zeros(GROUP), shake_force=jnp.zeros(GROUP))
@@ -226,14 +226,14 @@ def test_the_windup_precursor_adds_the_wrench_estimates_rms_error_and_its_gradie
     """Objective(windup=w): the chunk's term is Σ_t |f̂_H - f_H|² of its records; each
     person's ℓ_i gains w RMS_t |f̂_H - f_H|, on the programs of the plain objective; the
     reverse-mode gradient of the new loss matches central differences."""
-    from coopjax import rollout as RO
+    from coopjax import rollout
 
     rng = np.random.default_rng(0)
     f_hat, f = rng.normal(size=(2, 3, 4, 6))
     zeros = np.zeros((3, 4, 12))
-    records = RO.TickRecord(x=zeros, x_ref=zeros, tau=zeros, saturation=np.zeros((3, 4)), f_hat_h=f_hat, f_h=f,
-                            weld=np.zeros((3, 4, 3, 2)), lyapunov=np.zeros((3, 4, 3)), ok=np.ones((3, 4), bool),
-                            fallback=np.zeros((3, 4), bool))
+    records = rollout.TickRecord(x=zeros, x_ref=zeros, tau=zeros, saturation=np.zeros((3, 4)), f_hat_h=f_hat, f_h=f,
+                                 weld=np.zeros((3, 4, 3, 2)), lyapunov=np.zeros((3, 4, 3)), ok=np.ones((3, 4), bool),
+                                 fallback=np.zeros((3, 4), bool))
     terms = Objective().chunk_terms(records, jnp.arange(4) * 0.01, 0.0, 1.0)
     np.testing.assert_allclose(terms["wrench_error_sq"], np.sum((f_hat - f) ** 2, (1, 2)), rtol=1e-14)
     w = 0.05
@@ -295,8 +295,8 @@ def test_the_zeroth_order_estimate_of_a_smooth_function_matches_its_gradient_wit
     x0 = rng.normal(size=5)
     true = a * np.tanh(x0) + quad @ x0
     scale, pairs = 1e-3, 4000
-    u = tuning.Est.directions(11, pairs, 5)
-    g0, v0 = tuning.Est.zeroth_order(f(x0 + scale * u), f(x0 - scale * u), u, scale)
+    u = tuning.estimators.directions(11, pairs, 5)
+    g0, v0 = tuning.estimators.zeroth_order(f(x0 + scale * u), f(x0 - scale * u), u, scale)
     samples = ((f(x0 + scale * u) - f(x0 - scale * u)) / (2 * scale))[:, None] * u
     se = samples.std(0, ddof=1) / np.sqrt(pairs)
     print(f"\nzeroth-order {np.round(g0, 3)}, true {np.round(true, 3)}, standard error {np.round(se, 3)}")
@@ -307,16 +307,16 @@ def test_the_zeroth_order_estimate_of_a_smooth_function_matches_its_gradient_wit
 def test_the_blend_weight_trusts_agreeing_estimates_by_their_variances_and_cuts_a_disagreeing_one():
     g0 = np.array([1.0, 0.0])
     near = np.array([1.1, 0.0])  # |ĝ1 - ĝ0| = 0.1 < 3 σ0
-    assert tuning.Est.blend_weight(near, 0.04, g0, 0.01) == pytest.approx(0.01 / 0.05)
+    assert tuning.estimators.blend_weight(near, 0.04, g0, 0.01) == pytest.approx(0.01 / 0.05)
     far = np.array([21.0, 0.0])  # 20 apart: α = 3 · 0.1 / 20
-    assert tuning.Est.blend_weight(far, 0.04, g0, 0.01) == pytest.approx(3 * 0.1 / 20)
-    np.testing.assert_allclose(tuning.Est.blend(far, g0, 0.25), 0.25 * far + 0.75 * g0)
+    assert tuning.estimators.blend_weight(far, 0.04, g0, 0.01) == pytest.approx(3 * 0.1 / 20)
+    np.testing.assert_allclose(tuning.estimators.blend(far, g0, 0.25), 0.25 * far + 0.75 * g0)
     with pytest.raises(ValueError, match=r"estimator \(--estimator\) must be one of"):
-        tuning.Est.check_settings("second", 8, 0.05)
+        tuning.estimators.check_settings("second", 8, 0.05)
     with pytest.raises(ValueError, match=r"zo_pairs \(--zo-pairs\) must be an integer >= 2"):
-        tuning.Est.check_settings("zeroth", 1, 0.05)
+        tuning.estimators.check_settings("zeroth", 1, 0.05)
     with pytest.raises(ValueError, match=r"zo_scale \(--zo-scale\) must be a positive number"):
-        tuning.Est.check_settings("blend", 8, 0.0)
+        tuning.estimators.check_settings("blend", 8, 0.0)
 
 
 def test_the_blend_is_the_first_order_gradient_at_alpha_1_and_the_zeroth_order_one_at_alpha_0(engines, space,
@@ -370,7 +370,7 @@ def test_a_programs_xla_options_are_read_from_its_variable_and_bad_ones_refused(
 def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
     """σ = 500 (Euler factors Γσ dt = 0.75) is locally stable at the grasp equilibrium;
     Γ_d σ dt = 3 makes the Euler step of the d̂ leakage unstable (factor 1 - 3 = -2)."""
-    person = MC.sample_scenarios(5, 1)
+    person = montecarlo.sample_scenarios(5, 1)
     stable = experiments.gain_sets()["sigma_500"]
     unstable = dataclasses.replace(stable, gamma_d=jnp.full(7, 0.6))
     (rho_stable,), (rho_unstable,) = (tuning.margins(setup, g, person) for g in (stable, unstable))
@@ -404,10 +404,10 @@ def test_a_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     for name in ("gains.json", "history.csv", "learning_curve.png", "summary.md", "config.json"):
         assert (tmp_path / "whole" / name).stat().st_size > 0, name
     assert (tmp_path / "whole" / "gains.json").read_text() == (tmp_path / "split" / "gains.json").read_text()
-    best = Gn.load_gains(tmp_path / "whole" / "gains.json", n_arms=2)
+    best = gains.load_gains(tmp_path / "whole" / "gains.json", n_arms=2)
     # a tuned controller is one file: the gains record the allocation and the law they were tuned for
-    assert Gn.load_controller(tmp_path / "whole" / "gains.json") == {"allocation": "pinv", "law": "sigma"}
-    assert all(np.all(np.isfinite(np.asarray(getattr(best, f)))) for f in Gn.FIELDS)
+    assert gains.load_controller(tmp_path / "whole" / "gains.json") == {"allocation": "pinv", "law": "sigma"}
+    assert all(np.all(np.isfinite(np.asarray(getattr(best, f)))) for f in gains.FIELDS)
     losses = [r["loss"] for r in whole.history if r["loss"] is not None]
     assert len(losses) == config.steps and all(np.isfinite(losses))
     # the losses committed before the controller's stages became plug-ins (`tests/reference/make.py`)
@@ -450,17 +450,17 @@ def test_a_run_out_of_time_budget_validates_where_it_stops_and_resumes(tmp_path)
 def test_a_share_of_the_people_is_drawn_past_the_training_ranges():
     """beyond_share: round(share n) of a step's n people come from the ranges past the
     training ones (after the others, from their own seed); share 0 is the plain sampler."""
-    from coopjax import montecarlo as MC
+    from coopjax import montecarlo
     from coopjax.tuning.config import beyond_seed
     from coopjax.tuning.run import population
 
-    ranges = MC.SamplerRanges()
+    ranges = montecarlo.SamplerRanges()
     plain = population(_config(), 11, 8, ranges, np.float64)
-    want = MC.sample_scenarios(11, 8, ranges, dtype=np.float64)
+    want = montecarlo.sample_scenarios(11, 8, ranges, dtype=np.float64)
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(want)))
     mixed = population(_config(beyond_share=0.4), 11, 8, ranges, np.float64)  # 3 of 8
-    inside = MC.sample_scenarios(11, 5, ranges, dtype=np.float64)
-    past = MC.sample_scenarios(beyond_seed(11), 3, MC.RANGE_PRESETS["beyond"], dtype=np.float64)
+    inside = montecarlo.sample_scenarios(11, 5, ranges, dtype=np.float64)
+    past = montecarlo.sample_scenarios(beyond_seed(11), 3, montecarlo.RANGE_PRESETS["beyond"], dtype=np.float64)
     np.testing.assert_array_equal(mixed.human.follow_time, np.concatenate([inside.human.follow_time,
                                                                            past.human.follow_time]))
     assert np.asarray(mixed.human.follow_time).shape == (8,) and float(np.max(past.human.follow_time)) > 0.08
@@ -492,11 +492,11 @@ def test_bad_runs_and_checkpoints_are_refused(tmp_path):
     with pytest.raises(ValueError, match=r"no checkpoint.npz there"):
         tuning.tune(_config(), tmp_path / "nothing", resume=True, progress=False)
     three = tmp_path / "three_arms.json"
-    Gn.save_gains(Gn.table_i(3), three)
+    gains.save_gains(gains.table_i(3), three)
     with pytest.raises(ValueError, match=r"gains.gamma1 must have shape \(12,\)"):
         tuning.initial_gains(str(three), np.float64)
     fast = tmp_path / "fast.json"
-    Gn.save_gains(dataclasses.replace(Gn.table_i(2), gamma_d=jnp.full(7, 0.6)), fast)
+    gains.save_gains(dataclasses.replace(gains.table_i(2), gamma_d=jnp.full(7, 0.6)), fast)
     with pytest.raises(ValueError, match=r"gains.gamma_d x sigma x dt = 1.2 must be < 1"):
         tuning.tune(_config(init=str(fast)), tmp_path / "fast", progress=False)
 
@@ -524,6 +524,11 @@ def test_settings_of_the_earlier_flat_forms_read_as_todays():
     assert saved["objective"]["aggregate"] == "cvar" and saved["objective"]["attitude"] == 2
     assert saved["variant"] == {"allocation": "torque_weighted", "law": "freeze", "effort_scale": 1.0,
                                 "numbers": {"r_on": 0.7}}
+    fixed = _config(fixed=("gamma1", "sigma"))
+    earlier = json.loads(json.dumps(fixed.to_json()))
+    earlier["freeze"] = earlier.pop("fixed")  # the setting's name in an earlier version's config.json
+    assert tuning.TuneConfig.from_json(earlier) == fixed
+    assert tuning.TuneConfig.migrate_json(earlier) == fixed.to_json()  # what --resume compares
 
 
 def test_the_tuning_page_builds_the_parts_as_the_flags_name_them():
@@ -632,8 +637,8 @@ def test_the_cmaes_baseline_scores_its_candidates_on_the_step_people_and_resumes
     drop = lambda h: [{k: v for k, v in r.items() if k not in ("wall_s", "compile_s")} for r in h]  # noqa: E731
     assert drop(resumed.history) == drop(whole.history)
 
-    es = tuning.ES.CMAES(space.initial(), config.search.es_sigma, config.search.popsize, config.seed)
-    people = MC.sample_scenarios(tuning.training_seed(config.seed, 0), config.batch)
+    es = tuning.es.CMAES(space.initial(), config.search.es_sigma, config.search.popsize, config.seed)
+    people = montecarlo.sample_scenarios(tuning.training_seed(config.seed, 0), config.batch)
     alone = [engines["reverse"].value_and_grad(es.theta(x), people, HORIZON, grad=False).loss for x in es.ask(0)]
     first = whole.history[0]
     assert first["es_best"] == pytest.approx(min(alone), rel=1e-12)
@@ -664,8 +669,8 @@ def test_compile_seconds_counts_a_new_program_and_the_budget_leaves_it_out(tmp_p
     assert compile_seconds() == compiled
 
     import time
-    from coopjax.tuning import run as tuning_run
-    monkeypatch.setattr(tuning_run, "compile_seconds", time.perf_counter)
+    from coopjax.tuning import run
+    monkeypatch.setattr(run, "compile_seconds", time.perf_counter)
     state = tuning.tune(_config(steps=3, val_every=3), tmp_path / "run", progress=False, time_budget_s=1e-3,
                         stop_after=2)
     assert state.step == 2
@@ -677,10 +682,10 @@ def test_a_run_keeps_as_best_only_gains_every_command_accepts():
     sampling rate, say); the best set a run keeps, and writes, must load elsewhere."""
     from coopjax.tuning.run import realisable
 
-    table_i = Gn.table_i(2)
+    table_i = gains.table_i(2)
     assert realisable(table_i, 0.01)
     fast = dataclasses.replace(table_i, gamma2=table_i.gamma2.at[5].set(2 * np.pi / 0.01 + 1.0))
     assert not realisable(fast, 0.01)
     with pytest.raises(ValueError, match="not below the control loop's sampling rate 2pi/dt = 628.3"):
-        Gn.validate(fast, dt=0.01)
+        gains.validate(fast, dt=0.01)
     assert realisable(dataclasses.replace(table_i, gamma2=table_i.gamma2.at[5].set(406.0)), 0.01)

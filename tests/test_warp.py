@@ -20,8 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from coopjax import backends, batch, montecarlo, plant as P
-from coopjax import metrics as Mt
+from coopjax import backends, batch, montecarlo, plant
+from coopjax import metrics
 
 pytest.importorskip("warp", reason="the Warp backend needs warp-lang: pip install 'coopjax[warp]'")
 
@@ -89,7 +89,7 @@ def test_a_small_monte_carlo_on_warp_gives_the_jax_backends_statistics(warp_stud
     for k, row in enumerate(rows):
         pos, att = _pose_rms(traj.x[k][::EVERY], reference["x"][row])
         assert pos < POSITION_RMS and att < ATTITUDE_RMS, row
-    warp = montecarlo.batch_statistics(np.asarray(Mt.norm_rmse(traj)), traj.diverged)
+    warp = montecarlo.batch_statistics(np.asarray(metrics.norm_rmse(traj)), traj.diverged)
     jax_ = montecarlo.batch_statistics(reference["norm_rmse"][rows], reference["diverged"][rows])
     for stat in ("p50", "cvar"):
         dpos, datt = np.abs(warp[stat] - jax_[stat])
@@ -101,21 +101,21 @@ def test_vmap_over_people_is_one_warp_call_over_their_worlds_and_has_no_derivati
     """What Warp gives a JAX program: vmap over three people (each with their own arm
     stiffness) traces to one foreign call whose operands carry the batch, in float32, and
     no derivative passes it."""
-    plant = P.make_plant(backend="warp")
-    state = P.initial_state(plant)
-    tau = jnp.zeros(len(plant.robot_dofs), state.qpos.dtype)
-    command = P.initial_human_command(plant)
-    stiffness = jnp.stack([P.human_stiffness(plant) * s for s in (0.5, 1.0, 2.0)])
+    warp_plant = plant.make_plant(backend="warp")
+    state = plant.initial_state(warp_plant)
+    tau = jnp.zeros(len(warp_plant.robot_dofs), state.qpos.dtype)
+    command = plant.initial_human_command(warp_plant)
+    stiffness = jnp.stack([plant.human_stiffness(warp_plant) * s for s in (0.5, 1.0, 2.0)])
 
     def step(k, tau):
-        return P.step(P.with_human_stiffness(plant, k), state, tau, command, True).qpos
+        return plant.step(plant.with_human_stiffness(warp_plant, k), state, tau, command, True).qpos
 
     jaxpr = jax.make_jaxpr(jax.vmap(step, in_axes=(0, None)))(stiffness, tau)
     calls = [e for e in jaxpr.jaxpr.eqns if "ffi" in e.primitive.name or "custom_vmap" in e.primitive.name]
     assert len(calls) == 1, [e.primitive.name for e in jaxpr.jaxpr.eqns]
     out = jax.jit(jax.vmap(step, in_axes=(0, None)))(stiffness, tau)
-    assert out.shape == (3, plant.model.nq) and out.dtype == state.qpos.dtype
-    assert plant.warp.model.dof_damping.dtype == jnp.float32
+    assert out.shape == (3, warp_plant.model.nq) and out.dtype == state.qpos.dtype
+    assert warp_plant.warp.model.dof_damping.dtype == jnp.float32
     assert not np.allclose(out[0], out[2])  # each world had its own person
     with pytest.raises(Exception):
         jax.grad(lambda t: step(stiffness[0], t).sum())(tau)
@@ -125,7 +125,7 @@ def test_bad_backends_are_refused_naming_the_flag(monkeypatch, capsys):
     from coopjax import bench, cli, tuning
 
     with pytest.raises(ValueError, match=r"backend \(backend\) must be one of \['jax', 'warp'\], got 'bullet'"):
-        P.make_plant(backend="bullet")
+        plant.make_plant(backend="bullet")
     assert cli.main(["montecarlo", "--backend", "bullet", "--quiet"]) == 2
     assert "invalid choice: 'bullet'" in capsys.readouterr().err
     with pytest.raises(ValueError, match=r"backend \(--backends\) must be one of"):

@@ -17,8 +17,8 @@
 * `es`: the CMA-ES baseline (pycma) on the same θ and objective.
 """
 
-from coopjax.tuning import es as ES
-from coopjax.tuning import estimators as Est
+from coopjax.tuning import es
+from coopjax.tuning import estimators
 from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
 from coopjax.tuning.config import (FLAT, METHODS, PARTS, Search, TuneConfig, Validation, default_optimizer, flat_defaults,
                                    initial_gains, training_seed)
@@ -30,9 +30,10 @@ from coopjax.tuning.programs import (chunk_forward, chunk_jvp, chunk_vjp, initia
 from coopjax.tuning.run import HISTORY_KEYS, es_generation, gain_space, summary_text, tune, validate, write_outputs
 from coopjax.tuning.space import ADAPTIVE_FIELDS, EULER_BOUND, GainSpace, SpaceSpec, gains_of
 
-__all__ = ["ADAPTIVE_FIELDS", "CHECKPOINT", "CPU_GRAD_GROUP", "CPU_JVP_GROUP", "ES", "ESTIMATORS", "EULER_BOUND", "Est",
-           "Estimate", "FLAT", "HISTORY_KEYS", "METHODS", "MODES", "PARTS", "Search", "Validation", "flat_defaults",
-           "Engine", "GainSpace", "Result", "RunState", "SpaceSpec", "TuneConfig", "check_person_clip", "chunk_forward",
-           "chunk_jvp", "chunk_vjp", "combine_person_gradients", "default_optimizer", "es_generation", "estimate", "gain_space", "gains_of",
-           "initial_gains", "initial_loops", "load_checkpoint", "margin_penalty_program", "margin_program", "margins", "person_shares",
-           "save_checkpoint", "summary_text", "training_seed", "tune", "validate", "write_outputs"]
+__all__ = ["ADAPTIVE_FIELDS", "CHECKPOINT", "CPU_GRAD_GROUP", "CPU_JVP_GROUP", "ESTIMATORS", "EULER_BOUND", "Estimate",
+           "FLAT", "HISTORY_KEYS", "METHODS", "MODES", "PARTS", "Search", "Validation", "flat_defaults", "Engine",
+           "GainSpace", "Result", "RunState", "SpaceSpec", "TuneConfig", "check_person_clip", "chunk_forward",
+           "chunk_jvp", "chunk_vjp", "combine_person_gradients", "default_optimizer", "es", "es_generation", "estimate",
+           "estimators", "gain_space", "gains_of", "initial_gains", "initial_loops", "load_checkpoint",
+           "margin_penalty_program", "margin_program", "margins", "person_shares", "save_checkpoint", "summary_text",
+           "training_seed", "tune", "validate", "write_outputs"]

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from coopjax import outputs
-from coopjax.tuning import es as ES
+from coopjax.tuning import es
 from coopjax.tuning.config import FLAT, TuneConfig
 
 
@@ -40,7 +40,7 @@ def save_checkpoint(folder: Path, state: RunState, config: TuneConfig) -> None:
     """checkpoint.npz (arrays and the history as JSON, one file, written atomically)."""
     arrays = {f"theta.{k}": np.asarray(v) for k, v in state.theta.items()}
     arrays |= {f"best.{k}": np.asarray(v) for k, v in state.best_theta.items()}
-    if isinstance(state.opt_state, ES.CMAES):
+    if isinstance(state.opt_state, es.CMAES):
         arrays["cmaes"] = np.frombuffer(state.opt_state.to_bytes(), dtype=np.uint8)
     else:
         arrays |= {f"opt.{i}": np.asarray(v) for i, v in enumerate(jax.tree_util.tree_leaves(state.opt_state))}
@@ -77,10 +77,10 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
         k = diff[0]
         raise ValueError(f"--resume {folder}: the checkpoint is of another run: {_setting(k)} is {saved.get(k)!r} "
                          f"there, {now[k]!r} now" + (f" (and {len(diff) - 1} more setting(s))" if len(diff) > 1 else ""))
-    if isinstance(opt_state0, ES.CMAES):
+    if isinstance(opt_state0, es.CMAES):
         if "cmaes" not in data:
             raise ValueError(f"--resume {folder}: {CHECKPOINT} holds no CMA-ES state")
-        opt_state = ES.CMAES.from_bytes(bytes(data.pop("cmaes")))
+        opt_state = es.CMAES.from_bytes(bytes(data.pop("cmaes")))
     else:
         leaves0, treedef = jax.tree_util.tree_flatten(opt_state0)
         opt = [data.get(f"opt.{i}") for i in range(len(leaves0))]

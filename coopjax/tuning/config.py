@@ -10,12 +10,12 @@ import optax
 
 from coopjax import backends
 from coopjax import experiments
-from coopjax import gains as Gn
-from coopjax import laws as Lw
+from coopjax import gains
+from coopjax import laws
 from coopjax._checks import is_integer, is_real
 from coopjax.objective import Objective
-from coopjax.tuning import es as ES
-from coopjax.tuning import estimators as Est
+from coopjax.tuning import es
+from coopjax.tuning import estimators
 from coopjax.tuning.engine import MODES, check_person_clip
 
 #: How a run searches: Adam on the gradient, or CMA-ES (`coopjax.tuning.es`) on the values alone.
@@ -49,7 +49,7 @@ class Search:
     zo_pairs: int = 8
     zo_scale: float = 0.05
     popsize: int | None = None
-    es_sigma: float = ES.SIGMA0
+    es_sigma: float = es.SIGMA0
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -65,8 +65,8 @@ class Search:
         if not (is_real(self.clip) and self.clip > 0):
             raise ValueError(f"clip (--clip) must be > 0, got {self.clip}")
         check_person_clip(self.person_clip)
-        ES.check_settings(self.es_sigma, self.popsize)
-        Est.check_settings(self.estimator, self.zo_pairs, self.zo_scale)
+        es.check_settings(self.es_sigma, self.popsize)
+        estimators.check_settings(self.estimator, self.zo_pairs, self.zo_scale)
         if self.method == "cmaes" and self.estimator != "first":
             raise ValueError(f"estimator (--estimator) {self.estimator!r} is a setting of the gradient method; "
                              "it is not offered with --method cmaes")
@@ -101,7 +101,7 @@ class Validation:
 class TuneConfig:
     """The settings of a tuning run (saved with it as config.json; a resumed run must match them).
 
-    What is tuned: init ("table_i", "sigma_500", "robust" or a gains JSON file), tie, freeze
+    What is tuned: init ("table_i", "sigma_500", "robust" or a gains JSON file), tie, fixed
     (`GainSpace`; the law's numbers are tuned with the paper's gains), schedule (the knots of
     a gain schedule of σ, Γ_d and Γ_K over the saturation ratio,
     `laws.schedule.scheduled_gains`, tuned from zero offsets; 0: none, or the initial gains'
@@ -123,7 +123,7 @@ class TuneConfig:
 
     init: str = "sigma_500"
     tie: bool = True
-    freeze: tuple[str, ...] = ()
+    fixed: tuple[str, ...] = ()
     schedule: int = 0
     steps: int = 100
     batch: int = 256
@@ -188,7 +188,7 @@ class TuneConfig:
     def from_json(cls, saved: dict) -> TuneConfig:
         """The settings config.json holds (`to_json`; an earlier version's, `migrate_json`)."""
         saved = cls.migrate_json(saved)
-        top = {k: (tuple(v) if k == "freeze" else v) for k, v in saved.items()
+        top = {k: (tuple(v) if k == "fixed" else v) for k, v in saved.items()
                if k not in PARTS and k != "n_params"}  # config.json adds the count of tuned numbers
         return cls(**top, variant=experiments.Variant.from_json(saved.get("variant", {})),
                    objective=Objective(**saved.get("objective", {})), search=Search(**saved.get("search", {})),
@@ -215,7 +215,10 @@ class TuneConfig:
     def migrate_json(saved: dict) -> dict:
         """A run's saved settings in today's form (`to_json`) from an earlier version's: the
         flat form, with the laws' numbers under "numbers" or, before that, as flat keys
-        (r_on, d_max, k_max, proj_tol; None where unset)."""
+        (r_on, d_max, k_max, proj_tol; None where unset); `fixed` under its earlier name
+        "freeze" (either form).  Every saved setting is read through here (`from_json`, and
+        the checkpoint `--resume` compares)."""
+        saved = {("fixed" if k == "freeze" else k): v for k, v in saved.items()}
         if any(k in saved for k in ("search", "validation")):
             return dict(saved)
         flat = dict(saved)
@@ -263,7 +266,7 @@ def _split_flat(flat: dict) -> tuple[dict, dict]:
             parts[part][field] = value
         elif key == "weights":
             parts["objective"] |= dict(zip(("position", "attitude", "saturation", "divergence"), value))
-        elif key in Lw.all_numbers():
+        elif key in laws.all_numbers():
             parts["variant"]["numbers"] = dict(parts["variant"].get("numbers", {})) | {key: value}
         else:
             top[key] = value
@@ -302,7 +305,7 @@ def _ticks(seconds: float, dt: float) -> int:
     return max(1, round(seconds / dt))
 
 
-def initial_gains(init: str, dtype) -> Gn.Gains:
+def initial_gains(init: str, dtype) -> gains.Gains:
     """--init: a gain set by name (`experiments.gain_names`) or a gains JSON file (two arms)."""
     try:
         return experiments.named_gains(init, dtype)

@@ -25,8 +25,8 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from coopjax import batch
 from coopjax import devices
-from coopjax import metrics as Mt
-from coopjax import rollout as RO
+from coopjax import metrics
+from coopjax import rollout
 from coopjax._pytree import split_floats
 from coopjax.objective import TERMS, Objective
 from coopjax.tuning.programs import chunk_forward, chunk_jvp, chunk_vjp, initial_loops
@@ -159,7 +159,7 @@ class Engine:
 
     def steady_window(self, horizon_ticks: int) -> tuple[float, int]:
         """(the transient/steady split (s), the number of steady ticks) of a horizon."""
-        transient_end = Mt.transient_end_for(horizon_ticks * self.setup.config.controller.dt)
+        transient_end = metrics.transient_end_for(horizon_ticks * self.setup.config.controller.dt)
         t = np.asarray(self.setup.reference.t)[:horizon_ticks]
         return transient_end, max(int(np.sum(t >= transient_end)), 1)
 
@@ -168,8 +168,8 @@ class Engine:
         return batch.batch_groups(size, self.mesh, cpu_group=self.group) if self.group else \
             ([range(size)], devices.padded_size(size, self.mesh))
 
-    def value_and_grad(self, theta: dict, scenarios: RO.Scenario, horizon_ticks: int, window_ticks: int | None = None,
-                       grad: bool = True, per_person: bool = False) -> Result:
+    def value_and_grad(self, theta: dict, scenarios: rollout.Scenario, horizon_ticks: int,
+                       window_ticks: int | None = None, grad: bool = True, per_person: bool = False) -> Result:
         """The batch loss of `scenarios` over the first `horizon_ticks` ticks and (with
         `grad`) its gradient w.r.t. θ, in this engine's mode, truncated to windows of
         `window_ticks` (a multiple of the chunk) if given; the people's shares of it are

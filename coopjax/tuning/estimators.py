@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax.tuning.engine import Engine, Result
 
 ESTIMATORS = ("first", "zeroth", "blend")
@@ -117,7 +117,8 @@ class Estimate:
     rows: int
 
 
-def candidate_scores(engine: Engine, thetas: list[dict], people: RO.Scenario, horizon_ticks: int) -> tuple[np.ndarray, Result]:
+def candidate_scores(engine: Engine, thetas: list[dict], people: rollout.Scenario,
+                     horizon_ticks: int) -> tuple[np.ndarray, Result]:
     """The batch loss (the objective's aggregate) of each θ of `thetas`, every one scored on
     the same `people` (common random numbers), all in one batched forward run (one θ row per
     scenario); with the run's `Result`.  CMA-ES scores its generations with it too."""
@@ -129,7 +130,7 @@ def candidate_scores(engine: Engine, thetas: list[dict], people: RO.Scenario, ho
     return scores, res
 
 
-def estimate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: int, estimator: str = "first",
+def estimate(engine: Engine, theta: dict, people: rollout.Scenario, horizon_ticks: int, estimator: str = "first",
              pairs: int = 8, scale: float = 0.05, seed: int = 0, window_ticks: int | None = None,
              alpha: float | None = None) -> Estimate:
     """The gradient of the batch loss of `people` at θ by `estimator` ("first", "zeroth"

@@ -29,10 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from coopjax import batch
-from coopjax import gains as Gn
-from coopjax import margin as Mg
+import coopjax.gains
+from coopjax import margin
 from coopjax import precision
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax._pytree import split_floats
 from coopjax.objective import Objective
 from coopjax.tuning.space import GainSpace, gains_of
@@ -69,7 +69,7 @@ def _chunk(config, objective, spec, plant, base, theta, loops, scenarios, refere
     a derivative: the θ cotangent comes out per person, and a population of gain sets (one
     candidate per group of rows) runs in the same program."""
     def one(th, sc, lp):
-        return RO.advance(plant, config, gains_of(spec, base, th), sc, reference, lp, ticks)
+        return rollout.advance(plant, config, gains_of(spec, base, th), sc, reference, lp, ticks)
     new, rec = jax.vmap(one)(theta, scenarios, loops)
     return new, objective.chunk_terms(rec, t, transient_end, config.max_error)
 
@@ -124,7 +124,7 @@ def chunk_jvp(config, objective, spec, plant, base, theta, loops, scenarios, ref
 @precision.jit(static_argnames=("config", "n_ticks"))
 def initial_loops(config, n_ticks, plant, scenarios):
     """jit: the batch's initial `LoopState`s."""
-    return jax.vmap(lambda sc: RO.initial_loop_state(plant, config, sc, n_ticks))(scenarios)
+    return jax.vmap(lambda sc: rollout.initial_loop_state(plant, config, sc, n_ticks))(scenarios)
 
 
 @precision.jit(static_argnames=("config", "settle_ticks"),
@@ -133,15 +133,15 @@ def margin_program(config, settle_ticks, plant, gains, scenario, held):
     """jit: one person's stability margin (`coopjax.margin.stability_margin`) on the held
     reference `held` (one tick).  The plant, gains and reference are arguments, so every
     setup of the same loop settings and settle ticks shares one compiled program."""
-    return Mg.stability_margin(plant, config, gains, scenario, held, settle_ticks)
+    return margin.stability_margin(plant, config, gains, scenario, held, settle_ticks)
 
 
-def margins(setup: batch.Setup, gains: Gn.Gains, people: RO.Scenario,
-            settle_ticks: int = Mg.SETTLE_TICKS) -> np.ndarray:
+def margins(setup: batch.Setup, gains: coopjax.gains.Gains, people: rollout.Scenario,
+            settle_ticks: int = margin.SETTLE_TICKS) -> np.ndarray:
     """(B,) stability margins (`coopjax.margin`) of the people at these gains, one person
     per call of one compiled program (`margin_program`; a vmapped batch of Jacobians hangs
     jaxlib 0.10.2's CPU runtime at 32 people)."""
-    held = Mg.held_reference(setup.reference)
+    held = margin.held_reference(setup.reference)
     n = int(np.shape(people.adaptive)[0])
     # Host arrays in: a weakly typed leaf (a gain of jnp.full(7, 0.6)) would compile the program again.
     gains, people = (jax.tree_util.tree_map(np.asarray, tree) for tree in (gains, people))
@@ -151,13 +151,13 @@ def margins(setup: batch.Setup, gains: Gn.Gains, people: RO.Scenario,
 
 
 def margin_penalty_program(setup: batch.Setup, space: GainSpace, objective: Objective,
-                           settle_ticks: int = Mg.SETTLE_TICKS):
+                           settle_ticks: int = margin.SETTLE_TICKS):
     """jit(θ, people) -> (w_margin · mean_i penalty(ρ_i), its gradient w.r.t. θ): the
     optional stability-margin term of the tuning loss (`Objective.margin`), per person at
     the grasp equilibrium (`coopjax.margin`)."""
     def penalty(theta, people):
         gains = space.gains(theta)
-        radius = jax.vmap(lambda sc: Mg.stability_margin(setup.plant, setup.config, gains, sc, setup.reference,
+        radius = jax.vmap(lambda sc: margin.stability_margin(setup.plant, setup.config, gains, sc, setup.reference,
                                                           settle_ticks))(people)
         return objective.margin * jnp.mean(objective.margin_penalty(jnp.where(jnp.isfinite(radius), radius, 2.0)))
     return precision.jit(jax.value_and_grad(penalty), compiler_options=compiler_options("margin_penalty"))

@@ -18,14 +18,14 @@ import optax
 
 from coopjax import batch
 from coopjax import experiments
-from coopjax import gains as Gn
-from coopjax import montecarlo as MC
+import coopjax.gains
+from coopjax import montecarlo
 from coopjax import outputs, plots, precision
-from coopjax import rollout as RO
+from coopjax import rollout
 from coopjax._checks import is_real
 from coopjax._xla import compile_seconds
-from coopjax.tuning import es as ES
-from coopjax.tuning import estimators as Est
+import coopjax.tuning.es
+from coopjax.tuning import estimators
 from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
 from coopjax.tuning.config import (TuneConfig, _ticks, beyond_seed, default_optimizer, directions_seed,
                                    initial_gains, training_seed)
@@ -35,7 +35,7 @@ from coopjax.tuning.space import GainSpace
 
 
 
-def validate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: int) -> dict:
+def validate(engine: Engine, theta: dict, people: rollout.Scenario, horizon_ticks: int) -> dict:
     """The held-out people's objective and Monte Carlo statistics at θ (forward only)."""
     res = engine.value_and_grad(theta, people, horizon_ticks, grad=False)
     _, n_steady = engine.steady_window(horizon_ticks)
@@ -43,7 +43,7 @@ def validate(engine: Engine, theta: dict, people: RO.Scenario, horizon_ticks: in
     att = np.sqrt(res.terms["att_sq"] / n_steady)
     out = {"val_loss": res.loss, "val_diverged_share": float(res.diverged.mean())}
     for name, v in (("att", att), ("pos", pos)):
-        st = MC.batch_statistics(v, res.diverged)
+        st = montecarlo.batch_statistics(v, res.diverged)
         out |= {f"val_{name}_p50": float(st["p50"]), f"val_{name}_p95": float(st["p95"]),
                 f"val_{name}_cvar10": float(st["cvar"])}
     return out
@@ -56,30 +56,31 @@ HISTORY_KEYS = ("step", "loss", "grad_norm", "train_diverged_share", "grad_nonfi
                 "estimator_gap")
 
 
-def realisable(gains: Gn.Gains, dt: float) -> bool:
+def realisable(gains: coopjax.gains.Gains, dt: float) -> bool:
     """Whether every command of the toolkit accepts `gains` (`gains.validate` at the loop's
     period): the best set a run keeps must be one (a search may wander past the bounds)."""
     try:
-        Gn.validate(jax.tree_util.tree_map(np.asarray, gains), dt=dt)
+        coopjax.gains.validate(jax.tree_util.tree_map(np.asarray, gains), dt=dt)
     except ValueError:
         return False
     return True
 
 
-def es_generation(engine: Engine, es: ES.CMAES, generation: int, people: RO.Scenario, horizon_ticks: int) -> dict:
+def es_generation(engine: Engine, es: coopjax.tuning.es.CMAES, generation: int, people: rollout.Scenario,
+                  horizon_ticks: int) -> dict:
     """One CMA-ES generation: its λ candidates, each scored by the objective's aggregate
     over the same `people` (λ x n rows of one batched run, one θ row per scenario), told
     to `es`.  Returns the history's fields: the candidates' mean score ("loss"), the best
     score, the diverged share over every row and pycma's step size."""
     candidates = es.ask(generation)
-    scores, res = Est.candidate_scores(engine, [es.theta(x) for x in candidates], people, horizon_ticks)
+    scores, res = estimators.candidate_scores(engine, [es.theta(x) for x in candidates], people, horizon_ticks)
     es.tell(candidates, scores)
     return {"loss": float(scores.mean()), "es_best": float(scores.min()),
             "train_diverged_share": float(res.diverged.mean()), "es_step_size": es.step_size}
 
 
 def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.GradientTransformation | None = None,
-         progress: bool = True, setup: batch.Setup | None = None, ranges: MC.SamplerRanges | None = None,
+         progress: bool = True, setup: batch.Setup | None = None, ranges: montecarlo.SamplerRanges | None = None,
          stop_after: int | None = None, time_budget_s: float | None = None) -> RunState:
     """Run (or, with `resume`, continue) a tuning run into `out_dir` (see the module
     docstring): after every step the checkpoint is saved; at the end `write_outputs`.
@@ -99,11 +100,11 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
         raise ValueError(f"time budget (--time-budget) must be a finite number of seconds >= 0, "
                          f"got {time_budget_s!r}")
     out = Path(out_dir)
-    ranges = MC.SamplerRanges() if ranges is None else ranges
+    ranges = montecarlo.SamplerRanges() if ranges is None else ranges
     dtype = batch.float_dtype(config.dtype)
     variant = config.variant
     setup = setup or experiments.paper_setup(experiments.DURATION, dtype, variant=variant,
-                                             config=RO.LoopConfig(delay_ticks=config.delay_ticks),
+                                             config=rollout.LoopConfig(delay_ticks=config.delay_ticks),
                                              backend=config.backend)
     dt = setup.config.controller.dt
     space = gain_space(config, dt, dtype)
@@ -118,7 +119,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     engine.check(val_horizon)
     theta0 = space.initial()
     if search.method == "cmaes":
-        opt0 = ES.CMAES(theta0, search.es_sigma, search.popsize, config.seed)
+        opt0 = coopjax.tuning.es.CMAES(theta0, search.es_sigma, search.popsize, config.seed)
     else:
         optimizer = optimizer or default_optimizer(config)
         opt0 = optimizer.init(theta0)
@@ -170,8 +171,8 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                 state.theta = jax.tree_util.tree_map(jnp.asarray, es.theta(es.mean()))
                 scenario_s += es.popsize * config.batch * horizon * dt
             else:
-                est = Est.estimate(engine, state.theta, people, horizon, search.estimator, search.zo_pairs,
-                                   search.zo_scale, seed=directions_seed(config.seed, k), window_ticks=window)
+                est = estimators.estimate(engine, state.theta, people, horizon, search.estimator, search.zo_pairs,
+                                          search.zo_scale, seed=directions_seed(config.seed, k), window_ticks=window)
                 res = dataclasses.replace(est.first, grad=est.grad, loss=est.loss)
                 if margin_term is not None:
                     value, g = margin_term(state.theta, people)
@@ -209,14 +210,15 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     return state
 
 
-def population(config: TuneConfig, seed: int, n: int, ranges: MC.SamplerRanges, dtype) -> RO.Scenario:
+def population(config: TuneConfig, seed: int, n: int, ranges: montecarlo.SamplerRanges, dtype) -> rollout.Scenario:
     """n people of `seed`: round(config.beyond_share n) of them past the training ranges
     (`montecarlo.RANGE_PRESETS["beyond"]`, from `beyond_seed(seed)`), after the others (in
     `ranges`).  With no share, the people of `montecarlo.sample_scenarios(seed, n, ranges)`."""
     n_beyond = int(round(config.beyond_share * n))
-    parts = [MC.sample_scenarios(seed, n - n_beyond, ranges, dtype=dtype)] if n > n_beyond else []
+    parts = [montecarlo.sample_scenarios(seed, n - n_beyond, ranges, dtype=dtype)] if n > n_beyond else []
     if n_beyond:
-        parts.append(MC.sample_scenarios(beyond_seed(seed), n_beyond, MC.RANGE_PRESETS["beyond"], dtype=dtype))
+        parts.append(montecarlo.sample_scenarios(beyond_seed(seed), n_beyond, montecarlo.RANGE_PRESETS["beyond"],
+                                                 dtype=dtype))
     return parts[0] if len(parts) == 1 else batch.concatenate(parts)
 
 
@@ -225,14 +227,15 @@ def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:
     config.schedule, a schedule of zero offsets) and how θ maps to them."""
     base = config.variant.apply(initial_gains(config.init, dtype))
     if config.schedule:
-        base = Gn.with_schedule(base, config.schedule)
-    return GainSpace(base, dt, tie=config.tie, freeze=config.freeze, law=config.variant.law)
+        base = coopjax.gains.with_schedule(base, config.schedule)
+    return GainSpace(base, dt, tie=config.tie, fixed=config.fixed, law=config.variant.law)
 
 
 def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace) -> list[Path]:
     """gains.json (best on validation), history.csv, learning_curve.png, summary.md."""
     best = space.gains(state.best_theta)
-    Gn.save_gains(best, out / "gains.json", controller={"allocation": config.variant.allocation, "law": config.variant.law})
+    coopjax.gains.save_gains(best, out / "gains.json",
+                             controller={"allocation": config.variant.allocation, "law": config.variant.law})
 
     def write_csv(f):
         w = csv.DictWriter(f, fieldnames=HISTORY_KEYS)
@@ -274,5 +277,5 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
              f"| best (step {state.best_step}) | " + " | ".join(f"{best[c]:.4g}" for c in cols) + " |", "",
              f"Simulated scenario-seconds: {last['scenario_seconds']:,.0f}; wall time {last['wall_s']:.0f} s, "
              f"of which {last.get('compile_s') or 0.0:.0f} s compiling.", "", "Best gains (gains.json):", "", "```",
-             json.dumps(Gn.gains_to_dict(space.gains(state.best_theta))), "```"]
+             json.dumps(coopjax.gains.gains_to_dict(space.gains(state.best_theta))), "```"]
     return "\n".join(lines)

@@ -4,8 +4,8 @@
 and σ are log-scaled (positive under any step); the adaptation gains are parametrised
 through their Euler factors ρ = Γ σ dt, bounded by a logistic map.  With ``tie`` one scalar
 scales each block and axis group (position, attitude, the arms' points; Γ_d; Γ_K; σ: 12
-numbers for two arms), otherwise every entry has its own (51 for two arms); frozen fields
-keep their initial values.  When the base has a gain schedule (`Gains.schedule`, B knots),
+numbers for two arms), otherwise every entry has its own (51 for two arms); the fields named
+in ``fixed`` keep their initial values.  When the base has a gain schedule (`Gains.schedule`, B knots),
 θ also shifts its offsets: one number per gain (σ, Γ_d, Γ_K) and knot when tied (3B), one
 per row and knot otherwise (15B; with the 51, 126 numbers at B = 5).
 
@@ -13,7 +13,7 @@ The Euler bound.  The adaptive laws (10) advance by forward Euler over dt; their
 part d̂ ← d̂ - dt Γ_d σ (d̂ - d̂_0) is stable for 0 < Γ_d σ dt < 2 and does not overshoot for
 < 1 (Γσ dt >= 3 was seen to diverge).  The space keeps every factor ρ_j = Γ_j σ dt (Γ_d and
 Γ_K, each joint) inside (0, `EULER_BOUND` = 1) by construction: ρ = EULER_BOUND · sigmoid(u)
-and Γ = ρ / (σ dt), with u the tuned coordinate.  A frozen Γ_d or Γ_K therefore keeps its ρ
+and Γ = ρ / (σ dt), with u the tuned coordinate.  A fixed Γ_d or Γ_K therefore keeps its ρ
 (Γ σ fixed) when σ is tuned.
 """
 
@@ -25,11 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coopjax import gains as Gn
-from coopjax import laws as Lw
+import coopjax.gains
+from coopjax import laws
 
 #: Every adaptation Euler factor Γ_j σ dt stays in (0, EULER_BOUND) (`gains.EULER_BOUND`).
-EULER_BOUND = Gn.EULER_BOUND
+EULER_BOUND = coopjax.gains.EULER_BOUND
 ADAPTIVE_FIELDS = ("gamma_d", "gamma_k")
 
 
@@ -44,9 +44,9 @@ def _groups(tie: bool, field: str, shape: tuple[int, ...]) -> np.ndarray:
     if field == "schedule":  # (rows, knots): tied, one offset per gain (σ, Γ_d, Γ_K) and knot
         rows, n_knots = shape
         order = {"sigma": 0, "gamma_d": 1, "gamma_k": 2}
-        row_group = np.array([order[f] for f in Gn.SCHEDULE_ROW_FIELDS]) if tie else np.arange(rows)
+        row_group = np.array([order[f] for f in coopjax.gains.SCHEDULE_ROW_FIELDS]) if tie else np.arange(rows)
         return row_group[:, None] * n_knots + np.arange(n_knots)[None, :]
-    if field == "sigma" or field not in Gn.FIELDS:  # σ and the laws' numbers: one number each
+    if field == "sigma" or field not in coopjax.gains.FIELDS:  # σ and the laws' numbers: one number each
         return np.zeros((), int)
     size = int(np.prod(shape))
     if not tie:
@@ -56,19 +56,19 @@ def _groups(tie: bool, field: str, shape: tuple[int, ...]) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class SpaceSpec:
-    """The static settings of a `GainSpace`: dt (s), tie, freeze."""
+    """The static settings of a `GainSpace`: dt (s), tie, fixed."""
 
     dt: float
     tie: bool
-    freeze: tuple[str, ...]
+    fixed: tuple[str, ...]
 
 
-def _value(base: Gn.Gains, field: str) -> jax.Array:
+def _value(base: coopjax.gains.Gains, field: str) -> jax.Array:
     """A field of `base` by name: a `Gains` field, or one of its law's numbers."""
-    return getattr(base, field) if field in Gn.FIELDS else base.law[field]
+    return getattr(base, field) if field in coopjax.gains.FIELDS else base.law[field]
 
 
-def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
+def gains_of(spec: SpaceSpec, base: coopjax.gains.Gains, theta: dict) -> coopjax.gains.Gains:
     """θ -> Gains around `base` (`GainSpace`); pure, traceable in θ and base."""
     def expand(field):
         if field not in theta:
@@ -78,13 +78,13 @@ def gains_of(spec: SpaceSpec, base: Gn.Gains, theta: dict) -> Gn.Gains:
     sigma = base.sigma * jnp.exp(expand("sigma"))
     out = {f: getattr(base, f) * jnp.exp(expand(f)) for f in ("gamma1", "gamma2", "gamma3")}
     for f in ADAPTIVE_FIELDS:
-        out[f] = Gn.shift_euler_factor(getattr(base, f), base.sigma, sigma, spec.dt, expand(f))
+        out[f] = coopjax.gains.shift_euler_factor(getattr(base, f), base.sigma, sigma, spec.dt, expand(f))
     law = {}
     for f, v0 in base.law.items():  # the law's numbers, each in its declared coordinate (log, logit)
-        number = Lw.number(f)
+        number = laws.number(f)
         law[f] = v0 if f not in theta else number.from_free(number.to_free(v0) + expand(f))
     out["schedule"] = base.schedule + expand("schedule")
-    return Gn.Gains(**out, sigma=sigma, law=law)
+    return coopjax.gains.Gains(**out, sigma=sigma, law=law)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,30 +93,30 @@ class GainSpace:
 
     base: the initial `Gains` (θ = 0); it is given every number of `law`
     (`laws.AdaptiveLaw.complete`: its own or the law's defaults).  dt: the control period
-    (s).  tie: one scalar per block and axis group.  freeze: fields (or law numbers) kept at
+    (s).  tie: one scalar per block and axis group.  fixed: fields (or law numbers) kept at
     their initial values.  law: the controller's adaptive law (`coopjax.laws`); its numbers
-    are tuned with the paper's fields (unless frozen).
+    are tuned with the paper's fields (unless fixed).
     """
 
-    base: Gn.Gains
+    base: coopjax.gains.Gains
     dt: float
     tie: bool = False
-    freeze: tuple[str, ...] = ()
+    fixed: tuple[str, ...] = ()
     law: str = "sigma"
 
     def __post_init__(self):
-        Gn.validate(self.base)
-        object.__setattr__(self, "base", Lw.get(self.law).complete(self.base))  # refuses an unknown law
-        allowed = list(Gn.FIELDS) + list(self.base.law)
-        unknown = [f for f in self.freeze if f not in allowed]
+        coopjax.gains.validate(self.base)
+        object.__setattr__(self, "base", laws.get(self.law).complete(self.base))  # refuses an unknown law
+        allowed = list(coopjax.gains.FIELDS) + list(self.base.law)
+        unknown = [f for f in self.fixed if f not in allowed]
         if unknown:
-            raise ValueError(f"freeze (--freeze) names unknown field(s) {unknown}; allowed: {allowed}")
+            raise ValueError(f"fixed (--fixed) names unknown field(s) {unknown}; allowed: {allowed}")
         if not self.fields:
-            raise ValueError("freeze (--freeze) leaves nothing to tune")
+            raise ValueError("fixed (--fixed) leaves nothing to tune")
         sigma = float(self.base.sigma)
         if sigma <= 0:
             raise ValueError("gains.sigma must be > 0 to tune (the Euler factors Γ σ dt are the tuned coordinates)")
-        Gn.check_euler_factors(self.base, self.dt)
+        coopjax.gains.check_euler_factors(self.base, self.dt)
 
     def groups(self, field: str) -> np.ndarray:
         """Index of the θ entry that each entry of `field` uses."""
@@ -126,9 +126,9 @@ class GainSpace:
     def fields(self) -> tuple[str, ...]:
         """The tuned fields, in this order: the paper's, the law's numbers, the schedule where
         there is one."""
-        order = Gn.PAPER_FIELDS + tuple(n.name for n in Lw.get(self.law).numbers) + ("schedule",)
+        order = coopjax.gains.PAPER_FIELDS + tuple(n.name for n in laws.get(self.law).numbers) + ("schedule",)
         has = lambda f: f != "schedule" or self.base.schedule.shape[-1]  # noqa: E731
-        return tuple(f for f in order if has(f) and f not in self.freeze)
+        return tuple(f for f in order if has(f) and f not in self.fixed)
 
     def initial(self) -> dict[str, jax.Array]:
         """θ = 0: the initial gains."""
@@ -142,15 +142,15 @@ class GainSpace:
     @property
     def spec(self) -> SpaceSpec:
         """The static part of the map (hashable): what a compiled program fixes."""
-        return SpaceSpec(dt=self.dt, tie=self.tie, freeze=self.freeze)
+        return SpaceSpec(dt=self.dt, tie=self.tie, fixed=self.fixed)
 
-    def gains(self, theta: dict) -> Gn.Gains:
+    def gains(self, theta: dict) -> coopjax.gains.Gains:
         """The gains of θ (smooth in θ; every Euler factor inside the bound)."""
         return gains_of(self.spec, self.base, theta)
 
     def describe(self) -> str:
         mode = "tied (one scalar per block and axis group)" if self.tie else "every entry"
-        frozen = f", frozen: {', '.join(self.freeze)}" if self.freeze else ""
+        fixed = f", fixed: {', '.join(self.fixed)}" if self.fixed else ""
         knots = self.base.schedule.shape[-1]
-        schedule = f", a gain schedule of {knots} knots" if knots and "schedule" not in self.freeze else ""
-        return f"{self.size} tuned numbers, {mode}{schedule}{frozen}"
+        schedule = f", a gain schedule of {knots} knots" if knots and "schedule" not in self.fixed else ""
+        return f"{self.size} tuned numbers, {mode}{schedule}{fixed}"
