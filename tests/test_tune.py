@@ -654,6 +654,33 @@ def test_the_cmaes_baseline_scores_its_candidates_on_the_step_people_and_resumes
         _config(method="nelder-mead")
 
 
+def test_both_searches_store_and_restore_their_state_through_one_interface(engines, space):
+    """`tune` drives the gradient and CMA-ES through `Searcher` alone (one per method): each
+    search's state goes into the checkpoint's arrays and comes back equal, and a state of the
+    other search is refused saying what the checkpoint holds."""
+    assert tuple(tuning.SEARCHERS) == tuning.METHODS
+    theta0 = space.initial()
+    found = {}
+    for method in tuning.METHODS:
+        config = _config(method=method, popsize=3)
+        search = tuning.searcher(config, engines["reverse"], 0.01)
+        state = search.init(theta0)
+        back = search.restore(search.state_arrays(state), state)
+        found[method] = (search, state)
+        if method == "cmaes":
+            assert back.step_size == state.step_size and back.mean().tolist() == state.mean().tolist()
+            assert back.ask(0).tolist() == state.ask(0).tolist()
+        else:
+            for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(state)):
+                np.testing.assert_array_equal(a, b)
+        assert search.describe(config, state)
+    (gradient, g_state), (evolution, e_state) = found["gradient"], found["cmaes"]
+    with pytest.raises(ValueError, match="holds no CMA-ES state"):
+        evolution.restore(gradient.state_arrays(g_state), e_state)
+    with pytest.raises(ValueError, match="holds an optimizer state that does not match this run's"):
+        gradient.restore(evolution.state_arrays(e_state), g_state)
+
+
 def test_compile_seconds_counts_a_new_program_and_the_budget_leaves_it_out(tmp_path, monkeypatch):
     """The compile clock grows when a program compiles and not when it runs again; a
     budget counts only the time after compilation: with every second booked as compiling,

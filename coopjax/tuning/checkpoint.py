@@ -9,12 +9,10 @@ import json
 import math
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from coopjax import outputs
-from coopjax.tuning import es
 from coopjax.tuning.config import FLAT, TuneConfig
 
 
@@ -36,22 +34,21 @@ class RunState:
     history: list
 
 
-def save_checkpoint(folder: Path, state: RunState, config: TuneConfig) -> None:
-    """checkpoint.npz (arrays and the history as JSON, one file, written atomically)."""
+def save_checkpoint(folder: Path, state: RunState, config: TuneConfig, searcher) -> None:
+    """checkpoint.npz (arrays and the history as JSON, one file, written atomically); the
+    search's state as `searcher` (`coopjax.tuning.searchers.Searcher`) stores it."""
     arrays = {f"theta.{k}": np.asarray(v) for k, v in state.theta.items()}
     arrays |= {f"best.{k}": np.asarray(v) for k, v in state.best_theta.items()}
-    if isinstance(state.opt_state, es.CMAES):
-        arrays["cmaes"] = np.frombuffer(state.opt_state.to_bytes(), dtype=np.uint8)
-    else:
-        arrays |= {f"opt.{i}": np.asarray(v) for i, v in enumerate(jax.tree_util.tree_leaves(state.opt_state))}
+    arrays |= searcher.state_arrays(state.opt_state)
     meta = {"step": state.step, "best_score": state.best_score if math.isfinite(state.best_score) else None, "best_step": state.best_step,
             "config": config.to_json(), "history": state.history}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     outputs.write_npz(folder / CHECKPOINT, **arrays)
 
 
-def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) -> RunState:
-    """The run state saved in folder; refuses a corrupt file or one of another run.
+def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0, searcher) -> RunState:
+    """The run state saved in folder (the search's state restored by `searcher` against
+    `opt_state0`, this run's initial one); refuses a corrupt file or one of another run.
 
     A larger ``steps`` than the checkpoint's extends the run (the usual way to go on with a
     finished run: the step its end only validated is then made; Adam's cosine schedule
@@ -77,17 +74,10 @@ def load_checkpoint(folder: Path, config: TuneConfig, theta0: dict, opt_state0) 
         k = diff[0]
         raise ValueError(f"--resume {folder}: the checkpoint is of another run: {_setting(k)} is {saved.get(k)!r} "
                          f"there, {now[k]!r} now" + (f" (and {len(diff) - 1} more setting(s))" if len(diff) > 1 else ""))
-    if isinstance(opt_state0, es.CMAES):
-        if "cmaes" not in data:
-            raise ValueError(f"--resume {folder}: {CHECKPOINT} holds no CMA-ES state")
-        opt_state = es.CMAES.from_bytes(bytes(data.pop("cmaes")))
-    else:
-        leaves0, treedef = jax.tree_util.tree_flatten(opt_state0)
-        opt = [data.get(f"opt.{i}") for i in range(len(leaves0))]
-        if any(o is None or np.shape(o) != np.shape(l0) for o, l0 in zip(opt, leaves0)) or \
-                any(k.startswith("opt.") and int(k[4:]) >= len(leaves0) for k in data):
-            raise ValueError(f"--resume {folder}: the optimizer state in {CHECKPOINT} does not match this run's")
-        opt_state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(o, l0.dtype) for o, l0 in zip(opt, leaves0)])
+    try:
+        opt_state = searcher.restore(data, opt_state0)
+    except ValueError as err:
+        raise ValueError(f"--resume {folder}: {CHECKPOINT} {err}") from None
     theta, best = {}, {}
     for k, v in theta0.items():
         if np.shape(data.get(f"theta.{k}")) != np.shape(v) or np.shape(data.get(f"best.{k}")) != np.shape(v):

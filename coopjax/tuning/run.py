@@ -5,14 +5,12 @@ gains on validation kept, the checkpoint saved after every step, and the run's o
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import math
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -24,10 +22,9 @@ from coopjax import outputs, plots, precision
 from coopjax import rollout
 from coopjax._checks import is_real
 from coopjax._xla import compile_seconds
-import coopjax.tuning.es
-from coopjax.tuning import estimators
+from coopjax.tuning import searchers
 from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
-from coopjax.tuning.config import (TuneConfig, _ticks, beyond_seed, default_optimizer, directions_seed,
+from coopjax.tuning.config import (TuneConfig, _ticks, beyond_seed,
                                    initial_gains, training_seed)
 from coopjax.tuning.engine import Engine
 from coopjax.tuning.programs import margin_penalty_program, margins
@@ -64,19 +61,6 @@ def realisable(gains: coopjax.gains.Gains, dt: float) -> bool:
     except ValueError:
         return False
     return True
-
-
-def es_generation(engine: Engine, es: coopjax.tuning.es.CMAES, generation: int, people: rollout.Scenario,
-                  horizon_ticks: int) -> dict:
-    """One CMA-ES generation: its λ candidates, each scored by the objective's aggregate
-    over the same `people` (λ x n rows of one batched run, one θ row per scenario), told
-    to `es`.  Returns the history's fields: the candidates' mean score ("loss"), the best
-    score, the diverged share over every row and pycma's step size."""
-    candidates = es.ask(generation)
-    scores, res = estimators.candidate_scores(engine, [es.theta(x) for x in candidates], people, horizon_ticks)
-    es.tell(candidates, scores)
-    return {"loss": float(scores.mean()), "es_best": float(scores.min()),
-            "train_diverged_share": float(res.diverged.mean()), "es_step_size": es.step_size}
 
 
 def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.GradientTransformation | None = None,
@@ -118,16 +102,13 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     engine.check(horizon, window)  # bad settings are refused before any work
     engine.check(val_horizon)
     theta0 = space.initial()
-    if search.method == "cmaes":
-        opt0 = coopjax.tuning.es.CMAES(theta0, search.es_sigma, search.popsize, config.seed)
-    else:
-        optimizer = optimizer or default_optimizer(config)
-        opt0 = optimizer.init(theta0)
+    searcher = searchers.searcher(config, engine, dt, optimizer, margin_term)
+    opt0 = searcher.init(theta0)
     if resume:
         if out.is_dir():  # a missing --resume folder is refused by load_checkpoint, and not created
             outputs.output_dir(out, "--resume")
             outputs.remove_temporaries(out)
-        state = load_checkpoint(out, config, theta0, opt0)
+        state = load_checkpoint(out, config, theta0, opt0, searcher)
     else:
         if (out / CHECKPOINT).exists():
             raise ValueError(f"--out {out} holds a tuning run already: pass --resume {out} to continue it, "
@@ -165,36 +146,15 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
                 state.best_theta, state.best_score, state.best_step = state.theta, v["val_loss"], k
         if k < config.steps and not stopping:
             people = population(config, training_seed(config.seed, k), config.batch, ranges, dtype)
-            if search.method == "cmaes":
-                es = state.opt_state
-                row |= es_generation(engine, es, k, people, horizon)
-                state.theta = jax.tree_util.tree_map(jnp.asarray, es.theta(es.mean()))
-                scenario_s += es.popsize * config.batch * horizon * dt
-            else:
-                est = estimators.estimate(engine, state.theta, people, horizon, search.estimator, search.zo_pairs,
-                                          search.zo_scale, seed=directions_seed(config.seed, k), window_ticks=window)
-                res = dataclasses.replace(est.first, grad=est.grad, loss=est.loss)
-                if margin_term is not None:
-                    value, g = margin_term(state.theta, people)
-                    res.loss += float(value)
-                    res.grad = jax.tree_util.tree_map(lambda a, b: a + np.asarray(b), res.grad, g)
-                updates, state.opt_state = optimizer.update(res.grad, state.opt_state, state.theta)
-                state.theta = optax.apply_updates(state.theta, updates)
-                scenario_s += est.rows * horizon * dt
-                live = res.person_norms[~res.diverged] if res.person_norms is not None else np.zeros(0)
-                row |= {"loss": res.loss, "grad_norm": res.grad_norm,
-                        "train_diverged_share": float(res.diverged.mean()),
-                        "grad_nonfinite": int(res.nonfinite.sum()) if res.nonfinite is not None else None,
-                        "person_grad_p50": float(np.median(live)) if live.size else None,
-                        "person_grad_max": float(np.max(live)) if live.size else None,
-                        "alpha": est.alpha, "first_var": est.first_var, "zeroth_var": est.zeroth_var,
-                        "estimator_gap": est.gap}
+            state.theta, state.opt_state, fields = searcher.step(state.opt_state, state.theta, people, horizon, k)
+            scenario_s += fields.pop("scenarios") * horizon * dt
+            row |= fields
         row |= {"scenario_seconds": scenario_s, "wall_s": time.perf_counter() - wall0,
                 "compile_s": compile_seconds() - compile0}
         state.history.append(row)
         if not stopping:  # a stop for time validated θ_k and leaves its step to a resume
             state.step = k + 1
-        save_checkpoint(out, state, config)
+        save_checkpoint(out, state, config, searcher)
         if stopping:
             break
         bar.update(1 if k < config.steps else 0)
@@ -204,7 +164,7 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
             bar.close()
             return state
     bar.close()
-    files = write_outputs(out, state, config, space)
+    files = write_outputs(out, state, config, space, searcher)
     outputs.write_manifest(out, "coopjax tune", config.to_json(), complete=True,
                            files=[out / CHECKPOINT, out / "config.json", *files])
     return state
@@ -231,7 +191,8 @@ def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:
     return GainSpace(base, dt, tie=config.tie, fixed=config.fixed, law=config.variant.law)
 
 
-def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace) -> list[Path]:
+def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace,
+                  searcher: searchers.Searcher) -> list[Path]:
     """gains.json (best on validation), history.csv, learning_curve.png, summary.md."""
     best = space.gains(state.best_theta)
     coopjax.gains.save_gains(best, out / "gains.json",
@@ -244,11 +205,11 @@ def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpa
             w.writerow({k: ("" if row.get(k) is None else row[k]) for k in HISTORY_KEYS})
     outputs.atomic_write(out / "history.csv", write_csv, binary=False)
     fig = plots.learning_curve(state.history, out / "learning_curve.png")
-    outputs.write_text(out / "summary.md", summary_text(state, config, space) + "\n")
+    outputs.write_text(out / "summary.md", summary_text(state, config, space, searcher) + "\n")
     return [out / "gains.json", out / "history.csv", fig, out / "summary.md"]
 
 
-def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
+def summary_text(state: RunState, config: TuneConfig, space: GainSpace, searcher: searchers.Searcher) -> str:
     """What the run did and what its best gains give on the held-out people."""
     vals = [r for r in state.history if r.get("val_loss") is not None]
     first, best = vals[0], next(r for r in vals if r["step"] == state.best_step)
@@ -256,16 +217,7 @@ def summary_text(state: RunState, config: TuneConfig, space: GainSpace) -> str:
     cols = ("val_loss", "val_diverged_share", "val_att_p50", "val_att_p95", "val_att_cvar10", "val_pos_p50",
             "val_pos_p95", "val_pos_cvar10") + (("val_margin_p50", "val_margin_max") if val.margin else ())
     done, last = min(state.step, config.steps), state.history[-1]
-    if s.method == "cmaes":
-        search = (f"CMA-ES (pycma, λ = {state.opt_state.popsize}, initial step {s.es_sigma:g} in θ), every "
-                  f"candidate scored on the step's {config.batch} people over {config.horizon:g} s")
-    else:
-        estimate = {"first": f"{s.mode} mode", "zeroth": f"zeroth-order, {s.zo_pairs} antithetic pairs of "
-                    f"scale {s.zo_scale:g}", "blend": f"{s.mode} mode blended with zeroth-order, "
-                    f"{s.zo_pairs} pairs of scale {s.zo_scale:g}"}[s.estimator]
-        search = (f"{config.batch} people per step over {config.horizon:g} s ({estimate}"
-                  f"{f', windows of {s.window:g} s' if s.window else ''}"
-                  f"{f', person clip {s.person_clip:g}' if s.person_clip else ''}), lr {s.lr:g}")
+    search = searcher.describe(config, state.opt_state)
     lines = [f"# Tuning run ({s.method}): {done} {'' if done == config.steps else f'of {config.steps} '}steps "
              f"from {config.init}", "",
              f"{space.describe()}; {search}, objective "
