@@ -13,12 +13,11 @@ groups (`batch.CPU_GROUP`, `tuning.CPU_GRAD_GROUP`).
 import sys
 import time
 
-from coopjax import devices
-from coopjax import montecarlo as MC
+from coopjax import devices, montecarlo
 
 n = int(sys.argv[1]) if len(sys.argv) > 1 else 32
 devices.configure("float64", cache=False)
-study = MC.montecarlo_study(n, seed=1, duration=1.0)
+study = montecarlo.montecarlo_study(n, seed=1, duration=1.0)
 t0 = time.perf_counter()
-result = MC.run_montecarlo(study, progress=False, cpu_group=n)  # the whole batch in one program
+result = montecarlo.run_montecarlo(study, progress=False, cpu_group=n)  # the whole batch in one program
 print(f"finished: {n} people in {time.perf_counter() - t0:.1f} s, {int(result['diverged'].sum())} diverged")

@@ -65,12 +65,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     import jax.numpy as jnp
     import numpy as np
 
-    from coopjax import bench, devices, scene
-    from coopjax import experiments
-    from coopjax import montecarlo as MC
-    from coopjax import plant
-    from coopjax import rollout as RO
-    from coopjax import tuning
+    from coopjax import bench, devices, experiments, montecarlo, plant, rollout, scene, tuning
     from coopjax.objective import Objective
 
     c = settings_of(name, f32)
@@ -79,7 +74,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     # the same people in every configuration: drawn in float64 (a float32 draw of the same
     # seed is another population), then cast to the configuration's precision
     devices.configure("float64")
-    drawn = jax.tree_util.tree_map(np.asarray, MC.sample_scenarios(0, batch, dtype=np.float64))
+    drawn = jax.tree_util.tree_map(np.asarray, montecarlo.sample_scenarios(0, batch, dtype=np.float64))
     dtype = devices.configure(c["dtype"])
     setup = experiments.paper_setup(experiments.DURATION, dtype)
     model, _ = scene.load_scene()
@@ -118,7 +113,8 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     # the load pose over the horizon, for the trajectory difference of a physics lever
     study = experiments.paper_study(experiments.DURATION, setup=setup)
     few = jax.tree_util.tree_map(lambda a: a[:ticks], study.reference)
-    traj = jax.jit(jax.vmap(lambda sc: RO.rollout(setup.plant, setup.config, study.gains, sc, few)))(study.scenarios)
+    traj = jax.jit(jax.vmap(lambda sc: rollout.rollout(setup.plant, setup.config, study.gains, sc, few)))(
+        study.scenarios)
     out["x"] = np.asarray(traj.x).tolist()
     return out
 

@@ -42,7 +42,7 @@ import time
 
 def _stages():
     from mujoco.mjx._src import collision_driver, constraint, sensor, smooth, solver
-    from mujoco.mjx._src import forward as F
+    from mujoco.mjx._src import forward as mjx_forward
 
     from coopjax._quaternions import compact_quaternions
 
@@ -59,9 +59,10 @@ def _stages():
         "factorisation": smooth.factor_m,
         "constraint rows": chain(collision_driver.collision, constraint.make_constraint, smooth.transmission,
                                  sensor.sensor_pos),
-        "smooth forces": chain(F.fwd_velocity, sensor.sensor_vel, F.fwd_actuation, F.fwd_acceleration),
+        "smooth forces": chain(mjx_forward.fwd_velocity, sensor.sensor_vel, mjx_forward.fwd_actuation,
+                               mjx_forward.fwd_acceleration),
         "constraint solve": chain(solver.solve, sensor.sensor_acc),
-        "integration": F.euler,
+        "integration": mjx_forward.euler,
     }
     return {name: compact_quaternions(fn) for name, fn in stages.items()}  # as the plant traces them
 
@@ -135,29 +136,25 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     import numpy as np
     from mujoco import mjx
 
-    from coopjax import bench, devices
+    import coopjax.plant
+    from coopjax import bench, controller, devices, experiments, montecarlo, rollout
     from coopjax._quaternions import compact_quaternions
-    from coopjax import controller
-    from coopjax import experiments
-    from coopjax import montecarlo as MC
-    from coopjax import plant as P
-    from coopjax import rollout as RO
 
     dtype = devices.configure("float32" if f32 else "float64")
     setup = experiments.paper_setup(experiments.DURATION, dtype)
     plant, config, ref = setup.plant, setup.config, setup.reference
-    people = MC.sample_scenarios(0, batch, dtype=setup.dtype)
+    people = montecarlo.sample_scenarios(0, batch, dtype=setup.dtype)
     gains = experiments.gain_sets(setup.dtype)["sigma_500"]
 
     # the closed loop `warm` ticks in: the states every part starts from
     def warm_up(sc):
-        loop = RO.initial_loop_state(plant, config, sc, ref.n_ticks)
-        return RO.advance(plant, config, gains, sc, ref, loop, jnp.arange(warm, dtype=jnp.int32))
+        loop = rollout.initial_loop_state(plant, config, sc, ref.n_ticks)
+        return rollout.advance(plant, config, gains, sc, ref, loop, jnp.arange(warm, dtype=jnp.int32))
     loops, records = jax.jit(jax.vmap(warm_up))(people)
     tau = records.tau[:, -1]
-    command = jax.vmap(lambda s: P.initial_human_command(plant))(people.adaptive)
+    command = jax.vmap(lambda s: coopjax.plant.initial_human_command(plant))(people.adaptive)
     holds = people.human.holds
-    d0 = jax.jit(jax.vmap(lambda *a: P.step_input(plant, *a)))(loops.plant, tau, command, holds)
+    d0 = jax.jit(jax.vmap(lambda *a: coopjax.plant.step_input(plant, *a)))(loops.plant, tau, command, holds)
     model = plant.model
     substeps = config.substeps
     report = {"device": bench._device_info(), "batch": batch, "dtype": np.dtype(dtype).name, "warm_ticks": warm,
@@ -185,17 +182,17 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
 
     loop_in = (loops.plant, tau, command, holds)
     part(f"{substeps} physics steps (one tick)",
-         lambda a: P.simulate_with_human_wrench(plant, a[0], a[1], a[2], a[3], substeps), loop_in)
+         lambda a: coopjax.plant.simulate_with_human_wrench(plant, a[0], a[1], a[2], a[3], substeps), loop_in)
 
     def checkpointed_steps(a):  # the same loop with each step under jax.checkpoint
-        body = jax.checkpoint(lambda _, c: P.step_with_human_wrench(plant, c[0], a[1], a[2], a[3]))
+        body = jax.checkpoint(lambda _, c: coopjax.plant.step_with_human_wrench(plant, c[0], a[1], a[2], a[3]))
         return jax.lax.fori_loop(0, substeps, body, (a[0], jnp.zeros(6, dtype=a[0].qpos.dtype)))
     part(f"{substeps} physics steps, each checkpointed", checkpointed_steps, loop_in)
 
-    noise = RO.no_noise(dtype)
+    noise = rollout.no_noise(dtype)
     key = jax.random.PRNGKey(0)
-    part("measurement", lambda s: RO.measure(plant, s, noise, key)[0], loops.plant)
-    meas = jax.jit(jax.vmap(lambda s: RO.measure(plant, s, noise, key)[0]))(loops.plant)
+    part("measurement", lambda s: rollout.measure(plant, s, noise, key)[0], loops.plant)
+    meas = jax.jit(jax.vmap(lambda s: rollout.measure(plant, s, noise, key)[0]))(loops.plant)
     refs = jax.tree_util.tree_map(lambda a: a[warm], ref.refs)
     limit = jnp.asarray(plant.torque_limit, dtype)
     ccfg = config.controller

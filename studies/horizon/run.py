@@ -41,10 +41,7 @@ def main(argv=None) -> int:
     jax.config.update("jax_compilation_cache_dir",
                       os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax")))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from coopjax import devices
-    from coopjax import experiments
-    from coopjax import montecarlo as MC
-    from coopjax import tuning
+    from coopjax import devices, experiments, montecarlo, tuning
     from coopjax.objective import Objective
 
     setup = experiments.paper_setup()
@@ -57,7 +54,7 @@ def main(argv=None) -> int:
         window = round(args.window / setup.config.controller.dt) if args.window else None
         grads, norms, losses, div, t0 = [], [], [], [], time.perf_counter()
         for b in range(args.batches):
-            people = MC.sample_scenarios(args.seed + b, args.batch, dtype=setup.dtype)
+            people = montecarlo.sample_scenarios(args.seed + b, args.batch, dtype=setup.dtype)
             r = engine.value_and_grad(theta, people, ticks, window)
             flat = np.concatenate([np.ravel(r.grad[k]) for k in sorted(r.grad)])
             grads.append(flat)

@@ -67,10 +67,8 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     import mujoco
     import numpy as np
 
-    from coopjax import batch as B
-    from coopjax import backends, bench, devices, scene
-    from coopjax import experiments
-    from coopjax import plant
+    import coopjax.batch
+    from coopjax import backends, bench, devices, experiments, plant, scene
 
     dtype_name, timestep, ls, solver, program_kind = CONFIGS[name]
     os.environ["COOPJAX_MJX_QUATERNIONS"] = "mjx" if program_kind == "mjx_quaternions" else "compact"
@@ -95,7 +93,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
 
     study = experiments.paper_study(setup=setup)
     t0 = time.perf_counter()
-    traj = B.run_study(study, progress=False)
+    traj = coopjax.batch.run_study(study, progress=False)
     out["paper_cases_first_s"] = time.perf_counter() - t0
     out["diverged"] = np.asarray(traj.diverged).tolist()
     from coopjax import outputs
@@ -107,10 +105,9 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     run = program.lower(*args, ticks0).compile()
     out["compile_s"] = time.perf_counter() - t0
     g, sc, ref, loops = args
-    from coopjax import devices as D
 
     def chunk(k, lp):
-        span = D.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh)
+        span = devices.replicate(np.arange(k * ticks, (k + 1) * ticks, dtype=np.int32), mesh)
         return run(program.plant, g, sc, ref, lp, span)
 
     loops, res = chunk(0, loops)
@@ -124,7 +121,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     seconds = min(times)
     out |= {"seconds_per_chunk": seconds, "scenario_seconds_per_s": batch * ticks * period / seconds,
             "physics_steps_per_s": batch * ticks * setup.config.substeps / seconds,
-            "chunk_diverged_share": float(np.mean(np.asarray(D.gather(loops.diverged))[:batch]))}
+            "chunk_diverged_share": float(np.mean(np.asarray(devices.gather(loops.diverged))[:batch]))}
     return out
 
 

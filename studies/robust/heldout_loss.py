@@ -6,9 +6,9 @@ CVaR and horizon of validation) on the 64 people of seed 77 that its held-out re
 (`coopjax montecarlo --n 64 --seed 77`), with the adaptive laws on.  The tuned gains are θ = 0
 of a gain space around them, so the objective's program is the tuner's own.
 
-    python studies/robust/heldout_loss.py [--seed S] RUN[:GAINS] ... > studies/robust/heldout_loss.md
+    python studies/robust/heldout_loss.py [--seed S] [--n N] RUN[:GAINS] ... > studies/robust/heldout_loss.md
       RUN: a tuning run's folder (its config.json); GAINS: a gains file of it (default gains.json);
-      S: another population of 64 people in the training ranges (default 77, the held-out report's)
+      S: another population in the training ranges (default 77, the held-out report's); N: its size (64)
 """
 
 from __future__ import annotations
@@ -17,8 +17,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from coopjax import batch, devices, experiments, montecarlo as MC, outputs
-from coopjax import rollout as RO
+from coopjax import batch, devices, experiments, montecarlo, outputs, rollout
 from coopjax.tuning.config import TuneConfig, _ticks
 from coopjax.tuning.engine import Engine
 from coopjax.tuning.run import gain_space, validate
@@ -34,35 +33,36 @@ def heldout_engine(run: Path, gains_file: Path, seed: int = SEED, n: int = N):
                                  init=str(gains_file), schedule=0)  # 0: the file's own schedule
     dtype = batch.float_dtype(config.dtype)
     setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
-                                    config=RO.LoopConfig(delay_ticks=config.delay_ticks), backend=config.backend)
+                                    config=rollout.LoopConfig(delay_ticks=config.delay_ticks), backend=config.backend)
     dt = setup.config.controller.dt
     space = gain_space(config, dt, dtype)
     engine = Engine(setup, space, config.objective, _ticks(config.chunk, dt), config.search.mode, config.group)
-    people = MC.sample_scenarios(seed, n, MC.SamplerRanges(), dtype=dtype)
+    people = montecarlo.sample_scenarios(seed, n, montecarlo.SamplerRanges(), dtype=dtype)
     return engine, space, people, _ticks(config.validation.horizon, dt)
 
 
-def heldout_loss(run: Path, gains_file: Path, seed: int = SEED) -> dict:
+def heldout_loss(run: Path, gains_file: Path, seed: int = SEED, n: int = N) -> dict:
     """validate()'s fields for the gains of `gains_file` on the held-out people, scored by `run`'s objective."""
-    engine, space, people, horizon = heldout_engine(run, gains_file, seed)
+    engine, space, people, horizon = heldout_engine(run, gains_file, seed, n)
     return validate(engine, space.initial(), people, horizon)
 
 
 def main(args: list[str]) -> str:
-    seed = SEED
-    if args[:1] == ["--seed"]:
+    given = {"--seed": SEED, "--n": N}
+    while args[:1] and args[0] in given:
         if len(args) < 2 or not args[1].isdigit():
-            raise SystemExit("--seed must be followed by a non-negative integer")
-        seed, args = int(args[1]), args[2:]
+            raise SystemExit(f"{args[0]} must be followed by a non-negative integer")
+        given[args[0]], args = int(args[1]), args[2:]
+    seed, n = given["--seed"], given["--n"]
     devices.configure("float64")
-    lines = [f"The tuning objective on the {N} held-out people of seed {seed} (training ranges, 20 s, float64, "
+    lines = [f"The tuning objective on the {n} held-out people of seed {seed} (training ranges, 20 s, float64, "
              "the adaptive laws on), each set scored by its run's own objective", "",
              "| run | gains | held-out loss | attitude median / CVaR10 (mrad) | position median / CVaR10 (mm) |",
              "|" + " --- |" * 5]
     for arg in args:
         run, _, name = arg.partition(":")
         run, name = Path(run), name or "gains.json"
-        v = heldout_loss(run, run / name, seed)
+        v = heldout_loss(run, run / name, seed, n)
         lines.append(f"| {run.name} | {name} | {v['val_loss']:.4f} "
                      f"| {1e3 * v['val_att_p50']:.1f} / {1e3 * v['val_att_cvar10']:.1f} "
                      f"| {1e3 * v['val_pos_p50']:.2f} / {1e3 * v['val_pos_cvar10']:.2f} |")

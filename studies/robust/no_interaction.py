@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from coopjax import batch, devices, experiments, montecarlo, metrics as Mt
+from coopjax import batch, devices, experiments, metrics, montecarlo
 
 WINDOW = 2.5  # s
 
@@ -30,7 +30,7 @@ def main(gains: str = "robust", seed: int = 77, n: int = 64) -> str:
     study = batch.Study.of(setup, batch.take(study.scenarios, rows), [study.labels[i] for i in rows])
     traj = batch.run_study(study, progress=False)
     t = np.asarray(traj.t[0])
-    att = np.linalg.norm(np.asarray(Mt.tracking_error(traj.x, traj.x_ref))[..., 3:6], axis=-1)  # (B, T) rad
+    att = np.linalg.norm(np.asarray(metrics.tracking_error(traj.x, traj.x_ref))[..., 3:6], axis=-1)  # (B, T) rad
     force = np.linalg.norm(np.asarray(traj.f_hat_h)[..., :3], axis=-1)  # (B, T) N
     on = np.asarray(study.scenarios.adaptive)
     lines = [f"{gains}: {on.sum()} people of seed {seed} who do not hold the load, 20 s, float64; "

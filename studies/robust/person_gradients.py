@@ -20,10 +20,7 @@ import sys
 import numpy as np
 
 import coopjax  # noqa: F401  (sets the XLA CPU flag before JAX starts)
-from coopjax import devices
-from coopjax import experiments
-from coopjax import montecarlo as MC
-from coopjax import rollout as RO
+from coopjax import devices, experiments, montecarlo, rollout
 from coopjax.tuning.config import TuneConfig, training_seed
 from coopjax.tuning.engine import Engine
 from coopjax.tuning.run import gain_space, population
@@ -35,10 +32,10 @@ def step0(chunk_ticks: int):
     config = TuneConfig(init="table_i", variant=experiments.Variant.of(allocation="torque_weighted", law="freeze"),
                         beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
     setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
-                                    config=RO.LoopConfig(delay_ticks=1))
+                                    config=rollout.LoopConfig(delay_ticks=1))
     space = gain_space(config, setup.config.controller.dt, dtype)
     engine = Engine(setup, space, config.objective, chunk_ticks, "reverse")
-    people = population(config, training_seed(config.seed, 0), config.batch, MC.SamplerRanges(), dtype)
+    people = population(config, training_seed(config.seed, 0), config.batch, montecarlo.SamplerRanges(), dtype)
     return config, space, engine, people
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coopjax import batch, devices, experiments, montecarlo, metrics as Mt
+from coopjax import batch, devices, experiments, metrics, montecarlo
 from heldout_loss import heldout_engine  # the tuner's program, as heldout_loss.py scores it (this folder is on sys.path)
 
 WINDOW = 2.5  # s
@@ -25,7 +25,7 @@ WINDOW = 2.5  # s
 
 def main(gains: str, run: str, person: int, seed: int = 77, n: int = 64) -> str:
     devices.configure("float64")
-    steady = Mt.transient_end_for(experiments.DURATION)
+    steady = metrics.transient_end_for(experiments.DURATION)
     setup = experiments.paper_setup(gains=experiments.named_gains(gains), variant=experiments.controller_for(gains))
     study = montecarlo.montecarlo_study(n, seed, setup=setup, cases=("with",))
     lines = [f"Person {person} of seed {seed} ({n} people, training ranges, 20 s, float64, the adaptive laws on), "
@@ -35,7 +35,8 @@ def main(gains: str, run: str, person: int, seed: int = 77, n: int = 64) -> str:
         part = batch.Study.of(setup, batch.take(study.scenarios, rows), [study.labels[i] for i in rows])
         traj = batch.run_study(part, progress=False)
         t = np.asarray(traj.t[0])
-        att = np.linalg.norm(np.asarray(Mt.tracking_error(traj.x, traj.x_ref))[rows.index(person), :, 3:6], axis=-1)
+        att = np.linalg.norm(np.asarray(metrics.tracking_error(traj.x, traj.x_ref))[rows.index(person), :, 3:6],
+                             axis=-1)
         windows = [np.sqrt(np.mean(att[(t >= lo) & (t < lo + WINDOW)] ** 2)) for lo in np.arange(0.0, t[-1], WINDOW)]
         lines.append(f"| Monte Carlo, a batch of {len(rows)} | {1e3 * np.sqrt(np.mean(att[t >= steady] ** 2)):.2f} | "
                      + ", ".join(f"{1e3 * w:.1f}" for w in windows) + " |")

@@ -143,7 +143,7 @@ case "${1:?phase: tune127, blend127, lever127, inside127, attitude127, saturatio
   yield15) common=("${attitude_common[@]}" --beyond-share 0.5 --delay-ticks 1 --method cmaes --tie --law yielding
                    --init robust)
            run cmaes_15_yield 0 "${BUDGET:-900}" > $D/cmaes_15_yield.log 2>&1 &
-           run cmaes_3_yield 1 "${BUDGET:-900}" --freeze gamma1,gamma2,gamma3,gamma_d,gamma_k,sigma \
+           run cmaes_3_yield 1 "${BUDGET:-900}" --fixed gamma1,gamma2,gamma3,gamma_d,gamma_k,sigma \
              > $D/cmaes_3_yield.log 2>&1 &
            wait ;;
   heldout_yield) o=$D/robust_yielding  # robust's gains with the yielding law's defaults
