@@ -31,6 +31,7 @@ import re
 import signal
 import sys
 import threading
+import typing
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -47,6 +48,7 @@ from coopjax import precision
 from coopjax._start import INTERRUPTED  # noqa: F401  (as cli.INTERRUPTED)
 from coopjax._xla import set_cpu_flags_for_short_jobs
 from coopjax.scene import SceneError
+from coopjax.tuning import config as tuning_config
 
 
 def _numbers_may_be_negative(parser: argparse.ArgumentParser) -> None:
@@ -77,27 +79,77 @@ def _variant_parent() -> argparse.ArgumentParser:
     for name, number in laws.all_numbers().items():
         g.add_argument(number.flag, dest=name, type=float,
                        help=f"{laws.law_of_number(name)}: {number.doc} (default {number.default:g})")
-    g.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
-                   help="a .py file or module that registers allocations or laws (read before the other flags)")
+    _add_plugin(g)
+    return parent
+
+
+def _add_plugin(container, default=argparse.SUPPRESS) -> None:
+    """--plugin MODULE (repeated), on the top-level line and among a command's flags; read
+    before the parser is built (`load_plugins`)."""
+    container.add_argument("--plugin", action="append", metavar="MODULE", default=default,
+                           help="a .py file or module that registers allocations or adaptive laws (read before the "
+                                "other flags; docs/extending.md)")
+
+
+def _parent(flag: str, **kwargs) -> argparse.ArgumentParser:
+    """One flag that several commands share, as a parent parser (argparse's ``parents=``)."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(flag, **kwargs)
     return parent
 
 
 def _flag_parent(flag: str, help: str) -> argparse.ArgumentParser:
     """One on/off flag that several commands share, as a parent parser."""
-    parent = argparse.ArgumentParser(add_help=False)
-    parent.add_argument(flag, action="store_true", help=help)
-    return parent
+    return _parent(flag, action="store_true", help=help)
 
 
 def _backend_parent() -> argparse.ArgumentParser:
     """--backend: what steps the physics (`coopjax.backends`), for every command that runs the loop."""
-    parent = argparse.ArgumentParser(add_help=False)
-    parent.add_argument("--backend", choices=(backends.AUTO, *backends.BACKENDS), default=backends.AUTO,
-                        help="what steps the physics: jax (MJX's JAX implementation; differentiable), warp (MJX-Warp: "
-                             "float32 physics, no derivatives; pip install 'coopjax[warp]') or auto (default: warp for "
-                             "float32 runs without gradients where warp-lang and an NVIDIA GPU are there, else jax; "
-                             "a resumed run keeps its own)")
+    return _parent("--backend", choices=(backends.AUTO, *backends.BACKENDS), default=backends.AUTO,
+                   help="what steps the physics: jax (MJX's JAX implementation; differentiable), warp (MJX-Warp: "
+                        "float32 physics, no derivatives; pip install 'coopjax[warp]') or auto (default: warp for "
+                        "float32 runs without gradients where warp-lang and an NVIDIA GPU are there, else jax; a "
+                        "resumed run keeps its own)")
+
+
+def _out_parent(what: str, default: str | None = None, resume: str | None = None) -> argparse.ArgumentParser:
+    """--out (`what` it names, its default) and, for a run folder that a killed run continues,
+    --resume DIR (`resume`: how)."""
+    parent = _parent("--out", default=default, help=what + (f" (default: {default})" if default else ""))
+    if resume:
+        parent.add_argument("--resume", metavar="DIR", help=f"continue the {resume}")
     return parent
+
+
+def _duration_parent(default: float = experiments.DURATION) -> argparse.ArgumentParser:
+    return _parent("--duration", type=float, default=default,
+                   help=f"simulated seconds per scenario (default {default:g})")
+
+
+def _case_parent(default: str | None = None) -> argparse.ArgumentParser:
+    return _parent("--case", default=default, help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}"
+                   + (f" (default {default})" if default else ""))
+
+
+def _batches_parent(default: str, note: str = "") -> argparse.ArgumentParser:
+    return _parent("--batch", default=default, help=f"comma-separated batch sizes (default {default}{note})")
+
+
+def _shared_parents() -> SimpleNamespace:
+    """The parent parsers of the flags several commands share (built anew with each parser:
+    the variant's flags read the registries, plug-ins included)."""
+    f32 = _flag_parent("--f32", "float32 instead of float64 (fast on a GPU)")
+    quiet = _flag_parent("--quiet", "no progress bar")
+    no_cache = _flag_parent("--no-cache", "no persistent compilation cache (cold compiles)")
+    variant, backend = _variant_parent(), _backend_parent()
+    return SimpleNamespace(
+        f32=f32, no_cache=no_cache, variant=variant, backend=backend, loop=(f32, quiet, no_cache, variant, backend),
+        duration=_duration_parent(), gains=_parent("--gains", default="sigma_500", help=GAINS_HELP),
+        seed=_parent("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0; the same seed "
+                     "gives the same people)"),
+        backends=_parent("--backends", default="jax", help=f"comma-separated physics backends: "
+                         f"{', '.join(backends.BACKENDS)} (default jax; warp needs pip install 'coopjax[warp]')"),
+        report=_out_parent("also write the report as JSON here"))
 
 
 def _folder_lock(args):
@@ -113,10 +165,6 @@ def _backend(args, dtype, differentiable: bool = False) -> str:
         old = outputs.read_manifest(Path(args.resume), "--resume")
         resumed = old.get("settings") if isinstance(old, dict) and isinstance(old.get("settings"), dict) else None
     return backends.resolve(args.backend, dtype, differentiable, resumed)
-
-
-#: The fields of `experiments.Variant` (the variant's flags fill them, `_variant_flags`).
-VARIANT_FIELDS = ("allocation", "law", "effort_scale", "numbers")
 
 
 def _variant_flags(args) -> dict:
@@ -228,14 +276,13 @@ def cmd_montecarlo(args) -> int:
 
 
 def tune_config(args, dtype: str) -> tuning.TuneConfig:
-    """The run's settings from the parsed flags, each by its flag's name
-    (`TuneConfig.from_flat`); the controller from the initial gains' record and the
-    variant's flags."""
-    flat = set(tuning.FLAT) | {f.name for f in dataclasses.fields(tuning.TuneConfig) if f.name not in tuning.PARTS}
-    settings = {k: v for k, v in vars(args).items() if k in flat - {"fixed", "dtype", *VARIANT_FIELDS}}
+    """The run's settings from the parsed flags, each by its flag's name (`TuneConfig.from_flat`;
+    the flags are the settings', `tuning_config.flag_settings`); the controller from the initial
+    gains' record and the variant's flags."""
+    settings = {name: getattr(args, name) for name in tuning_config.flag_settings()}
     # values alone (CMA-ES, no margin term) may take the fast path; a gradient stays on JAX
     settings["backend"] = _backend(args, dtype, differentiable=args.method != "cmaes" or bool(args.val_margin))
-    return tuning.TuneConfig.from_flat(**settings, dtype=dtype, fixed=tuple(f for f in args.fixed.split(",") if f),
+    return tuning.TuneConfig.from_flat(**settings, dtype=dtype,
                                        variant=experiments.controller_for(args.init, **_variant_flags(args)))
 
 
@@ -419,55 +466,62 @@ DESCRIPTION = ("Simulate, tune and deploy the adaptive controller of robot arms 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``coopjax`` command's parser.  Building it starts nothing in JAX (its defaults are
-    read from the dataclasses' fields), so a command run as a program can still set XLA's
-    flags and the process's cores before JAX starts."""
+    """The ``coopjax`` command's parser: one builder per command (`COMMANDS`), the flags they
+    share from parent parsers (`_shared_parents`).  Building it starts nothing in JAX (its
+    defaults are read from the dataclasses' fields), so a command run as a program can still
+    set XLA's flags and the process's cores before JAX starts."""
     from coopjax import __version__
 
     parser = argparse.ArgumentParser(prog="coopjax", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"coopjax {__version__}")
-    parser.add_argument("--plugin", action="append", metavar="MODULE", default=argparse.SUPPRESS,
-                        help="a .py file or module that registers allocations or adaptive laws (docs/extending.md)")
+    _add_plugin(parser)
     sub = parser.add_subparsers(dest="command", required=True)
-    no_cache = _flag_parent("--no-cache", "no persistent compilation cache (cold compiles)")
-    f32 = _flag_parent("--f32", "float32 instead of float64 (fast on a GPU)")
-    quiet = _flag_parent("--quiet", "no progress bar")
-    variant = _variant_parent()
-    backend = _backend_parent()
+    shared = _shared_parents()
+    for add in COMMANDS:
+        add(sub, shared)
+    for each in (parser, *sub.choices.values()):
+        _numbers_may_be_negative(each)
+    return parser
 
-    p = sub.add_parser("scene", help="summarise or rebuild the cooperative scene")
+
+def _command(sub, name: str, func, help: str, *parents: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The subcommand `name`, run by `func`, with the shared flags of `parents` first."""
+    p = sub.add_parser(name, help=help, parents=list(parents))
+    p.set_defaults(func=func)
+    return p
+
+
+def _add_scene(sub, shared) -> None:
+    p = _command(sub, "scene", cmd_scene, "summarise or rebuild the cooperative scene",
+                 _out_parent("write the n-arm scene here"))
     p.add_argument("file", nargs="?", help="scene XML to check (default: scenes/cooperative.xml)")
     p.add_argument("--write", action="store_true", help="rebuild scenes/cooperative.xml from the part files")
     p.add_argument("--arms", type=int, default=2, help="number of arms for --write/--out (>= 2)")
-    p.add_argument("--out", help="write the n-arm scene here")
-    p.set_defaults(func=cmd_scene)
 
-    p = sub.add_parser("plant", help="compile the MJX plant and time it against MuJoCo C", parents=[no_cache])
+
+def _add_plant(sub, shared) -> None:
+    p = _command(sub, "plant", cmd_plant, "compile the MJX plant and time it against MuJoCo C", shared.no_cache)
     p.add_argument("--steps", type=int, default=1000, help="physics steps per timed rollout")
     p.add_argument("--repeat", type=int, default=3, help="timed rollouts")
     p.add_argument("--timestep", type=float, default=1e-3, help="physics step (s)")
     p.add_argument("--x64", action="store_true", help="float64 instead of float32")
-    p.set_defaults(func=cmd_plant)
 
-    p = sub.add_parser("experiments", help="the main job: the paper's experiments in simulation",
-                       parents=[f32, quiet, no_cache, variant, backend])
-    p.add_argument("--out", default="experiments_out", help="output folder (default: experiments_out)")
-    p.add_argument("--resume", metavar="DIR", help="continue the killed job in DIR from its first gain set not written")
-    p.add_argument("--duration", type=float, default=experiments.DURATION,
-                   help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
+
+def _add_experiments(sub, shared) -> None:
+    p = _command(sub, "experiments", cmd_experiments, "the main job: the paper's experiments in simulation",
+                 *shared.loop, shared.duration, _out_parent("output folder", "experiments_out", resume="killed job "
+                                                            "in DIR from its first gain set not written"))
     p.add_argument("--gains", action="append", help="a gain set (table_i, sigma_500, robust) or a gains .json "
                    "file, each run with the allocation and law its file records unless flags set them (repeat for "
                    "several; default: table_i and sigma_500 with the paper's controller, σ = 500 with the "
                    "torque-weighted allocation, and robust)")
-    p.set_defaults(func=cmd_experiments)
 
-    p = sub.add_parser("montecarlo", help="sampled human behaviours, with and without the adaptive laws",
-                       parents=[f32, quiet, no_cache, variant, backend])
+
+def _add_montecarlo(sub, shared) -> None:
+    p = _command(sub, "montecarlo", cmd_montecarlo, "sampled human behaviours, with and without the adaptive laws",
+                 *shared.loop, shared.duration, shared.gains, shared.seed,
+                 _out_parent("output folder", "montecarlo_out", resume="killed run in DIR (same settings)"))
     p.add_argument("--n", type=int, default=4096, help="sampled people (default 4096)")
-    p.add_argument("--seed", type=int, default=0, help="sampler seed (the same seed gives the same batch)")
-    p.add_argument("--duration", type=float, default=experiments.DURATION,
-                   help=f"simulated seconds per scenario (default {experiments.DURATION:g})")
-    p.add_argument("--gains", default="sigma_500", help=GAINS_HELP)
     p.add_argument("--cases", choices=("both", "with", "without"), default="both",
                    help="run each person with and/or without the adaptive laws (default both)")
     p.add_argument("--ranges", choices=sorted(montecarlo.RANGE_PRESETS), default="training",
@@ -475,28 +529,25 @@ def build_parser() -> argparse.ArgumentParser:
                         "load mass off by up to 25%%)")
     p.add_argument("--delay-ticks", type=int, default=0,
                    help="control ticks (10 ms) between a measurement and its torque reaching the motors (default 0)")
-    p.add_argument("--out", default="montecarlo_out", help="output folder (default: montecarlo_out)")
-    p.add_argument("--resume", metavar="DIR", help="continue the killed run in DIR (same settings)")
     p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first (several hosts; "
                    "the cluster's settings where JAX detects them, else the three flags below)")
     p.add_argument("--coordinator", metavar="HOST:PORT", help="with --distributed: process 0's address")
     p.add_argument("--num-processes", type=int, help="with --distributed: how many processes run the job")
     p.add_argument("--process-id", type=int, help="with --distributed: this process's index, 0 .. N-1")
-    p.set_defaults(func=cmd_montecarlo)
 
-    p = sub.add_parser("bench", help="closed-loop throughput and gradient cost vs MuJoCo C + NumPy",
-                       parents=[no_cache, variant])
-    p.add_argument("--batch", default="1,32,1024,8192,32768", help="comma-separated batch sizes ('': no throughput rows)")
+
+def _add_bench(sub, shared) -> None:
+    p = _command(sub, "bench", cmd_bench, "closed-loop throughput and gradient cost vs MuJoCo C + NumPy",
+                 shared.no_cache, shared.variant, _batches_parent("1,32,1024,8192,32768", "; '': no throughput rows"),
+                 shared.backends, shared.report)
     p.add_argument("--dtypes", default="float32,float64", help="comma-separated: float32, float64")
-    p.add_argument("--backends", default="jax", help="comma-separated physics backends of the throughput rows: "
-                   f"{', '.join(backends.BACKENDS)} (default jax; warp needs pip install 'coopjax[warp]')")
     p.add_argument("--ticks", type=int, default=100, help="control ticks per timed chunk (default 100 = 1 s)")
     p.add_argument("--grad-batch", type=int, default=4096, help="batch of the gradient timing (0: skip)")
     p.add_argument("--grad-ticks", type=int, default=experiments.DURATION_TICKS,
                    help=f"ticks of the gradient's rollout (default {experiments.DURATION_TICKS} = "
                         f"{experiments.DURATION:g} s)")
-    p.add_argument("--grad-modes", default="reverse,forward", help="comma-separated gradient modes of the tuner to time "
-                   "(reverse, forward)")
+    p.add_argument("--grad-modes", default="reverse,forward",
+                   help="comma-separated gradient modes of the tuner to time (reverse, forward)")
     p.add_argument("--forward-mode-ticks", type=int, help="horizon of the forward-mode row (default: --grad-ticks)")
     p.add_argument("--compile-flags", action="append", metavar="XLA_FLAGS",
                    help="profile a cold compile of the float32 chunk program under these XLA flags ('' for the "
@@ -505,155 +556,104 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baseline-scenarios", type=int, default=4, help="scenarios of the MuJoCo C + NumPy baseline")
     p.add_argument("--baseline-ticks", type=int, default=500, help="ticks per baseline scenario")
     p.add_argument("--parallel-compiles", type=int, default=4, help="programs compiled at once (threads)")
-    p.add_argument("--out", help="also write the report as JSON here")
-    p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("profile", help="where one control tick of the batched loop spends its time, stage by stage",
-                       parents=[f32, no_cache])
-    p.add_argument("--batch", default="8192", help="comma-separated batch sizes (default 8192)")
-    p.add_argument("--backends", default="jax", help=f"comma-separated physics backends: {', '.join(backends.BACKENDS)}")
+
+def _add_profile(sub, shared) -> None:
+    p = _command(sub, "profile", cmd_profile, "where one control tick of the batched loop spends its time, stage by "
+                 "stage", shared.f32, shared.no_cache, _batches_parent("8192"), shared.backends,
+                 _out_parent("also write the profile as JSON here"))
     p.add_argument("--repeats", type=int, default=20, help="repetitions of each stage per timed call (default 20)")
-    p.add_argument("--out", help="also write the profile as JSON here")
-    p.set_defaults(func=cmd_profile)
 
-    p = sub.add_parser("render", help="render a case offscreen into a GIF or MP4 (with and without the adaptive laws)",
-                       parents=[f32, no_cache, variant, backend])
-    p.add_argument("--case", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}")
-    p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed)")
-    p.add_argument("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0)")
-    p.add_argument("--gains", default="sigma_500", help=GAINS_HELP)
+
+def _add_render(sub, shared) -> None:
+    p = _command(sub, "render", cmd_render, "render a case offscreen into a GIF or MP4 (with and without the adaptive "
+                 "laws)", shared.f32, shared.no_cache, shared.variant, shared.backend, _case_parent(), shared.seed,
+                 shared.gains, _duration_parent(10.0), _out_parent("a .gif or .mp4 file", "render.gif"))
+    p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed), instead of --case")
     p.add_argument("--adaptive", choices=("both", "with", "without"), default="both",
                    help="with and without the adaptive laws side by side (default), or one of them")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
     p.add_argument("--fps", type=float, default=20.0, help="frames per simulated second (default 20)")
     p.add_argument("--size", default="320x240", help="panel size WIDTHxHEIGHT (default 320x240)")
-    p.add_argument("--out", default="render.gif", help="a .gif or .mp4 file (default render.gif)")
     p.add_argument("--versus", metavar="ALLOCATION,LAW", help="also the same case under this controller, side by side "
                    "(e.g. torque_weighted,freeze; the other flags name the first)")
-    p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("export", help="the controller tick with its gains as a jax.export program for a real-time loop",
-                       parents=[no_cache, variant])
-    p.add_argument("--gains", default="sigma_500", help=GAINS_HELP)
+
+def _add_export(sub, shared) -> None:
+    p = _command(sub, "export", cmd_export, "the controller tick with its gains as a jax.export program for a "
+                 "real-time loop", shared.no_cache, shared.variant, shared.gains,
+                 _out_parent("output folder", "export_out"))
     p.add_argument("--adaptive", choices=("with", "without"), default="with",
                    help="with (default) or without the adaptive laws (d̂ and K̂ kept at their priors)")
-    p.add_argument("--out", default="export_out", help="output folder (default: export_out)")
     p.add_argument("--force", action="store_true", help="replace the export already in --out (never another "
                    "command's run), atomically")
     p.add_argument("--key-file", metavar="FILE", help="sign the export with the lab's key in FILE (32 bytes or more; "
                    "kept outside the export folder)")
-    p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("sil", help="software in the loop: an exported tick on MuJoCo C, with its latency",
-                       parents=[no_cache])
+
+def _add_sil(sub, shared) -> None:
+    p = _command(sub, "sil", cmd_sil, "software in the loop: an exported tick on MuJoCo C, with its latency",
+                 shared.no_cache, _case_parent("disturb"), shared.duration, shared.report)
     p.add_argument("--export", required=True, metavar="DIR", help="a folder written by `coopjax export`")
-    p.add_argument("--case", default="disturb", help=f"one of the paper's behaviours: {', '.join(experiments.BEHAVIOURS)}"
-                   " (default disturb)")
-    p.add_argument("--duration", type=float, default=experiments.DURATION,
-                   help=f"simulated seconds (default {experiments.DURATION:g})")
     p.add_argument("--cpu", type=int, metavar="CORE", help="run on this CPU core only, as a real-time loop pinned to "
                    "a core would (default: every core)")
     p.add_argument("--key-file", metavar="FILE", help="load only an export signed with the key in FILE (default: the "
                    "file $COOPJAX_EXPORT_KEY names, if set)")
-    p.add_argument("--out", help="also write the report as JSON here")
-    p.set_defaults(func=cmd_sil)
 
-    d = SimpleNamespace(**tuning.flat_defaults())  # the declarations' defaults, nothing built
-    p = sub.add_parser("compare", help="gain sets side by side on the same held-out people",
-                       parents=[no_cache, variant])
+
+def _add_compare(sub, shared) -> None:
+    p = _command(sub, "compare", cmd_compare, "gain sets side by side on the same held-out people",
+                 shared.no_cache, shared.variant, _out_parent("output folder", "compare_out"))
     p.add_argument("--entry", action="append", default=[], metavar="NAME=MONTECARLO_DIR[,RUN_DIR]",
                    help="a gain set: its `coopjax montecarlo` folder and, if tuned, its `coopjax tune` run (repeat)")
     p.add_argument("--margin-n", type=int, default=0,
                    help="held-out people (the first ones) whose stability margin is computed per entry (0: none)")
-    p.add_argument("--out", default="compare_out", help="output folder (default: compare_out)")
-    p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("tune", help="tune the gains by gradients (or CMA-ES) through the closed loop",
-                       parents=[f32, quiet, no_cache, variant, backend])
-    p.add_argument("--init", default=d.init, help="initial gains: table_i, sigma_500 (default), robust or a gains "
-                   ".json file (a file's recorded allocation and law too, unless flags set them)")
-    p.add_argument("--tie", action=argparse.BooleanOptionalAction, default=d.tie,
-                   help="one scalar per block and axis group (default) or every entry (--no-tie)")
-    p.add_argument("--fixed", default="",
-                   help="comma-separated gain fields kept at their start values (gamma1, ..., sigma, schedule)")
-    p.add_argument("--schedule", type=int, default=d.schedule,
-                   help="knots of a gain schedule of sigma, gamma_d, gamma_k over the saturation ratio, tuned with the "
-                        "gains from zero offsets (0: none, the default; 5 with --no-tie: 126 tuned numbers)")
-    p.add_argument("--batch", type=int, default=d.batch, help=f"people per step (default {d.batch})")
-    p.add_argument("--steps", type=int, default=d.steps, help=f"optimizer steps (default {d.steps})")
-    p.add_argument("--horizon", type=float, default=d.horizon, help=f"seconds of closed loop per step ({d.horizon:g})")
-    p.add_argument("--window", type=float, help="truncate the gradient to windows of this many seconds")
-    p.add_argument("--chunk", type=float, default=d.chunk, help=f"seconds per compiled chunk ({d.chunk:g})")
-    p.add_argument("--mode", choices=tuning.MODES, default=d.mode, help="reverse (default) or forward mode")
-    p.add_argument("--objective", default=d.objective, help="mean (default) or cvar of the per-person loss")
-    p.add_argument("--alpha", type=float, default=d.alpha, help=f"CVaR share in (0, 1] (default {d.alpha:g})")
-    p.add_argument("--lr", type=float, default=d.lr, help=f"peak Adam learning rate (default {d.lr:g})")
-    p.add_argument("--warmup", type=int, default=d.warmup, help=f"warmup steps (default {d.warmup})")
-    p.add_argument("--clip", type=float, default=d.clip, help=f"gradient global-norm clip (default {d.clip:g})")
-    p.add_argument("--method", choices=tuning.METHODS, default=d.method,
-                   help="gradient (default: Adam on the gradient) or cmaes (CMA-ES on the values, the baseline)")
-    p.add_argument("--estimator", choices=tuning.ESTIMATORS, default=d.estimator,
-                   help="the gradient method's estimate: first (through the rollouts, default), zeroth (antithetic "
-                        "θ perturbations through the forward program; sees divergence) or blend (both, weighted per "
-                        "step by their variances)")
-    p.add_argument("--diverged-score", default=d.diverged_score,
-                   help="how a diverged person is scored: constant (default; the bound, no gradient) or approach "
-                        "(the bound plus its barrier over the ticks it stayed bounded: its gradient counts)")
-    p.add_argument("--zo-pairs", type=int, default=d.zo_pairs, help="antithetic pairs of the zeroth-order estimate")
-    p.add_argument("--zo-scale", type=float, default=d.zo_scale,
-                   help="the zeroth-order perturbations' scale in θ (log-gain units)")
-    p.add_argument("--popsize", type=int, help="CMA-ES candidates per generation (default: pycma's 4 + 3 ln P)")
-    p.add_argument("--es-sigma", type=float, default=d.es_sigma,
-                   help=f"CMA-ES initial step size in θ (default {d.es_sigma:g}, about ±35%% on a gain)")
-    p.add_argument("--person-clip", type=float, metavar="K",
-                   help="clip each person's share of the gradient to K times the median share's norm (default: off)")
-    p.add_argument("--position-weight", type=float, default=d.position_weight,
-                   help=f"weight (1/m) of the steady position error's RMSE (default {d.position_weight:g})")
-    p.add_argument("--attitude-weight", type=float, default=d.attitude_weight,
-                   help=f"weight (1/rad) of the steady attitude error's RMSE (default {d.attitude_weight:g}: "
-                        "1 cm counts like 0.1 rad)")
-    p.add_argument("--saturation-weight", type=float, default=d.saturation_weight,
-                   help=f"weight (1/(N m)) of the mean torque excess over the limits (default {d.saturation_weight:g})")
-    p.add_argument("--divergence-weight", type=float, default=d.divergence_weight,
-                   help=f"weight of the divergence barrier (default {d.divergence_weight:g})")
-    p.add_argument("--windup-weight", type=float, default=d.windup_weight,
-                   help="weight (1/N) of the divergence precursor: the RMS error of the human-wrench estimate, which "
-                        "grows as the adaptive laws wind up (default 0: off)")
-    p.add_argument("--margin-weight", type=float, default=d.margin_weight,
-                   help="weight of the stability-margin penalty (0: off; costs a Jacobian per person and step)")
-    p.add_argument("--val-every", type=int, default=d.val_every, help=f"validate every k steps ({d.val_every})")
-    p.add_argument("--val-n", type=int, default=d.val_n, help=f"held-out validation people ({d.val_n})")
-    p.add_argument("--val-horizon", type=float, default=d.val_horizon,
-                   help=f"seconds of each validation run (default {d.val_horizon:g})")
-    p.add_argument("--val-seed", type=int, default=d.val_seed, help=f"validation people's seed ({d.val_seed})")
-    p.add_argument("--beyond-share", type=float, default=d.beyond_share,
-                   help="share of each step's (and the validation's) people drawn past the training ranges "
-                        f"(montecarlo --ranges beyond), in [0, 1] (default {d.beyond_share:g})")
-    p.add_argument("--delay-ticks", type=int, default=d.delay_ticks,
-                   help=f"control ticks of measurement-to-torque delay for every person (default {d.delay_ticks})")
-    p.add_argument("--val-margin", type=int, default=d.val_margin,
-                   help="validation people whose stability margin is computed at each validation (0: none)")
-    p.add_argument("--seed", type=int, default=d.seed, help="training people's seed stream (default 0)")
-    p.add_argument("--group", type=int, help="scenarios per compiled program (default: whole batch on a GPU; "
-                   f"per CPU device {tuning.CPU_GRAD_GROUP} in reverse mode, {tuning.CPU_JVP_GROUP} in forward mode)")
-    p.add_argument("--out", default="tune_out", help="run folder (default: tune_out)")
-    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (same settings; a larger --steps or "
-                   "--time-budget extends it)")
+
+def _add_tune(sub, shared) -> None:
+    p = _command(sub, "tune", cmd_tune, "tune the gains by gradients (or CMA-ES) through the closed loop", *shared.loop,
+                 _out_parent("run folder", "tune_out", resume="run in DIR (same settings; a larger --steps or "
+                             "--time-budget extends it)"))
+    groups = {None: p}  # the run's own settings among the options, each part's in a group of its own
+    for name, (part, kind, default) in tuning_config.flag_settings().items():
+        if part not in groups:
+            groups[part] = p.add_argument_group(part)
+        how = ({"action": argparse.BooleanOptionalAction} if kind is bool
+               else {"type": _names if typing.get_origin(kind) is tuple else kind})
+        groups[part].add_argument(f"--{name.replace('_', '-')}", **how, default=default,
+                                  help=_setting_help(name, default), choices=tuning_config.CHOICES.get(name),
+                                  metavar=tuning_config.METAVARS.get(name))
     p.add_argument("--time-budget", type=float, metavar="SECONDS",
                    help="stop (outputs written, resumable) once the run's time after compilation (wall time less "
                    "compiles), summed over resumes, reaches this; the θ reached is validated first")
-    p.set_defaults(func=cmd_tune)
 
-    for each in (parser, *sub.choices.values()):
-        _numbers_may_be_negative(each)
-    return parser
+
+def _names(text: str) -> tuple[str, ...]:
+    """A comma-separated list of names (--fixed gamma1,sigma)."""
+    return tuple(name for name in text.split(",") if name)
+
+
+def _setting_help(name: str, default) -> str:
+    """The help of the tune flag of setting `name` (`tuning_config.HELP`) with its field's
+    default, where the help says {default} or else at its end (None: the help says what it does)."""
+    text = tuning_config.HELP[name].replace("%", "%%")
+    if default is None:
+        return text
+    shown = (f"--{'' if default else 'no-'}{name.replace('_', '-')}" if isinstance(default, bool)
+             else ",".join(default) or "none" if isinstance(default, tuple)
+             else f"{default:g}" if isinstance(default, float) else str(default))
+    return text.replace("{default}", shown) if "{default}" in text else f"{text} (default {shown})"
+
+
+#: The commands' builders, in the order `coopjax --help` lists them.
+COMMANDS = (_add_scene, _add_plant, _add_experiments, _add_montecarlo, _add_bench, _add_profile, _add_render,
+            _add_export, _add_sil, _add_compare, _add_tune)
 
 
 def load_plugins(argv: list[str]) -> None:
     """Import every ``--plugin MODULE`` of `argv` (anywhere on the line) before the parser is
     built, so that what they register is among the flags' choices (`coopjax.plugins`)."""
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--plugin", action="append", default=[])
+    _add_plugin(pre, default=[])
     known, _ = pre.parse_known_args(argv)
     for spec in known.plugin:
         plugins.load(spec)

@@ -236,6 +236,32 @@ def test_every_tune_flag_reaches_its_part_of_the_settings():
     assert (config.objective.position, config.objective.attitude) == (50.0, 40.0)
 
 
+def test_tune_flags_are_the_settings_fields(capsys):
+    """`coopjax tune`'s flags are made from the settings' fields (`tuning.config.flag_settings`):
+    one flag per setting, named by its flat name (`tuning.FLAT`), with its field's default and
+    the help of `tuning.config.HELP` (every entry used, the default shown once); no flags give
+    the default settings."""
+    from coopjax.tuning import config
+
+    settings = config.flag_settings()
+    assert set(settings) == set(config.HELP)
+    for name, (_, _, default) in settings.items():
+        assert ("{default}" in config.HELP[name]) <= (default is not None), name
+        assert (default is not None) or "default" in config.HELP[name], f"{name}: the help says what None does"
+    args = cli.build_parser().parse_args(["tune"])
+    assert {name: getattr(args, name) for name in settings} == {name: d for name, (_, _, d) in settings.items()}
+    assert {name: d for name, (_, _, d) in settings.items()}.items() <= tuning.flat_defaults().items()
+    assert cli.tune_config(args, "float64") == tuning.TuneConfig()
+    assert cli.main(["tune", "--help"]) == 0
+    printed = " ".join(capsys.readouterr().out.split())
+    for flag in ("--objective", "--margin-weight", "--val-n", "--val-every", "--attitude-weight", "--lr", "--method",
+                 "--tie, --no-tie", "--schedule", "--fixed", "--time-budget", "--popsize", "--es-sigma",
+                 "--person-clip K"):
+        assert f" {flag} " in printed, flag
+    assert "validate every k steps (default 10)" in printed and "{default}" not in printed
+    assert "(default --tie)" in printed and "start values: gamma1, ..., sigma, schedule (default none)" in printed
+
+
 def test_tune_runs_writes_every_output_and_resumes(tmp_path, capsys):
     out = tmp_path / "run"
     assert cli.main(["tune", *TUNE_SMALL, "--out", str(out)]) == 0

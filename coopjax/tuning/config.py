@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 
 import numpy as np
 import optax
@@ -16,7 +17,7 @@ from coopjax._checks import is_integer, is_real
 from coopjax.objective import Objective
 from coopjax.tuning import es
 from coopjax.tuning import estimators
-from coopjax.tuning.engine import MODES, check_person_clip
+from coopjax.tuning.engine import CPU_GRAD_GROUP, CPU_JVP_GROUP, MODES, check_person_clip
 
 #: How a run searches: Adam on the gradient, or CMA-ES (`coopjax.tuning.es`) on the values alone.
 METHODS = ("gradient", "cmaes")
@@ -254,6 +255,96 @@ def flat_defaults() -> dict:
     fields = {part: {f.name: f.default for f in dataclasses.fields(kind)} for part, kind in kinds.items()}
     top = {f.name: f.default for f in dataclasses.fields(TuneConfig) if f.name not in PARTS}
     return top | {flat: fields[part].get(field) for flat, (part, field) in FLAT.items()}
+
+
+#: What each setting that `coopjax tune` has a flag for means, by its flat name (`FLAT`; the
+#: flag is --NAME with dashes): the flag's help, in one place.  The flag's type and default come
+#: from the setting's field (`flag_settings`); the help shows the default where it says
+#: {default}, else at its end.  A setting whose default is None says here what None does.
+HELP = {
+    # the run's own (`TuneConfig`)
+    "init": "initial gains: table_i, sigma_500, robust or a gains .json file (a file's recorded allocation and law "
+            "too, unless flags set them)",
+    "tie": "one scalar per block and axis group, or every entry (--no-tie)",
+    "fixed": "comma-separated gain fields kept at their start values: gamma1, ..., sigma, schedule (default "
+             "{default})",
+    "schedule": "knots of a gain schedule of sigma, gamma_d, gamma_k over the saturation ratio, tuned with the gains "
+                "from zero offsets (default {default}; 0: none; 5 with --no-tie: 126 tuned numbers)",
+    "steps": "optimizer steps",
+    "batch": "people per step",
+    "horizon": "seconds of closed loop per step",
+    "chunk": "seconds per compiled chunk",
+    "seed": "training people's seed stream",
+    "beyond_share": "share of each step's (and the validation's) people drawn past the training ranges (montecarlo "
+                    "--ranges beyond), in [0, 1]",
+    "delay_ticks": "control ticks of measurement-to-torque delay for every person",
+    "group": f"scenarios per compiled program (default: whole batch on a GPU; per CPU device {CPU_GRAD_GROUP} in "
+             f"reverse mode, {CPU_JVP_GROUP} in forward mode)",
+    # objective (`Objective`)
+    "position_weight": "weight (1/m) of the steady position error's RMSE",
+    "attitude_weight": "weight (1/rad) of the steady attitude error's RMSE (default {default}; the default weights "
+                       "count 1 cm like 0.1 rad)",
+    "saturation_weight": "weight (1/(N m)) of the mean torque excess over the limits",
+    "divergence_weight": "weight of the divergence barrier",
+    "objective": "mean or cvar of the per-person loss",
+    "alpha": "CVaR share in (0, 1]",
+    "margin_weight": "weight of the stability-margin penalty (default {default}; 0: off; costs a Jacobian per person "
+                     "and step)",
+    "diverged_score": "how a diverged person is scored: constant (the bound, no gradient) or approach (the bound plus "
+                      "its barrier over the ticks it stayed bounded: its gradient counts); default {default}",
+    "windup_weight": "weight (1/N) of the divergence precursor: the RMS error of the human-wrench estimate, which "
+                     "grows as the adaptive laws wind up (default {default}; 0: off)",
+    # search (`Search`)
+    "method": "gradient (Adam on the gradient) or cmaes (CMA-ES on the values, the baseline); default {default}",
+    "estimator": "the gradient method's estimate: first (through the rollouts), zeroth (antithetic θ perturbations "
+                 "through the forward program; sees divergence) or blend (both, weighted per step by their variances); "
+                 "default {default}",
+    "mode": "reverse or forward mode of the first-order gradient",
+    "window": "truncate the gradient to windows of this many seconds (default: the whole horizon)",
+    "lr": "peak Adam learning rate",
+    "warmup": "warmup steps",
+    "clip": "gradient global-norm clip",
+    "person_clip": "clip each person's share of the gradient to K times the median share's norm (default: off)",
+    "zo_pairs": "antithetic pairs of the zeroth-order estimate",
+    "zo_scale": "the zeroth-order perturbations' scale in θ (default {default}; log-gain units)",
+    "popsize": "CMA-ES candidates per generation (default: pycma's 4 + 3 ln P)",
+    "es_sigma": "CMA-ES initial step size in θ (default {default}; log-gain units: s scales a gain by e^s)",
+    # validation (`Validation`)
+    "val_every": "validate every k steps",
+    "val_n": "held-out validation people",
+    "val_horizon": "seconds of each validation run",
+    "val_seed": "validation people's seed",
+    "val_margin": "validation people whose stability margin is computed at each validation (default {default}; "
+                  "0: none)",
+}
+
+#: The settings whose flag takes one of a few names, and the flags' placeholders that `HELP` names.
+CHOICES = {"method": METHODS, "estimator": estimators.ESTIMATORS, "mode": MODES}
+METAVARS = {"person_clip": "K"}
+
+#: The run's own settings that `coopjax tune` sets through flags of other names: --f32 (dtype)
+#: and --backend (backend, with its auto); the variant's part has the controller's flags.
+NOT_FLAGS = ("dtype", "backend", "variant")
+
+
+def flag_settings() -> dict[str, tuple[str | None, type, object]]:
+    """Every setting `coopjax tune` has a flag of its own name for, by flat name (`FLAT`; the
+    run's own first, then objective, search and validation in their fields' order): (its part
+    or None, its type, its default), read from the field's declaration (a type ``X | None``
+    as X).  An Objective field without a flat name (barrier_onset, ...) has no flag."""
+    flat_of = {where: name for name, where in FLAT.items()}
+    settings = {}
+    for part, kind in ((None, TuneConfig), ("objective", Objective), ("search", Search), ("validation", Validation)):
+        hints = typing.get_type_hints(kind)
+        for f in dataclasses.fields(kind):
+            name = f.name if part is None else flat_of.get((part, f.name))
+            if name is None or name in NOT_FLAGS or (part is None and name in PARTS):
+                continue
+            hint = hints[f.name]
+            if type(None) in typing.get_args(hint):
+                hint = next(t for t in typing.get_args(hint) if t is not type(None))
+            settings[name] = (part, hint, f.default)
+    return settings
 
 
 def _split_flat(flat: dict) -> tuple[dict, dict]:
