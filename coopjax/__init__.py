@@ -11,7 +11,9 @@ The stages, one module each, in the order data flows through them:
   :mod:`coopjax.allocations` (the control allocations (12), one file each) and
   :mod:`coopjax.laws` (the adaptive laws (10) and their windup remedies, one file each,
   ``docs/saturation.md``), registries the user's own plug in to (:mod:`coopjax.plugins`,
-  ``docs/extending.md``);
+  ``docs/extending.md``), and :mod:`coopjax.controllers` (the controller that runs, described
+  once: its configuration, complete gains and effort scale, resolved from a gain set's name
+  and the flags; the gain sets by name);
 * the task: :mod:`coopjax.references` (the load reference and the workspace check),
   :mod:`coopjax.human` (the person: stiffness, following, intent);
 * the closed loop: :mod:`coopjax.rollout` (the 100 Hz tick over the 1 kHz plant, one

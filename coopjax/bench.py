@@ -43,6 +43,7 @@ import numpy as np
 
 import coopjax.backends
 from coopjax import baseline
+from coopjax import controllers
 import coopjax.batch
 from coopjax import devices
 from coopjax import experiments
@@ -104,34 +105,37 @@ def _compile_all(lowered: dict, parallel: int) -> dict:
         return dict(pool.map(one, lowered.items()))
 
 
-def _chunk_inputs(setup: coopjax.batch.Setup, n: int, ticks: int, seed: int = 0,
-                  variant: experiments.Variant | None = None, donate: bool = False):
-    """The forward chunk program of n sampled people (adaptive laws on, σ = 500, the
-    remedies' numbers of `variant`; the loop states donated with `donate`), its placed
+def _chunk_inputs(setup: coopjax.batch.Setup, n: int, ticks: int, seed: int = 0, donate: bool = False):
+    """The forward chunk program of n sampled people (adaptive laws on, the setup's gains;
+    the loop states donated with `donate`), its placed
     arguments (gains, scenarios, reference, loop states) and the first chunk's ticks, and
     the mesh."""
     study = coopjax.batch.Study.of(setup, montecarlo.sample_scenarios(seed, n, dtype=setup.dtype),
                                    (("sampled", True),) * n)
     mesh = devices.batch_mesh()
     scenarios, loops = coopjax.batch.placed_batch(study, mesh)
-    gains = (variant or experiments.Variant()).apply(experiments.gain_sets(setup.dtype)["sigma_500"])
-    args = (devices.replicate(gains, mesh), scenarios,
+    args = (devices.replicate(setup.gains, mesh), scenarios,
             devices.replicate(coopjax.batch.program_reference(study.reference), mesh), loops)
     ticks0 = devices.replicate(np.arange(0, ticks, dtype=np.int32), mesh)
     return coopjax.batch.chunk_program(study, mesh, donate=donate), args, ticks0, mesh
 
 
+def _controller(controller: controllers.Controller | None, dtype) -> controllers.Controller:
+    """The bench's controller (default: the paper's with σ = 500) in precision `dtype`."""
+    return controllers.resolve("sigma_500", dtype=dtype) if controller is None else controller.astype(dtype)
+
+
 def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | None = None,
-                   variant: experiments.Variant | None = None, backend: str = "jax") -> list[dict]:
+                   controller: controllers.Controller | None = None, backend: str = "jax") -> list[dict]:
     """Throughput rows of one precision and physics backend (run inside a process of that
-    precision)."""
-    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=variant, backend=backend)
+    precision), for `controller` (default: the paper's with σ = 500)."""
+    setup = experiments.paper_setup(experiments.DURATION, dtype, _controller(controller, dtype), backend=backend)
     n_ticks = setup.reference.n_ticks
     if (TIMED_CHUNKS + 1) * ticks > n_ticks:
         raise ValueError(f"ticks must be <= {n_ticks // (TIMED_CHUNKS + 1)} for a {experiments.DURATION:g} s reference")
     inputs, lowered = {}, {}
     for n in sizes:
-        program, args, ticks0, mesh = _chunk_inputs(setup, n, ticks, variant=variant)
+        program, args, ticks0, mesh = _chunk_inputs(setup, n, ticks)
         inputs[n] = (mesh, (program.plant, *args))
         lowered[n] = program.lower(*args, ticks0)
     compiled = _compile_all(lowered, parallel)
@@ -167,7 +171,7 @@ def forward_worker(dtype: str, sizes, ticks: int, parallel: int, lock: str | Non
 
 
 def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = None,
-                    variant: experiments.Variant | None = None) -> dict:
+                    controller: controllers.Controller | None = None) -> dict:
     """The tuner's gradient (`coopjax.tuning.Engine`: the objective over `batch` sampled
     people and `grad_ticks` ticks w.r.t. the 12 tied gain coordinates at σ = 500, in
     `mode`) against the forward value of the same rollout (float32 process).
@@ -176,11 +180,10 @@ def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = N
     ``compile_s`` = that call minus a chunk's share of the timed call), then timed once
     over the whole horizon.  The process's allocator peak after each timed call is that
     mode's device memory (each mode runs in its own process)."""
-    variant = variant or experiments.Variant()
-    setup = experiments.paper_setup(experiments.DURATION, "float32", variant=variant)
+    controller = _controller(controller, "float32")
+    setup = experiments.paper_setup(experiments.DURATION, "float32", controller)
     dt = setup.config.controller.dt
-    space = tuning.GainSpace(variant.apply(experiments.gain_sets(setup.dtype)["sigma_500"]), dt, tie=True,
-                             law=variant.law)
+    space = tuning.GainSpace(controller.gains, dt, tie=True, law=controller.law)
     engine = tuning.Engine(setup, space, Objective(), mode=mode)
     ticks = min(grad_ticks, setup.reference.n_ticks)
     chunk = min(engine.chunk_ticks, ticks)
@@ -207,13 +210,13 @@ def gradient_worker(batch: int, grad_ticks: int, mode: str, lock: str | None = N
     return out
 
 
-def compile_profile(batch: int, ticks: int, dtype: str, variant: experiments.Variant | None = None) -> dict:
+def compile_profile(batch: int, ticks: int, dtype: str, controller: controllers.Controller | None = None) -> dict:
     """The forward chunk program (`batch.chunk_program`) of `batch` people and `ticks`
     ticks: its StableHLO size, its lowering and compile times (run with the persistent
     cache off, so the compile is cold) and one timed chunk, under this process's
     ``XLA_FLAGS``."""
-    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=variant)
-    program, args, span, _ = _chunk_inputs(setup, batch, ticks, variant=variant)
+    setup = experiments.paper_setup(experiments.DURATION, dtype, _controller(controller, dtype))
+    program, args, span, _ = _chunk_inputs(setup, batch, ticks)
     t0 = time.perf_counter()
     lowered = program.lower(*args, span)
     t_lower = time.perf_counter() - t0
@@ -231,22 +234,22 @@ def compile_profile(batch: int, ticks: int, dtype: str, variant: experiments.Var
             "physics_steps_per_s": batch * ticks * setup.config.substeps / seconds}
 
 
-def baseline_rate(scenarios: int, ticks: int, seed: int = 0, variant: experiments.Variant | None = None) -> dict:
+def baseline_rate(scenarios: int, ticks: int, seed: int = 0, controller: controllers.Controller | None = None) -> dict:
     """Physics steps per second of the MuJoCo C + NumPy loop (`coopjax.baseline`) on one
     CPU core, over `scenarios` sampled people (the bench's first ones) for `ticks` ticks
-    each.  The NumPy controller has the paper's law (10) only: a `variant` with another law
+    each.  The NumPy controller has the paper's law (10) only: a `controller` with another law
     is refused (pass baseline scenarios 0)."""
     if scenarios < 1 or ticks < 1:
         raise ValueError(f"baseline scenarios and ticks must be >= 1, got {scenarios} and {ticks}")
-    variant = variant or experiments.Variant()
-    if variant.law != "sigma":
-        raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {variant.law!r}: "
+    if controller is not None and controller.law != "sigma":
+        raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {controller.law!r}: "
                          "pass --baseline-scenarios 0 with --law")
     # the process's precision; NumPy computes in float64
-    setup = experiments.paper_setup(experiments.DURATION, variant=variant)
-    gains = variant.apply(experiments.gain_sets(setup.dtype)["sigma_500"])
+    controller = _controller(controller, coopjax.batch.float_dtype(None))
+    setup = experiments.paper_setup(experiments.DURATION, controller=controller)
+    gains = setup.gains
     people = montecarlo.sample_scenarios(seed, scenarios, dtype=setup.dtype)
-    loop = baseline.CLoop(setup.config, effort_scale=variant.effort_scale)
+    loop = baseline.CLoop(setup.config, effort_scale=controller.effort_scale)
     pinned = hasattr(os, "sched_setaffinity")
     if pinned:
         cores = os.sched_getaffinity(0)
@@ -333,7 +336,7 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
         grad_ticks: int = experiments.DURATION_TICKS, grad_modes=("reverse", "forward"),
         forward_mode_ticks: int | None = None, baseline_scenarios: int = 4, baseline_ticks: int = 500,
         parallel_compiles: int = 4, compile_flags=(), compile_batch: int = 4096, out: Path | None = None,
-        variant: experiments.Variant | None = None, backends=("jax",)) -> dict:
+        controller: controllers.Controller | None = None, backends=("jax",)) -> dict:
     """The whole benchmark (see the module docstring); returns the report.
 
     backends: the physics backends of the throughput rows (`coopjax.backends`), each
@@ -349,9 +352,9 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
     entry (an ``XLA_FLAGS`` string, "" for the defaults) one cold-compile profile
     (`compile_profile`) of the float32 chunk program at `compile_batch`, run after the
     rest, two at a time."""
-    variant = variant or experiments.Variant()
-    if baseline_scenarios and variant.law != "sigma":
-        raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {variant.law!r}: "
+    controller = _controller(controller, coopjax.batch.float_dtype(None))
+    if baseline_scenarios and controller.law != "sigma":
+        raise ValueError(f"the MuJoCo C + NumPy baseline runs the adaptive law 'sigma' only, not {controller.law!r}: "
                          "pass --baseline-scenarios 0 with --law")
     for d in dtypes:
         if d not in ("float32", "float64"):
@@ -379,10 +382,10 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
         outputs.output_file(out)  # refused now, not after the run
     report = {"device": _device_info(), "throughput": [], "sizes": list(sizes), "date": time.strftime("%Y-%m-%d"),
               "matmul_precision": precision.MATMUL_PRECISION,
-              **variant.to_json()}
+              **controller.to_json()}
     with tempfile.TemporaryDirectory() as tmp:
         common = {"parallel": parallel_compiles, "cache": os.environ.get("COOPJAX_JAX_CACHE"),
-                  "lock": str(Path(tmp) / "timing.lock"), "variant": variant.to_json() | {"numbers": variant.overrides}}
+                  "lock": str(Path(tmp) / "timing.lock"), "controller": controller.portable()}
         tasks = {f"{d}|{b}": {"task": "forward", "dtype": d, "backend": b, "sizes": list(sizes), "ticks": ticks,
                               **common}
                  for b in backends for d in (dtypes if sizes else ())}
@@ -410,14 +413,14 @@ def run(sizes=(1, 32, 1024, 8192, 32768), dtypes=("float32", "float64"), ticks: 
         failures = _run_tasks(tasks, env, file)
         if compile_flags:
             profiles = {f"compile_{i}": {"task": "compile", "dtype": "float32", "batch": compile_batch,
-                                         "ticks": ticks, "xla_flags": flags, "variant": common["variant"]}
+                                         "ticks": ticks, "xla_flags": flags, "controller": common["controller"]}
                         for i, flags in enumerate(compile_flags)}
             failures += _run_tasks(profiles, env, file, parallel=2)
     if failures:
         saved = out is not None and Path(out).exists()
         raise RuntimeError("; ".join(failures) + (f" (the other results are in {out})" if saved else ""))
     if baseline_scenarios:
-        base = baseline_rate(baseline_scenarios, baseline_ticks, variant=variant)
+        base = baseline_rate(baseline_scenarios, baseline_ticks, controller=controller)
         report["baseline"] = base
         for row in report["throughput"]:
             row["ratio_to_baseline"] = row["physics_steps_per_s"] / base["physics_steps_per_s"]
@@ -510,14 +513,15 @@ def _main(spec_path: str, result_path: str, parent_pid: str) -> None:
     if task.get("cache"):
         jax.config.update("jax_compilation_cache_dir", task["cache"])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    variant = experiments.Variant.from_json(task.get("variant", {}))
+    controller = controllers.from_portable(task["controller"], task["dtype"]) if "controller" in task else None
     if task["task"] == "forward":
         result = forward_worker(task["dtype"], task["sizes"], task["ticks"], task["parallel"], lock=task.get("lock"),
-                                variant=variant, backend=task.get("backend", "jax"))
+                                controller=controller, backend=task.get("backend", "jax"))
     elif task["task"] == "gradient":
-        result = gradient_worker(task["batch"], task["ticks"], task["mode"], lock=task.get("lock"), variant=variant)
+        result = gradient_worker(task["batch"], task["ticks"], task["mode"], lock=task.get("lock"),
+                                 controller=controller)
     elif task["task"] == "compile":
-        result = compile_profile(task["batch"], task["ticks"], task["dtype"], variant=variant)
+        result = compile_profile(task["batch"], task["ticks"], task["dtype"], controller=controller)
     else:
         raise ValueError(f"unknown bench task {task['task']!r}")
     Path(result_path).write_text(json.dumps(result))

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import os
 import re
@@ -39,7 +38,7 @@ import jax
 import mujoco
 import numpy as np
 
-from coopjax import bench, compare, devices, experiments, montecarlo, outputs, scene, tuning
+from coopjax import bench, compare, controllers, devices, experiments, montecarlo, outputs, scene, tuning
 from coopjax import allocations
 from coopjax import backends
 from coopjax import laws
@@ -63,10 +62,10 @@ def _precision(args) -> str:
     return "float32" if args.f32 else "float64"
 
 
-def _variant_parent() -> argparse.ArgumentParser:
+def _controller_parent() -> argparse.ArgumentParser:
     """The flags of the controller's answer to the effort limits, shared by every command that
     runs the loop: allocation, adaptive law, effort scale and the laws' numbers
-    (`experiments.Variant`), from the registries (`coopjax.allocations`, `coopjax.laws`, with
+    (`controllers.resolve`), from the registries (`coopjax.allocations`, `coopjax.laws`, with
     the plug-ins loaded)."""
     parent = argparse.ArgumentParser(add_help=False)
     g = parent.add_argument_group("actuator saturation")
@@ -137,13 +136,14 @@ def _batches_parent(default: str, note: str = "") -> argparse.ArgumentParser:
 
 def _shared_parents() -> SimpleNamespace:
     """The parent parsers of the flags several commands share (built anew with each parser:
-    the variant's flags read the registries, plug-ins included)."""
+    the controller's flags read the registries, plug-ins included)."""
     f32 = _flag_parent("--f32", "float32 instead of float64 (fast on a GPU)")
     quiet = _flag_parent("--quiet", "no progress bar")
     no_cache = _flag_parent("--no-cache", "no persistent compilation cache (cold compiles)")
-    variant, backend = _variant_parent(), _backend_parent()
+    controller, backend = _controller_parent(), _backend_parent()
     return SimpleNamespace(
-        f32=f32, no_cache=no_cache, variant=variant, backend=backend, loop=(f32, quiet, no_cache, variant, backend),
+        f32=f32, no_cache=no_cache, controller=controller, backend=backend,
+        loop=(f32, quiet, no_cache, controller, backend),
         duration=_duration_parent(), gains=_parent("--gains", default="sigma_500", help=GAINS_HELP),
         seed=_parent("--seed", type=int, default=0, help="the Monte Carlo sampler's seed (default 0; the same seed "
                      "gives the same people)"),
@@ -167,8 +167,8 @@ def _backend(args, dtype, differentiable: bool = False) -> str:
     return backends.resolve(args.backend, dtype, differentiable, resumed)
 
 
-def _variant_flags(args) -> dict:
-    """The controller variant's flags the user gave ({field: value}; the laws' numbers as
+def _controller_flags(args) -> dict:
+    """The controller's flags the user gave ({field: value}; the laws' numbers as
     {"numbers": {name: value}})."""
     given = {k: getattr(args, k) for k in ("allocation", "law", "effort_scale") if getattr(args, k, None) is not None}
     numbers = {k: getattr(args, k) for k in laws.all_numbers() if getattr(args, k, None) is not None}
@@ -179,16 +179,18 @@ GAINS_HELP = ("sigma_500 (default), table_i, robust (the shipped robust controll
               "unless flags set them), or a gains .json file")
 
 
-def _variant(args) -> experiments.Variant | None:
-    """The `Variant` the flags name, or None where no flag was given."""
-    given = _variant_flags(args)
-    return experiments.Variant.from_json(given) if given else None
+def _flags_choice(args) -> controllers.Choice | None:
+    """The `controllers.Choice` the flags name, or None where no flag was given."""
+    given = _controller_flags(args)
+    return controllers.Choice.from_json(given) if given else None
 
 
-def _controller(args, gains: str) -> experiments.Variant:
-    """The controller that runs gain set `gains`: the allocation and law its file records,
-    each flag given overriding it (`experiments.controller_for`)."""
-    return experiments.controller_for(gains, **_variant_flags(args))
+def _choice(args, gains: str) -> controllers.Choice:
+    """The controller that runs gain set `gains`, before it is resolved: the allocation and
+    law its file records, each flag given overriding it (`controllers.choice_for`).  Checked
+    before JAX starts; `Choice.resolve` makes the `controllers.Controller` once the precision
+    is set."""
+    return controllers.choice_for(gains, **_controller_flags(args))
 
 
 def cmd_scene(args) -> int:
@@ -228,19 +230,19 @@ def cmd_plant(args) -> int:
 def cmd_experiments(args) -> int:
     if args.own_process:  # a CPU spends the main job mostly compiling; before anything starts JAX
         set_cpu_flags_for_short_jobs(len(experiments.BEHAVIOURS) * 2)
-    variant = _variant(args)
+    names = {Path(g).stem if g.endswith(".json") else g: g for g in args.gains or ()}
+    if not names and _controller_flags(args):  # the flags' controller runs the paper's gain sets alone
+        names = {name: name for name in experiments.MAIN_GAIN_SETS}
+    choices = {name: _choice(args, g) for name, g in names.items()}  # none: the default runs
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     backend = _backend(args, dtype)
     print(f"machine: {devices.machine_description()}")
     print(f"the paper's scenarios (assist, no interaction, disturb) x (without, with) adaptive laws, "
           f"{args.duration:g} s each, {dtype.name}, physics on {backend}")
-    names = {Path(g).stem if g.endswith(".json") else g: g for g in args.gains or ()}
-    gains = {name: experiments.named_gains(g, dtype) for name, g in names.items()} or None  # None: the default runs
-    controllers = {name: _controller(args, g) for name, g in names.items()}
+    runs = {name: choices[name].resolve(g, dtype) for name, g in names.items()} or None
     with _folder_lock(args):
         job = experiments.main_job(args.resume or args.out, duration=args.duration, dtype=dtype,
-                                   progress=not args.quiet, gains=gains, resume=bool(args.resume), variant=variant,
-                                   controllers=controllers, backend=backend)
+                                   progress=not args.quiet, runs=runs, resume=bool(args.resume), backend=backend)
     for name, summary in job.summaries.items():
         print()
         print(experiments.format_summary(name, summary))
@@ -249,23 +251,24 @@ def cmd_experiments(args) -> int:
 
 
 def cmd_montecarlo(args) -> int:
-    variant = _controller(args, args.gains)
+    choice = _choice(args, args.gains)
     dtype = devices.configure(_precision(args), cache=not args.no_cache, distributed=args.distributed,
                               coordinator=args.coordinator, num_processes=args.num_processes,
                               process_id=args.process_id)
+    controller = choice.resolve(args.gains, dtype)
     cases = {"both": ("without", "with"), "with": ("with",), "without": ("without",)}[args.cases]
     backend = _backend(args, dtype)
     print(f"machine: {devices.machine_description()}")
     print(f"Monte Carlo: {args.n} sampled people x {len(cases)} case(s) = {args.n * len(cases)} scenarios of "
-          f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, allocation {variant.allocation}, "
-          f"law {variant.law}, effort limits x{variant.effort_scale:g}, physics on {backend}, "
+          f"{args.duration:g} s, seed {args.seed}, gains {args.gains}, {dtype.name}, allocation {controller.allocation}, "
+          f"law {controller.law}, effort limits x{controller.effort_scale:g}, physics on {backend}, "
           f"on {devices.describe(devices.batch_mesh())}")
     # the hosts of a distributed run share the folder (host 0 writes): no lock between them
     with _folder_lock(args) if not args.distributed else contextlib.nullcontext():
-        summary = montecarlo.main_job(args.n, args.seed, args.duration, args.gains, cases, dtype,
+        summary = montecarlo.main_job(args.n, args.seed, args.duration, controller, cases, dtype,
                                       args.resume or args.out,
                                       progress=not args.quiet, resume=bool(args.resume), ranges=args.ranges,
-                                      delay_ticks=args.delay_ticks, variant=variant, backend=backend)
+                                      delay_ticks=args.delay_ticks, backend=backend)
     if "files" not in summary:  # not the writing host
         return 0
     print(montecarlo.format_summary(summary))
@@ -277,13 +280,13 @@ def cmd_montecarlo(args) -> int:
 
 def tune_config(args, dtype: str) -> tuning.TuneConfig:
     """The run's settings from the parsed flags, each by its flag's name (`TuneConfig.from_flat`;
-    the flags are the settings', `tuning_config.flag_settings`); the controller from the initial
-    gains' record and the variant's flags."""
+    the flags are the settings', `tuning_config.flag_settings`); the controller's choice from
+    the initial gains' record and the controller's flags (`controllers.choice_for`)."""
     settings = {name: getattr(args, name) for name in tuning_config.flag_settings()}
     # values alone (CMA-ES, no margin term) may take the fast path; a gradient stays on JAX
     settings["backend"] = _backend(args, dtype, differentiable=args.method != "cmaes" or bool(args.val_margin))
     return tuning.TuneConfig.from_flat(**settings, dtype=dtype,
-                                       variant=experiments.controller_for(args.init, **_variant_flags(args)))
+                                       variant=controllers.choice_for(args.init, **_controller_flags(args)))
 
 
 def cmd_tune(args) -> int:
@@ -301,11 +304,11 @@ def cmd_tune(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    variant = _variant(args)
+    choice = _flags_choice(args)
     devices.configure("float64", cache=not args.no_cache)
     with outputs.writer_lock(args.out):
         report = compare.main_job([compare.Entry.parse(e) for e in args.entry], Path(args.out), args.margin_n,
-                                  variant=variant)
+                                  choice=choice)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {', '.join(report['files'])}")
     return 0
@@ -316,7 +319,7 @@ def cmd_export(args) -> int:
 
     from coopjax import deploy
 
-    variant = _controller(args, args.gains)
+    choice = _choice(args, args.gains)
     key = None
     if args.key_file:
         if Path(args.key_file).resolve().is_relative_to(Path(args.out).resolve()):
@@ -325,13 +328,8 @@ def cmd_export(args) -> int:
         key = deploy.read_key(args.key_file)
     export.claim_export_folder(args.out, force=args.force)  # refused now, not after the compile
     devices.configure("float64", cache=not args.no_cache)
-    gains = variant.apply(experiments.named_gains(args.gains, np.float64))
-    _, index = scene.load_scene()
-    limit = index.robot_torque_limit * variant.effort_scale
-    config = variant.loop_config().controller
-    folder = export.export_tick(args.out, gains, config, torque_limit=limit, adaptive=args.adaptive == "with",
-                                settings={"effort_scale": variant.effort_scale, "gains_source": args.gains},
-                                force=args.force, key=key)
+    folder = export.export_controller(args.out, choice.resolve(args.gains, np.float64),
+                                      adaptive=args.adaptive == "with", force=args.force, key=key)
     FINISHED.append(f"the export in {folder} is complete")
     manifest = json.loads((folder / "manifest.json").read_text())
     sizes = manifest["sizes"]
@@ -372,34 +370,35 @@ MISSED_BUDGET = 3
 def cmd_render(args) -> int:
     from coopjax import render
 
-    variant = _controller(args, args.gains)
+    choice = _choice(args, args.gains)
+    versus = _versus(args.versus, choice) if args.versus else None
     dtype = devices.configure(_precision(args), cache=not args.no_cache)
     width, height = _size(args.size)
     render.check_size(width, height)
     outputs.output_file(args.out, suffixes=(".gif", ".mp4"))
     adaptive = {"both": (False, True), "with": (True,), "without": (False,)}[args.adaptive]
-    versus = _versus(args.versus, variant) if args.versus else None
     backend = _backend(args, dtype)
-    study = render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
-                              variant=variant, backend=backend)
-    others = (render.case_study(args.case, args.person, args.seed, args.gains, adaptive, args.duration, dtype,
-                                variant=versus, backend=backend),) if versus else ()
+    controller = choice.resolve(args.gains, dtype)
+    study = render.case_study(args.case, args.person, args.seed, controller, adaptive, args.duration, dtype,
+                              backend=backend)
+    second = versus.resolve(args.gains, dtype) if versus else None
+    others = (render.case_study(args.case, args.person, args.seed, second, adaptive, args.duration, dtype,
+                                backend=backend),) if versus else ()
     path = render.render(study, args.out, args.fps, width, height, others=others)
-    panels = [f"{label} [{(variant or experiments.Variant()).label}]" for label in study.labels]
-    panels += [f"{label} [{versus.label}]" for label in study.labels] if versus else []
+    panels = [f"{label} [{controller.label}]" for label in study.labels]
+    panels += [f"{label} [{second.label}]" for label in study.labels] if versus else []
     print(f"wrote {path}: {', '.join(panels)} side by side, {args.duration:g} s at {args.fps:g} frames/s")
     return 0
 
 
-def _versus(text: str, variant: experiments.Variant | None) -> experiments.Variant:
+def _versus(text: str, choice: controllers.Choice) -> controllers.Choice:
     """--versus ALLOCATION,LAW: the second controller of `coopjax render`, on the same plant."""
     allocation, sep, law = text.partition(",")
     if not sep:
         raise ValueError(f"--versus must be ALLOCATION,LAW (e.g. torque_weighted,freeze), got {text!r}")
-    base = variant or experiments.Variant()
     reads = {n.name for n in laws.get(law.strip()).numbers}  # the numbers given for the first law that it reads too
-    controller = dataclasses.replace(base.controller, allocation=allocation.strip(), law=law.strip())
-    return experiments.Variant(controller, base.effort_scale, tuple((k, v) for k, v in base.numbers if k in reads))
+    return controllers.Choice(allocation.strip(), law.strip(), choice.effort_scale,
+                              tuple((k, v) for k, v in choice.numbers if k in reads))
 
 
 def _integers(text: str, flag: str) -> tuple[int, ...]:
@@ -418,7 +417,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def cmd_bench(args) -> int:
-    variant = _variant(args)
+    choice = _flags_choice(args) or controllers.Choice()
     # float64 here for the NumPy/C baseline; each precision's worker process sets its own.
     devices.configure("float64", cache=not args.no_cache)
     if args.no_cache:
@@ -432,7 +431,7 @@ def cmd_bench(args) -> int:
                        forward_mode_ticks=args.forward_mode_ticks, compile_flags=tuple(args.compile_flags or ()),
                        compile_batch=args.compile_batch, baseline_scenarios=args.baseline_scenarios,
                        baseline_ticks=args.baseline_ticks, parallel_compiles=args.parallel_compiles,
-                       out=Path(args.out) if args.out else None, variant=variant,
+                       out=Path(args.out) if args.out else None, controller=choice.resolve("sigma_500"),
                        backends=tuple(v for v in args.backends.split(",") if v))
     print(bench.format_report(report))
     return 0
@@ -538,7 +537,7 @@ def _add_montecarlo(sub, shared) -> None:
 
 def _add_bench(sub, shared) -> None:
     p = _command(sub, "bench", cmd_bench, "closed-loop throughput and gradient cost vs MuJoCo C + NumPy",
-                 shared.no_cache, shared.variant, _batches_parent("1,32,1024,8192,32768", "; '': no throughput rows"),
+                 shared.no_cache, shared.controller, _batches_parent("1,32,1024,8192,32768", "; '': no throughput rows"),
                  shared.backends, shared.report)
     p.add_argument("--dtypes", default="float32,float64", help="comma-separated: float32, float64")
     p.add_argument("--ticks", type=int, default=100, help="control ticks per timed chunk (default 100 = 1 s)")
@@ -567,7 +566,7 @@ def _add_profile(sub, shared) -> None:
 
 def _add_render(sub, shared) -> None:
     p = _command(sub, "render", cmd_render, "render a case offscreen into a GIF or MP4 (with and without the adaptive "
-                 "laws)", shared.f32, shared.no_cache, shared.variant, shared.backend, _case_parent(), shared.seed,
+                 "laws)", shared.f32, shared.no_cache, shared.controller, shared.backend, _case_parent(), shared.seed,
                  shared.gains, _duration_parent(10.0), _out_parent("a .gif or .mp4 file", "render.gif"))
     p.add_argument("--person", type=int, help="or a Monte Carlo person by index (with --seed), instead of --case")
     p.add_argument("--adaptive", choices=("both", "with", "without"), default="both",
@@ -580,7 +579,7 @@ def _add_render(sub, shared) -> None:
 
 def _add_export(sub, shared) -> None:
     p = _command(sub, "export", cmd_export, "the controller tick with its gains as a jax.export program for a "
-                 "real-time loop", shared.no_cache, shared.variant, shared.gains,
+                 "real-time loop", shared.no_cache, shared.controller, shared.gains,
                  _out_parent("output folder", "export_out"))
     p.add_argument("--adaptive", choices=("with", "without"), default="with",
                    help="with (default) or without the adaptive laws (d̂ and K̂ kept at their priors)")
@@ -602,7 +601,7 @@ def _add_sil(sub, shared) -> None:
 
 def _add_compare(sub, shared) -> None:
     p = _command(sub, "compare", cmd_compare, "gain sets side by side on the same held-out people",
-                 shared.no_cache, shared.variant, _out_parent("output folder", "compare_out"))
+                 shared.no_cache, shared.controller, _out_parent("output folder", "compare_out"))
     p.add_argument("--entry", action="append", default=[], metavar="NAME=MONTECARLO_DIR[,RUN_DIR]",
                    help="a gain set: its `coopjax montecarlo` folder and, if tuned, its `coopjax tune` run (repeat)")
     p.add_argument("--margin-n", type=int, default=0,

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from coopjax import batch
+from coopjax import controllers
 from coopjax import experiments
 from coopjax import gains
 import coopjax.montecarlo
@@ -83,24 +84,26 @@ def _read_history(run: Path) -> list[dict]:
         return [{k: (float(v) if v not in ("", None) else None) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def entry_variant(report: dict, default: experiments.Variant | None = None) -> experiments.Variant:
-    """The controller an entry's Monte Carlo ran: the one its montecarlo.json records, else
-    `default` (the --allocation/--law/--effort-scale flags of `coopjax compare`, for
-    folders written before the record existed), else the paper's."""
+def entry_controller(name: str, report: dict, default: controllers.Choice | None = None) -> controllers.Controller:
+    """The controller an entry's Monte Carlo ran, with its gains (`report_gains`, in
+    `TABLE_DTYPE`): the one its montecarlo.json records, else `default` (the
+    --allocation/--law/--effort-scale flags of `coopjax compare`, for folders written before
+    the record existed), else the paper's."""
+    gain_set = report_gains(name, report)
     if "allocation" in report:
-        return experiments.Variant.from_json(report)
-    return default or experiments.Variant()
+        return controllers.from_record(gain_set, report, TABLE_DTYPE, source=str(report["gains"]))
+    return (default or controllers.Choice()).resolve(gain_set, TABLE_DTYPE)
 
 
 def row(name: str, report: dict, history: list[dict] | None = None, radius: np.ndarray | None = None,
-        variant: experiments.Variant | None = None) -> dict:
+        controller: controllers.Controller | None = None) -> dict:
     """The table's numbers for one entry (see the module docstring): its Monte Carlo
     report, the history of the run that made it (if tuned), its people's stability
-    margins (if computed) and its controller (`entry_variant`)."""
+    margins (if computed) and its controller (`entry_controller`)."""
     w, wo = report["cases"]["with"], report["cases"]["without"]
-    variant = variant or entry_variant(report)
-    out = {"name": name, "gains": report["gains"], "people": report["n_people"], **variant.to_json(),
-           "controller": variant.label,
+    controller = controller or entry_controller(name, report)
+    out = {"name": name, "gains": report["gains"], "people": report["n_people"], **controller.to_json(),
+           "controller": controller.label,
            "diverged_share": w["steady_attitude_rad"]["diverged_share"],
            "diverged_share_without": wo["steady_attitude_rad"]["diverged_share"]}
     for key, metric in (("att", "steady_attitude_rad"), ("pos", "steady_position_m")):
@@ -128,12 +131,14 @@ def row(name: str, report: dict, history: list[dict] | None = None, radius: np.n
 TABLE_DTYPE = np.dtype(np.float64)
 
 
-def margin_people(report: dict, n: int, variant: experiments.Variant | None = None) -> tuple[batch.Setup, object]:
+def margin_people(report: dict, n: int, controller: controllers.Controller | None = None
+                  ) -> tuple[batch.Setup, object]:
     """The setup and the first n people of a report's Monte Carlo (its seed, ranges and
-    delay) with the controller `variant`, for their stability margins, in `TABLE_DTYPE`."""
+    delay) with `controller` (default the paper's), for their stability margins, in
+    `TABLE_DTYPE`."""
     dtype = TABLE_DTYPE
-    config = rollout.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
-    setup = experiments.paper_setup(experiments.DURATION, dtype, config=config, variant=variant)
+    loop = rollout.LoopConfig(delay_ticks=report.get("delay_ticks", PEOPLE_FIELDS["delay_ticks"]))
+    setup = experiments.paper_setup(experiments.DURATION, dtype, controller, loop=loop)
     ranges = coopjax.montecarlo.named_ranges(report.get("ranges", PEOPLE_FIELDS["ranges"]))
     people = coopjax.montecarlo.sample_scenarios(report["seed"], report["n_people"], ranges, dtype=dtype)
     return setup, batch.take(people, range(min(n, report["n_people"])))
@@ -160,7 +165,7 @@ def _milli(x) -> str:  # rad -> mrad, m -> mm
 
 
 def _label(r: dict) -> str:
-    """An entry's name, with its controller where it is not the paper's (`Variant.label`)."""
+    """An entry's name, with its controller where it is not the paper's (`Controller.label`)."""
     controller = r.get("controller", "paper")
     return r["name"] if controller == "paper" else f"{r['name']} [{controller}]"
 
@@ -239,16 +244,17 @@ def report_gains(name: str, report: dict) -> gains.Gains:
     if "gain_values" in report:
         return gains.gains_from_dict(report["gain_values"], n_arms=2, dtype=TABLE_DTYPE)
     try:
-        return experiments.named_gains(report["gains"], TABLE_DTYPE)
+        return controllers.named_gains(report["gains"], TABLE_DTYPE)
     except ValueError as err:  # `load_gains` names a missing or unreadable file in a ValueError
         raise ValueError(f"--entry {name}: its montecarlo.json records no gain_values and its gains "
                          f"{report['gains']!r} cannot be read: {err}") from None
 
 
-def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: experiments.Variant | None = None) -> dict:
+def main_job(entries: list[Entry], out: Path, margin_n: int = 0, choice: controllers.Choice | None = None) -> dict:
     """Write compare.json, compare.md, tradeoff.png (`plots.divergence_tradeoff`) and
     (where tuning runs are named) tuners.png into out.  Each entry's controller is the one
-    its Monte Carlo recorded (`entry_variant`; `variant` for folders without the record).
+    its Monte Carlo recorded (`entry_controller`; `choice`, the flags' controller, for
+    folders without the record).
     Every folder and gains file is read before the margins are computed."""
     if not entries:
         raise ValueError("--entry: name at least one gain set")
@@ -261,20 +267,21 @@ def main_job(entries: list[Entry], out: Path, margin_n: int = 0, variant: experi
     check_same_people(reports)
     histories = {e.name: _read_history(e.run) for e in entries if e.run is not None}
     gain_sets = {name: report_gains(name, rep) for name, rep in reports.items()}
-    variants = {name: entry_variant(rep, variant) for name, rep in reports.items()}
+    runs = {name: entry_controller(name, rep, choice) for name, rep in reports.items()}
     # every entry read: only now is the folder claimed (another run's folder is refused, and
     # a bad entry leaves nothing behind)
     settings = {"entries": [[e.name, str(e.montecarlo), str(e.run) if e.run else None] for e in entries],
-                "margin_n": margin_n, "variant": variant.to_json() if variant else None}
+                "margin_n": margin_n, "variant": choice.to_json() if choice else None}
     out = outputs.claim_folder(out, "coopjax compare")
     outputs.write_manifest(out, "coopjax compare", settings, complete=False)
     people = next(iter(reports.values()))
     radii = {}
     if margin_n:  # every entry holds the same people (checked above)
-        setups = {v: margin_people(people, margin_n, v) for v in dict.fromkeys(variants.values())}
-        radii = {name: tuning.margins(setups[variants[name]][0], gain_set, setups[variants[name]][1])
+        kinds = {name: (c.config, c.effort_scale) for name, c in runs.items()}  # what the margins' setup needs
+        setups = {kind: margin_people(people, margin_n, runs[name]) for name, kind in reversed(kinds.items())}
+        radii = {name: tuning.margins(setups[kinds[name]][0], gain_set, setups[kinds[name]][1])
                  for name, gain_set in gain_sets.items()}
-    rows = [row(name, rep, histories.get(name), radii.get(name), variants[name]) for name, rep in reports.items()]
+    rows = [row(name, rep, histories.get(name), radii.get(name), runs[name]) for name, rep in reports.items()]
     report = {"entries": [{"name": e.name, "montecarlo": str(e.montecarlo), "run": str(e.run) if e.run else None}
                           for e in entries], "rows": rows}
     files = [outputs.write_json(out / "compare.json", report)]

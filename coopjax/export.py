@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from coopjax import controller
+from coopjax import controllers
 from coopjax import deploy
 import coopjax.gains
 from coopjax import laws
@@ -214,6 +215,19 @@ def _exchange(a: Path, b: Path) -> bool:
         return False
     at_fdcwd, rename_exchange = -100, 2
     return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def export_controller(out_dir, resolved: controllers.Controller, adaptive: bool = True, force: bool = False,
+                      key: bytes | None = None) -> Path:
+    """`export_tick` of a `controllers.Controller`: its gains and configuration, the scene's
+    effort limits times its effort scale, and the manifest's settings recording the effort
+    scale and the gain set's source."""
+    from coopjax import scene
+
+    limit = scene.load_scene()[1].robot_torque_limit * resolved.effort_scale
+    return export_tick(out_dir, resolved.gains, resolved.config, torque_limit=limit, adaptive=adaptive,
+                       settings={"effort_scale": resolved.effort_scale, "gains_source": resolved.source},
+                       force=force, key=key)
 
 
 def export_tick(out_dir, gains: coopjax.gains.Gains, config: controller.ControllerConfig | None = None,

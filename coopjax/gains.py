@@ -311,7 +311,7 @@ def schedule_from_dict(values) -> np.ndarray:
 def controller_from_dict(values: dict) -> dict[str, str]:
     """The controller a gains file records (`CONTROLLER_KEY`): {} where it records none, else
     {"allocation": name, "law": name} (either may be left out; the names are checked where
-    they are used, `experiments.Variant`)."""
+    they are used, `controllers.Choice`)."""
     record = values.get(CONTROLLER_KEY, {})
     if not isinstance(record, dict) or sorted(set(record) - set(CONTROLLER_FIELDS)) \
             or not all(isinstance(v, str) for v in record.values()):

@@ -25,6 +25,7 @@ import numpy as np
 from coopjax import backends
 from coopjax import batch
 from coopjax import controller
+from coopjax import controllers
 from coopjax import devices
 from coopjax import experiments
 import coopjax.gains
@@ -200,16 +201,17 @@ PROGRESS = "progress.npz"
 
 
 def montecarlo_study(n: int, seed: int = 0, ranges: SamplerRanges = SamplerRanges(),
-                     duration: float = experiments.DURATION, gains=None, cases=CASES, dtype=None,
+                     duration: float = experiments.DURATION, controller=None, cases=CASES, dtype=None,
                      setup: batch.Setup | None = None) -> batch.Study:
-    """A `Study` of n sampled people on the paper's setup (`experiments.paper_setup`, or
+    """A `Study` of n sampled people on the paper's setup (`experiments.paper_setup` with
+    `controller`, a `controllers.Controller`, default the paper's with Table I; or
     `setup`), each run once per case of `cases` ("without" / "with" the adaptive laws): 2n
     scenarios for both, people first without then with.  Labels are (person index,
     adaptive)."""
     unknown = [c for c in cases if c not in CASES]
     if unknown or not cases:
         raise ValueError(f"cases must be a non-empty subset of {CASES}, got {cases}")
-    setup = setup or experiments.paper_setup(duration, dtype, gains)
+    setup = setup or experiments.paper_setup(duration, dtype, controller)
     people = sample_scenarios(seed, n, ranges, dtype=setup.dtype)
     parts, labels = [], []
     for case in cases:
@@ -482,15 +484,15 @@ def write_outputs(study: batch.Study, metrics: dict, summary: dict, out_dir) -> 
     return [out_dir / n for n in ("montecarlo.json", "montecarlo.md", "per_scenario.npz")] + [fig]
 
 
-def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATION, gains: str = "sigma_500",
-             cases=CASES, dtype=None, out_dir="montecarlo_out", progress: bool = True, resume: bool = False,
-             ranges: str = "training", delay_ticks: int = 0, variant: experiments.Variant | None = None,
+def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATION,
+             controller: controllers.Controller | str = "sigma_500", cases=CASES, dtype=None, out_dir="montecarlo_out",
+             progress: bool = True, resume: bool = False, ranges: str = "training", delay_ticks: int = 0,
              backend: str = "jax") -> dict:
     """`coopjax montecarlo`: n sampled people (seed, from the `RANGE_PRESETS` entry
-    `ranges`) x `cases` on the paper's setup with the gain set or gains file `gains`
-    (`experiments.named_gains`) and `delay_ticks` control ticks of measurement-to-torque
-    delay (`LoopConfig.delay_ticks`), for the controller `variant` (`experiments.Variant`:
-    allocation, adaptive law, effort scale), the physics stepped by `backend`
+    `ranges`) x `cases` on the paper's setup with `controller` (`controllers.Controller`,
+    or a gain set's name or file for `controllers.resolve` with its recorded controller:
+    allocation, adaptive law, effort scale, gains) and `delay_ticks` control ticks of
+    measurement-to-torque delay (`LoopConfig.delay_ticks`), the physics stepped by `backend`
     (`coopjax.backends`), over every device; writes
     `write_outputs` to out_dir (on the first host) and returns the summary with the run's
     settings, machine, wall time and files.
@@ -505,15 +507,16 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
         raise ValueError(f"--delay-ticks must be an integer >= 0, got {delay_ticks!r}")
     t0 = time.perf_counter()
     dtype = batch.float_dtype(dtype)
-    variant = variant or experiments.Variant()
+    if not isinstance(controller, controllers.Controller):
+        controller = controllers.resolve(controller, dtype=dtype)
+    gains = controller.source
     settings = {"n": n, "seed": seed, "duration": duration, "gains": gains, "cases": list(cases), "dtype": dtype.name,
-                "ranges": ranges, "delay_ticks": delay_ticks} | variant.to_json() | variant.overrides
+                "ranges": ranges, "delay_ticks": delay_ticks} | controller.to_json() | controller.numbers
     settings |= backends.run_settings(backend)
     first_host = jax.process_index() == 0
     out_dir = Path(out_dir)
     # Every input is checked in building the study (no compile yet), then the folder is claimed.
-    setup = experiments.paper_setup(duration, dtype, experiments.named_gains(gains, dtype),
-                                    config=rollout.LoopConfig(delay_ticks=delay_ticks), variant=variant,
+    setup = experiments.paper_setup(duration, dtype, controller, loop=rollout.LoopConfig(delay_ticks=delay_ticks),
                                     backend=backend)
     study = montecarlo_study(n, seed, named_ranges(ranges), cases=cases, setup=setup)
     if first_host:  # refused now, not after the run
@@ -526,7 +529,7 @@ def main_job(n: int = 4096, seed: int = 0, duration: float = experiments.DURATIO
     steps = study.size * study.reference.n_ticks * study.config.substeps
     summary |= {"n_people": n, "seed": seed, "duration_s": duration, "gains": gains,
                 "gain_values": coopjax.gains.gains_to_dict(setup.gains), **precision.record(dtype),
-                "ranges": ranges, "delay_ticks": delay_ticks, "backend": backend, **variant.to_json(),
+                "ranges": ranges, "delay_ticks": delay_ticks, "backend": backend, **controller.to_json(),
                 "machine": devices.machine_description(), "devices": devices.describe(mesh), "wall_time_s": wall,
                 "physics_steps_per_s_incl_compile": steps / wall, "scenarios": study.size}
     if first_host:  # several hosts: each holds every row after the gather; one writes

@@ -22,7 +22,6 @@ JSON; docs/speed.md has the breakdown on one GPU.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import jax
@@ -31,6 +30,7 @@ import numpy as np
 
 from coopjax import backends
 from coopjax import batch
+from coopjax import controllers
 from coopjax import controller
 from coopjax import devices
 from coopjax import experiments
@@ -178,10 +178,10 @@ def profile_tick(n: int, dtype: str = "float32", backend: str = "jax", repeats: 
     if not (isinstance(repeats, int) and repeats >= 1) or not (isinstance(trials, int) and trials >= 1):
         raise ValueError(f"repeats and trials must be integers >= 1, got {repeats!r} and {trials!r}")
     backends.check_backend(backend)
-    setup = experiments.paper_setup(experiments.DURATION, dtype, backend=backend)
+    setup = experiments.paper_setup(experiments.DURATION, dtype, controllers.resolve("sigma_500", dtype=dtype),
+                                    backend=backend)
     if repeats > setup.reference.n_ticks:
         raise ValueError(f"repeats must be <= {setup.reference.n_ticks} (the reference's ticks), got {repeats}")
-    setup = dataclasses.replace(setup, gains=experiments.gain_sets(setup.dtype)["sigma_500"])
     study = batch.Study.of(setup, montecarlo.sample_scenarios(seed, n, dtype=setup.dtype), (("sampled", True),) * n)
     mesh = devices.batch_mesh()
     scenarios, loops = batch.placed_batch(study, mesh)

@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from coopjax import batch
+from coopjax import controllers
 from coopjax import experiments
 from coopjax import load_model
 from coopjax import montecarlo
@@ -188,19 +189,21 @@ def _has(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
-def case_study(case: str | None = None, person: int | None = None, seed: int = 0, gains: str = "sigma_500",
-               adaptive=(False, True), duration: float = 10.0, dtype=None, variant=None,
-               backend: str = "jax") -> batch.Study:
+def case_study(case: str | None = None, person: int | None = None, seed: int = 0,
+               controller: controllers.Controller | str = "sigma_500", adaptive=(False, True), duration: float = 10.0,
+               dtype=None, backend: str = "jax") -> batch.Study:
     """The scenarios to render: one of the paper's behaviours (`case`), or person `person`
     of the Monte Carlo's sample with `seed`, once per entry of `adaptive` (without / with
-    the adaptive laws), on the paper's setup over `duration` seconds, with the controller
-    `variant` (`experiments.Variant`; default the paper's), the physics stepped by `backend`."""
+    the adaptive laws), on the paper's setup over `duration` seconds, with `controller`
+    (`controllers.Controller`, or a gain set's name or file for `controllers.resolve`;
+    default the paper's with σ = 500), the physics stepped by `backend`."""
     if (case is None) == (person is None):
         raise ValueError("give either --case (one of the paper's behaviours) or --person (a Monte Carlo index)")
     if not adaptive:
         raise ValueError("adaptive must name at least one case (with and/or without the adaptive laws)")
-    setup = experiments.paper_setup(duration, dtype, experiments.named_gains(gains, dtype), variant=variant,
-                                    backend=backend)
+    if not isinstance(controller, controllers.Controller):
+        controller = controllers.resolve(controller, dtype=batch.float_dtype(dtype))
+    setup = experiments.paper_setup(duration, dtype, controller, backend=backend)
     if case is not None:
         if case not in experiments.BEHAVIOURS:
             raise ValueError(f"--case must be one of {list(experiments.BEHAVIOURS)}, got {case!r}")

@@ -22,6 +22,7 @@ import numpy as np
 
 from coopjax import baseline
 from coopjax import batch
+from coopjax import controllers
 from coopjax import deploy
 from coopjax import devices
 from coopjax import experiments
@@ -120,11 +121,10 @@ def setup_for(manifest: dict, duration: float) -> batch.Setup:
     """The paper's setup (float64) for the controller an export was made with: its allocation,
     law and effort scale, so that the MuJoCo C plant has the limits the tick assumes."""
     s = manifest["settings"]
-    variant = experiments.Variant.of(allocation=s["allocation"],
-                                     law=s["law"],
-                                     effort_scale=s.get("effort_scale", 1.0), min_cos_pitch=s["min_cos_pitch"],
-                                     min_singular_value=s["min_singular_value"])
-    setup = experiments.paper_setup(duration, np.float64, variant=variant)
+    controller = controllers.resolve("table_i", allocation=s["allocation"], law=s["law"],
+                                     effort_scale=s.get("effort_scale", 1.0), dtype=np.float64,
+                                     min_cos_pitch=s["min_cos_pitch"], min_singular_value=s["min_singular_value"])
+    setup = experiments.paper_setup(duration, np.float64, controller)
     if abs(setup.config.controller.dt - float(manifest["period_s"])) > 1e-12:
         raise ValueError(f"the export's period is {manifest['period_s']} s; the loop runs at "
                          f"{setup.config.controller.dt} s")

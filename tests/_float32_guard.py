@@ -17,14 +17,14 @@ import sys
 def run(dtype: str, n: int, duration: float, pairs=None) -> dict:
     import numpy as np
 
-    from coopjax import allocations, batch, devices, experiments, laws, montecarlo
+    from coopjax import allocations, batch, controllers, devices, experiments, laws, montecarlo
 
     dtype = devices.configure(dtype, cache=True)
     pairs = pairs or [(a, law) for a in allocations.names() for law in laws.names()]
     out = {}
     for allocation, law in pairs:
-        variant = experiments.Variant.of(allocation=allocation, law=law)
-        setup = experiments.paper_setup(duration, dtype, experiments.named_gains("sigma_500", dtype), variant=variant)
+        chosen = controllers.resolve("sigma_500", allocation=allocation, law=law, dtype=dtype)
+        setup = experiments.paper_setup(duration, dtype, chosen)
         study = montecarlo.montecarlo_study(n, seed=77, setup=setup)
         traj = batch.run_study(study, progress=False)
         ticks = np.where(np.asarray(traj.diverged), np.asarray(traj.diverged_tick), -1)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from coopjax import cli, montecarlo, scene, tuning
-from coopjax import experiments
+from coopjax import controllers
 from coopjax import gains
 
 
@@ -80,7 +80,7 @@ def test_experiments_main_job_writes_table_figure_and_numbers(tmp_path, capsys):
     robust = json.loads((out_dir / "robust" / "results.json").read_text())
     assert (robust["allocation"], robust["law"]) == ("torque_weighted", "yielding")
     assert not any(c["diverged"] for c in robust["cases"]) and "allocation torque_weighted, law yielding" in printed
-    assert manifest["settings"]["gains"]["robust"] == gains.gains_to_dict(experiments.named_gains("robust", np.float64))
+    assert manifest["settings"]["gains"]["robust"] == gains.gains_to_dict(controllers.named_gains("robust", np.float64))
 
 
 def test_a_short_experiments_run_resumes_and_prints_its_missing_statistics(tmp_path, capsys):
@@ -131,7 +131,7 @@ def test_montecarlo_writes_statistics_and_distribution_plot(tmp_path, capsys):
     assert set(summary["cases"]) == {"without", "with"} and summary["seed"] == 4
     assert summary["gains"] == "sigma_500"  # the default
     assert summary["gain_values"] == gains.gains_to_dict(
-        experiments.named_gains("sigma_500", np.float64))  # the folder carries them
+        controllers.named_gains("sigma_500", np.float64))  # the folder carries them
     assert summary["scenarios"] == 6 and summary["nonfinite_scenarios"] == 0  # a divergence is flagged, never NaN
     assert summary["backend"] == "jax"  # the settings of a JAX run carry no backend: earlier folders resume
     assert "backend" not in json.loads((out_dir / "manifest.json").read_text())["settings"]
@@ -155,7 +155,7 @@ def test_montecarlo_records_the_controller_it_ran(tmp_path, capsys):
     job's torque-aware run (its compiled program); montecarlo.json records the controller."""
 
     gains_file = tmp_path / "tuned.json"
-    gains.save_gains(experiments.named_gains("sigma_500", np.float64), gains_file,
+    gains.save_gains(controllers.named_gains("sigma_500", np.float64), gains_file,
                      controller={"allocation": "torque_weighted", "law": "freeze"})
     out_dir = tmp_path / "mc"
     assert cli.main(["montecarlo", "--n", "3", "--seed", "4", "--duration", str(MC_DURATION), "--gains",
@@ -307,7 +307,7 @@ def test_experiments_runs_a_gains_file(tmp_path, capsys):
     """`coopjax experiments --gains FILE` (the tuner's gains.json): the six cases with those
     gains, in a folder named after the file (1 s, through the main job's compiled program)."""
     path = tmp_path / "tuned.json"
-    gains.save_gains(experiments.gain_sets()["sigma_500"], path)
+    gains.save_gains(controllers.gain_sets()["sigma_500"], path)
     argv = ["experiments", "--duration", "1", "--gains", str(path), "--out", str(tmp_path / "exp"), "--quiet"]
     assert cli.main(argv) == 0
     assert "gains tuned (σ = 500)" in capsys.readouterr().out
@@ -322,7 +322,7 @@ def test_experiments_runs_a_scheduled_gains_file(tmp_path, capsys):
     its cases without adaptation do not, and the results record the schedule."""
     import dataclasses
 
-    flat = gains.with_schedule(experiments.gain_sets()["sigma_500"], 3)
+    flat = gains.with_schedule(controllers.gain_sets()["sigma_500"], 3)
     gains.save_gains(flat, tmp_path / "flat.json")
     gains.save_gains(dataclasses.replace(flat, schedule=flat.schedule - 2.0), tmp_path / "slow.json")
     argv = ["experiments", "--duration", "1", "--gains", str(tmp_path / "flat.json"), "--gains", str(tmp_path / "slow.json"),

@@ -24,8 +24,8 @@ import pytest
 
 from coopjax import cli
 import coopjax.controller
+from coopjax import controllers
 from coopjax import deploy
-from coopjax import experiments
 from coopjax import export
 from coopjax import gains
 
@@ -46,7 +46,7 @@ def limit(mj_scene):
 @pytest.fixture(scope="module")
 def paper_export(tmp_path_factory, limit):
     """The paper's controller with σ = 500, exported once."""
-    return export.export_tick(tmp_path_factory.mktemp("export") / "paper", experiments.gain_sets()["sigma_500"],
+    return export.export_tick(tmp_path_factory.mktemp("export") / "paper", controllers.gain_sets()["sigma_500"],
                               torque_limit=limit)
 
 
@@ -88,7 +88,7 @@ def test_exported_tick_equals_the_library_tick(tmp_path, limit, allocation, law,
     """Every allocation and law family, with and without adaptation, and a gain schedule, on
     random inputs over a few ticks of its own state."""
     config = coopjax.controller.ControllerConfig(allocation=allocation, law=law)
-    gain_set, model = experiments.gain_sets()["sigma_500"], coopjax.controller.paper_model()
+    gain_set, model = controllers.gain_sets()["sigma_500"], coopjax.controller.paper_model()
     if scheduled:
         offsets = np.random.default_rng(9).normal(scale=0.5, size=(gains.SCHEDULE_ROWS, 4))
         gain_set = dataclasses.replace(gain_set, schedule=jnp.asarray(offsets))
@@ -246,7 +246,7 @@ def test_a_forged_export_whose_hashes_match_is_refused_by_its_values(tmp_path, p
 
 def test_a_forged_freeze_export_refuses_its_law_number_outside_its_interval(tmp_path, limit):
     config = coopjax.controller.ControllerConfig(allocation="torque_weighted", law="freeze")
-    folder = export.export_tick(tmp_path / "f", experiments.gain_sets()["sigma_500"], config, torque_limit=limit)
+    folder = export.export_tick(tmp_path / "f", controllers.gain_sets()["sigma_500"], config, torque_limit=limit)
     assert json.loads((folder / "manifest.json").read_text())["numbers"]["r_on"]["high"] == 1.0
     deploy.load(folder)
     _forge(folder, edit_gains=lambda g: g.update(r_on=5.0))
@@ -417,7 +417,7 @@ def test_a_kill_mid_export_leaves_the_earlier_export_whole(tmp_path, paper_expor
     assert list(tmp_path.glob(".ours.tmp-*")), "the kill came after the export finished"
     assert {p.name: p.read_bytes() for p in ours.iterdir()} == before
     deploy.load(ours)
-    export.export_tick(ours, experiments.gain_sets()["table_i"], force=True)
+    export.export_tick(ours, controllers.gain_sets()["table_i"], force=True)
     assert not list(tmp_path.glob(".ours.tmp-*"))
     deploy.load(ours)
 
@@ -483,9 +483,9 @@ def test_two_exports_into_one_folder_at_once_are_refused_one_of_them(tmp_path, c
         assert cli.main(["export", "--gains", "sigma_500", "--out", str(out)]) == 2
         assert "another coopjax command is writing this folder now" in capsys.readouterr().err
         with pytest.raises(ValueError, match="another coopjax command is writing"):
-            export.export_tick(out, experiments.gain_sets()["sigma_500"])
+            export.export_tick(out, controllers.gain_sets()["sigma_500"])
     assert not out.exists() and not list(tmp_path.iterdir())  # nothing written, the lock file gone
-    first = export.export_tick(out, experiments.gain_sets()["sigma_500"])
+    first = export.export_tick(out, controllers.gain_sets()["sigma_500"])
     before = {p.name: p.read_bytes() for p in first.iterdir()}
 
     real = export.claim_export_folder
@@ -496,7 +496,7 @@ def test_two_exports_into_one_folder_at_once_are_refused_one_of_them(tmp_path, c
 
     with unittest.mock.patch.object(export, "claim_export_folder", claim_then_lose_the_race):
         with pytest.raises(ValueError, match=r"another export was written there while this one ran"):
-            export.export_tick(out, experiments.gain_sets()["table_i"])
+            export.export_tick(out, controllers.gain_sets()["table_i"])
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 

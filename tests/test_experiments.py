@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from coopjax import batch
+from coopjax import controllers
 from coopjax import experiments
 from coopjax import gains
 from coopjax import human
@@ -42,7 +43,7 @@ def program(study):  # noqa: D103 (one compiled chunk program for the whole modu
 def results(study, program):
     """{gain set: (trajectory, summary)} for Table I and Table I with σ = 500."""
     out, sizes = {}, []
-    for name, gain_set in experiments.gain_sets().items():
+    for name, gain_set in controllers.gain_sets().items():
         s = dataclasses.replace(study, gains=gain_set)
         traj = batch.run_study(s, progress=False, program=program)
         out[name] = (traj, experiments.summarize(s, traj))
@@ -263,8 +264,8 @@ def test_a_one_tick_measurement_delay_keeps_the_loop_stable():
     """`delay_ticks`: the torque of tick k acts during tick k + 1 (a static setting: its own
     compiled program, hence slow).  The no-interaction case still tracks, and differs from
     the undelayed run."""
-    st = experiments.paper_study(duration=6.0, behaviours=("no interaction",), config=rollout.LoopConfig(delay_ticks=1))
-    st = dataclasses.replace(st, gains=experiments.gain_sets()["sigma_500"])
+    st = experiments.paper_study(duration=6.0, behaviours=("no interaction",), loop=rollout.LoopConfig(delay_ticks=1))
+    st = dataclasses.replace(st, gains=controllers.gain_sets()["sigma_500"])
     traj = batch.run_study(st, progress=False)
     ref = dataclasses.replace(st, config=rollout.LoopConfig())
     undelayed = batch.run_study(ref, progress=False)
@@ -284,11 +285,11 @@ os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_p
 import coopjax, dataclasses, jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", sys.argv[2])
-from coopjax import batch, devices, experiments
+from coopjax import batch, controllers, devices, experiments
 assert jax.device_count() == 2, jax.devices()
 rows = {rows}
 st = experiments.paper_study()
-st = dataclasses.replace(st, gains=experiments.gain_sets()["sigma_500"], labels=tuple(st.labels[i] for i in rows),
+st = dataclasses.replace(st, gains=controllers.gain_sets()["sigma_500"], labels=tuple(st.labels[i] for i in rows),
                          scenarios=jax.tree_util.tree_map(lambda a: a[np.asarray(rows)], st.scenarios))
 program = batch.chunk_program(st)
 assert program.mesh.devices.size == 2 and devices.padded_size(len(rows), program.mesh) == 4
@@ -337,7 +338,7 @@ def test_mujoco_c_and_numpy_loop_reproduces_the_mjx_closed_loop(study, results):
 
     traj = results["sigma_500"][0]
     loop = baseline.CLoop(study.config)
-    gain_set = experiments.gain_sets()["sigma_500"]
+    gain_set = controllers.gain_sets()["sigma_500"]
     for i, label in enumerate(study.labels):
         sc = jax.tree_util.tree_map(lambda a: a[i], study.scenarios)
         out = loop.rollout(gain_set, sc, study.reference)
@@ -357,7 +358,7 @@ def test_a_shorter_run_goes_through_the_same_program_and_is_the_start_of_the_lon
     look-ahead, clipped to the last tick, reads."""
     from coopjax import baseline
 
-    gain_set = experiments.gain_sets()["sigma_500"]
+    gain_set = controllers.gain_sets()["sigma_500"]
     short = dataclasses.replace(experiments.paper_study(duration=1.0), gains=gain_set)
     n = short.reference.n_ticks
     compiled = program.compiled_count()
@@ -389,7 +390,7 @@ def test_exported_tick_drives_mujoco_c_like_the_mjx_loop_and_equals_the_library_
     from coopjax import export
     from coopjax import sil
 
-    gain_set = experiments.gain_sets()["sigma_500"]
+    gain_set = controllers.gain_sets()["sigma_500"]
     folder = export.export_tick(tmp_path / "export", gain_set, torque_limit=study.plant.torque_limit)
     report, timed = sil.run(folder, "disturb", record_every=10)
     traj = results["sigma_500"][0]

@@ -85,22 +85,28 @@ def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
     """save_gains(..., controller=) writes the allocation and law beside the numbers; the
     gains read back unchanged, the record reads back as written, a malformed record or an
     unknown name is refused naming the file and the field, and flags override the record
-    (`experiments.controller_for`)."""
-    from coopjax import experiments
+    (`controllers.resolve`, and `controllers.choice_for` before any array is built)."""
+    from coopjax import controllers
 
     path = tmp_path / "tuned.json"
     gains.save_gains(gains.table_i(2), path, controller={"allocation": "torque_weighted", "law": "freeze"})
     assert gains.gains_to_dict(gains.load_gains(path, n_arms=2)) == gains.gains_to_dict(gains.table_i(2))
     assert gains.load_controller(path) == {"allocation": "torque_weighted", "law": "freeze"}
-    ran = experiments.controller_for(str(path))
-    assert (ran.allocation, ran.law) == ("torque_weighted", "freeze")
-    ran = experiments.controller_for(str(path), law="sigma", allocation=None)
-    assert (ran.allocation, ran.law, ran.overrides) == ("torque_weighted", "sigma", {})
-    ran = experiments.controller_for(str(path), numbers={"r_on": 0.8})  # the recorded law's number, set by its flag
-    assert (ran.allocation, ran.law, ran.overrides) == ("torque_weighted", "freeze", {"r_on": 0.8})
+    ran = controllers.resolve(str(path))
+    assert (ran.allocation, ran.law, ran.source) == ("torque_weighted", "freeze", str(path))
+    assert ran.numbers == {"r_on": pytest.approx(0.9)}  # the law's default, in the gains
+    ran = controllers.resolve(str(path), law="sigma", allocation=None)
+    assert (ran.allocation, ran.law, ran.numbers) == ("torque_weighted", "sigma", {})
+    ran = controllers.resolve(str(path), numbers={"r_on": 0.8})  # the recorded law's number, set by its flag
+    assert (ran.allocation, ran.law, ran.numbers) == ("torque_weighted", "freeze", {"r_on": pytest.approx(0.8)})
+    choice = controllers.choice_for(str(path), numbers={"r_on": 0.8}, law=None)
+    assert choice == controllers.Choice("torque_weighted", "freeze", 1.0, {"r_on": 0.8})
     with pytest.raises(ValueError, match=r"--r-on: the sigma law reads no number of its own"):
-        experiments.controller_for(str(path), law="sigma", numbers={"r_on": 0.8})
-    assert experiments.controller_for("table_i") == experiments.Variant()  # the paper's sets record no controller
+        controllers.resolve(str(path), law="sigma", numbers={"r_on": 0.8})
+    with pytest.raises(ValueError, match=r"--r-on: the sigma law reads no number of its own"):
+        controllers.choice_for(str(path), law="sigma", numbers={"r_on": 0.8})
+    assert controllers.choice_for("table_i") == controllers.Choice()  # the paper's sets record no controller
+    assert controllers.resolve("table_i").to_json() == {"allocation": "pinv", "law": "sigma", "effort_scale": 1.0}
     plain = tmp_path / "plain.json"
     gains.save_gains(gains.table_i(2), plain)
     assert gains.load_controller(plain) == {} and "controller" not in json.loads(plain.read_text())
@@ -115,20 +121,20 @@ def test_a_gains_file_records_the_controller_it_is_for(tmp_path):
             gains.load_gains(path)
     path.write_text(json.dumps(values | {"controller": {"law": "clamp"}}))
     with pytest.raises(ValueError, match=r"controller: law \(--law\) must be one of"):
-        experiments.controller_for(str(path))
+        controllers.resolve(str(path))
 
 
 def test_the_shipped_robust_controller_is_one_file():
     """`--gains robust`: the torque-weighted allocation with the yielding law and its
     numbers, valid gains for two arms; every name --gains takes is listed in its errors."""
-    from coopjax import experiments
+    from coopjax import controllers
 
-    robust = experiments.named_gains("robust")
+    robust = controllers.named_gains("robust")
     assert gains.validate(robust, n_arms=2) is not None and 0 <= float(robust.law["r_on"]) < 1
-    ran = experiments.controller_for("robust")
+    ran = controllers.resolve("robust")
     assert (ran.allocation, ran.law, ran.effort_scale) == ("torque_weighted", "yielding", 1.0)
     assert 0 < float(robust.law["yield_floor"]) < 1 and float(robust.law["yield_time"]) > 0
-    assert experiments.gain_names() == ["sigma_500", "table_i", "robust"]
-    assert list(experiments.PAPER_GAIN_SETS) == sorted(experiments.gain_sets())
+    assert controllers.gain_names() == ["sigma_500", "table_i", "robust"]
+    assert list(controllers.PAPER_GAIN_SETS) == sorted(controllers.gain_sets())
     with pytest.raises(ValueError, match=r"--gains must be one of \['sigma_500', 'table_i', 'robust'\]"):
-        experiments.named_gains("robustt")
+        controllers.named_gains("robustt")

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from coopjax import cli, experiments, gains, references
+from coopjax import cli, controllers, experiments, gains, references
 from coopjax import rollout
 
 
@@ -98,7 +98,7 @@ def test_every_shipped_gain_set_keeps_the_run_that_made_it():
     from coopjax import tuning
 
     shipped = sorted((Path(gains.__file__).parent / "gainsets").glob("*.json"))
-    assert [p.stem for p in shipped] == sorted(experiments.SHIPPED_GAINS)
+    assert [p.stem for p in shipped] == sorted(controllers.SHIPPED_GAINS)
     for path in shipped:
         run = path.with_suffix("")
         config = tuning.TuneConfig.from_json(json.loads((run / "config.json").read_text()))

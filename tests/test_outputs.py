@@ -277,9 +277,9 @@ def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path)
     while it writes the second: the resume runs only that one and leaves the first as it
     was.  1 s runs: the bookkeeping does not depend on the length, and they go through the
     20 s study's compiled program (`batch.program_reference`)."""
-    from coopjax import experiments
+    from coopjax import controllers, experiments
 
-    sets = experiments.gain_sets()
+    sets = {name: controllers.resolve(name) for name in experiments.MAIN_GAIN_SETS}
 
     calls = []
     write = experiments.write_outputs
@@ -291,12 +291,12 @@ def test_a_killed_main_job_resumes_from_its_first_gain_set_not_written(tmp_path)
         return write(*args)
 
     with unittest.mock.patch.object(experiments, "write_outputs", write_then_die), pytest.raises(KeyboardInterrupt):
-        experiments.main_job(tmp_path / "exp", duration=SHORT_RUN_S, progress=False, gains=sets)
+        experiments.main_job(tmp_path / "exp", duration=SHORT_RUN_S, progress=False, runs=sets)
     manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
     assert manifest["done"] == ["table_i"] and not manifest["complete"]
     first = (tmp_path / "exp" / "table_i" / "table_ii.md").read_text()
     with unittest.mock.patch.object(experiments.batch, "run_study", wraps=experiments.batch.run_study) as runs:
-        job = experiments.main_job(tmp_path / "exp", duration=SHORT_RUN_S, progress=False, resume=True, gains=sets)
+        job = experiments.main_job(tmp_path / "exp", duration=SHORT_RUN_S, progress=False, resume=True, runs=sets)
     assert runs.call_count == 1  # sigma_500, not table_i again
     manifest = json.loads((tmp_path / "exp" / "manifest.json").read_text())
     runs_all = ["table_i", "sigma_500"]

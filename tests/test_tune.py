@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from coopjax import controllers
 from coopjax import experiments
 from coopjax import gains
 from coopjax import montecarlo
@@ -33,7 +34,7 @@ def setup():
 
 @pytest.fixture(scope="module")
 def space():
-    return tuning.GainSpace(experiments.gain_sets()["sigma_500"], 0.01, tie=True)
+    return tuning.GainSpace(controllers.gain_sets()["sigma_500"], 0.01, tie=True)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +62,7 @@ def _bump(theta, field, i, eps):
 
 
 def test_gain_space_starts_at_the_initial_gains_and_keeps_every_euler_factor_bounded(space):
-    base = experiments.gain_sets()["sigma_500"]
+    base = controllers.gain_sets()["sigma_500"]
     g0 = space.gains(space.initial())
     for f in gains.FIELDS:
         np.testing.assert_allclose(getattr(g0, f), getattr(base, f), rtol=1e-12)
@@ -371,7 +372,7 @@ def test_stability_margin_of_a_stable_and_an_unstable_gain_set(setup):
     """σ = 500 (Euler factors Γσ dt = 0.75) is locally stable at the grasp equilibrium;
     Γ_d σ dt = 3 makes the Euler step of the d̂ leakage unstable (factor 1 - 3 = -2)."""
     person = montecarlo.sample_scenarios(5, 1)
-    stable = experiments.gain_sets()["sigma_500"]
+    stable = controllers.gain_sets()["sigma_500"]
     unstable = dataclasses.replace(stable, gamma_d=jnp.full(7, 0.6))
     (rho_stable,), (rho_unstable,) = (tuning.margins(setup, g, person) for g in (stable, unstable))
     print(f"\nstability margin: sigma_500 {rho_stable:.5f}, Γ_d σ dt = 3: {rho_unstable:.5f}")
@@ -616,7 +617,7 @@ def test_the_margin_penalty_adds_its_value_and_gradient(setup, space, people):
     term = tuning.margin_penalty_program(setup, space, objective, settle_ticks=20)
     value, grad = term(space.initial(), people)
     assert float(value) == 0.0
-    rough = tuning.GainSpace(dataclasses.replace(experiments.gain_sets()["sigma_500"], gamma_d=jnp.full(7, 0.19)),
+    rough = tuning.GainSpace(dataclasses.replace(controllers.gain_sets()["sigma_500"], gamma_d=jnp.full(7, 0.19)),
                              0.01, tie=True)
     theta = rough.initial() | {"gamma_d": jnp.asarray([30.0])}  # Γ_d σ dt -> the bound 1 (Euler factor -> 0)
     value, grad = tuning.margin_penalty_program(setup, rough, objective, settle_ticks=20)(theta, people)

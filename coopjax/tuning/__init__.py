@@ -24,7 +24,7 @@ from coopjax.tuning import searchers
 from coopjax.tuning.searchers import SEARCHERS, EvolutionSearch, GradientSearch, Searcher, searcher
 from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
 from coopjax.tuning.config import (FLAT, METHODS, PARTS, Search, TuneConfig, Validation, default_optimizer, flat_defaults,
-                                   initial_gains, training_seed)
+                                   initial_controller, initial_gains, training_seed)
 from coopjax.tuning.engine import (CPU_GRAD_GROUP, CPU_JVP_GROUP, MODES, Engine, Result, check_person_clip,
                                    combine_person_gradients, person_shares)
 from coopjax.tuning.estimators import ESTIMATORS, Estimate, estimate
@@ -38,6 +38,6 @@ __all__ = ["ADAPTIVE_FIELDS", "CHECKPOINT", "CPU_GRAD_GROUP", "CPU_JVP_GROUP", "
            "GainSpace", "Result", "RunState", "SpaceSpec", "TuneConfig", "check_person_clip", "chunk_forward",
            "chunk_jvp", "chunk_vjp", "combine_person_gradients", "default_optimizer", "es", "estimate",
            "estimators", "EvolutionSearch", "GradientSearch", "SEARCHERS", "Searcher", "searcher", "searchers",
-           "gain_space", "gains_of", "initial_gains", "initial_loops", "load_checkpoint",
+           "gain_space", "gains_of", "initial_controller", "initial_gains", "initial_loops", "load_checkpoint",
            "margin_penalty_program", "margin_program", "margins", "person_shares", "save_checkpoint", "summary_text",
            "training_seed", "tune", "validate", "write_outputs"]

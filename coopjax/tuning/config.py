@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import typing
@@ -10,6 +11,7 @@ import numpy as np
 import optax
 
 from coopjax import backends
+from coopjax import controllers
 from coopjax import experiments
 from coopjax import gains
 from coopjax import laws
@@ -114,8 +116,9 @@ class TuneConfig:
     "float32"; group: scenarios per program (None: the engine's default); backend: what
     steps the physics (`coopjax.backends`; "warp" gives no derivatives, so only CMA-ES runs
     on it).
-    variant: the controller (`experiments.Variant`; its numbers are the law's to start
-    from).  objective: the loss (`Objective`).  search: how θ moves (`Search`).
+    variant: the controller's choice (`controllers.Choice`: allocation, law, effort scale and
+    the law's numbers to start from; config.json's "variant" record), resolved once with
+    `init` (`initial_controller`).  objective: the loss (`Objective`).  search: how θ moves (`Search`).
     validation: `Validation`.
 
     Built from the flags (or an earlier version's flat config.json) by `from_flat`, whose
@@ -136,13 +139,13 @@ class TuneConfig:
     dtype: str = "float64"
     group: int | None = None
     backend: str = "jax"
-    variant: experiments.Variant = experiments.Variant()
+    variant: controllers.Choice = controllers.Choice()
     objective: Objective = Objective()
     search: Search = Search()
     validation: Validation = Validation()
 
     def __post_init__(self):
-        for name, kind in zip(PARTS, (experiments.Variant, Objective, Search, Validation)):
+        for name, kind in zip(PARTS, (controllers.Choice, Objective, Search, Validation)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"TuneConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         checks = [("batch (--batch)", self.batch, 1), ("steps (--steps)", self.steps, 1),
@@ -191,7 +194,7 @@ class TuneConfig:
         saved = cls.migrate_json(saved)
         top = {k: (tuple(v) if k == "fixed" else v) for k, v in saved.items()
                if k not in PARTS and k != "n_params"}  # config.json adds the count of tuned numbers
-        return cls(**top, variant=experiments.Variant.from_json(saved.get("variant", {})),
+        return cls(**top, variant=controllers.Choice.from_json(saved.get("variant", {})),
                    objective=Objective(**saved.get("objective", {})), search=Search(**saved.get("search", {})),
                    validation=Validation(**saved.get("validation", {})))
 
@@ -199,14 +202,14 @@ class TuneConfig:
     def from_flat(cls, **flat) -> TuneConfig:
         """The settings named as the flags name them (`FLAT`: lr, val_every, objective for the
         aggregate, margin_weight, ...; allocation, law, effort_scale and numbers for the
-        variant, or variant= a `Variant`; weights= the four objective weights)."""
+        variant, or variant= a `controllers.Choice`; weights= the four objective weights)."""
         top, parts = _split_flat(flat)
         unknown = sorted(set(top) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
             raise ValueError(f"unknown tuning setting(s) {unknown}; the settings are "
                              f"{sorted(set(flat_defaults()) - set(PARTS))}, weights and the laws' numbers")
         if "variant" not in top:
-            top["variant"] = experiments.Variant.from_json(parts["variant"])
+            top["variant"] = controllers.Choice.from_json(parts["variant"])
         elif parts["variant"]:
             raise ValueError(f"from_flat: give variant= or its fields {sorted(parts['variant'])}, not both")
         return cls(**top, objective=Objective(**parts["objective"]), search=Search(**parts["search"]),
@@ -251,7 +254,7 @@ PARTS = ("variant", "objective", "search", "validation")
 def flat_defaults() -> dict:
     """Every setting's default by its flat name (`FLAT`; the flags' defaults), read from the
     fields' declarations."""
-    kinds = dict(zip(PARTS, (experiments.Variant, Objective, Search, Validation)))
+    kinds = dict(zip(PARTS, (controllers.Choice, Objective, Search, Validation)))
     fields = {part: {f.name: f.default for f in dataclasses.fields(kind)} for part, kind in kinds.items()}
     top = {f.name: f.default for f in dataclasses.fields(TuneConfig) if f.name not in PARTS}
     return top | {flat: fields[part].get(field) for flat, (part, field) in FLAT.items()}
@@ -364,7 +367,7 @@ def _split_flat(flat: dict) -> tuple[dict, dict]:
     return top, parts
 
 
-#: The laws' numbers that runs written before `Variant.numbers` kept as flat settings.
+#: The laws' numbers that runs written before the "variant" record's numbers kept as flat settings.
 OLD_NUMBER_KEYS = ("r_on", "d_max", "k_max", "proj_tol")
 
 
@@ -397,11 +400,26 @@ def _ticks(seconds: float, dt: float) -> int:
 
 
 def initial_gains(init: str, dtype) -> gains.Gains:
-    """--init: a gain set by name (`experiments.gain_names`) or a gains JSON file (two arms)."""
+    """--init: a gain set by name (`controllers.gain_names`) or a gains JSON file (two arms)."""
+    with _init_errors(init):
+        return controllers.named_gains(init, dtype)
+
+
+def initial_controller(config: TuneConfig, dtype) -> controllers.Controller:
+    """The run's controller: its choice (`TuneConfig.variant`) resolved once with its
+    initial gains (`TuneConfig.init`), in precision `dtype` (`controllers.resolve`: the
+    law's numbers in the gains)."""
+    with _init_errors(config.init):
+        return config.variant.resolve(config.init, dtype)
+
+
+@contextlib.contextmanager
+def _init_errors(init: str):
+    """A gain set's name refused as --gains refuses it, refused as --init."""
     try:
-        return experiments.named_gains(init, dtype)
+        yield
     except ValueError as err:
         if "--gains must be one of" in str(err):
-            raise ValueError(f"--init must be one of {experiments.gain_names()} or a gains .json file, "
+            raise ValueError(f"--init must be one of {controllers.gain_names()} or a gains .json file, "
                              f"got {init!r}") from None
         raise

@@ -15,6 +15,7 @@ import numpy as np
 import optax
 
 from coopjax import batch
+from coopjax import controllers
 from coopjax import experiments
 import coopjax.gains
 from coopjax import montecarlo
@@ -25,7 +26,7 @@ from coopjax._xla import compile_seconds
 from coopjax.tuning import searchers
 from coopjax.tuning.checkpoint import CHECKPOINT, RunState, load_checkpoint, save_checkpoint
 from coopjax.tuning.config import (TuneConfig, _ticks, beyond_seed,
-                                   initial_gains, training_seed)
+                                   initial_controller, training_seed)
 from coopjax.tuning.engine import Engine
 from coopjax.tuning.programs import margin_penalty_program, margins
 from coopjax.tuning.space import GainSpace
@@ -86,12 +87,12 @@ def tune(config: TuneConfig, out_dir, resume: bool = False, optimizer: optax.Gra
     out = Path(out_dir)
     ranges = montecarlo.SamplerRanges() if ranges is None else ranges
     dtype = batch.float_dtype(config.dtype)
-    variant = config.variant
-    setup = setup or experiments.paper_setup(experiments.DURATION, dtype, variant=variant,
-                                             config=rollout.LoopConfig(delay_ticks=config.delay_ticks),
+    controller = initial_controller(config, dtype)  # the run's controller, resolved once
+    setup = setup or experiments.paper_setup(experiments.DURATION, dtype, controller,
+                                             loop=rollout.LoopConfig(delay_ticks=config.delay_ticks),
                                              backend=config.backend)
     dt = setup.config.controller.dt
-    space = gain_space(config, dt, dtype)
+    space = gain_space(config, dt, dtype, controller)
     objective = config.objective
     engine = Engine(setup, space, objective, _ticks(config.chunk, dt), config.search.mode, config.group,
                     person_clip=config.search.person_clip)
@@ -182,13 +183,15 @@ def population(config: TuneConfig, seed: int, n: int, ranges: montecarlo.Sampler
     return parts[0] if len(parts) == 1 else batch.concatenate(parts)
 
 
-def gain_space(config: TuneConfig, dt: float, dtype) -> GainSpace:
-    """The tuned variable of a run: its initial gains (with the variant's numbers and, with
-    config.schedule, a schedule of zero offsets) and how θ maps to them."""
-    base = config.variant.apply(initial_gains(config.init, dtype))
+def gain_space(config: TuneConfig, dt: float, dtype, controller: controllers.Controller | None = None) -> GainSpace:
+    """The tuned variable of a run: the gains of its controller (`controller`, else
+    `initial_controller(config, dtype)`: its initial gains with the law's numbers) with,
+    with config.schedule, a schedule of zero offsets, and how θ maps to them."""
+    controller = controller or initial_controller(config, dtype)
+    base = controller.gains
     if config.schedule:
         base = coopjax.gains.with_schedule(base, config.schedule)
-    return GainSpace(base, dt, tie=config.tie, fixed=config.fixed, law=config.variant.law)
+    return GainSpace(base, dt, tie=config.tie, fixed=config.fixed, law=controller.law)
 
 
 def write_outputs(out: Path, state: RunState, config: TuneConfig, space: GainSpace,

@@ -65,7 +65,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
     import jax.numpy as jnp
     import numpy as np
 
-    from coopjax import bench, devices, experiments, montecarlo, plant, rollout, scene, tuning
+    from coopjax import bench, controllers, devices, experiments, montecarlo, plant, rollout, scene, tuning
     from coopjax.objective import Objective
 
     c = settings_of(name, f32)
@@ -83,7 +83,7 @@ def worker(name: str, batch: int, ticks: int, f32: bool, lock: str, repeat: int 
                                 config=dataclasses.replace(setup.config, checkpoint=checkpoint,
                                                            checkpoint_policy=c["policy"]))
     dt = setup.config.controller.dt
-    space = tuning.GainSpace(experiments.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
+    space = tuning.GainSpace(controllers.gain_sets(setup.dtype)["sigma_500"], dt, tie=True)
     chunk = min(chunk, ticks)
     engine = tuning.Engine(setup, space, Objective(), chunk_ticks=chunk, mode="reverse")
     people = jax.tree_util.tree_map(

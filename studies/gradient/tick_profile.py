@@ -137,14 +137,14 @@ def profile(batch: int, f32: bool, warm: int, ticks: int, chunk: int, repeat: in
     from mujoco import mjx
 
     import coopjax.plant
-    from coopjax import bench, controller, devices, experiments, montecarlo, rollout
+    from coopjax import bench, controller, controllers, devices, experiments, montecarlo, rollout
     from coopjax._quaternions import compact_quaternions
 
     dtype = devices.configure("float32" if f32 else "float64")
     setup = experiments.paper_setup(experiments.DURATION, dtype)
     plant, config, ref = setup.plant, setup.config, setup.reference
     people = montecarlo.sample_scenarios(0, batch, dtype=setup.dtype)
-    gains = experiments.gain_sets(setup.dtype)["sigma_500"]
+    gains = controllers.gain_sets(setup.dtype)["sigma_500"]
 
     # the closed loop `warm` ticks in: the states every part starts from
     def warm_up(sc):

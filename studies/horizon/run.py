@@ -41,11 +41,11 @@ def main(argv=None) -> int:
     jax.config.update("jax_compilation_cache_dir",
                       os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax")))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from coopjax import devices, experiments, montecarlo, tuning
+    from coopjax import controllers, devices, experiments, montecarlo, tuning
     from coopjax.objective import Objective
 
     setup = experiments.paper_setup()
-    space = tuning.GainSpace(experiments.gain_sets(setup.dtype)["sigma_500"], setup.config.controller.dt, tie=True)
+    space = tuning.GainSpace(controllers.gain_sets(setup.dtype)["sigma_500"], setup.config.controller.dt, tie=True)
     engine = tuning.Engine(setup, space, Objective(), mode="reverse", group=args.batch)
     theta = space.initial()
     rows = []

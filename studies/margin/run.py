@@ -32,10 +32,11 @@ def main(argv=None) -> int:
     jax.config.update("jax_compilation_cache_dir",
                       os.environ.get("COOPJAX_JAX_CACHE", str(Path.home() / ".cache" / "coopjax" / "jax")))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from coopjax import devices, experiments, montecarlo, tuning
+    from coopjax import controllers, devices, montecarlo, tuning
 
     t0 = time.perf_counter()
-    study = montecarlo.montecarlo_study(args.n, args.seed, gains=experiments.named_gains(args.gains), cases=("with",))
+    paper = controllers.Choice()  # the paper's controller, whatever a gains file records
+    study = montecarlo.montecarlo_study(args.n, args.seed, controller=paper.resolve(args.gains), cases=("with",))
     metrics = montecarlo.run_montecarlo(study, progress=False)
     diverged = np.asarray(metrics["diverged"])
     radius = tuning.margins(study, study.gains, study.scenarios, settle_ticks=50)

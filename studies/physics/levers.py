@@ -68,7 +68,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     import numpy as np
 
     import coopjax.batch
-    from coopjax import backends, bench, devices, experiments, plant, scene
+    from coopjax import backends, bench, controllers, devices, experiments, plant, scene
 
     dtype_name, timestep, ls, solver, program_kind = CONFIGS[name]
     os.environ["COOPJAX_MJX_QUATERNIONS"] = "mjx" if program_kind == "mjx_quaternions" else "compact"
@@ -77,7 +77,7 @@ def worker(name: str, batch: int, ticks: int, folder: str) -> dict:
     if ls is not None:
         model.opt.ls_iterations = ls
     model.opt.solver = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}[solver]
-    setup = experiments.paper_setup(experiments.DURATION, dtype, gains=experiments.gain_sets(dtype)["sigma_500"])
+    setup = experiments.paper_setup(experiments.DURATION, dtype, controllers.resolve("sigma_500", dtype=dtype))
     period = setup.config.controller.dt
     physics = plant.make_plant(model, timestep=timestep, backend="warp" if program_kind == "warp" else "jax")
     if program_kind == "warp_it4":  # the Warp model built once, with four iterations

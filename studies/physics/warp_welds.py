@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from coopjax import backends, batch, devices, experiments, montecarlo
+from coopjax import backends, batch, controllers, devices, experiments, montecarlo
 from coopjax.scene import load_scene
 
 
@@ -29,8 +29,7 @@ def welds(people: int = 3, seconds: float = 2.0) -> dict:
     out = {"machine": devices.machine_description(), "people": people, "seconds": seconds, "runs": {}}
     for name, backend, iterations in (("jax", "jax", 1), ("warp, 1 iteration", "warp", 1),
                                       ("warp, 4 iterations", "warp", 4)):
-        setup = experiments.paper_setup(seconds, dtype, experiments.named_gains("robust", dtype),
-                                        variant=experiments.controller_for("robust"), backend=backend)
+        setup = experiments.paper_setup(seconds, dtype, controllers.resolve("robust", dtype=dtype), backend=backend)
         if backend == "warp":
             model, _ = load_scene()
             model.opt.timestep = float(setup.plant.model.opt.timestep)

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from coopjax import batch, devices, experiments, montecarlo, outputs, rollout
-from coopjax.tuning.config import TuneConfig, _ticks
+from coopjax.tuning.config import TuneConfig, _ticks, initial_controller
 from coopjax.tuning.engine import Engine
 from coopjax.tuning.run import gain_space, validate
 
@@ -32,10 +32,11 @@ def heldout_engine(run: Path, gains_file: Path, seed: int = SEED, n: int = N):
     config = dataclasses.replace(TuneConfig.from_json(outputs.read_json(run / "config.json")),
                                  init=str(gains_file), schedule=0)  # 0: the file's own schedule
     dtype = batch.float_dtype(config.dtype)
-    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
-                                    config=rollout.LoopConfig(delay_ticks=config.delay_ticks), backend=config.backend)
+    controller = initial_controller(config, dtype)
+    setup = experiments.paper_setup(experiments.DURATION, dtype, controller,
+                                    loop=rollout.LoopConfig(delay_ticks=config.delay_ticks), backend=config.backend)
     dt = setup.config.controller.dt
-    space = gain_space(config, dt, dtype)
+    space = gain_space(config, dt, dtype, controller)
     engine = Engine(setup, space, config.objective, _ticks(config.chunk, dt), config.search.mode, config.group)
     people = montecarlo.sample_scenarios(seed, n, montecarlo.SamplerRanges(), dtype=dtype)
     return engine, space, people, _ticks(config.validation.horizon, dt)

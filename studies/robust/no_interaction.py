@@ -16,15 +16,14 @@ import sys
 
 import numpy as np
 
-from coopjax import batch, devices, experiments, metrics, montecarlo
+from coopjax import batch, controllers, devices, experiments, metrics, montecarlo
 
 WINDOW = 2.5  # s
 
 
 def main(gains: str = "robust", seed: int = 77, n: int = 64) -> str:
     devices.configure("float64")
-    variant = experiments.controller_for(gains)
-    setup = experiments.paper_setup(gains=experiments.named_gains(gains), variant=variant)
+    setup = experiments.paper_setup(controller=controllers.resolve(gains))
     study = montecarlo.montecarlo_study(n, seed, setup=setup)
     rows = np.flatnonzero(~np.asarray(study.scenarios.human.holds))
     study = batch.Study.of(setup, batch.take(study.scenarios, rows), [study.labels[i] for i in rows])

@@ -20,8 +20,8 @@ import sys
 import numpy as np
 
 import coopjax  # noqa: F401  (sets the XLA CPU flag before JAX starts)
-from coopjax import devices, experiments, montecarlo, rollout
-from coopjax.tuning.config import TuneConfig, training_seed
+from coopjax import controllers, devices, experiments, montecarlo, rollout
+from coopjax.tuning.config import TuneConfig, initial_controller, training_seed
 from coopjax.tuning.engine import Engine
 from coopjax.tuning.run import gain_space, population
 
@@ -29,11 +29,11 @@ from coopjax.tuning.run import gain_space, population
 def step0(chunk_ticks: int):
     """The run's settings, its gain space, a reverse-mode engine of `chunk_ticks` and step 0's people."""
     dtype = devices.configure("float64")
-    config = TuneConfig(init="table_i", variant=experiments.Variant.of(allocation="torque_weighted", law="freeze"),
+    config = TuneConfig(init="table_i", variant=controllers.Choice(allocation="torque_weighted", law="freeze"),
                         beyond_share=0.5, delay_ticks=1, schedule=5, tie=False, batch=8)
-    setup = experiments.paper_setup(experiments.DURATION, dtype, variant=config.variant,
-                                    config=rollout.LoopConfig(delay_ticks=1))
-    space = gain_space(config, setup.config.controller.dt, dtype)
+    controller = initial_controller(config, dtype)
+    setup = experiments.paper_setup(experiments.DURATION, dtype, controller, loop=rollout.LoopConfig(delay_ticks=1))
+    space = gain_space(config, setup.config.controller.dt, dtype, controller)
     engine = Engine(setup, space, config.objective, chunk_ticks, "reverse")
     people = population(config, training_seed(config.seed, 0), config.batch, montecarlo.SamplerRanges(), dtype)
     return config, space, engine, people

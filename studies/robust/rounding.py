@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coopjax import batch, devices, experiments, metrics, montecarlo
+from coopjax import batch, controllers, devices, experiments, metrics, montecarlo
 from heldout_loss import heldout_engine  # the tuner's program, as heldout_loss.py scores it (this folder is on sys.path)
 
 WINDOW = 2.5  # s
@@ -26,7 +26,7 @@ WINDOW = 2.5  # s
 def main(gains: str, run: str, person: int, seed: int = 77, n: int = 64) -> str:
     devices.configure("float64")
     steady = metrics.transient_end_for(experiments.DURATION)
-    setup = experiments.paper_setup(gains=experiments.named_gains(gains), variant=experiments.controller_for(gains))
+    setup = experiments.paper_setup(controller=controllers.resolve(gains))
     study = montecarlo.montecarlo_study(n, seed, setup=setup, cases=("with",))
     lines = [f"Person {person} of seed {seed} ({n} people, training ranges, 20 s, float64, the adaptive laws on), "
              f"{gains}", "", "| program | steady attitude RMS (mrad) | per 2.5 s window (mrad) |", "| --- | --- | --- |"]

@@ -23,6 +23,7 @@ import numpy as np
 
 import coopjax  # noqa: F401  (sets the XLA CPU flag before JAX starts)
 from coopjax import batch
+from coopjax import controllers
 from coopjax import experiments
 from coopjax import tuning
 
@@ -34,7 +35,7 @@ def paper_cases() -> dict[str, np.ndarray]:
     study = experiments.paper_study()
     program = batch.chunk_program(study)
     out = {}
-    for name, gains in experiments.gain_sets().items():
+    for name, gains in controllers.gain_sets().items():
         traj = batch.run_study(dataclasses.replace(study, gains=gains), progress=False, program=program)
         out[f"{name}_x"] = np.asarray(traj.x)[:, ::EVERY]
         out[f"{name}_tau"] = np.asarray(traj.tau)[:, ::EVERY]
@@ -57,8 +58,8 @@ def backend_study(backend: str = "jax") -> batch.Study:
     physics on `backend` (the reference: the JAX backend)."""
     from coopjax import montecarlo
 
-    variant = experiments.Variant.of(allocation=BACKEND_ALLOCATION)
-    setup = experiments.paper_setup(BACKEND_DURATION, variant=variant, gains=experiments.gain_sets()["sigma_500"], backend=backend)
+    chosen = controllers.resolve("sigma_500", allocation=BACKEND_ALLOCATION, dtype=batch.float_dtype(None))
+    setup = experiments.paper_setup(BACKEND_DURATION, controller=chosen, backend=backend)
     paper = experiments.paper_study(setup=setup)
     people = montecarlo.sample_scenarios(0, BACKEND_PEOPLE, dtype=setup.dtype)
     return batch.Study.of(setup, batch.concatenate([paper.scenarios, people]),
