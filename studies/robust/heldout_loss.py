@@ -30,7 +30,8 @@ def heldout_engine(run: Path, gains_file: Path, seed: int = SEED, n: int = N):
     `gains_file` (its gain space with the file as the initial set, so θ = 0 is the set itself)
     and the n people of `seed` in the training ranges, as `coopjax montecarlo` samples them."""
     config = dataclasses.replace(TuneConfig.from_json(outputs.read_json(run / "config.json")),
-                                 init=str(gains_file), schedule=0)  # 0: the file's own schedule
+                                 init=str(gains_file), schedule=0,  # 0: the file's own schedule
+                                 dtype="float64", backend="jax")  # every set scored alike, whatever it ran on
     dtype = batch.float_dtype(config.dtype)
     controller = initial_controller(config, dtype)
     setup = experiments.paper_setup(experiments.DURATION, dtype, controller,
