@@ -194,11 +194,9 @@ class Controller:
 
     def astype(self, dtype) -> Controller:
         """This controller with its gains in precision `dtype` (itself where they are)."""
-        dtype = np.dtype(dtype)
-        if dtype == self.dtype:
+        if np.dtype(dtype) == self.dtype:
             return self
-        gains = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), self.gains)
-        return dataclasses.replace(self, gains=gains)
+        return dataclasses.replace(self, gains=_cast(self.gains, dtype))
 
     def loop_config(self, loop: rollout.LoopConfig | None = None) -> rollout.LoopConfig:
         """`loop` (default `LoopConfig()`) running this controller's configuration."""
@@ -222,6 +220,11 @@ class Controller:
         """A JSON record that `from_portable` rebuilds this controller from in another process
         (in any precision): `to_json`, the gains' values and the source."""
         return self.to_json() | {"gains": coopjax.gains.gains_to_dict(self.gains), "source": self.source}
+
+
+def _cast(gains: Gains, dtype) -> Gains:
+    """`gains` with every array in precision `dtype`."""
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, np.dtype(dtype)), gains)
 
 
 def label_of(record: dict) -> str:
@@ -255,7 +258,7 @@ def resolve(gains: str | Gains = "sigma_500", *, allocation: str | None = None, 
     if isinstance(gains, Gains):
         record, base, name = {}, gains, source or "given"
         if dtype is not None:
-            base = jax.tree_util.tree_map(lambda a: jnp.asarray(a, np.dtype(dtype)), base)
+            base = _cast(base, dtype)
     else:
         record, name = recorded_controller(gains), source or gains
         base = None
